@@ -1,0 +1,1 @@
+"""Skin calibration: module positions, optoelectronic-to-force models, tare; stored as versioned data."""

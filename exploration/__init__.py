@@ -1,0 +1,1 @@
+"""Tactile exploration: grid planning, the press controller, session recording and replay."""

@@ -1,0 +1,213 @@
+"""Point-cloud I/O and the dataset layout.
+
+A cloud is an ``(N, 3)`` float64 array of points in metres. Supported files:
+
+``.pcd``, ``.ply``
+    through open3d (ASCII or binary).
+``.xyz``, ``.txt``
+    plain text, ``x y z`` per line (extra columns ignored, ``#`` comments allowed).
+``.npy``
+    a NumPy ``(N, 3)`` array.
+
+Reading validates: non-finite points are dropped and counted, an empty result
+or a file that is not a cloud raises :class:`~recognition.errors.CloudError`
+naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from recognition.errors import CloudError, DatasetError
+
+CLOUD_SUFFIXES = (".pcd", ".ply", ".xyz", ".txt", ".npy")
+
+
+@dataclass(frozen=True)
+class LoadedCloud:
+    """A cloud read from disk together with what validation removed."""
+
+    path: Path
+    points: np.ndarray  # (N, 3) float64, metres, all finite
+    n_dropped: int  # non-finite points removed while reading
+
+
+def _suffix(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in CLOUD_SUFFIXES:
+        raise CloudError(f"{path}: unknown cloud format {suffix or '(none)'!r}; expected one of {', '.join(CLOUD_SUFFIXES)}")
+    return suffix
+
+
+def _read_raw(path: Path, suffix: str) -> np.ndarray:
+    if suffix in (".xyz", ".txt"):
+        rows: list[list[float]] = []
+        with open(path, encoding="utf-8", errors="strict") as handle:
+            for line_number, line in enumerate(handle, 1):
+                text = line.split("#", 1)[0].replace(",", " ").split()
+                if not text:
+                    continue
+                if len(text) < 3:
+                    raise CloudError(f"{path}:{line_number}: expected 'x y z', got {line.strip()!r}")
+                try:
+                    rows.append([float(v) for v in text[:3]])
+                except ValueError:
+                    raise CloudError(f"{path}:{line_number}: not a number in {line.strip()!r}") from None
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    if suffix == ".npy":
+        try:
+            array = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise CloudError(f"{path}: not a NumPy array file ({exc})") from None
+        if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
+            raise CloudError(f"{path}: expected a numeric (N, 3) array, got shape {array.shape} of {array.dtype}")
+        return array.astype(np.float64)
+    # .pcd / .ply through open3d; it prints warnings instead of raising, so check what comes back.
+    import open3d as o3d
+
+    _check_open3d_header(path, suffix)
+    cloud = o3d.io.read_point_cloud(path, format="auto", remove_nan_points=False, remove_infinite_points=False)
+    return np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)
+
+
+def _check_open3d_header(path: Path, suffix: str) -> None:
+    """Reject files whose header is not a PCD/PLY header: open3d only warns on them."""
+    with open(path, "rb") as handle:
+        head = handle.read(4096)
+    if suffix == ".ply":
+        if not head.startswith(b"ply"):
+            raise CloudError(f"{path}: not a PLY file (missing 'ply' magic)")
+        if b"element vertex" not in head:
+            raise CloudError(f"{path}: PLY file without a vertex element")
+    else:
+        text = head.decode("ascii", errors="replace")
+        fields = [line for line in text.splitlines() if line.upper().startswith("FIELDS")]
+        if not fields or not {"x", "y", "z"} <= set(fields[0].split()[1:]):
+            raise CloudError(f"{path}: not a PCD file with x y z fields")
+
+
+def read_cloud(path: str | os.PathLike[str]) -> LoadedCloud:
+    """Read and validate one cloud.
+
+    Raises
+    ------
+    CloudError
+        If the file is missing, not a cloud, or holds no finite point.
+    """
+    path = Path(path)
+    suffix = _suffix(path)
+    if not path.is_file():
+        raise CloudError(f"{path}: no such file")
+    try:
+        raw = _read_raw(path, suffix)
+    except CloudError:
+        raise
+    except (OSError, UnicodeDecodeError, ValueError, RuntimeError) as exc:
+        raise CloudError(f"{path}: cannot read cloud ({exc})") from None
+    finite = np.isfinite(raw).all(axis=1)
+    points = np.ascontiguousarray(raw[finite])
+    if len(points) == 0:
+        what = "only non-finite points" if len(raw) else "no points"
+        raise CloudError(f"{path}: empty cloud ({what})")
+    return LoadedCloud(path=path, points=points, n_dropped=int(len(raw) - len(points)))
+
+
+def load_points(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read a cloud and return its finite points, ``(N, 3)`` metres."""
+    return read_cloud(path).points
+
+
+def write_cloud(path: str | os.PathLike[str], points: np.ndarray) -> Path:
+    """Write ``(N, 3)`` points (metres) in the format given by the file suffix.
+
+    The file is written to a temporary name and renamed, so an existing file is
+    never left half-written.
+    """
+    path = Path(path)
+    suffix = _suffix(path)
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise CloudError(f"{path}: can only write (N, 3) points, got shape {points.shape}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{suffix}")
+    try:
+        if suffix in (".xyz", ".txt"):
+            np.savetxt(tmp, points, fmt="%.9g")
+        elif suffix == ".npy":
+            with open(tmp, "wb") as handle:
+                np.save(handle, points, allow_pickle=False)
+        else:
+            import open3d as o3d
+
+            cloud = o3d.geometry.PointCloud()
+            cloud.points = o3d.utility.Vector3dVector(points)
+            if not o3d.io.write_point_cloud(tmp, cloud, write_ascii=False):
+                raise CloudError(f"{path}: open3d could not write the cloud")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+@dataclass(frozen=True)
+class CloudSummary:
+    """What ``vtac info`` reports for a cloud."""
+
+    path: str
+    points: int
+    dropped: int
+    bbox_min: list[float]
+    bbox_max: list[float]
+    extent: list[float]
+    centroid: list[float]
+
+
+def summarize(cloud: LoadedCloud) -> CloudSummary:
+    pts = cloud.points
+    low, high = pts.min(axis=0), pts.max(axis=0)
+    return CloudSummary(
+        path=str(cloud.path),
+        points=len(pts),
+        dropped=cloud.n_dropped,
+        bbox_min=low.tolist(),
+        bbox_max=high.tolist(),
+        extent=(high - low).tolist(),
+        centroid=pts.mean(axis=0).tolist(),
+    )
+
+
+def list_dataset(directory: str | os.PathLike[str]) -> list[tuple[str, Path]]:
+    """List a dataset laid out as ``DIR/<label>/<anything>.<ext>``.
+
+    Returns ``(label, path)`` pairs sorted by label then path. Hidden files are
+    ignored.
+
+    Raises
+    ------
+    DatasetError
+        If the directory is missing, holds no label folder, a label folder is
+        empty, or a file has an unknown extension.
+    """
+    root = Path(directory)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such dataset directory")
+    pairs: list[tuple[str, Path]] = []
+    label_dirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    if not label_dirs:
+        raise DatasetError(f"{root}: no label folders (expected {root}/<label>/<cloud>.pcd)")
+    for label_dir in label_dirs:
+        files = sorted(p for p in label_dir.iterdir() if p.is_file() and not p.name.startswith("."))
+        if not files:
+            raise DatasetError(f"{label_dir}: empty class folder")
+        for file in files:
+            if file.suffix.lower() not in CLOUD_SUFFIXES:
+                raise DatasetError(
+                    f"{file}: unknown extension {file.suffix!r} in dataset (expected {', '.join(CLOUD_SUFFIXES)})"
+                )
+            pairs.append((label_dir.name, file))
+    return pairs

@@ -1,0 +1,8 @@
+"""The ``vtac`` command line: a thin layer over drivers, calibration, exploration and recognition."""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("vtac")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0+unknown"

@@ -1,0 +1,5 @@
+import sys
+
+from vtac.cli import main
+
+sys.exit(main())

@@ -1,0 +1,74 @@
+"""Entry point of the ``vtac`` command.
+
+Every project error reaches :func:`main` and becomes one line on stderr and exit
+code 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+import vtac.commands
+from vtac import __version__
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(Exception):
+    """Bad command-line input that argparse itself cannot detect."""
+
+
+def _project_errors() -> tuple[type[BaseException], ...]:
+    from calibration.errors import CalibrationError
+    from drivers.errors import DeviceError
+    from exploration.errors import ExplorationError
+    from recognition.errors import RecognitionError
+
+    return (UsageError, DeviceError, CalibrationError, ExplorationError, RecognitionError)
+
+
+def _handled_errors() -> tuple[type[BaseException], ...]:
+    # OSError: missing files, permissions, busy ports: input problems, not bugs.
+    return (*_project_errors(), OSError)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vtac",
+        description="Recognise objects by touch after having only seen them (visuo-tactile cross-modal recognition).",
+    )
+    parser.add_argument("--version", action="version", version=f"vtac {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_info in sorted(pkgutil.iter_modules(vtac.commands.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"vtac.commands.{module_info.name}")
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("vtac: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except _handled_errors() as exc:
+        if args.debug:
+            raise
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"vtac {args.command}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
