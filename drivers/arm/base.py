@@ -12,6 +12,17 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+# End-effector orientation for exploration: flange z axis along base -z (rotation of pi about base x).
+TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
+
+
+def pose(position: tuple[float, float, float] | np.ndarray, rotation: np.ndarray = TOOL_DOWN) -> np.ndarray:
+    """A 4x4 pose from a position (m) and a 3x3 rotation (default: tool down)."""
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = position
+    return T
+
 
 @dataclass(frozen=True)
 class ArmState:

@@ -23,6 +23,14 @@ MODULE_PITCH_M = SKIN_SIDE_M / N_COLS
 COUNTS_MAX = 4095  # 12-bit ADC
 
 
+# Default mounting of the skin on the arm's flange: sensing surface 35 mm out along the flange's z axis,
+# axes aligned with the flange's. With the tool pointing down (TOOL_DOWN in drivers.arm.base) the skin
+# faces base -z, the pressing direction.
+DEFAULT_T_EE_SKIN = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.035], [0.0, 0.0, 0.0, 1.0]]
+)
+
+
 def nominal_module_positions(pitch_m: float = MODULE_PITCH_M) -> np.ndarray:
     """Module centres in the skin frame, ``(36, 3)`` metres, index ``row * 6 + col``."""
     rows, cols = np.divmod(np.arange(N_MODULES), N_COLS)
