@@ -13,3 +13,27 @@ class CloudError(RecognitionError):
 
 class DatasetError(RecognitionError):
     """A dataset directory does not follow ``DIR/<label>/<file>.<ext>``."""
+
+
+class InsufficientSamplesError(RecognitionError):
+    """A domain has too few samples for the requested subspace dimension (needs at least d + 1)."""
+
+
+class UnknownNameError(RecognitionError):
+    """A descriptor, transfer method, classifier or pipeline name is not in its registry."""
+
+
+class PipelineConfigError(RecognitionError):
+    """A pipeline configuration is inconsistent (e.g. a transfer method with a source-only pipeline)."""
+
+
+class ModelError(RecognitionError):
+    """A model file is missing, corrupt, or does not reproduce the state it was saved with."""
+
+
+class ModelVersionError(ModelError):
+    """A model file was written by another software or file-format version."""
+
+
+class CacheError(RecognitionError):
+    """The descriptor cache directory cannot be used."""
