@@ -1,0 +1,249 @@
+"""Ensemble of Shape Functions (ESF, Wohlkinger & Vincze 2011), computed as PCL's ``ESFEstimation``.
+
+The cloud is centred on its centroid and scaled so that the farthest point lies
+32 grid units away; a 64^3 occupancy grid marks the 3x3x3 block around every
+point's cell. 20000 random point triples are drawn; each of the three sides is
+walked cell by cell with 3-D Bresenham and classified IN (every visited cell
+but at most one occupied), OUT (at most 7 occupied) or MIXED. Ten 64-bin
+histograms follow (A3, D3 and D2 split by IN/OUT/MIXED plus the D2 occupancy
+ratio), weighted as PCL weights them and normalised to sum 1.
+
+PCL reseeds ``rand`` from the clock on every call; here the triples come from a
+seeded generator, so the same cloud and seed give the same vector.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from recognition.descriptors.base import CloudDescriptor, DescriptorError, as_cloud, finite_or_raise, require_spread
+
+GRID = 64
+HALF = 32
+BINS = 64
+N_TRIPLES = 20000
+# Heron's area^2 threshold (grid units^4) below which PCL redraws a triple.
+MIN_AREA_SQUARED = 0.001
+# Histogram weights in PCL's output order: A3 in/out/mix, D3 in/out/mix, D2 in/out/mix, D2 ratio.
+HISTOGRAM_WEIGHTS = np.array([0.5, 0.5, 0.5, 0.5, 0.5, 1.0, 0.5, 2.0, 2.0, 1.0])
+# Upper bound on drawn triples before a cloud is declared degenerate (PCL would loop forever).
+MAX_DRAWS = 2_000_000
+
+LINE_IN, LINE_OUT, LINE_MIXED = 0, 1, 2
+
+
+def _bresenham_offsets() -> np.ndarray:
+    """``table[L * 64 + m, k]``: secondary-axis offset after ``k`` driving steps of a line of length L, |delta| m.
+
+    PCL's integer Bresenham (error ``2m - L`` stepped by ``2m``, corrected by ``2L``) moves the
+    secondary axis to ``ceil((2 m k - L) / (2 L))`` at step ``k``; the driving axis itself
+    (``m == L``) gives ``k``. Rows with ``L = 0`` stay at the start cell.
+    """
+    lengths = np.arange(GRID)[:, None, None]
+    deltas = np.arange(GRID)[None, :, None]
+    # Steps past the last visited cell repeat it, so padded columns never leave the grid.
+    steps = np.minimum(np.arange(GRID)[None, None, :], np.maximum(lengths, 1) - 1)
+    numerator = 2 * deltas * steps - lengths
+    denominator = 2 * np.maximum(lengths, 1)
+    table = -((-numerator) // denominator)
+    table = np.where(lengths == 0, 0, table)
+    return table.reshape(GRID * GRID, GRID).astype(np.int32)
+
+
+_OFFSETS = _bresenham_offsets()
+_STRIDES = np.array([GRID * GRID, GRID, 1], dtype=np.int32)
+# Flat-index steps per axis, rows ``[sign * 4096 + L * 64 + m]`` (sign 1 = negative delta): walking a
+# line is then three row gathers and adds.
+_STEPS_X, _STEPS_Y, _STEPS_Z = (np.concatenate([_OFFSETS * stride, -_OFFSETS * stride]).astype(np.int32) for stride in _STRIDES)
+
+
+def grid_cells(scaled: np.ndarray) -> np.ndarray:
+    """PCL's cell of a scaled coordinate: ``floor(v) + 32`` for ``v < 0``, else ``ceil(v) + 31``."""
+    cells = np.where(scaled < 0, np.floor(scaled) + HALF, np.ceil(scaled) + HALF - 1)
+    return cells.astype(np.int32)
+
+
+def occupancy_grid(cells: np.ndarray) -> np.ndarray:
+    """Flattened 64^3 grid (x-major) with the 3x3x3 block around every cell marked, clipped to the grid."""
+    padded = GRID + 2
+    grid = np.zeros(padded**3, dtype=np.uint8)
+    flat = (cells[:, 0] + 1) * padded * padded + (cells[:, 1] + 1) * padded + (cells[:, 2] + 1)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                grid[flat + (dx * padded * padded + dy * padded + dz)] = 1
+    return np.ascontiguousarray(grid.reshape(padded, padded, padded)[1:-1, 1:-1, 1:-1]).reshape(-1)
+
+
+def walk_lines(lut: np.ndarray, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Occupied and visited cell counts of every line, walked as PCL's ``lci`` walks them.
+
+    PCL visits ``max(L, 1)`` cells (``L`` the largest axis delta): the start cell and the
+    Bresenham steps up to, but excluding, the end cell. All lines are walked at once, in
+    buckets of similar length so that little padding is evaluated.
+    """
+    delta = end - start
+    magnitude = np.abs(delta)
+    length = magnitude.max(axis=1)
+    visited = np.maximum(length, 1)
+    rows = length[:, None] * GRID + magnitude + (delta < 0) * (GRID * GRID)
+    start_flat = start @ _STRIDES
+    occupied = np.zeros(len(start), dtype=np.int64)
+    bucket = (visited - 1) >> 3
+    columns = np.arange(GRID)
+    for b in range(GRID // 8):
+        idx = np.flatnonzero(bucket == b)
+        if len(idx) == 0:
+            continue
+        width = 8 * (b + 1)
+        r = rows[idx]
+        flat = _STEPS_X[r[:, 0], :width]
+        flat += _STEPS_Y[r[:, 1], :width]
+        flat += _STEPS_Z[r[:, 2], :width]
+        flat += start_flat[idx, None]
+        inside = lut[flat]
+        inside &= columns[:width] < visited[idx, None]
+        occupied[idx] = inside.sum(axis=1)
+    return occupied, visited.astype(np.int64)
+
+
+def classify_lines(occupied: np.ndarray, visited: np.ndarray) -> np.ndarray:
+    """IN if at most one visited cell is empty, else OUT if at most 7 are occupied, else MIXED."""
+    return np.where(occupied >= visited - 1, LINE_IN, np.where(occupied <= 7, LINE_OUT, LINE_MIXED))
+
+
+def _round(values: np.ndarray) -> np.ndarray:
+    # PCL rounds half up (floor(x + 0.5)).
+    return np.floor(values + 0.5).astype(np.int64)
+
+
+def _draw_triples(points: np.ndarray, rng: np.random.Generator, n_triples: int) -> tuple[np.ndarray, ...]:
+    """Valid triples as PCL accepts them: distinct indices, Heron area^2 > 0.001.
+
+    Returns the index triples ``(n, 3)``, their angle bins ``(n, 3)`` (angles at p1, p3, p2,
+    folded to [0, pi/2]), the side lengths ``a = |p1p2|``, ``b = |p1p3|``, ``c = |p2p3|`` and
+    Heron's area^2, all in grid units.
+    """
+    n = len(points)
+    chunks: list[tuple[np.ndarray, ...]] = []
+    have = 0
+    drawn = 0
+    while have < n_triples:
+        if drawn >= MAX_DRAWS:
+            raise DescriptorError(
+                f"esf: only {have} of {n_triples} non-degenerate triangles in {drawn} random triples; "
+                "the cloud is (nearly) collinear or coincident"
+            )
+        batch = max(4096, int((n_triples - have) * 1.25))
+        drawn += batch
+        idx = rng.integers(0, n, size=(batch, 3))
+        idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
+        p1, p2, p3 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+        v21, v31, v23 = p2 - p1, p3 - p1, p2 - p3
+        a = np.sqrt(np.einsum("ij,ij->i", v21, v21))
+        b = np.sqrt(np.einsum("ij,ij->i", v31, v31))
+        c = np.sqrt(np.einsum("ij,ij->i", v23, v23))
+        s = 0.5 * (a + b + c)
+        area_sq = s * (s - a) * (s - b) * (s - c)
+        good = np.flatnonzero(area_sq > MIN_AREA_SQUARED)
+        a, b, c, area_sq = a[good], b[good], c[good], area_sq[good]
+        v21, v31, v23 = v21[good], v31[good], v23[good]
+        cosines = np.abs(
+            np.stack(
+                [
+                    np.einsum("ij,ij->i", v21, v31) / (a * b),
+                    np.einsum("ij,ij->i", v23, v31) / (c * b),
+                    np.einsum("ij,ij->i", v23, v21) / (c * a),
+                ],
+                axis=1,
+            )
+        )
+        # PCL redraws when rounding pushes |cos| past 1 (acos gives NaN): the same triples are dropped here.
+        ok = (cosines <= 1.0).all(axis=1)
+        bins = _round(np.arccos(cosines[ok]) * ((BINS - 1) / (np.pi / 2)))
+        chunks.append((idx[good][ok], bins, a[ok], b[ok], c[ok], area_sq[ok]))
+        have += int(ok.sum())
+    return tuple(np.concatenate(parts)[:n_triples] for parts in zip(*chunks, strict=True))
+
+
+def scale_to_grid(points: np.ndarray) -> np.ndarray:
+    """Centre on the centroid and scale so that the farthest point is 32 grid units away."""
+    centred = points - points.mean(axis=0)
+    radius = np.linalg.norm(centred, axis=1).max()
+    if not radius > 0:
+        raise DescriptorError("esf: all points coincide")
+    return centred * (HALF / radius)
+
+
+def esf_histogram(points: np.ndarray, rng: np.random.Generator, n_triples: int = N_TRIPLES) -> np.ndarray:
+    """The 640-bin ESF of a validated cloud (see the module docstring)."""
+    scaled = scale_to_grid(points)
+    cells = grid_cells(scaled)
+    lut = occupancy_grid(cells)
+    triples, angle_bins, a, b, c, area_sq = _draw_triples(scaled, rng, n_triples)
+    d3 = np.sqrt(np.sqrt(area_sq))
+
+    # Lines in PCL's order per triple: p1->p2 (side a), p1->p3 (side b), p2->p3 (side c).
+    starts = np.concatenate([cells[triples[:, 0]], cells[triples[:, 0]], cells[triples[:, 1]]])
+    ends = np.concatenate([cells[triples[:, 1]], cells[triples[:, 2]], cells[triples[:, 2]]])
+    occupied, visited = walk_lines(lut, starts, ends)
+    line_class = classify_lines(occupied, visited)
+    n = len(triples)
+    occupied3 = occupied.reshape(3, n)
+    visited3 = visited.reshape(3, n)
+    occupied_sum = occupied3.sum(axis=0)
+    visited_sum = visited3.sum(axis=0)
+    triangle_class = np.where(occupied_sum <= 21, LINE_OUT, np.where(visited_sum - occupied_sum < 4, LINE_IN, LINE_MIXED))
+
+    hist = np.zeros((10, BINS))
+    # A3: each angle weighted by the visited length of the opposite side / 32.
+    # th1 (at p1) faces side c, th2 (at p3) faces side a, th3 (at p2) faces side b.
+    opposite = np.stack([visited3[2], visited3[0], visited3[1]], axis=1) / 32.0
+    for label, row in ((LINE_IN, 0), (LINE_OUT, 1), (LINE_MIXED, 2)):
+        sel = triangle_class == label
+        hist[row] = np.bincount(angle_bins[sel].ravel(), weights=opposite[sel].ravel(), minlength=BINS)
+    # D3: sqrt(area), binned by its maximum over the samples.
+    d3_bins = _round(d3 / d3.max() * (BINS - 1))
+    for label, row in ((LINE_IN, 3), (LINE_OUT, 4), (LINE_MIXED, 5)):
+        hist[row] = np.bincount(d3_bins[triangle_class == label], minlength=BINS)
+    # D2: side lengths binned by the maximum over all samples, split by each line's class.
+    d2 = np.concatenate([a, b, c])
+    d2_bins = _round(d2 / d2.max() * (BINS - 1))
+    for label, row in ((LINE_IN, 6), (LINE_OUT, 7), (LINE_MIXED, 8)):
+        hist[row] = np.bincount(d2_bins[line_class == label], minlength=BINS)
+    mixed = line_class == LINE_MIXED
+    ratio = occupied[mixed] / visited[mixed]
+    hist[9] = np.bincount(_round(ratio * (BINS - 1)), minlength=BINS)
+
+    vector = (hist * HISTOGRAM_WEIGHTS[:, None]).reshape(-1)
+    total = vector.sum()
+    if not total > 0:
+        raise DescriptorError("esf: empty histogram")
+    return vector / total
+
+
+class ESF(CloudDescriptor):
+    """ESF global descriptor (640 bins summing to 1), as PCL's ``ESFEstimation``.
+
+    Parameters
+    ----------
+    seed : int or None
+        Seed of the triple sampler; the same cloud and seed give the same vector.
+        ``None`` draws fresh entropy on every call (like PCL's clock reseeding).
+    n_triples : int
+        Number of random point triples (PCL: 20000).
+    """
+
+    name = "esf"
+    dim = 640
+    min_points = 3
+
+    def __init__(self, seed: int | None = 0, n_triples: int = N_TRIPLES) -> None:
+        self.seed = seed
+        self.n_triples = n_triples
+
+    def compute(self, points: np.ndarray) -> np.ndarray:
+        cloud = as_cloud(points, min_points=self.min_points, what=self.name)
+        require_spread(cloud, 2, self.name)
+        rng = np.random.default_rng(self.seed)
+        return finite_or_raise(esf_histogram(cloud, rng, self.n_triples), self.name)
