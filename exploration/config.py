@@ -1,0 +1,242 @@
+"""Session configuration: a ``session.toml`` file read with :mod:`tomllib` into frozen dataclasses.
+
+Every field has a default, so an empty file (or no file) is a valid configuration
+that explores a simulated object on the simulated devices. Unknown keys are
+errors, never ignored. Example::
+
+    seed = 3
+    skin = "sim"                    # sim | serial:URL | can:INTERFACE:CHANNEL
+    arm = "sim"                     # sim | fri:HOST:PORT
+    calibration = "skin-cal.json"   # optional; nominal module grid and device forces if absent
+
+    [object]                        # simulated devices only
+    name = "spanner"
+    pose = [0.55, 0.02, 0.3]        # x (m), y (m), yaw (rad) on the table; random for the seed if absent
+
+    [grid]
+    bbox_min = [0.45, -0.05]        # metres, base frame; from the visual cloud or the world if absent
+    bbox_max = [0.62, 0.06]
+    top_z = 0.04                    # highest point of the object (m); approach is planned above it
+    step = 0.01
+    clearance = 0.02                # approach height above top_z (m)
+
+    [press]
+    beta = 0.8                      # contact threshold per module (N)
+    extra_depth = 0.002             # further depth after the first contact (m)
+    force_limit = 25.0              # abort above this measured force (N)
+
+    [table]
+    height = 0.0                    # known table height (m); RANSAC plane if absent
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from exploration.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    """The object placed on the simulated table (ignored on real devices)."""
+
+    name: str | None = None  # built-in object name or a mesh file; random for the seed if None
+    pose: tuple[float, float, float] | None = None  # x (m), y (m), yaw (rad); random for the seed if None
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Where the skin presses: a grid of skin-centre positions over the object's box.
+
+    The box is the user's (``bbox_min``/``bbox_max``, base frame), or estimated from
+    ``visual_cloud`` (a cloud of the object in the base frame), or, on the simulated
+    devices, the simulated object's footprint.
+    """
+
+    bbox_min: tuple[float, float] | None = None  # metres, base frame
+    bbox_max: tuple[float, float] | None = None
+    top_z: float | None = None  # highest point of the object, metres; estimated with the box if None
+    visual_cloud: str | None = None  # .pcd etc. of the object in the base frame
+    margin: float = 0.0  # grow the box by this much on every side, metres
+    step: float = 0.01  # grid step, metres (the paper's 1 cm)
+    clearance: float = 0.02  # skin surface this far above top_z while travelling, metres
+    order: str = "serpentine"  # serpentine (boustrophedon along x rows) or raster
+
+
+@dataclass(frozen=True)
+class PressConfig:
+    """One press per vertex: first contact >= beta, then a further depth or total force, capped by the limit."""
+
+    beta: float = 0.8  # contact threshold on a module's force norm, newtons (the paper's 0.8 N)
+    extra_depth: float | None = 0.002  # metres past the first contact
+    total_force: float | None = None  # or: stop once the sum of module forces reaches this, newtons
+    force_limit: float = 25.0  # abort and retract above this measured force, newtons
+    max_depth: float = 0.08  # give up looking for a contact this far below the approach height, metres
+    press_speed: float = 0.01  # m/s along -z
+    travel_speed: float = 0.10  # m/s between vertices
+    stiffness_z: float = 300.0  # Cartesian stiffness along z while pressing, N/m (compliant)
+    stiffness_xy: float = 2000.0  # N/m
+    n_frames: int = 5  # skin frames averaged per contact measurement
+    tare_frames: int = 5  # off-contact frames taken above every vertex (tare when the calibration supports it)
+    frame_timeout: float = 2.0  # seconds without skin frames before the stream counts as lost
+    press_timeout: float = 20.0  # seconds (arm clock) per press phase
+    contact_source: str = "skin"  # what detects the first contact: skin (module force) or arm (measured wrench)
+
+
+@dataclass(frozen=True)
+class TableConfig:
+    """The table plane filter: known height, else a RANSAC plane fitted to the tactile points."""
+
+    height: float | None = None  # metres, base frame; RANSAC if None
+    tolerance: float = 0.002  # points within this of the plane are table, metres
+    ransac_iterations: int = 200
+    min_inliers: float = 0.05  # fraction of the points a RANSAC plane must hold to count as the table
+    max_tilt_deg: float = 10.0  # a RANSAC plane tilted more than this from horizontal is not the table
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything that defines an exploration session; recorded verbatim in the session file."""
+
+    skin: str = "sim"  # sim | serial:URL | can:INTERFACE:CHANNEL
+    arm: str = "sim"  # sim | fri:HOST:PORT
+    calibration: str | None = None  # calibration file of the skin
+    seed: int = 0
+    pacing: bool = False  # simulated arm at real-time pace
+    home: tuple[float, float, float] | None = None  # where the end effector waits before and after, metres
+    object: ObjectConfig = field(default_factory=ObjectConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+    press: PressConfig = field(default_factory=PressConfig)
+    table: TableConfig = field(default_factory=TableConfig)
+
+    def __post_init__(self) -> None:
+        press, grid, table = self.press, self.grid, self.table
+        checks = [
+            (press.beta > 0, "press.beta must be > 0 N"),
+            (press.force_limit > press.beta, "press.force_limit must exceed press.beta"),
+            (press.extra_depth is None or press.extra_depth >= 0, "press.extra_depth must be >= 0 m"),
+            (press.total_force is None or press.total_force < press.force_limit, "press.total_force must be below force_limit"),
+            (press.n_frames >= 1, "press.n_frames must be >= 1"),
+            (press.tare_frames >= 1, "press.tare_frames must be >= 1"),
+            (press.press_speed > 0 and press.travel_speed > 0, "speeds must be > 0 m/s"),
+            (press.max_depth > 0, "press.max_depth must be > 0 m"),
+            (press.contact_source in ("skin", "arm"), "press.contact_source must be 'skin' or 'arm'"),
+            (grid.step >= 0.001, "grid.step must be >= 1 mm"),
+            (grid.clearance > 0, "grid.clearance must be > 0 m"),
+            (grid.order in ("serpentine", "raster"), "grid.order must be 'serpentine' or 'raster'"),
+            ((grid.bbox_min is None) == (grid.bbox_max is None), "give both grid.bbox_min and grid.bbox_max, or neither"),
+            (table.tolerance > 0, "table.tolerance must be > 0 m"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dictionary (``None`` values included)."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> SessionConfig:
+        """A copy with top-level fields or ``section__field`` keys changed (``press__beta=1.0``)."""
+        top: dict[str, Any] = {}
+        sections: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            if "__" in key:
+                section, name = key.split("__", 1)
+                sections.setdefault(section, {})[name] = value
+            else:
+                top[key] = value
+        for section, values in sections.items():
+            top[section] = dataclasses.replace(getattr(self, section), **values)
+        return dataclasses.replace(self, **top)
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Check a TOML value against a dataclass field annotation (numbers, strings, tuples, optionals)."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(value, inner[0], where)
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple) or len(value) != len(args):
+            raise ConfigError(f"{where}: expected a list of {len(args)} values, got {value!r}")
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    raise ConfigError(f"{where}: unsupported field type {annotation!r}")
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
+    values: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        label = f"{where}.{name}" if where else name
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{label}: expected a table")
+            values[name] = _build(hint, value, label)  # type: ignore[arg-type]
+        else:
+            values[name] = _coerce(value, hint, label)
+    return cls(**values)
+
+
+def config_from_dict(data: dict[str, Any]) -> SessionConfig:
+    """Build a :class:`SessionConfig` from a (TOML or recorded JSON) dictionary; ``None`` means default."""
+    cleaned = _drop_none(data)
+    result: SessionConfig = _build(SessionConfig, cleaned, "")
+    return result
+
+
+def _drop_none(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in data.items() if v is not None}
+
+
+def load_config(path: str | os.PathLike[str] | None) -> SessionConfig:
+    """Read ``session.toml``; ``None`` gives the default configuration.
+
+    Raises
+    ------
+    ConfigError
+        If the file is not valid TOML or holds an unknown key or a value of the wrong type.
+    """
+    if path is None:
+        return SessionConfig()
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            data = tomllib.load(handle)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

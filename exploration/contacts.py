@@ -1,0 +1,131 @@
+"""Contacts: which modules touch, and where their points are in the base frame.
+
+A module is a contact when the norm of its force, averaged over N skin frames, is at
+least beta (the paper's 0.8 N). Its point is the module's position in the end-effector
+frame mapped through the **measured** end-effector pose of the arm (what was executed,
+not what was commanded): ``p_i = T_base_ee @ p_ee_i``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, SkinFrame, nominal_module_positions
+from exploration.errors import ExplorationError
+
+
+def nominal_positions_ee(T_ee_skin: np.ndarray = DEFAULT_T_EE_SKIN) -> np.ndarray:
+    """Nominal module centres in the end-effector frame, ``(36, 3)`` metres."""
+    skin = nominal_module_positions()
+    return skin @ T_ee_skin[:3, :3].T + T_ee_skin[:3, 3]
+
+
+def module_positions_ee(calibration: Any | None, T_ee_skin: np.ndarray = DEFAULT_T_EE_SKIN) -> np.ndarray:
+    """Module positions in the end-effector frame: the calibration's, else the nominal grid.
+
+    A calibration object is plain data; it provides ``module_positions_ee`` ``(36, 3)`` (metres,
+    end-effector frame) when a geometric calibration was made.
+    """
+    positions = getattr(calibration, "module_positions_ee", None) if calibration is not None else None
+    if positions is None:
+        return nominal_positions_ee(T_ee_skin)
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.shape != (N_MODULES, 3) or not np.isfinite(positions).all():
+        raise ExplorationError(f"calibration module positions must be finite (36, 3) metres, got shape {positions.shape}")
+    return positions
+
+
+def mean_forces(frames: Sequence[SkinFrame]) -> np.ndarray:
+    """Per-module force averaged over frames, ``(36, 3)`` newtons (skin frame)."""
+    if not frames:
+        raise ExplorationError("no skin frames to average")
+    stack = []
+    for frame in frames:
+        if frame.forces is None:
+            raise ExplorationError(
+                f"skin frame {frame.sequence} has no forces: load a calibration or use a skin that streams forces"
+            )
+        stack.append(np.asarray(frame.forces, dtype=np.float64))
+    return np.stack(stack).mean(axis=0)
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """The contacts of one press.
+
+    Attributes
+    ----------
+    vertex : int
+        Vertex index in the plan.
+    modules : (K,) int
+        Module indices (``row * 6 + col``) at or above the threshold.
+    points : (K, 3) float64
+        Module positions in the base frame, metres.
+    forces : (K, 3) float64
+        Mean module forces in the skin frame, newtons.
+    T_base_ee : (4, 4) float64
+        Measured end-effector pose the points were computed from.
+    """
+
+    vertex: int
+    modules: np.ndarray
+    points: np.ndarray
+    forces: np.ndarray
+    T_base_ee: np.ndarray
+
+    @property
+    def force_norms(self) -> np.ndarray:
+        return np.linalg.norm(self.forces, axis=1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "vertex": self.vertex,
+            "modules": self.modules.tolist(),
+            "points": self.points.tolist(),
+            "forces": self.forces.tolist(),
+            "T_base_ee": self.T_base_ee.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Contacts:
+        return cls(
+            vertex=int(data["vertex"]),
+            modules=np.asarray(data["modules"], dtype=np.int64),
+            points=np.asarray(data["points"], dtype=np.float64).reshape(-1, 3),
+            forces=np.asarray(data["forces"], dtype=np.float64).reshape(-1, 3),
+            T_base_ee=np.asarray(data["T_base_ee"], dtype=np.float64),
+        )
+
+
+def extract_contacts(
+    forces: np.ndarray, T_base_ee: np.ndarray, positions_ee: np.ndarray, beta: float, vertex: int = -1
+) -> Contacts:
+    """Every module whose mean force norm is >= ``beta`` newtons, with its base-frame point.
+
+    Parameters
+    ----------
+    forces : (36, 3)
+        Mean module forces, newtons.
+    T_base_ee : (4, 4)
+        Measured end-effector pose, metres.
+    positions_ee : (36, 3)
+        Module positions in the end-effector frame, metres.
+    beta : float
+        Contact threshold, newtons.
+    """
+    forces = np.asarray(forces, dtype=np.float64)
+    norms = np.linalg.norm(forces, axis=1)
+    modules = np.flatnonzero(norms >= beta)
+    selected = positions_ee[modules]
+    points = selected @ T_base_ee[:3, :3].T + T_base_ee[:3, 3]
+    return Contacts(
+        vertex=vertex,
+        modules=modules.astype(np.int64),
+        points=np.ascontiguousarray(points),
+        forces=np.ascontiguousarray(forces[modules]),
+        T_base_ee=np.array(T_base_ee, dtype=np.float64),
+    )

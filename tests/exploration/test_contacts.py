@@ -1,0 +1,88 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.arm.base import pose
+from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinFrame
+from exploration.config import TableConfig
+from exploration.contacts import extract_contacts, mean_forces, module_positions_ee, nominal_positions_ee
+from exploration.errors import ExplorationError
+from exploration.table import remove_table
+
+
+def frame(forces: np.ndarray | None, sequence: int = 0) -> SkinFrame:
+    return SkinFrame(sequence, 0, 0, np.zeros((36, 4), np.uint16), forces)
+
+
+def test_contacts_are_modules_at_or_above_beta_on_the_averaged_force() -> None:
+    forces = np.zeros((2, 36, 3))
+    forces[:, 7, 2] = -1.0  # steady contact
+    forces[0, 8, 2], forces[1, 8, 2] = -1.5, 0.0  # mean 0.75 N: below beta although one frame is above
+    forces[:, 9] = [0.48, 0.0, -0.64]  # norm exactly 0.8 N
+    mean = mean_forces([frame(forces[0]), frame(forces[1])])
+    contacts = extract_contacts(mean, np.eye(4), nominal_positions_ee(), beta=0.8, vertex=3)
+    assert list(contacts.modules) == [7, 9]
+    np.testing.assert_allclose(contacts.force_norms, [1.0, 0.8])
+    assert contacts.vertex == 3
+
+
+def test_points_use_the_measured_pose() -> None:
+    T = pose((0.5, 0.1, 0.065))  # tool down, flange 35 mm above the skin surface at z = 0.03
+    forces = np.zeros((36, 3))
+    forces[0, 2] = forces[35, 2] = -2.0
+    contacts = extract_contacts(forces, T, nominal_positions_ee(DEFAULT_T_EE_SKIN), beta=0.8)
+    pitch = 0.05 / 6
+    # Tool down flips y: module 0 (col 0, row 0) is at -x, +y in the base frame.
+    np.testing.assert_allclose(contacts.points[0], [0.5 - 2.5 * pitch, 0.1 + 2.5 * pitch, 0.03], atol=1e-12)
+    np.testing.assert_allclose(contacts.points[1], [0.5 + 2.5 * pitch, 0.1 - 2.5 * pitch, 0.03], atol=1e-12)
+
+
+def test_calibrated_positions_replace_the_nominal_grid() -> None:
+    class Calibration:
+        serial_number = "S1"
+        module_positions_ee = nominal_positions_ee() + 0.001
+
+    np.testing.assert_allclose(module_positions_ee(Calibration()), nominal_positions_ee() + 0.001)
+    np.testing.assert_array_equal(module_positions_ee(None), nominal_positions_ee())
+
+    class Broken:
+        module_positions_ee = np.zeros((35, 3))
+
+    with pytest.raises(ExplorationError):
+        module_positions_ee(Broken())
+
+
+def test_frames_without_forces_are_an_error() -> None:
+    with pytest.raises(ExplorationError, match="no forces"):
+        mean_forces([frame(None)])
+
+
+def _scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    table = np.column_stack([rng.uniform(0.4, 0.7, 400), rng.uniform(-0.1, 0.1, 400), rng.normal(0.01, 0.0003, 400)])
+    # A flat object's top (more points than the table) and a slope.
+    top = np.column_stack([rng.uniform(0.5, 0.6, 600), rng.uniform(-0.03, 0.03, 600), np.full(600, 0.025)])
+    return np.vstack([table, top]), np.r_[np.zeros(400, bool), np.ones(600, bool)]
+
+
+def test_known_table_height_removes_table_points() -> None:
+    points, is_object = _scene(np.random.default_rng(1))
+    fit = remove_table(points, TableConfig(height=0.01, tolerance=0.002))
+    np.testing.assert_array_equal(fit.keep, is_object)
+
+
+def test_ransac_finds_the_lowest_plane_not_the_larger_object_top() -> None:
+    points, is_object = _scene(np.random.default_rng(2))
+    fit = remove_table(points, TableConfig(height=None, tolerance=0.002), seed=0)
+    assert fit.method == "ransac"
+    np.testing.assert_array_equal(fit.keep, is_object)
+    assert fit.offset is not None and -fit.offset == pytest.approx(0.01, abs=5e-4)
+    again = remove_table(points, TableConfig(height=None, tolerance=0.002), seed=0)
+    np.testing.assert_array_equal(again.keep, fit.keep)
+
+
+def test_ransac_keeps_a_cloud_that_is_only_the_object_top() -> None:
+    rng = np.random.default_rng(3)
+    top = np.column_stack([rng.uniform(0.5, 0.6, 300), rng.uniform(-0.03, 0.03, 300), np.full(300, 0.025)])
+    fit = remove_table(top, TableConfig(height=None))
+    assert fit.keep.all()
