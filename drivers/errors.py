@@ -25,3 +25,11 @@ class ConfigError(DeviceError):
 
 class SafetyLimitExceeded(DeviceError):
     """A command would leave the configured safety envelope; it was not sent."""
+
+
+class DeviceDisconnected(DeviceNotConnected):
+    """A connected device's link was lost (port vanished, bus error, device silent); the driver is reconnecting."""
+
+
+class EndOfStream(DeviceError):
+    """A replayed recording has no more data."""
