@@ -1,0 +1,413 @@
+"""The experiment harness: accuracy tables of descriptor x transfer x classifier, as in the seed's tables.
+
+Cross-modal (:func:`evaluate_features`): every combination is trained on the
+labelled source descriptors (plus the unlabelled target descriptors for
+transfer methods) and scored on the target labels, which are used for nothing
+else. When the label sets differ, all source classes are trained (the model
+cannot know which objects will be touched) and only target samples whose label
+exists in the source are scored; :attr:`Evaluation.notes` says so.
+
+Monomodal (:func:`cross_validate_features`, the seed's Table VII): k-fold
+cross-validation within one dataset; the accuracy pools the predictions of
+every fold.
+
+Each combination is fitted through the same registry entries as ``vtac train``
+(:data:`recognition.pipeline.PIPELINES`), so a table cell is the accuracy the
+corresponding trained model would have; for the two seed pipelines the fitted
+transfer is shared across the classifiers of a row.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sklearn.base import clone
+
+from recognition.cache import DescriptorCache
+from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+from recognition.errors import DatasetError, PipelineConfigError
+from recognition.features import compute_descriptors
+from recognition.pipeline import (
+    PipelineConfig,
+    TransferClassifier,
+    build_transfer_classifier,
+    make_config,
+    make_config_descriptor,
+    make_equalizer,
+    pipeline_entry,
+)
+from recognition.transfer import TRANSFERS, canonical_transfer_name
+
+
+@dataclass(frozen=True)
+class CellResult:
+    """One table cell: a descriptor + transfer + classifier combination."""
+
+    descriptor: str
+    transfer: str
+    classifier: str
+    pipeline: str
+    accuracy: float  # fraction of scored target samples recognised, in [0, 1]
+    n_scored: int
+    labels: tuple[str, ...]  # confusion-matrix axis: the source classes
+    confusion: np.ndarray  # (n_labels, n_labels) counts, rows true label, columns predicted
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "descriptor": self.descriptor,
+            "transfer": self.transfer,
+            "classifier": self.classifier,
+            "pipeline": self.pipeline,
+            "accuracy": self.accuracy,
+            "n_scored": self.n_scored,
+        }
+
+
+@dataclass
+class Evaluation:
+    """An accuracy table and what it was computed on."""
+
+    mode: str  # "cross-modal" or "cross-validation"
+    results: list[CellResult]
+    n_source: int
+    n_target: int
+    equalize: bool | None = None
+    folds: int | None = None
+    shared_labels: tuple[str, ...] = ()
+    source_only_labels: tuple[str, ...] = ()
+    target_only_labels: tuple[str, ...] = ()
+    notes: list[str] = field(default_factory=list)
+
+    def best(self) -> CellResult:
+        """Highest accuracy (the first in table order on ties)."""
+        if not self.results:
+            raise PipelineConfigError("the evaluation has no results")
+        return max(self.results, key=lambda r: r.accuracy)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "mode": self.mode,
+            "results": [r.to_dict() for r in self.results],
+            "n_source": self.n_source,
+            "n_target": self.n_target,
+            "equalize": self.equalize,
+            "folds": self.folds,
+            "shared_labels": list(self.shared_labels),
+            "source_only_labels": list(self.source_only_labels),
+            "target_only_labels": list(self.target_only_labels),
+            "notes": list(self.notes),
+        }
+
+    def table(self) -> str:
+        """Rows descriptor + transfer, columns classifier, accuracies in percent."""
+        classifiers = list(dict.fromkeys(r.classifier for r in self.results))
+        rows = list(dict.fromkeys((r.descriptor, r.transfer) for r in self.results))
+        cell = {(r.descriptor, r.transfer, r.classifier): r.accuracy for r in self.results}
+        titles = [CLASSIFIERS[c].title if c in CLASSIFIERS else c for c in classifiers]
+        width = max(7, *(len(t) for t in titles))
+        header = f"{'descriptor':<11} {'transfer':<9}" + "".join(f" {t:>{width}}" for t in titles)
+        lines = [header, "-" * len(header)]
+        for descriptor, transfer in rows:
+            values = []
+            for c in classifiers:
+                value = cell.get((descriptor, transfer, c))
+                values.append(f" {'-' if value is None else f'{100 * value:.1f}':>{width}}")
+            lines.append(f"{descriptor:<11} {transfer:<9}" + "".join(values))
+        return "\n".join(lines)
+
+
+def parse_names(text: str | Sequence[str] | None, every: Sequence[str], canonical: Any) -> list[str]:
+    """``"all"``, one name, or a comma-separated list -> canonical names."""
+    if text is None:
+        return list(every)
+    items = [text] if isinstance(text, str) else list(text)
+    names: list[str] = []
+    for item in items:
+        for part in str(item).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if part.lower() == "all":
+                names.extend(every)
+            else:
+                names.append(canonical(part))
+    return list(dict.fromkeys(names))
+
+
+def _pipeline_for(transfer: str, pipeline: str | None) -> str:
+    if pipeline is not None:
+        return pipeline
+    return "cmr" if transfer == "none" else "tl-cmr"
+
+
+def _confusion(labels: Sequence[str], truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    index = {label: i for i, label in enumerate(labels)}
+    matrix = np.zeros((len(labels), len(labels)), dtype=np.int64)
+    for t, p in zip(truth, predicted, strict=True):
+        matrix[index[str(t)], index[str(p)]] += 1
+    return matrix
+
+
+def _fit_predict_row(
+    configs: Sequence[PipelineConfig], X_source: np.ndarray, y_source: np.ndarray, X_target: np.ndarray
+) -> list[np.ndarray]:
+    """Predictions on X_target of each config of one descriptor + transfer row."""
+    entry = pipeline_entry(configs[0].type)
+    X_fit_target = X_target if entry.uses_target else None
+    shareable = all(pipeline_entry(c.type).build_feature_model is build_transfer_classifier for c in configs)
+    if shareable:
+        # Same transfer for the whole row: fit it once, then each classifier on the mapped source.
+        first = build_transfer_classifier(configs[0])
+        transfer = clone(first.transfer)
+        mapped_source = transfer.fit_transform(X_source, y_source, X_target=X_fit_target)
+        mapped_target = transfer.transform(X_target)
+        out = []
+        for config in configs:
+            classifier = clone(build_transfer_classifier(config).classifier).fit(mapped_source, y_source)
+            out.append(classifier.predict(mapped_target))
+        return out
+    predictions = []
+    for config in configs:
+        model = pipeline_entry(config.type).build_feature_model(config)
+        model.fit(X_source, y_source, X_fit_target if pipeline_entry(config.type).uses_target else None)
+        predictions.append(model.predict(X_target))
+    return predictions
+
+
+def _configs(descriptor: str, transfer: str, classifiers: Sequence[str], equalize: bool, pipeline: str | None,
+             transfer_params: Mapping[str, Any] | None, classifier_params: Mapping[str, Mapping[str, Any]] | None,
+             ) -> list[PipelineConfig]:
+    configs = []
+    for classifier in classifiers:
+        config = make_config(
+            _pipeline_for(transfer, pipeline), descriptor=descriptor, transfer=transfer, classifier=classifier, equalize=equalize,
+            transfer_params=dict((transfer_params or {}).get(transfer, {})),
+            classifier_params=dict((classifier_params or {}).get(classifier, {})),
+        )
+        configs.append(config)
+    return configs
+
+
+def evaluate_features(
+    source: Mapping[str, np.ndarray],
+    y_source: Sequence[str],
+    target: Mapping[str, np.ndarray],
+    y_target: Sequence[str],
+    *,
+    transfers: Sequence[str] = tuple(TRANSFERS),
+    classifiers: Sequence[str] = tuple(CLASSIFIERS),
+    equalize: bool | None = None,
+    pipeline: str | None = None,
+    transfer_params: Mapping[str, Mapping[str, Any]] | None = None,
+    classifier_params: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Evaluation:
+    """Cross-modal accuracy table from precomputed descriptors.
+
+    Parameters
+    ----------
+    source, target : mapping descriptor name -> (n, dim) array
+        The same descriptor names in both.
+    y_source, y_target : sequences of labels
+        ``y_target`` is used only to score.
+    transfers, classifiers : sequences of registry names
+    pipeline : str, optional
+        Named pipeline of every cell; default "cmr" for transfer "none", else "tl-cmr".
+    transfer_params, classifier_params : mapping name -> parameters, optional
+    """
+    ys, yt = np.asarray([str(v) for v in y_source]), np.asarray([str(v) for v in y_target])
+    source_labels, target_labels = sorted(set(ys.tolist())), sorted(set(yt.tolist()))
+    shared = tuple(label for label in target_labels if label in set(source_labels))
+    if not shared:
+        raise DatasetError(
+            f"source and target share no label (source: {', '.join(source_labels)}; target: {', '.join(target_labels)})"
+        )
+    evaluation = Evaluation(
+        mode="cross-modal", results=[], n_source=len(ys), n_target=len(yt), equalize=equalize, shared_labels=shared,
+        source_only_labels=tuple(label for label in source_labels if label not in shared),
+        target_only_labels=tuple(label for label in target_labels if label not in shared),
+    )
+    scored = np.isin(yt, shared)
+    if evaluation.source_only_labels or evaluation.target_only_labels:
+        evaluation.notes.append(
+            f"label sets differ: scoring only the {len(shared)} shared labels ({int(scored.sum())} of {len(yt)} target clouds)"
+            + (f"; source only: {', '.join(evaluation.source_only_labels)}" if evaluation.source_only_labels else "")
+            + (f"; target only: {', '.join(evaluation.target_only_labels)}" if evaluation.target_only_labels else "")
+        )
+    transfers = [canonical_transfer_name(t) for t in transfers]
+    classifiers = [canonical_classifier_name(c) for c in classifiers]
+    for descriptor in source:
+        Xs, Xt = np.asarray(source[descriptor]), np.asarray(target[descriptor])
+        if len(Xs) != len(ys) or len(Xt) != len(yt):
+            raise PipelineConfigError(f"{descriptor}: descriptor and label counts differ")
+        for transfer in transfers:
+            configs = _configs(descriptor, transfer, classifiers, bool(equalize), pipeline, transfer_params, classifier_params)
+            predictions = _fit_predict_row(configs, Xs, ys, Xt)
+            for config, predicted in zip(configs, predictions, strict=True):
+                predicted = np.asarray([str(v) for v in predicted])
+                correct = predicted[scored] == yt[scored]
+                evaluation.results.append(CellResult(
+                    descriptor=descriptor, transfer=transfer, classifier=config.classifier, pipeline=config.type,
+                    accuracy=float(correct.mean()), n_scored=int(scored.sum()), labels=tuple(source_labels),
+                    confusion=_confusion(source_labels, yt[scored], predicted[scored]),
+                ))
+    return evaluation
+
+
+def cross_validate_features(
+    features: Mapping[str, np.ndarray],
+    y: Sequence[str],
+    *,
+    transfers: Sequence[str] = ("none",),
+    classifiers: Sequence[str] = tuple(CLASSIFIERS),
+    folds: int = 10,
+    random_state: int = 0,
+    equalize: bool | None = None,
+    pipeline: str | None = None,
+    transfer_params: Mapping[str, Mapping[str, Any]] | None = None,
+    classifier_params: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Evaluation:
+    """Monomodal k-fold accuracy; a transfer method, if any, sees the held-out fold as unlabelled target.
+
+    Folds are stratified when every class has at least ``folds`` samples, else
+    plain shuffled folds (noted in :attr:`Evaluation.notes`).
+    """
+    from sklearn.model_selection import KFold, StratifiedKFold
+
+    labels = np.asarray([str(v) for v in y])
+    if folds < 2 or folds > len(labels):
+        raise PipelineConfigError(f"--cv needs 2 <= folds <= number of clouds ({len(labels)}), got {folds}")
+    classes, counts = np.unique(labels, return_counts=True)
+    evaluation = Evaluation(mode="cross-validation", results=[], n_source=len(labels), n_target=0, equalize=equalize,
+                            folds=folds, shared_labels=tuple(classes.tolist()))
+    if counts.min() >= folds:
+        splitter: Any = StratifiedKFold(n_splits=folds, shuffle=True, random_state=random_state)
+    else:
+        splitter = KFold(n_splits=folds, shuffle=True, random_state=random_state)
+        evaluation.notes.append(
+            f"class {classes[np.argmin(counts)]!r} has only {counts.min()} clouds: using unstratified {folds}-fold splits"
+        )
+    splits = list(splitter.split(np.zeros(len(labels)), labels))
+    transfers = [canonical_transfer_name(t) for t in transfers]
+    classifiers = [canonical_classifier_name(c) for c in classifiers]
+    for descriptor, X in features.items():
+        X = np.asarray(X)
+        for transfer in transfers:
+            configs = _configs(descriptor, transfer, classifiers, bool(equalize), pipeline, transfer_params, classifier_params)
+            predicted = [np.empty(len(labels), dtype=object) for _ in configs]
+            for train_index, test_index in splits:
+                fold_predictions = _fit_predict_row(configs, X[train_index], labels[train_index], X[test_index])
+                for store, fold in zip(predicted, fold_predictions, strict=True):
+                    store[test_index] = [str(v) for v in fold]
+            for config, pred in zip(configs, predicted, strict=True):
+                pred = pred.astype(str)
+                evaluation.results.append(CellResult(
+                    descriptor=descriptor, transfer=transfer, classifier=config.classifier, pipeline=config.type,
+                    accuracy=float(np.mean(pred == labels)), n_scored=len(labels), labels=tuple(classes.tolist()),
+                    confusion=_confusion(classes.tolist(), labels, pred),
+                ))
+    return evaluation
+
+
+def load_dataset_clouds(directory: str | os.PathLike[str]) -> tuple[list[np.ndarray], list[str], list[Path]]:
+    """Clouds, labels and paths of a ``DIR/<label>/*.pcd`` dataset."""
+    from recognition.clouds import list_dataset, load_points
+
+    pairs = list_dataset(directory)
+    return [load_points(path) for _, path in pairs], [label for label, _ in pairs], [path for _, path in pairs]
+
+
+def describe_dataset(
+    directory: str | os.PathLike[str],
+    descriptors: Sequence[str],
+    *,
+    equalize: bool = True,
+    workers: int | None = None,
+    cache: DescriptorCache | None = None,
+    progress: bool = False,
+    descriptor_params: Mapping[str, Mapping[str, Any]] | None = None,
+    equalizer_params: Mapping[str, Any] | None = None,
+    description: str = "descriptors",
+) -> tuple[dict[str, np.ndarray], list[str]]:
+    """Descriptor matrices (one per name) and labels of a dataset directory."""
+    clouds, labels, paths = load_dataset_clouds(directory)
+    base = PipelineConfig(equalize=equalize, equalizer_params=dict(equalizer_params or {}))
+    objects = {
+        name: make_config_descriptor(
+            base.replace(descriptor=name, descriptor_params=dict((descriptor_params or {}).get(name, {})))
+        )
+        for name in descriptors
+    }
+    features = compute_descriptors(
+        clouds, objects, make_equalizer(base), workers=workers, cache=cache, progress=progress, names=paths,
+        description=description,
+    )
+    return features, labels
+
+
+def write_report(evaluation: Evaluation, directory: str | os.PathLike[str]) -> list[Path]:
+    """Write ``results.csv`` (every cell), ``confusion.json`` and ``confusion.png`` (the best cell)."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    with open(csv_path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["descriptor", "transfer", "classifier", "pipeline", "accuracy", "n_scored"])
+        for r in evaluation.results:
+            writer.writerow([r.descriptor, r.transfer, r.classifier, r.pipeline, f"{r.accuracy:.6f}", r.n_scored])
+    best = evaluation.best()
+    json_path = out / "confusion.json"
+    json_path.write_text(json.dumps({
+        **best.to_dict(), "mode": evaluation.mode, "labels": list(best.labels), "matrix": best.confusion.tolist(),
+        "rows": "true label", "columns": "predicted label",
+    }, indent=2), encoding="utf-8")
+    png_path = out / "confusion.png"
+    _plot_confusion(best, png_path)
+    return [csv_path, json_path, png_path]
+
+
+def _plot_confusion(result: CellResult, path: Path) -> None:
+    # Figure + Agg canvas directly: no pyplot, no global backend switch in a library.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n = len(result.labels)
+    size = max(4.0, 0.45 * n + 2.0)
+    figure = Figure(figsize=(size, size))
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    row_sums = result.confusion.sum(axis=1, keepdims=True)
+    normalised = np.divide(result.confusion, row_sums, out=np.zeros(result.confusion.shape), where=row_sums > 0)
+    image = axes.imshow(normalised, vmin=0.0, vmax=1.0, cmap="Blues")
+    axes.set_xticks(range(n), result.labels, rotation=90)
+    axes.set_yticks(range(n), result.labels)
+    axes.set_xlabel("predicted")
+    axes.set_ylabel("true")
+    for i in range(n):
+        for j in range(n):
+            if result.confusion[i, j]:
+                axes.text(j, i, str(result.confusion[i, j]), ha="center", va="center",
+                          color="white" if normalised[i, j] > 0.5 else "black", fontsize=8)
+    axes.set_title(f"{result.descriptor} + {result.transfer}, {result.classifier}: {100 * result.accuracy:.1f} %")
+    figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+
+
+__all__ = [
+    "CellResult",
+    "Evaluation",
+    "TransferClassifier",
+    "cross_validate_features",
+    "describe_dataset",
+    "evaluate_features",
+    "load_dataset_clouds",
+    "parse_names",
+    "write_report",
+]

@@ -1,0 +1,218 @@
+"""Descriptors of many clouds: equalize once per cloud, compute every requested descriptor, in parallel, cached.
+
+:func:`compute_descriptors` is what training, recognition and evaluation call.
+Cache look-ups happen in the calling process; only the misses go to a process
+pool (``forkserver`` start method: no fork of a process that already runs
+BLAS or open3d threads). Each cloud is equalized at most once per call (and
+its equalized form is cached too), then every descriptor missing for it is
+computed from the same equalized cloud. Results do not depend on the number of
+workers: descriptors are deterministic functions of cloud and parameters.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recognition.cache import DescriptorCache, cloud_digest
+from recognition.errors import RecognitionError
+
+# Below this many clouds to compute, starting worker processes costs more than it saves.
+_MIN_PARALLEL_JOBS = 8
+
+_Job = tuple[int, np.ndarray, bool, tuple[str, ...]]
+_Outcome = tuple[int, "np.ndarray | None", dict[str, np.ndarray], "tuple[str, str] | None"]
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _equalize(equalizer: Any, points: np.ndarray) -> np.ndarray:
+    return np.asarray(equalizer.transform([points])[0], dtype=np.float64)
+
+
+def _compute_chunk(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping[str, Any]) -> list[_Outcome]:
+    """Worker body: equalize (unless already equalized) and describe each cloud of the chunk."""
+    outcomes: list[_Outcome] = []
+    for index, points, is_equalized, wanted in jobs:
+        equalized: np.ndarray | None = None
+        try:
+            if equalizer is not None and not is_equalized:
+                equalized = _equalize(equalizer, points)
+                points = equalized
+            vectors = {name: np.asarray(descriptors[name].compute(points), dtype=np.float64) for name in wanted}
+        except RecognitionError as exc:
+            outcomes.append((index, None, {}, (type(exc).__module__ + ":" + type(exc).__qualname__, str(exc))))
+            continue
+        outcomes.append((index, equalized, vectors, None))
+    return outcomes
+
+
+def _reraise(error: tuple[str, str], where: str) -> None:
+    import importlib
+
+    module_name, _, qualname = error[0].partition(":")
+    cls: Any = RecognitionError
+    try:
+        candidate = getattr(importlib.import_module(module_name), qualname)
+        if isinstance(candidate, type) and issubclass(candidate, RecognitionError):
+            cls = candidate
+    except (ImportError, AttributeError):
+        pass
+    raise cls(f"{where}: {error[1]}")
+
+
+def compute_descriptors(
+    clouds: Sequence[np.ndarray],
+    descriptors: Mapping[str, Any],
+    equalizer: Any | None = None,
+    *,
+    workers: int | None = 1,
+    cache: DescriptorCache | None = None,
+    progress: bool = False,
+    names: Sequence[str | Path] | None = None,
+    description: str = "descriptors",
+) -> dict[str, np.ndarray]:
+    """Descriptor matrices of ``clouds``, one ``(len(clouds), dim)`` array per descriptor name.
+
+    Parameters
+    ----------
+    clouds : sequence of (N, 3) arrays
+        Raw clouds in metres.
+    descriptors : mapping name -> descriptor
+        Objects with ``compute(points) -> (dim,)`` and ``get_params()``.
+    equalizer : optional
+        Object with ``transform(list_of_clouds) -> list_of_clouds``, applied
+        before every descriptor; ``None`` skips equalization.
+    workers : int or None
+        Processes; ``None`` uses every core, 1 computes in this process.
+    cache : DescriptorCache, optional
+        ``None`` bypasses the cache.
+    progress : bool
+        Show a progress bar on stderr.
+    names : sequence, optional
+        Where each cloud came from, used in error messages.
+    """
+    n = len(clouds)
+    wanted_names = tuple(descriptors)
+    results: dict[str, list[np.ndarray | None]] = {name: [None] * n for name in wanted_names}
+    digests = [cloud_digest(points) for points in clouds] if cache is not None else []
+    descriptor_spaces = (
+        {name: cache.descriptor_namespace(name, descriptors[name], equalizer) for name in wanted_names} if cache else {}
+    )
+    equalized_space = cache.equalized_namespace(equalizer) if cache is not None and equalizer is not None else None
+
+    jobs: list[_Job] = []
+    for index, points in enumerate(clouds):
+        missing: list[str] = []
+        for name in wanted_names:
+            vector = cache.load(descriptor_spaces[name], digests[index]) if cache is not None else None
+            if vector is None:
+                missing.append(name)
+            else:
+                results[name][index] = vector
+        if not missing:
+            continue
+        source, is_equalized = np.asarray(points, dtype=np.float64), False
+        if equalized_space is not None and cache is not None:
+            stored = cache.load(equalized_space, digests[index])
+            if stored is not None and stored.ndim == 2 and stored.shape[1] == 3:
+                source, is_equalized = stored, True
+        jobs.append((index, source, is_equalized, tuple(missing)))
+
+    def where(index: int) -> str:
+        return str(names[index]) if names is not None else f"cloud {index}"
+
+    def absorb(outcomes: list[_Outcome]) -> None:
+        for index, equalized, vectors, error in outcomes:
+            if error is not None:
+                _reraise(error, where(index))
+            if cache is not None:
+                if equalized is not None and equalized_space is not None:
+                    cache.store(equalized_space, digests[index], equalized)
+                for name, vector in vectors.items():
+                    cache.store(descriptor_spaces[name], digests[index], vector)
+            for name, vector in vectors.items():
+                results[name][index] = vector
+
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    with _progress_bar(progress, description, n) as advance:
+        advance(n - len(jobs))
+        if n_workers == 1 or len(jobs) < _MIN_PARALLEL_JOBS:
+            for job in jobs:
+                absorb(_compute_chunk([job], equalizer, descriptors))
+                advance(1)
+        else:
+            chunk = max(1, min(16, len(jobs) // (n_workers * 4)))
+            chunks = [jobs[i : i + chunk] for i in range(0, len(jobs), chunk)]
+            context = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(max_workers=min(n_workers, len(chunks)), mp_context=context) as pool:
+                pending: dict[Future[list[_Outcome]], int] = {
+                    pool.submit(_compute_chunk, c, equalizer, dict(descriptors)): len(c) for c in chunks
+                }
+                try:
+                    while pending:
+                        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                        for future in done:
+                            size = pending.pop(future)
+                            absorb(future.result())
+                            advance(size)
+                except BaseException:
+                    for future in pending:
+                        future.cancel()
+                    raise
+
+    matrices: dict[str, np.ndarray] = {}
+    for name in wanted_names:
+        rows = results[name]
+        dim = getattr(descriptors[name], "dim", 0)
+        matrices[name] = np.vstack([r for r in rows if r is not None]) if n else np.zeros((0, dim))
+    return matrices
+
+
+class _progress_bar:
+    """Context manager yielding ``advance(k)``; a rich progress bar on stderr when enabled."""
+
+    def __init__(self, enabled: bool, description: str, total: int) -> None:
+        self.enabled, self.description, self.total = enabled and total > 0, description, total
+        self._progress: Any = None
+        self._task: Any = None
+
+    def __enter__(self) -> Any:
+        if not self.enabled:
+            return lambda k: None
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self._progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self._progress.start()
+        self._task = self._progress.add_task(self.description, total=self.total)
+
+        def advance(k: int) -> None:
+            if k:
+                self._progress.advance(self._task, k)
+
+        return advance
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.stop()

@@ -1,0 +1,181 @@
+"""Model files: a trained pipeline as one ``.npz`` archive of plain arrays plus a JSON header.
+
+Loading never executes code from the file: the archive is read with
+``numpy.load(allow_pickle=False)`` and holds only numeric arrays and one UTF-8
+JSON document. Fitted scikit-learn estimators cannot be stored that way, so
+the file keeps what rebuilds them exactly, and loading refits:
+
+``meta`` (uint8, UTF-8 JSON)
+    ``format`` ("vtac-model"), ``format_version``, ``software_version``
+    (``importlib.metadata.version("vtac")`` at save time), ``config``
+    (:class:`~recognition.pipeline.PipelineConfig` as a dict), ``classes``,
+    ``n_source``, ``n_target``, ``descriptor_dim``, ``created`` (UTC, ISO 8601).
+``X_source`` (float64, n_source x dim), ``y_source`` (int64 indices into ``classes``)
+    The training descriptors and labels.
+``X_target`` (float64, n_target x dim)
+    The unlabelled target descriptors the transfer was fitted on (0 rows for CMR).
+``check_X`` (float64), ``check_scores`` (float64, n_check x n_classes)
+    Up to 32 probe descriptors and the per-class scores the model gave them
+    when saved. Every fitting step (SVD/eigh-based transfers, libsvm, k-NN) is
+    deterministic, so the refit on load must reproduce these scores; if it does
+    not (a changed numerical library, a tampered file), loading fails instead
+    of silently recognising differently.
+
+A file written by another software version or format version raises
+:class:`~recognition.errors.ModelVersionError`; anything unreadable or
+inconsistent raises :class:`~recognition.errors.ModelError`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recognition.cache import software_version
+from recognition.errors import ModelError, ModelVersionError, RecognitionError
+from recognition.pipeline import PipelineConfig, Recognizer, fit_recognizer
+
+MODEL_FORMAT = "vtac-model"
+MODEL_FORMAT_VERSION = 1
+_CHECK_ROWS = 32
+_REQUIRED = ("meta", "X_source", "y_source", "X_target", "check_X", "check_scores")
+
+
+def save_model(recognizer: Recognizer, path: str | os.PathLike[str]) -> Path:
+    """Write ``recognizer`` to ``path`` (atomically: temporary file, then rename)."""
+    path = Path(path)
+    classes = list(recognizer.classes)
+    index = {c: i for i, c in enumerate(classes)}
+    X_target = recognizer.X_target if recognizer.X_target is not None else np.zeros((0, recognizer.X_source.shape[1]))
+    probe_pool = X_target if len(X_target) else recognizer.X_source
+    check_X = np.ascontiguousarray(probe_pool[:_CHECK_ROWS], dtype=np.float64)
+    meta = {
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "software_version": software_version(),
+        "config": recognizer.config.to_dict(),
+        "classes": classes,
+        "n_source": int(len(recognizer.X_source)),
+        "n_target": int(len(X_target)),
+        "descriptor_dim": int(recognizer.X_source.shape[1]),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    try:
+        meta_bytes = json.dumps(meta, sort_keys=True).encode("utf-8")
+    except TypeError as exc:
+        raise ModelError(f"the pipeline configuration is not JSON-serialisable: {exc}") from None
+    arrays: dict[str, np.ndarray] = {
+        "meta": np.frombuffer(meta_bytes, dtype=np.uint8),
+        "X_source": np.ascontiguousarray(recognizer.X_source, dtype=np.float64),
+        "y_source": np.asarray([index[str(v)] for v in recognizer.y_source], dtype=np.int64),
+        "X_target": np.ascontiguousarray(X_target, dtype=np.float64),
+        "check_X": check_X,
+        "check_scores": recognizer.feature_model.scores(check_X),
+    }
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, allow_pickle=False, **arrays)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(buffer.getvalue())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def read_model_header(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The JSON header of a model file, without refitting."""
+    return _read(Path(path))[0]
+
+
+def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    if not path.is_file():
+        raise ModelError(f"{path}: no such model file")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            if not hasattr(archive, "files"):
+                raise ModelError(f"{path}: not a vtac model (a bare array, not an archive)")
+            missing = [key for key in _REQUIRED if key not in archive.files]
+            if missing:
+                raise ModelError(f"{path}: not a vtac model (missing {', '.join(missing)})")
+            arrays = {key: archive[key] for key in _REQUIRED}
+    except ModelError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ModelError(f"{path}: corrupt or not a vtac model file ({exc})") from None
+    try:
+        meta = json.loads(arrays["meta"].astype(np.uint8).tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{path}: corrupt model header ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+        raise ModelError(f"{path}: not a vtac model file")
+    return meta, arrays
+
+
+def load_model(path: str | os.PathLike[str]) -> Recognizer:
+    """Read a model file and rebuild its :class:`~recognition.pipeline.Recognizer`.
+
+    Raises
+    ------
+    ModelVersionError
+        If the file was written by another vtac version or model format version.
+    ModelError
+        If the file is missing, corrupt, inconsistent, or its refit does not
+        reproduce the scores recorded at save time.
+    """
+    path = Path(path)
+    meta, arrays = _read(path)
+    if meta.get("format_version") != MODEL_FORMAT_VERSION:
+        raise ModelVersionError(
+            f"{path}: model format version {meta.get('format_version')} is not the supported {MODEL_FORMAT_VERSION}"
+        )
+    if meta.get("software_version") != software_version():
+        raise ModelVersionError(
+            f"{path}: model written by vtac {meta.get('software_version')}, this is vtac {software_version()}; retrain it"
+        )
+    try:
+        config = PipelineConfig.from_dict(meta["config"])
+        classes = [str(c) for c in meta["classes"]]
+        X_source = np.asarray(arrays["X_source"], dtype=np.float64)
+        y_index = np.asarray(arrays["y_source"])
+        X_target = np.asarray(arrays["X_target"], dtype=np.float64)
+        check_X, check_scores = arrays["check_X"], arrays["check_scores"]
+        consistent = (
+            X_source.ndim == 2
+            and X_source.shape == (meta["n_source"], meta["descriptor_dim"])
+            and X_target.ndim == 2
+            and X_target.shape == (meta["n_target"], meta["descriptor_dim"])
+            and y_index.shape == (len(X_source),)
+            and np.issubdtype(y_index.dtype, np.integer)
+            and (len(y_index) == 0 or (0 <= y_index.min() and y_index.max() < len(classes)))
+            and check_X.ndim == 2
+            and check_X.shape[1] == X_source.shape[1]
+            and check_scores.shape[0] == check_X.shape[0]
+            and np.isfinite(X_source).all()
+            and np.isfinite(X_target).all()
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{path}: inconsistent model file ({exc})") from None
+    if not consistent:
+        raise ModelError(f"{path}: inconsistent model file (array shapes do not match the header)")
+    y_source = np.asarray(classes)[y_index]
+    try:
+        recognizer = fit_recognizer(config, X_source, y_source, X_target if len(X_target) else None)
+    except RecognitionError as exc:
+        raise ModelError(f"{path}: cannot rebuild the model ({exc})") from None
+    if list(recognizer.classes) != classes:
+        raise ModelError(f"{path}: rebuilt classes {list(recognizer.classes)} differ from the recorded {classes}")
+    scores = recognizer.feature_model.scores(check_X)
+    scale = max(1.0, float(np.abs(check_scores).max(initial=0.0)))
+    if scores.shape != check_scores.shape or not np.allclose(scores, check_scores, rtol=1e-6, atol=1e-8 * scale):
+        raise ModelError(f"{path}: the rebuilt model does not reproduce its recorded scores (corrupt file or changed libraries)")
+    return recognizer

@@ -1,0 +1,382 @@
+"""Named recognition pipelines: CMR and TL-CMR, and the trained :class:`Recognizer`.
+
+A pipeline is equalize -> descriptor -> feature model, where the feature model
+maps descriptors to labels:
+
+``cmr``
+    cross-modal recognition, trained on the source (visual) clouds only:
+    source z-score -> classifier.
+``tl-cmr``
+    transfer-learning CMR: transfer (fitted on labelled source and unlabelled
+    target descriptors) -> classifier.
+
+Each name is an entry of :data:`PIPELINES` (:class:`NamedPipeline`): its
+defaults, whether it needs target clouds, and a builder of its feature model
+from a :class:`PipelineConfig`. A new pipeline is one more entry
+(:func:`register_pipeline`) with its own builder; training, model files,
+``vtac train`` and ``vtac evaluate`` pick it up by name.
+
+Training in memory::
+
+    from recognition.pipeline import make_config, train
+    recognizer = train(visual_clouds, visual_labels, tactile_clouds, config=make_config("tl-cmr"))
+    recognizer.predict(new_tactile_clouds).labels
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin, clone
+
+from recognition.cache import DescriptorCache
+from recognition.classifiers import canonical_classifier_name, class_scores, make_classifier
+from recognition.errors import PipelineConfigError, UnknownNameError
+from recognition.features import compute_descriptors
+from recognition.transfer import canonical_transfer_name, make_transfer
+
+#: the seed's descriptors, what ``all`` means in evaluations
+SEED_DESCRIPTORS = ("esf", "shot", "clue")
+#: subspace dimension of the seed's transfer methods
+DEFAULT_DIMENSION = 27
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Everything that defines a pipeline; JSON-serialisable and stored in model files.
+
+    Attributes
+    ----------
+    type : str
+        Registry name in :data:`PIPELINES` ("cmr", "tl-cmr", ...).
+    descriptor, transfer, classifier : str
+        Registry names in :mod:`recognition.descriptors`, :mod:`recognition.transfer`,
+        :mod:`recognition.classifiers`.
+    equalize : bool
+        Apply :class:`recognition.equalize.Equalizer` before the descriptor.
+    *_params : dict
+        Keyword arguments of each part; empty means its defaults (transfer
+        methods other than "none" get ``n_components`` = 27 unless given).
+    """
+
+    type: str = "tl-cmr"
+    descriptor: str = "clue"
+    transfer: str = "gfk"
+    classifier: str = "svm-rbf"
+    equalize: bool = True
+    equalizer_params: dict[str, Any] = field(default_factory=dict)
+    descriptor_params: dict[str, Any] = field(default_factory=dict)
+    transfer_params: dict[str, Any] = field(default_factory=dict)
+    classifier_params: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PipelineConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise PipelineConfigError(f"unknown pipeline configuration keys: {', '.join(sorted(unknown))}")
+        return cls(**dict(data))
+
+    def replace(self, **changes: Any) -> PipelineConfig:
+        return dataclasses.replace(self, **changes)
+
+
+class FeatureModel(Protocol):
+    """Descriptors in, labels and per-class scores out; what a named pipeline builds."""
+
+    classes_: np.ndarray
+
+    def fit(self, X: np.ndarray, y: np.ndarray, X_target: np.ndarray | None = None) -> FeatureModel: ...
+
+    def predict(self, X: np.ndarray) -> np.ndarray: ...
+
+    def scores(self, X: np.ndarray) -> np.ndarray: ...
+
+
+class TransferClassifier(ClassifierMixin, BaseEstimator):
+    """A transfer transformer followed by a classifier, on descriptor arrays.
+
+    ``fit(X_source, y_source, X_target)`` fits the transfer on both domains and
+    the classifier on the mapped source; ``predict``/``scores`` map their input
+    as target-domain samples (the clouds to recognise).
+    """
+
+    def __init__(self, transfer: Any = None, classifier: Any = None) -> None:
+        self.transfer = transfer
+        self.classifier = classifier
+
+    def fit(self, X: np.ndarray, y: np.ndarray, X_target: np.ndarray | None = None) -> TransferClassifier:
+        y = np.asarray(y)
+        if len(np.unique(y)) < 2:
+            raise PipelineConfigError(f"training needs at least two classes, got {sorted(set(y.tolist()))}")
+        self.transfer_ = clone(self.transfer)
+        mapped = self.transfer_.fit_transform(X, y, X_target=X_target)
+        self.classifier_ = clone(self.classifier).fit(mapped, y)
+        self.classes_ = self.classifier_.classes_
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.classifier_.predict(self.transfer_.transform(X))
+
+    def scores(self, X: np.ndarray) -> np.ndarray:
+        """Per-class scores (see :func:`recognition.classifiers.class_scores`), columns in ``classes_`` order."""
+        return class_scores(self.classifier_, self.transfer_.transform(X))
+
+
+def _transfer_params(config: PipelineConfig) -> dict[str, Any]:
+    params = dict(config.transfer_params)
+    if config.transfer != "none":
+        params.setdefault("n_components", DEFAULT_DIMENSION)
+    return params
+
+
+def build_transfer_classifier(config: PipelineConfig) -> TransferClassifier:
+    """Feature model of both seed pipelines: ``make_transfer`` then ``make_classifier``."""
+    return TransferClassifier(
+        make_transfer(config.transfer, **_transfer_params(config)), make_classifier(config.classifier, **config.classifier_params)
+    )
+
+
+@dataclass(frozen=True)
+class NamedPipeline:
+    """A registry entry of :data:`PIPELINES`."""
+
+    name: str
+    summary: str
+    uses_target: bool
+    defaults: dict[str, Any]
+    build_feature_model: Callable[[PipelineConfig], FeatureModel]
+    #: transfer names it accepts (None: any)
+    transfers: tuple[str, ...] | None = None
+
+    def validate(self, config: PipelineConfig) -> None:
+        if self.transfers is not None and config.transfer not in self.transfers:
+            raise PipelineConfigError(
+                f"pipeline {self.name!r} does not take transfer {config.transfer!r} (allowed: {', '.join(self.transfers)})"
+            )
+
+
+PIPELINES: dict[str, NamedPipeline] = {}
+
+
+def register_pipeline(entry: NamedPipeline) -> NamedPipeline:
+    """Add (or replace) a named pipeline."""
+    PIPELINES[entry.name] = entry
+    return entry
+
+
+register_pipeline(
+    NamedPipeline(
+        name="cmr",
+        summary="equalize -> descriptor -> classifier, trained on source clouds only",
+        uses_target=False,
+        defaults={"descriptor": "clue", "transfer": "none", "classifier": "5nn"},
+        build_feature_model=build_transfer_classifier,
+        transfers=("none",),
+    )
+)
+register_pipeline(
+    NamedPipeline(
+        name="tl-cmr",
+        summary="equalize -> descriptor -> transfer (source + unlabelled target) -> classifier",
+        uses_target=True,
+        defaults={"descriptor": "clue", "transfer": "gfk", "classifier": "svm-rbf"},
+        build_feature_model=build_transfer_classifier,
+    )
+)
+
+
+def pipeline_entry(name: str) -> NamedPipeline:
+    key = name.strip().lower()
+    if key not in PIPELINES:
+        raise UnknownNameError(f"unknown pipeline {name!r}; choose from {', '.join(PIPELINES)}")
+    return PIPELINES[key]
+
+
+def canonical_descriptor_name(name: str) -> str:
+    from recognition.descriptors import DESCRIPTORS
+
+    key = name.strip().lower()
+    if key not in DESCRIPTORS:
+        raise UnknownNameError(f"unknown descriptor {name!r}; available: {', '.join(sorted(DESCRIPTORS))}")
+    return key
+
+
+def make_config(
+    pipeline: str = "tl-cmr",
+    *,
+    descriptor: str | None = None,
+    transfer: str | None = None,
+    classifier: str | None = None,
+    equalize: bool = True,
+    **params: dict[str, Any],
+) -> PipelineConfig:
+    """Configuration of a named pipeline; parts left ``None`` take the pipeline's defaults.
+
+    Names are canonicalised and validated; ``params`` may hold
+    ``equalizer_params``, ``descriptor_params``, ``transfer_params``, ``classifier_params``.
+    """
+    entry = pipeline_entry(pipeline)
+    config = PipelineConfig(
+        type=entry.name,
+        descriptor=canonical_descriptor_name(descriptor or entry.defaults["descriptor"]),
+        transfer=canonical_transfer_name(transfer or entry.defaults["transfer"]),
+        classifier=canonical_classifier_name(classifier or entry.defaults["classifier"]),
+        equalize=equalize,
+        **{key: dict(value) for key, value in params.items()},
+    )
+    entry.validate(config)
+    return config
+
+
+def make_equalizer(config: PipelineConfig) -> Any | None:
+    if not config.equalize:
+        return None
+    from recognition.equalize import Equalizer
+
+    return Equalizer(**config.equalizer_params)
+
+
+def make_config_descriptor(config: PipelineConfig) -> Any:
+    from recognition.descriptors import make_descriptor
+
+    return make_descriptor(config.descriptor, **config.descriptor_params)
+
+
+@dataclass(frozen=True)
+class Predictions:
+    """Recognition of a batch of clouds."""
+
+    classes: tuple[str, ...]
+    labels: tuple[str, ...]
+    scores: np.ndarray  # (n_clouds, n_classes), columns in ``classes`` order
+
+    def per_cloud(self) -> list[dict[str, Any]]:
+        """``[{"label": ..., "scores": {class: score}}]``, JSON-ready."""
+        return [
+            {"label": label, "scores": {c: float(s) for c, s in zip(self.classes, row, strict=True)}}
+            for label, row in zip(self.labels, self.scores, strict=True)
+        ]
+
+
+class Recognizer:
+    """A trained pipeline: clouds in, labels and per-class scores out.
+
+    Holds the configuration, the training descriptors it was fitted on (what
+    a model file stores) and the fitted feature model.
+    """
+
+    def __init__(
+        self,
+        config: PipelineConfig,
+        feature_model: FeatureModel,
+        X_source: np.ndarray,
+        y_source: np.ndarray,
+        X_target: np.ndarray | None,
+    ) -> None:
+        self.config = config
+        self.feature_model = feature_model
+        self.X_source = X_source
+        self.y_source = y_source
+        self.X_target = X_target
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        return tuple(str(c) for c in self.feature_model.classes_)
+
+    def describe(
+        self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
+        progress: bool = False, names: Sequence[str | Path] | None = None,
+    ) -> np.ndarray:
+        """Descriptors of raw clouds as this pipeline computes them, ``(n, dim)``."""
+        name = self.config.descriptor
+        return compute_descriptors(
+            clouds, {name: make_config_descriptor(self.config)}, make_equalizer(self.config),
+            workers=workers, cache=cache, progress=progress, names=names,
+        )[name]
+
+    def predict_features(self, X: np.ndarray) -> Predictions:
+        """Recognise descriptors (target domain), ``(n, dim)``."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.X_source.shape[1]:
+            raise PipelineConfigError(f"expected descriptors of shape (n, {self.X_source.shape[1]}), got {X.shape}")
+        labels = self.feature_model.predict(X)
+        return Predictions(self.classes, tuple(str(v) for v in labels), self.feature_model.scores(X))
+
+    def predict(
+        self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
+        names: Sequence[str | Path] | None = None,
+    ) -> Predictions:
+        """Recognise raw ``(N, 3)`` clouds (metres)."""
+        return self.predict_features(self.describe(clouds, workers=workers, cache=cache, names=names))
+
+
+def fit_recognizer(
+    config: PipelineConfig, X_source: np.ndarray, y_source: Sequence[str] | np.ndarray, X_target: np.ndarray | None = None
+) -> Recognizer:
+    """Train a pipeline on descriptors (source labelled, target unlabelled)."""
+    entry = pipeline_entry(config.type)
+    entry.validate(config)
+    X_source = np.asarray(X_source, dtype=np.float64)
+    y = np.asarray([str(v) for v in y_source])
+    if len(y) != len(X_source):
+        raise PipelineConfigError(f"{len(X_source)} source descriptors but {len(y)} labels")
+    if entry.uses_target:
+        if X_target is None or len(X_target) == 0:
+            raise PipelineConfigError(f"pipeline {entry.name!r} needs target (tactile) clouds to fit its transfer")
+        X_target = np.asarray(X_target, dtype=np.float64)
+    else:
+        X_target = None
+    model = entry.build_feature_model(config)
+    model.fit(X_source, y, X_target)
+    return Recognizer(config, model, X_source, y, X_target)
+
+
+def train(
+    source_clouds: Sequence[np.ndarray],
+    source_labels: Sequence[str],
+    target_clouds: Sequence[np.ndarray] | None = None,
+    *,
+    config: PipelineConfig | None = None,
+    workers: int | None = 1,
+    cache: DescriptorCache | None = None,
+    progress: bool = False,
+    source_names: Sequence[str | Path] | None = None,
+    target_names: Sequence[str | Path] | None = None,
+) -> Recognizer:
+    """Train a pipeline from clouds in memory.
+
+    Parameters
+    ----------
+    source_clouds, source_labels
+        Labelled visual clouds, ``(N, 3)`` metres.
+    target_clouds
+        Unlabelled tactile clouds (needed by pipelines with ``uses_target``, ignored by "cmr").
+    config
+        Default: :func:`make_config` ("tl-cmr" with CLUE, GFK, RBF SVM).
+    """
+    config = config or make_config()
+    entry = pipeline_entry(config.type)
+    if len(source_clouds) != len(source_labels):
+        raise PipelineConfigError(f"{len(source_clouds)} source clouds but {len(source_labels)} labels")
+    descriptor, equalizer = make_config_descriptor(config), make_equalizer(config)
+    name = config.descriptor
+    X_source = compute_descriptors(
+        source_clouds, {name: descriptor}, equalizer, workers=workers, cache=cache, progress=progress,
+        names=source_names, description="source descriptors",
+    )[name]
+    X_target = None
+    if entry.uses_target and target_clouds is not None and len(target_clouds):
+        X_target = compute_descriptors(
+            target_clouds, {name: descriptor}, equalizer, workers=workers, cache=cache, progress=progress,
+            names=target_names, description="target descriptors",
+        )[name]
+    return fit_recognizer(config, X_source, source_labels, X_target)
