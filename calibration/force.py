@@ -1,0 +1,423 @@
+"""Optoelectronic-to-force calibration: fit each module's counts -> (Fx, Fy, Fz) map against a reference sensor.
+
+The input is a :class:`ForceRecording`: synchronised raw skin counts ``(T, 36, 4)`` and the reference load on
+every module ``(T, 36, 3)`` newtons in the skin frame (what a reference force/torque sensor under the
+indenter measured, attributed to the module the indenter was on), with the index of the loaded module and of
+the load trial per frame. The recording starts with unloaded frames, which give the zero (tare) the models
+are fitted relative to.
+
+Per module, candidate models are fitted on a training split of the load trials and compared on the
+held-out trials (a split by trial, not by frame: consecutive frames of one indentation are nearly identical
+and would flatter the held-out error):
+
+- ``affine``: ``F = A [d; 1]``, 3 x 5 least squares on the tared counts ``d``;
+- ``polynomial``: every monomial of the scaled tared counts up to degree 2 or 3, ridge-regularised (the
+  penalty strength is part of the candidate), which follows the optics' nonlinearity.
+
+The lowest held-out RMSE wins (a more complex model must beat a simpler one by ``min_improvement``); the
+winner is refitted on all the module's samples. Modules whose channels do not respond are flagged dead,
+modules whose channels sit on a rail for much of the recording saturated; both report zero force.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.errors import CalibrationFormatError, InsufficientDataError, UnsupportedVersionError
+from calibration.model import (
+    FORCE_AXES,
+    FitStatistics,
+    ModuleForceModel,
+    ProcedureRecord,
+    SkinCalibration,
+    monomial_exponents,
+    nominal_calibration,
+    polynomial_features,
+    utc_now,
+)
+from drivers.skin.base import COUNTS_MAX, N_CHANNELS, N_MODULES
+
+RECORDING_FORMAT = "vtac-force-recording"
+RECORDING_VERSION = 1
+UNLOADED = -1
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Recording
+
+
+@dataclass(frozen=True, eq=False)
+class ForceRecording:
+    """Synchronised raw counts and reference loads from a force-calibration session (``.npz`` on disk).
+
+    Attributes
+    ----------
+    serial_number : str
+        The skin that was recorded.
+    counts : ndarray (T, 36, 4) uint16
+        Raw photodetector counts, one skin frame per sample.
+    reference_forces : ndarray (T, 36, 3) float64
+        Reference load on each module, newtons, skin frame (zero on modules the indenter was not on).
+    loaded_module : ndarray (T,) int
+        Module under the indenter, ``-1`` for unloaded frames.
+    trial : ndarray (T,) int
+        Load trial (one indentation), ``-1`` for unloaded frames.
+    time_s : ndarray (T,) float64
+        Sample times, seconds (host monotonic clock, zero at the start).
+    reference_wrench : ndarray (T, 6) float64
+        The reference sensor's raw wrench in its own frame (N, N m); kept for audit.
+    procedure : dict
+        How the recording was made (JSON-serialisable).
+    """
+
+    serial_number: str
+    counts: np.ndarray
+    reference_forces: np.ndarray
+    loaded_module: np.ndarray
+    trial: np.ndarray
+    time_s: np.ndarray
+    reference_wrench: np.ndarray
+    procedure: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        T = self.counts.shape[0] if self.counts.ndim == 3 else -1
+        shapes = {
+            "counts": (self.counts, (T, N_MODULES, N_CHANNELS)),
+            "reference_forces": (self.reference_forces, (T, N_MODULES, 3)),
+            "loaded_module": (self.loaded_module, (T,)),
+            "trial": (self.trial, (T,)),
+            "time_s": (self.time_s, (T,)),
+            "reference_wrench": (self.reference_wrench, (T, 6)),
+        }
+        for name, (array, shape) in shapes.items():
+            if np.shape(array) != shape:
+                raise CalibrationFormatError(f"force recording: {name} has shape {np.shape(array)}, expected {shape}")
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.counts.shape[0])
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the recording as a compressed ``.npz`` (no pickled objects), atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp.npz")
+        np.savez_compressed(
+            tmp,
+            format=np.array(RECORDING_FORMAT),
+            version=np.array(RECORDING_VERSION),
+            serial_number=np.array(self.serial_number),
+            counts=self.counts.astype(np.uint16),
+            reference_forces=self.reference_forces.astype(np.float64),
+            loaded_module=self.loaded_module.astype(np.int16),
+            trial=self.trial.astype(np.int32),
+            time_s=self.time_s.astype(np.float64),
+            reference_wrench=self.reference_wrench.astype(np.float64),
+            procedure=np.array(json.dumps(self.procedure)),
+        )
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], expected_serial: str | None = None) -> ForceRecording:
+        """Read a recording written by :meth:`save`; raises on another format, version or skin."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                fields = {k: data[k] for k in data.files}
+        except (ValueError, OSError) as exc:
+            if isinstance(exc, FileNotFoundError):
+                raise
+            raise CalibrationFormatError(f"{path}: not a force recording ({exc})") from exc
+        if str(fields.get("format", "")) != RECORDING_FORMAT:
+            raise CalibrationFormatError(f"{path}: not a vtac force recording")
+        version = int(fields.get("version", -1))
+        if version != RECORDING_VERSION:
+            raise UnsupportedVersionError(
+                f"{path}: force recording version {version} is not supported (reads {RECORDING_VERSION})"
+            )
+        serial = str(fields["serial_number"])
+        if expected_serial is not None and serial != expected_serial:
+            from calibration.errors import SerialMismatchError
+
+            raise SerialMismatchError(f"{path} is a recording of skin {serial!r}, not of skin {expected_serial!r}")
+        try:
+            return cls(
+                serial_number=serial,
+                counts=fields["counts"],
+                reference_forces=fields["reference_forces"],
+                loaded_module=fields["loaded_module"].astype(int),
+                trial=fields["trial"].astype(int),
+                time_s=fields["time_s"],
+                reference_wrench=fields["reference_wrench"],
+                procedure=json.loads(str(fields["procedure"])),
+            )
+        except KeyError as exc:
+            raise CalibrationFormatError(f"{path}: force recording lacks {exc}") from exc
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Fitting
+
+
+@dataclass(frozen=True)
+class ForceFitConfig:
+    """Parameters of the force fit (counts, newtons, fractions)."""
+
+    degrees: tuple[int, ...] = (1, 2, 3)  # 1 is the affine model
+    ridge_alphas: tuple[float, ...] = (1e-8, 1e-6, 1e-4, 1e-2)  # relative to the number of training samples
+    heldout_fraction: float = 0.25  # of each module's load trials
+    min_improvement: float = 0.02  # a more complex model must lower the held-out RMSE by this fraction
+    dead_response_counts: float = 20.0  # a module whose channels move less than this under load is dead
+    saturation_fraction: float = 0.10  # loaded samples with a railed channel above this -> saturated
+    min_r2_normal: float = 0.9  # below this on Fz the module did not calibrate
+    loaded_threshold_n: float = 0.05  # reference force norm above which a sample counts as loaded
+    other_module_samples: float = 0.25  # zero-force samples from other modules' trials, per own sample
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ForceFitResult:
+    """What :func:`fit_force_calibration` produced: the calibration and a per-module table."""
+
+    calibration: SkinCalibration
+    models: tuple[ModuleForceModel, ...]
+
+    def table(self) -> list[dict[str, Any]]:
+        rows = []
+        for i, m in enumerate(self.models):
+            s = m.stats
+            rows.append(
+                {
+                    "module": i,
+                    "kind": m.kind if m.kind != "polynomial" else f"polynomial{m.degree}",
+                    "usable": m.usable,
+                    "dead": m.dead,
+                    "saturated": m.saturated,
+                    "rmse_n": None if s is None else list(s.rmse_n),
+                    "r2": None if s is None else list(s.r2),
+                    "heldout_rmse_n": None if s is None else list(s.heldout_rmse_n),
+                    "heldout_fraction_fs": None if s is None else float(np.max(s.rmse_fraction_of_full_scale())),
+                }
+            )
+        return rows
+
+
+def tare_from_recording(recording: ForceRecording, min_frames: int = 10) -> np.ndarray:
+    """Per-module zero ``(36, 4)`` counts: the mean of the recording's unloaded frames."""
+    unloaded = recording.loaded_module == UNLOADED
+    unloaded &= np.linalg.norm(recording.reference_forces, axis=2).max(axis=1) < 1e-9
+    if int(unloaded.sum()) < min_frames:
+        raise InsufficientDataError(f"force recording has {int(unloaded.sum())} unloaded frames, needs {min_frames} for the zero")
+    return np.asarray(recording.counts[unloaded], dtype=float).mean(axis=0)
+
+
+def fit_force_calibration(
+    recording: ForceRecording,
+    base: SkinCalibration | None = None,
+    config: ForceFitConfig | None = None,
+) -> ForceFitResult:
+    """Fit every module's force model from a recording and return the updated calibration.
+
+    Parameters
+    ----------
+    recording : ForceRecording
+        Counts and reference loads; its serial number must match ``base``'s.
+    base : SkinCalibration, optional
+        Calibration to update (geometry is kept); nominal for the recording's skin if omitted.
+    config : ForceFitConfig, optional
+
+    Raises
+    ------
+    SerialMismatchError
+        ``base`` is for another skin.
+    InsufficientDataError
+        No unloaded frames for the zero, or no module has load trials.
+    """
+    config = config or ForceFitConfig()
+    if base is None:
+        base = nominal_calibration(recording.serial_number)
+    elif base.serial_number != recording.serial_number:
+        from calibration.errors import SerialMismatchError
+
+        raise SerialMismatchError(f"recording is of skin {recording.serial_number!r}, calibration is for {base.serial_number!r}")
+    tare = tare_from_recording(recording)
+    rng = np.random.default_rng(config.seed)
+    if not np.any(recording.loaded_module >= 0):
+        raise InsufficientDataError("force recording has no loaded frames")
+    models = tuple(_fit_module(recording, tare, m, config, rng) for m in range(N_MODULES))
+    usable = [m for m in models if m.usable]
+    details = {
+        "recording_procedure": recording.procedure,
+        "frames": recording.n_frames,
+        "usable_modules": len(usable),
+        "dead_modules": [i for i, m in enumerate(models) if m.dead],
+        "saturated_modules": [i for i, m in enumerate(models) if m.saturated],
+        "failed_modules": [i for i, m in enumerate(models) if m.kind == "none" and not m.dead and not m.saturated],
+        "model_kinds": sorted({m.kind if m.kind != "polynomial" else f"polynomial{m.degree}" for m in models}),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()},
+    }
+    if usable:
+        heldout = np.array([m.stats.heldout_rmse_n for m in usable if m.stats is not None])
+        details["mean_heldout_rmse_n"] = [float(v) for v in heldout.mean(axis=0)]
+    calibration = base.with_force(models, tare, ProcedureRecord(utc_now(), "force-fit", details))
+    return ForceFitResult(calibration=calibration, models=models)
+
+
+def _module_samples(
+    recording: ForceRecording, tare: np.ndarray, module: int, config: ForceFitConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tared counts, reference forces and a group id (trial) of the samples used for one module's fit."""
+    own = recording.loaded_module == module
+    unloaded = recording.loaded_module == UNLOADED
+    others = np.flatnonzero(~own & ~unloaded)
+    n_others = min(others.size, int(config.other_module_samples * max(int(own.sum()), 1)))
+    chosen_others = rng.choice(others, size=n_others, replace=False) if n_others else np.zeros(0, dtype=int)
+    index = np.concatenate([np.flatnonzero(own), np.flatnonzero(unloaded), chosen_others])
+    delta = recording.counts[index, module].astype(float) - tare[module]
+    forces = recording.reference_forces[index, module].astype(float)
+    # Unloaded and other-module frames are grouped in blocks of 25 so the held-out split takes whole blocks.
+    groups = recording.trial[index].astype(np.int64).copy()
+    foreign = ~own[index]
+    groups[foreign] = -1 - (np.arange(int(foreign.sum())) // 25)
+    return delta, forces, groups
+
+
+def _fit_module(
+    recording: ForceRecording, tare: np.ndarray, module: int, config: ForceFitConfig, rng: np.random.Generator
+) -> ModuleForceModel:
+    delta, forces, groups = _module_samples(recording, tare, module, config, rng)
+    raw = recording.counts[recording.loaded_module == module, module]
+    loaded = np.linalg.norm(forces, axis=1) > config.loaded_threshold_n
+    own_loaded_delta = delta[loaded & (groups >= 0)]
+    if own_loaded_delta.shape[0] < 10:
+        return ModuleForceModel.uncalibrated(dead=True)
+
+    railed_rows = np.any((raw <= 0) | (raw >= COUNTS_MAX), axis=1)
+    saturated = bool(raw.shape[0] and railed_rows.mean() > config.saturation_fraction)
+    response = np.percentile(own_loaded_delta, 99, axis=0) - np.percentile(own_loaded_delta, 1, axis=0)
+    dead = bool(np.max(np.abs(response)) < config.dead_response_counts)
+    if dead or saturated:
+        return ModuleForceModel.uncalibrated(dead=dead, saturated=saturated)
+
+    # Railed samples carry no information about the load (the mapping is not invertible there).
+    keep = ~np.any((delta + tare[module] <= 0) | (delta + tare[module] >= COUNTS_MAX), axis=1)
+    delta, forces, groups = delta[keep], forces[keep], groups[keep]
+    scale = np.maximum(np.std(delta, axis=0), 1.0)
+    z = delta / scale
+
+    heldout = _heldout_mask(groups, config.heldout_fraction, rng)
+    if heldout.sum() < 5 or (~heldout).sum() < 10:
+        raise InsufficientDataError(f"module {module}: too few load trials for a held-out split")
+
+    candidates: dict[str, tuple[float, int, float]] = {}  # name -> (mean held-out RMSE, degree, alpha)
+    for degree in config.degrees:
+        exponents = monomial_exponents(degree)
+        phi_train = polynomial_features(z[~heldout], exponents)
+        phi_test = polynomial_features(z[heldout], exponents)
+        alphas = (0.0,) if degree == 1 else config.ridge_alphas
+        for alpha in alphas:
+            if phi_train.shape[0] <= exponents.shape[0]:
+                continue
+            coef = _ridge(phi_train, forces[~heldout], alpha)
+            rmse = float(np.sqrt(np.mean((phi_test @ coef.T - forces[heldout]) ** 2)))
+            name = "affine" if degree == 1 else f"polynomial{degree}(alpha={alpha:g})"
+            candidates[name] = (rmse, degree, alpha)
+    if not candidates:
+        raise InsufficientDataError(f"module {module}: too few samples for any force model")
+
+    best_name = min(candidates, key=lambda k: candidates[k][0])
+    # Prefer the simplest model whose error is within min_improvement of the best.
+    for name in sorted(candidates, key=lambda k: (candidates[k][1], -candidates[k][2])):
+        if candidates[name][0] <= candidates[best_name][0] * (1 + config.min_improvement):
+            best_name = name
+            break
+    _, degree, alpha = candidates[best_name]
+    exponents = monomial_exponents(degree)
+
+    coef_split = _ridge(polynomial_features(z[~heldout], exponents), forces[~heldout], alpha)
+    heldout_rmse = np.sqrt(np.mean((polynomial_features(z[heldout], exponents) @ coef_split.T - forces[heldout]) ** 2, axis=0))
+    phi = polynomial_features(z, exponents)
+    coef = _ridge(phi, forces, alpha)
+    residual = phi @ coef.T - forces
+    rmse = np.sqrt(np.mean(residual**2, axis=0))
+    variance = np.var(forces, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r2 = np.where(variance > 1e-12, 1.0 - np.mean(residual**2, axis=0) / variance, np.nan)
+    stats = FitStatistics(
+        rmse_n=tuple(float(v) for v in rmse),  # type: ignore[arg-type]
+        r2=tuple(float(v) for v in r2),  # type: ignore[arg-type]
+        heldout_rmse_n=tuple(float(v) for v in heldout_rmse),  # type: ignore[arg-type]
+        full_scale_n=tuple(float(v) for v in np.max(np.abs(forces), axis=0)),  # type: ignore[arg-type]
+        n_samples=int(z.shape[0]),
+        n_heldout=int(heldout.sum()),
+        candidates={k: v[0] for k, v in candidates.items()},
+    )
+    model = ModuleForceModel(
+        kind="affine" if degree == 1 else "polynomial",
+        exponents=exponents,
+        coefficients=coef,
+        input_offset=np.zeros(N_CHANNELS),
+        input_scale=scale,
+        ridge_alpha=alpha,
+        stats=stats,
+    )
+    if not (np.isfinite(r2[2]) and r2[2] >= config.min_r2_normal):
+        return ModuleForceModel.uncalibrated(stats=stats)
+    return model
+
+
+def _heldout_mask(groups: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """Hold out whole groups (load trials, blocks of zero-force frames): about ``fraction`` of each kind."""
+    mask = np.zeros(groups.size, dtype=bool)
+    for kind in (groups >= 0, groups < 0):
+        ids = np.unique(groups[kind])
+        if ids.size < 2:
+            continue
+        n_out = max(1, int(round(fraction * ids.size)))
+        out = rng.choice(ids, size=n_out, replace=False)
+        mask |= kind & np.isin(groups, out)
+    return mask
+
+
+def _ridge(phi: np.ndarray, y: np.ndarray, alpha: float) -> np.ndarray:
+    """Ridge least squares ``(3, n_features)``; the constant term (column 0) is not penalised.
+
+    ``alpha`` is relative to the number of samples, so its meaning does not depend on the recording length.
+    """
+    if alpha == 0.0:
+        coef, *_ = np.linalg.lstsq(phi, y, rcond=None)
+        return np.asarray(coef.T)
+    penalty = np.full(phi.shape[1], alpha * phi.shape[0])
+    penalty[0] = 0.0
+    gram = phi.T @ phi + np.diag(penalty)
+    return np.asarray(np.linalg.solve(gram, phi.T @ y).T)
+
+
+def summarize_fit(result: ForceFitResult) -> str:
+    """Readable per-module table of a force fit."""
+    lines = [
+        f"{'mod':>3} {'model':<12} {'flags':<10} "
+        + " ".join(f"{'RMSE ' + a:>9}" for a in FORCE_AXES)
+        + " "
+        + " ".join(f"{'R2 ' + a:>7}" for a in FORCE_AXES)
+        + f" {'held-out %FS':>12}"
+    ]
+    for row in result.table():
+        flags = ",".join(f for f in ("dead", "saturated") if row[f]) or ("" if row["usable"] else "failed")
+        if row["rmse_n"] is None:
+            lines.append(f"{row['module']:>3} {row['kind']:<12} {flags:<10}")
+            continue
+        lines.append(
+            f"{row['module']:>3} {row['kind']:<12} {flags:<10} "
+            + " ".join(f"{v:>9.4f}" for v in row["rmse_n"])
+            + " "
+            + " ".join(f"{v:>7.4f}" for v in row["r2"])
+            + f" {100 * row['heldout_fraction_fs']:>11.2f}%"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,597 @@
+"""The skin calibration as data: one versioned JSON file per skin, keyed by its serial number.
+
+A :class:`SkinCalibration` holds everything the rest of the system needs to turn a skin's raw
+stream into geometry and forces:
+
+- the nominal grid (rows, columns, pitch, origin) the skin was built to;
+- ``T_ee_skin``, the skin's mounting on the end effector (4 x 4, metres);
+- per-module positions and outward normals in the end-effector frame (``(36, 3)`` each);
+- per-module force models (raw counts minus tare -> ``(Fx, Fy, Fz)`` newtons in the skin frame) with their
+  fit statistics and flags (dead, saturated);
+- the tare (per-module zero counts);
+- for each part, when and by which procedure it was determined.
+
+It implements the drivers' ``ForceCalibration`` protocol (``serial_number`` and ``counts_to_force``), so a
+driver receives it as plain data without importing this package. Files are only ever written by this
+package (:meth:`SkinCalibration.save`, atomic) and read with :meth:`SkinCalibration.load`, which refuses a
+file of an unknown format version or one made for another skin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.errors import (
+    CalibrationFormatError,
+    NotCalibratedError,
+    SerialMismatchError,
+    UnsupportedVersionError,
+)
+from drivers.skin.base import (
+    DEFAULT_T_EE_SKIN,
+    MODULE_PITCH_M,
+    N_CHANNELS,
+    N_COLS,
+    N_MODULES,
+    N_ROWS,
+)
+
+FORMAT_NAME = "vtac-skin-calibration"
+FORMAT_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+CALIBRATION_DIR_ENV = "VTAC_CALIBRATION_DIR"
+FORCE_AXES = ("Fx", "Fy", "Fz")
+
+
+def utc_now() -> str:
+    """The current time as an ISO-8601 UTC string (seconds), the format of every date in the file."""
+    return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
+
+
+def default_calibration_dir() -> Path:
+    """Where calibration files live unless a path is given: ``$VTAC_CALIBRATION_DIR`` or ``~/.local/share/vtac/calibration``."""
+    explicit = os.environ.get(CALIBRATION_DIR_ENV)
+    if explicit:
+        return Path(explicit)
+    return Path.home() / ".local" / "share" / "vtac" / "calibration"
+
+
+def calibration_path(serial_number: str, directory: str | os.PathLike[str] | None = None) -> Path:
+    """The conventional file of a skin: ``<directory>/<serial_number>.json``."""
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in serial_number)
+    return Path(directory if directory is not None else default_calibration_dir()) / f"{safe}.json"
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Parts of the calibration
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """The grid the skin was built to.
+
+    Module ``i = row * cols + col`` is nominally at ``origin + ((col - (cols-1)/2) pitch, (row - (rows-1)/2) pitch, 0)``
+    in the skin frame (metres); ``origin`` is the grid centre (the skin frame's origin, so zero by construction).
+    """
+
+    rows: int = N_ROWS
+    cols: int = N_COLS
+    pitch_m: float = MODULE_PITCH_M
+    origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def module_positions(self) -> np.ndarray:
+        """Nominal module centres in the skin frame, ``(rows*cols, 3)`` metres."""
+        rows, cols = np.divmod(np.arange(self.rows * self.cols), self.cols)
+        local = np.column_stack(
+            [(cols - (self.cols - 1) / 2) * self.pitch_m, (rows - (self.rows - 1) / 2) * self.pitch_m, np.zeros(rows.size)]
+        )
+        return local + np.asarray(self.origin_m, dtype=float)
+
+
+@dataclass(frozen=True)
+class FitStatistics:
+    """How well one module's force model reproduces the reference sensor (newtons, per axis Fx, Fy, Fz).
+
+    ``rmse_n`` and ``r2`` are over all the module's samples (the final model is refitted on all of them);
+    ``heldout_rmse_n`` is the error on the held-out load trials of the model-selection split, the honest
+    figure. ``full_scale_n`` is the largest absolute reference force per axis in the calibration data.
+    """
+
+    rmse_n: tuple[float, float, float]
+    r2: tuple[float, float, float]
+    heldout_rmse_n: tuple[float, float, float]
+    full_scale_n: tuple[float, float, float]
+    n_samples: int
+    n_heldout: int
+    candidates: dict[str, float] = field(default_factory=dict)  # model kind -> mean held-out RMSE (N)
+
+    def rmse_fraction_of_full_scale(self) -> np.ndarray:
+        """Held-out RMSE per axis as a fraction of the largest reference force magnitude of the module."""
+        scale = max(float(np.max(self.full_scale_n)), 1e-12)
+        return np.asarray(self.heldout_rmse_n) / scale
+
+
+@dataclass(frozen=True, eq=False)
+class ModuleForceModel:
+    """One module's map from its four tared counts to a force in the skin frame.
+
+    ``F = C @ phi(z)`` with ``z = (counts - tare - input_offset) / input_scale`` and ``phi(z)_k =
+    prod_j z_j ** exponents[k, j]``: the affine model is ``exponents = [0, I4]`` (3 x 5 coefficients), a
+    degree-d polynomial lists every monomial up to degree d. Everything is plain numbers, so it is stored in
+    JSON as is.
+    """
+
+    kind: str  # "affine" | "polynomial" | "none" (not calibrated: outputs zero)
+    exponents: np.ndarray  # (n_features, 4) int
+    coefficients: np.ndarray  # (3, n_features) newtons
+    input_offset: np.ndarray  # (4,) counts
+    input_scale: np.ndarray  # (4,) counts
+    dead: bool = False
+    saturated: bool = False
+    ridge_alpha: float = 0.0
+    stats: FitStatistics | None = None
+
+    @property
+    def usable(self) -> bool:
+        """Whether the module's forces can be trusted (a dead or saturated module reports zero force)."""
+        return self.kind != "none" and not self.dead and not self.saturated
+
+    @property
+    def degree(self) -> int:
+        return int(self.exponents.sum(axis=1).max()) if self.exponents.size else 0
+
+    def predict(self, delta_counts: np.ndarray) -> np.ndarray:
+        """Forces ``(..., 3)`` N from tared counts ``(..., 4)``."""
+        z = (np.asarray(delta_counts, dtype=float) - self.input_offset) / self.input_scale
+        return polynomial_features(z, self.exponents) @ self.coefficients.T
+
+    @staticmethod
+    def uncalibrated(dead: bool = False, saturated: bool = False, stats: FitStatistics | None = None) -> ModuleForceModel:
+        return ModuleForceModel(
+            kind="none",
+            exponents=np.zeros((1, N_CHANNELS), dtype=int),
+            coefficients=np.zeros((3, 1)),
+            input_offset=np.zeros(N_CHANNELS),
+            input_scale=np.ones(N_CHANNELS),
+            dead=dead,
+            saturated=saturated,
+            stats=stats,
+        )
+
+
+def monomial_exponents(degree: int, n_inputs: int = N_CHANNELS) -> np.ndarray:
+    """Every monomial of ``n_inputs`` variables up to ``degree``, ``(n_features, n_inputs)``, constant first, by degree."""
+    rows: list[tuple[int, ...]] = []
+
+    def extend(prefix: tuple[int, ...], remaining: int, position: int) -> None:
+        if position == n_inputs - 1:
+            rows.append((*prefix, remaining))
+            return
+        for power in range(remaining, -1, -1):
+            extend((*prefix, power), remaining - power, position + 1)
+
+    for total in range(degree + 1):
+        extend((), total, 0)
+    return np.array(rows, dtype=int)
+
+
+def polynomial_features(z: np.ndarray, exponents: np.ndarray) -> np.ndarray:
+    """Monomials ``(..., n_features)`` of ``z`` ``(..., n_inputs)``; integer powers, so exact for negative inputs."""
+    z = np.asarray(z, dtype=float)
+    max_power = int(exponents.max()) if exponents.size else 0
+    # Powers 0..max of each input, then one gather per input: cheaper than z ** exponents for many samples.
+    powers = np.ones((*z.shape, max_power + 1))
+    for p in range(1, max_power + 1):
+        powers[..., p] = powers[..., p - 1] * z
+    out = np.ones((*z.shape[:-1], exponents.shape[0]))
+    for j in range(exponents.shape[1]):
+        out = out * powers[..., j, :][..., exponents[:, j]]
+    return out
+
+
+@dataclass(frozen=True)
+class ProcedureRecord:
+    """When and how one part of the calibration was determined."""
+
+    date: str  # ISO-8601 UTC
+    procedure: str  # e.g. "nominal", "force-fit", "tare", "pin-and-plate"
+    details: dict[str, Any] = field(default_factory=dict)  # JSON-serialisable parameters and results
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The calibration
+
+
+@dataclass(frozen=True, eq=False)
+class SkinCalibration:
+    """Calibration of one skin; implements the drivers' ``ForceCalibration`` protocol.
+
+    Parameters
+    ----------
+    serial_number : str
+        The skin this calibration belongs to (from ``Skin.identify()``).
+    grid : GridSpec
+        The nominal grid.
+    T_ee_skin : ndarray (4, 4)
+        Mounting of the skin frame on the end effector, metres.
+    module_positions_ee : ndarray (36, 3)
+        Module centres in the end-effector frame, metres.
+    module_normals_ee : ndarray (36, 3)
+        Outward unit normals of the sensing surface at each module, end-effector frame.
+    force_models : tuple of ModuleForceModel or None
+        One per module, or ``None`` when the forces are not calibrated.
+    tare_counts : ndarray (36, 4) or None
+        Per-module zero, raw counts, subtracted before the force model.
+    records : dict
+        Part name (``"geometry"``, ``"force"``, ``"tare"``) -> :class:`ProcedureRecord`.
+    """
+
+    serial_number: str
+    grid: GridSpec
+    T_ee_skin: np.ndarray
+    module_positions_ee: np.ndarray
+    module_normals_ee: np.ndarray
+    force_models: tuple[ModuleForceModel, ...] | None = None
+    tare_counts: np.ndarray | None = None
+    records: dict[str, ProcedureRecord] = field(default_factory=dict)
+    created: str = field(default_factory=utc_now)
+
+    def __post_init__(self) -> None:
+        n = self.grid.rows * self.grid.cols
+        _check_shape("T_ee_skin", self.T_ee_skin, (4, 4))
+        _check_shape("module_positions_ee", self.module_positions_ee, (n, 3))
+        _check_shape("module_normals_ee", self.module_normals_ee, (n, 3))
+        if self.tare_counts is not None:
+            _check_shape("tare_counts", self.tare_counts, (n, N_CHANNELS))
+        if self.force_models is not None and len(self.force_models) != n:
+            raise CalibrationFormatError(f"force_models has {len(self.force_models)} entries, expected {n}")
+        if not self.serial_number:
+            raise CalibrationFormatError("serial_number is empty")
+
+    # ----------------------------------------------------------------------------------------------------------
+    # ForceCalibration protocol
+
+    def counts_to_force(self, counts: np.ndarray) -> np.ndarray:
+        """Forces ``(..., 36, 3)`` newtons in the skin frame from raw counts ``(..., 36, 4)``.
+
+        Applies the tare, then each module's model. Modules that are not usable (dead, saturated, not
+        calibrated) report zero force; :attr:`usable_modules` says which.
+        """
+        if self.force_models is None or self.tare_counts is None:
+            raise NotCalibratedError(
+                f"skin {self.serial_number}: the calibration has no force models (run `vtac calibrate force`)"
+            )
+        counts = np.asarray(counts, dtype=float)
+        if counts.shape[-2:] != (self.n_modules, N_CHANNELS):
+            raise CalibrationFormatError(f"counts must have shape (..., {self.n_modules}, {N_CHANNELS}), got {counts.shape}")
+        exponents, coefficients, offset, scale = self._stacked_models()
+        z = (counts - self.tare_counts - offset) / scale
+        features = polynomial_features(z, exponents)  # (..., 36, F)
+        return np.einsum("...mf,maf->...ma", features, coefficients)
+
+    def _stacked_models(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        # All modules share the union of their monomials (zero coefficients where a module has none), so one
+        # vectorised evaluation serves a whole frame or a whole recording.
+        cached = self.__dict__.get("_stacked")
+        if cached is not None:
+            return cached  # type: ignore[no-any-return]
+        assert self.force_models is not None
+        union = sorted(
+            {tuple(int(v) for v in row) for m in self.force_models for row in m.exponents},
+            key=lambda r: (sum(r), [-v for v in r]),
+        )
+        exponents = np.array(union, dtype=int)
+        index = {row: k for k, row in enumerate(union)}
+        coefficients = np.zeros((self.n_modules, 3, len(union)))
+        offset = np.zeros((self.n_modules, N_CHANNELS))
+        scale = np.ones((self.n_modules, N_CHANNELS))
+        for m, model in enumerate(self.force_models):
+            if not model.usable:
+                continue
+            for k, row in enumerate(model.exponents):
+                coefficients[m, :, index[tuple(int(v) for v in row)]] = model.coefficients[:, k]
+            offset[m] = model.input_offset
+            scale[m] = model.input_scale
+        stacked = (exponents, coefficients, offset, scale)
+        object.__setattr__(self, "_stacked", stacked)  # frozen dataclass: derived cache only
+        return stacked
+
+    # ----------------------------------------------------------------------------------------------------------
+    # Derived views
+
+    @property
+    def n_modules(self) -> int:
+        return self.grid.rows * self.grid.cols
+
+    @property
+    def has_force(self) -> bool:
+        return self.force_models is not None and self.tare_counts is not None
+
+    @property
+    def usable_modules(self) -> np.ndarray:
+        """``(36,)`` bool: modules whose forces are calibrated and trusted (all True without force models)."""
+        if self.force_models is None:
+            return np.ones(self.n_modules, dtype=bool)
+        return np.array([m.usable for m in self.force_models])
+
+    def module_positions_skin(self) -> np.ndarray:
+        """Module centres in the skin frame, ``(36, 3)`` metres."""
+        return transform_points(np.linalg.inv(self.T_ee_skin), self.module_positions_ee)
+
+    def nominal_positions_ee(self) -> np.ndarray:
+        """Where the nominal grid puts the modules in the end-effector frame with this ``T_ee_skin``."""
+        return transform_points(self.T_ee_skin, self.grid.module_positions())
+
+    # ----------------------------------------------------------------------------------------------------------
+    # Updating parts (each returns a new calibration; the file is only changed by save)
+
+    def with_force(
+        self, force_models: Sequence[ModuleForceModel], tare_counts: np.ndarray, record: ProcedureRecord
+    ) -> SkinCalibration:
+        records = {**self.records, "force": record, "tare": ProcedureRecord(record.date, "force-recording-zero", {})}
+        return dataclasses.replace(
+            self, force_models=tuple(force_models), tare_counts=np.asarray(tare_counts, float), records=records
+        )
+
+    def with_tare(self, tare_counts: np.ndarray, record: ProcedureRecord) -> SkinCalibration:
+        return dataclasses.replace(
+            self, tare_counts=np.asarray(tare_counts, dtype=float), records={**self.records, "tare": record}
+        )
+
+    def with_geometry(
+        self, T_ee_skin: np.ndarray, module_positions_ee: np.ndarray, module_normals_ee: np.ndarray, record: ProcedureRecord
+    ) -> SkinCalibration:
+        return dataclasses.replace(
+            self,
+            T_ee_skin=np.asarray(T_ee_skin, dtype=float),
+            module_positions_ee=np.asarray(module_positions_ee, dtype=float),
+            module_normals_ee=np.asarray(module_normals_ee, dtype=float),
+            records={**self.records, "geometry": record},
+        )
+
+    # ----------------------------------------------------------------------------------------------------------
+    # Serialisation
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "serial_number": self.serial_number,
+            "created": self.created,
+            "grid": {
+                "rows": self.grid.rows,
+                "cols": self.grid.cols,
+                "pitch_m": self.grid.pitch_m,
+                "origin_m": list(self.grid.origin_m),
+            },
+            "T_ee_skin": self.T_ee_skin.tolist(),
+            "module_positions_ee": self.module_positions_ee.tolist(),
+            "module_normals_ee": self.module_normals_ee.tolist(),
+            "tare_counts": None if self.tare_counts is None else self.tare_counts.tolist(),
+            "force_models": None if self.force_models is None else [_model_to_dict(m) for m in self.force_models],
+            "records": {name: dataclasses.asdict(r) for name, r in self.records.items()},
+        }
+
+    @classmethod
+    def from_dict(
+        cls, data: Mapping[str, Any], expected_serial: str | None = None, source: str = "calibration"
+    ) -> SkinCalibration:
+        if not isinstance(data, Mapping) or data.get("format") != FORMAT_NAME:
+            raise CalibrationFormatError(
+                f"{source}: not a vtac skin calibration (format tag {data.get('format')!r})"
+                if isinstance(data, Mapping)
+                else f"{source}: not a vtac skin calibration"
+            )
+        version = data.get("version")
+        if version not in SUPPORTED_VERSIONS:
+            raise UnsupportedVersionError(
+                f"{source}: calibration format version {version!r} is not supported (this vtac reads {list(SUPPORTED_VERSIONS)})"
+            )
+        serial = data.get("serial_number")
+        if not isinstance(serial, str):
+            raise CalibrationFormatError(f"{source}: serial_number missing")
+        if expected_serial is not None and serial != expected_serial:
+            raise SerialMismatchError(f"{source} is for skin {serial!r}, not for skin {expected_serial!r}")
+        try:
+            g = data["grid"]
+            grid = GridSpec(int(g["rows"]), int(g["cols"]), float(g["pitch_m"]), tuple(float(v) for v in g["origin_m"]))  # type: ignore[arg-type]
+            models = data.get("force_models")
+            tare = data.get("tare_counts")
+            return cls(
+                serial_number=serial,
+                grid=grid,
+                T_ee_skin=_array(data["T_ee_skin"]),
+                module_positions_ee=_array(data["module_positions_ee"]),
+                module_normals_ee=_array(data["module_normals_ee"]),
+                force_models=None if models is None else tuple(_model_from_dict(m) for m in models),
+                tare_counts=None if tare is None else _array(tare),
+                records={
+                    k: ProcedureRecord(str(v["date"]), str(v["procedure"]), dict(v.get("details", {})))
+                    for k, v in data.get("records", {}).items()
+                },
+                created=str(data.get("created", "")),
+            )
+        except CalibrationFormatError as exc:
+            raise CalibrationFormatError(f"{source}: {exc}") from exc
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationFormatError(f"{source}: malformed calibration ({type(exc).__name__}: {exc})") from exc
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the calibration atomically (temporary file in the same directory, fsync, rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as handle:
+                handle.write(text + "\n")
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], expected_serial: str | None = None) -> SkinCalibration:
+        """Read a calibration file; a file for another skin or of an unknown version raises, never loads.
+
+        Raises
+        ------
+        CalibrationFormatError
+            Not a calibration file, or malformed.
+        UnsupportedVersionError
+            A format version this code does not know.
+        SerialMismatchError
+            ``expected_serial`` is given and the file is for another skin.
+        OSError
+            The file cannot be read.
+        """
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise CalibrationFormatError(f"{path}: not JSON ({exc})") from exc
+        return cls.from_dict(data, expected_serial=expected_serial, source=str(path))
+
+
+def nominal_calibration(serial_number: str, T_ee_skin: np.ndarray | None = None, grid: GridSpec | None = None) -> SkinCalibration:
+    """The calibration a skin has before any procedure: nominal grid, nominal mounting, flat surface, no force models."""
+    grid = grid or GridSpec()
+    T = np.array(DEFAULT_T_EE_SKIN if T_ee_skin is None else T_ee_skin, dtype=float)
+    positions = transform_points(T, grid.module_positions())
+    normals = np.tile(T[:3, 2], (grid.rows * grid.cols, 1))
+    return SkinCalibration(
+        serial_number=serial_number,
+        grid=grid,
+        T_ee_skin=T,
+        module_positions_ee=positions,
+        module_normals_ee=normals,
+        records={"geometry": ProcedureRecord(utc_now(), "nominal", {})},
+    )
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4 x 4 transform to ``(N, 3)`` points."""
+    points = np.asarray(points, dtype=float)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# JSON helpers
+
+
+def _check_shape(name: str, array: np.ndarray, shape: tuple[int, ...]) -> None:
+    array = np.asarray(array)
+    if array.shape != shape:
+        raise CalibrationFormatError(f"{name} must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise CalibrationFormatError(f"{name} has non-finite values")
+
+
+def _array(value: Any) -> np.ndarray:
+    return np.asarray(value, dtype=float)
+
+
+def _finite(values: Sequence[float] | np.ndarray) -> list[float | None]:
+    # JSON has no NaN: an undefined statistic (R^2 of a constant axis) is stored as null.
+    return [float(v) if math.isfinite(float(v)) else None for v in np.asarray(values, dtype=float).ravel()]
+
+
+def _unfinite(values: Sequence[float | None]) -> tuple[float, ...]:
+    return tuple(float("nan") if v is None else float(v) for v in values)
+
+
+def _model_to_dict(model: ModuleForceModel) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "kind": model.kind,
+        "exponents": model.exponents.tolist(),
+        "coefficients": model.coefficients.tolist(),
+        "input_offset": model.input_offset.tolist(),
+        "input_scale": model.input_scale.tolist(),
+        "ridge_alpha": model.ridge_alpha,
+        "dead": model.dead,
+        "saturated": model.saturated,
+        "stats": None,
+    }
+    if model.stats is not None:
+        s = model.stats
+        out["stats"] = {
+            "rmse_n": _finite(s.rmse_n),
+            "r2": _finite(s.r2),
+            "heldout_rmse_n": _finite(s.heldout_rmse_n),
+            "full_scale_n": _finite(s.full_scale_n),
+            "n_samples": s.n_samples,
+            "n_heldout": s.n_heldout,
+            "candidates": {k: (float(v) if math.isfinite(v) else None) for k, v in s.candidates.items()},
+        }
+    return out
+
+
+def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
+    exponents = np.asarray(data["exponents"], dtype=int).reshape(-1, N_CHANNELS)
+    coefficients = np.asarray(data["coefficients"], dtype=float)
+    if coefficients.shape != (3, exponents.shape[0]):
+        raise CalibrationFormatError(
+            f"force model coefficients have shape {coefficients.shape}, expected (3, {exponents.shape[0]})"
+        )
+    if np.any(exponents < 0):
+        raise CalibrationFormatError("force model exponents must be non-negative")
+    stats = None
+    s = data.get("stats")
+    if s is not None:
+        stats = FitStatistics(
+            rmse_n=_unfinite(s["rmse_n"]),  # type: ignore[arg-type]
+            r2=_unfinite(s["r2"]),  # type: ignore[arg-type]
+            heldout_rmse_n=_unfinite(s["heldout_rmse_n"]),  # type: ignore[arg-type]
+            full_scale_n=_unfinite(s["full_scale_n"]),  # type: ignore[arg-type]
+            n_samples=int(s["n_samples"]),
+            n_heldout=int(s["n_heldout"]),
+            candidates={k: float("nan") if v is None else float(v) for k, v in s.get("candidates", {}).items()},
+        )
+    model = ModuleForceModel(
+        kind=str(data["kind"]),
+        exponents=exponents,
+        coefficients=coefficients,
+        input_offset=np.asarray(data["input_offset"], dtype=float).reshape(N_CHANNELS),
+        input_scale=np.asarray(data["input_scale"], dtype=float).reshape(N_CHANNELS),
+        ridge_alpha=float(data.get("ridge_alpha", 0.0)),
+        dead=bool(data.get("dead", False)),
+        saturated=bool(data.get("saturated", False)),
+        stats=stats,
+    )
+    if model.kind not in ("affine", "polynomial", "none"):
+        raise CalibrationFormatError(f"unknown force model kind {model.kind!r}")
+    if np.any(model.input_scale == 0):
+        raise CalibrationFormatError("force model input_scale has zeros")
+    return model
+
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "FitStatistics",
+    "GridSpec",
+    "ModuleForceModel",
+    "ProcedureRecord",
+    "SkinCalibration",
+    "calibration_path",
+    "default_calibration_dir",
+    "monomial_exponents",
+    "nominal_calibration",
+    "polynomial_features",
+    "transform_points",
+    "N_MODULES",
+]
