@@ -14,9 +14,11 @@ from typing import Any
 
 from recognition.descriptors.base import CloudDescriptor, DescriptorError
 from recognition.descriptors.esf import ESF
+from recognition.descriptors.shot import SHOT
 
 DESCRIPTORS: dict[str, type[CloudDescriptor]] = {
     "esf": ESF,
+    "shot": SHOT,
 }
 
 
@@ -38,4 +40,4 @@ def make_descriptor(name: str, **params: Any) -> CloudDescriptor:
         raise DescriptorError(f"{name}: bad parameters {sorted(params)} ({exc})") from None
 
 
-__all__ = ["DESCRIPTORS", "CloudDescriptor", "DescriptorError", "ESF", "make_descriptor"]
+__all__ = ["DESCRIPTORS", "CloudDescriptor", "DescriptorError", "ESF", "SHOT", "make_descriptor"]
