@@ -33,3 +33,11 @@ class DeviceDisconnected(DeviceNotConnected):
 
 class EndOfStream(DeviceError):
     """A replayed recording has no more data."""
+
+
+class MotionAborted(DeviceError):
+    """A motion was interrupted by ``stop()``, a fault or a loss of the link; the arm holds where it is."""
+
+
+class ArmFault(DeviceError):
+    """The arm is in a fault state (stopped, link quality lost); call ``recover()`` before commanding it."""

@@ -1,0 +1,546 @@
+"""Simulated arm: Cartesian impedance dynamics carrying the skin's pads over a simulated world.
+
+Model
+-----
+The end effector is a 6-axis mass-spring-damper about the impedance setpoint,
+integrated with semi-implicit Euler at ``cycle_s`` (1 kHz by default)::
+
+    M a = K (x_d - x) - D v + w_ext,      D = 2 zeta sqrt(K M)   (per axis)
+
+with ``K`` and ``zeta`` from :class:`~drivers.arm.base.ImpedanceParams`, an apparent
+mass of 2 kg per translational axis and 0.05 kg m^2 per rotational axis, and the
+orientation error as a rotation vector (base frame, ``R = exp(theta) R_d``). The
+external wrench ``w_ext`` is the sum of the skin's pad forces
+(:mod:`drivers.sim.pads`) with its moment about the TCP: the arm feels exactly the
+module forces that :meth:`SimArm.module_forces` hands to the simulated skin.
+
+Simulated time advances only while a command runs (``move_to``, ``press``,
+``settle``, ``step``); between commands the arm holds its state. Without
+``pacing`` it runs as fast as it can (well above real time); with it, every
+command is paced to the wall clock.
+
+Skin stop conditions: running faster than real time, the simulated arm cannot
+wait for skin frames, so ``module_force_above`` / ``skin_force_above`` are evaluated
+on its own pad forces at every cycle (the noise-free forces the simulated skin
+measures). With ``pacing=True`` and a ``skin`` callable, the callable is used,
+as on the real arm.
+
+Not modelled: joint space (no kinematics, joint limits, singularities or
+redundancy; the Cartesian impedance is ideal and decoupled), gravity compensation
+errors, controller delay and the 7-DOF arm's configuration-dependent apparent
+mass, collisions of anything but the skin's pads (the flange and the skin's edges
+pass through objects), and object motion.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from drivers.arm.base import ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition, pose
+from drivers.arm.config import ArmConfig
+from drivers.arm.motion import (
+    PressMonitor,
+    TrapezoidProfile,
+    check_pose,
+    check_press,
+    check_speed,
+    rotation_exp,
+    rotation_log,
+    validate_impedance,
+)
+from drivers.errors import ArmFault, ConfigError, DeviceNotConnected, DeviceTimeout, MotionAborted, SafetyLimitExceeded
+from drivers.sim.pads import PadArray, PadParams
+from drivers.sim.world import World
+from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
+
+DEFAULT_MASS = (2.0, 2.0, 2.0, 0.05, 0.05, 0.05)  # kg x3, kg m^2 x3
+BACKOFF_DISTANCE = 0.005  # m retreated after the force limit trips
+MAX_SETTLE_TIME = 2.0  # s a move may take to settle after its setpoint arrived
+SETTLE_TOLERANCE_SQ = 0.0002**2  # m^2: a free move has settled within 0.2 mm of its target
+
+
+class SimArm:
+    """A simulated Cartesian-impedance arm with the skin on its flange; implements :class:`~drivers.arm.base.Arm`.
+
+    Parameters
+    ----------
+    world
+        The world the pads touch (default: an empty table at z = 0).
+    true_module_positions
+        ``(36, 3)`` module centres in the skin frame (m) used by the physics; the
+        nominal grid by default. Calibration studies pass perturbed positions here.
+    T_ee_skin
+        ``(4, 4)`` true mounting of the skin on the flange (default ``DEFAULT_T_EE_SKIN``).
+    pads
+        Pad parameters (default :class:`~drivers.sim.pads.PadParams`).
+    limits, impedance
+        Safety limits and initial impedance.
+    start_position
+        Initial TCP position (m), tool down, at rest.
+    cycle_s
+        Integration step (s).
+    seed
+        Seed of the measurement noise (the only random element).
+    pacing
+        Pace commands to the wall clock (real time).
+    wrench_noise_std
+        White noise (N, N m) on the measured wrench; the dynamics use the true wrench.
+    """
+
+    def __init__(
+        self,
+        world: World | None = None,
+        *,
+        true_module_positions: np.ndarray | None = None,
+        T_ee_skin: np.ndarray | None = None,
+        pads: PadParams | None = None,
+        limits: SafetyLimits | None = None,
+        impedance: ImpedanceParams | None = None,
+        start_position: tuple[float, float, float] = (0.55, 0.0, 0.25),
+        mass: tuple[float, ...] = DEFAULT_MASS,
+        cycle_s: float = 0.001,
+        acceleration: float = 0.5,
+        settle_speed: float = 0.002,
+        seed: int = 0,
+        pacing: bool = False,
+        wrench_noise_std: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.world = world if world is not None else World()
+        self.limits = limits or SafetyLimits()
+        positions = nominal_module_positions() if true_module_positions is None else np.asarray(true_module_positions, float)
+        if positions.shape != (N_MODULES, 3):
+            raise ConfigError(f"true_module_positions must be ({N_MODULES}, 3), got {positions.shape}")
+        self.true_module_positions = positions.copy()
+        self.T_ee_skin = (DEFAULT_T_EE_SKIN if T_ee_skin is None else np.asarray(T_ee_skin, dtype=np.float64)).copy()
+        if self.T_ee_skin.shape != (4, 4):
+            raise ConfigError("T_ee_skin must be 4x4")
+        self.pad_params = pads or PadParams()
+        if cycle_s <= 0 or min(mass) <= 0:
+            raise ConfigError("cycle and masses must be positive")
+        self.cycle_s = float(cycle_s)
+        self.acceleration = float(acceleration)
+        self.settle_speed = float(settle_speed)
+        self.pacing = bool(pacing)
+        self.seed = seed
+        self._noise_std = (float(wrench_noise_std[0]), float(wrench_noise_std[1]))
+        self._rng = np.random.default_rng(seed)
+        self._mass = np.asarray(mass, dtype=np.float64)
+        # The TCP (flange origin) in the skin frame: pad moments are taken about it.
+        tcp_in_skin = np.linalg.inv(self.T_ee_skin)[:3, 3]
+        self._pads = PadArray(self.world, self.true_module_positions, self.pad_params, moment_reference=tcp_in_skin)
+        self._lock = threading.RLock()
+        self._stop_event = threading.Event()
+        self._connected = False
+        self._fault: str | None = None
+        self._impedance = impedance or ImpedanceParams()
+        validate_impedance(self._impedance)
+        self._set_gains(self._impedance)
+        self._start_position = np.asarray(start_position, dtype=np.float64)
+        self._t = 0.0
+        self._T_skin = np.eye(4)
+        self._reset_state(pose(self._start_position))
+
+    @classmethod
+    def from_config(cls, config: ArmConfig, world: World | None = None) -> SimArm:
+        return cls(
+            world if world is not None else config.world,
+            true_module_positions=config.true_module_positions,
+            T_ee_skin=config.T_ee_skin,
+            pads=config.pads,
+            limits=config.limits,
+            impedance=config.impedance,
+            start_position=config.start_position,
+            acceleration=config.acceleration,
+            settle_speed=config.settle_speed,
+            seed=config.seed,
+            pacing=config.pacing,
+            wrench_noise_std=config.wrench_noise_std,
+        )
+
+    # ------------------------------------------------------------------------------------------ state
+
+    def _set_gains(self, params: ImpedanceParams) -> None:
+        self._K = np.asarray(params.stiffness, dtype=np.float64)
+        self._D = 2.0 * np.asarray(params.damping, dtype=np.float64) * np.sqrt(self._K * self._mass)
+        # Semi-implicit Euler is stable for omega * dt < 2; keep a wide margin.
+        omega = np.sqrt(self._K / self._mass)
+        if float(omega.max()) * self.cycle_s > 0.5:
+            raise ConfigError("impedance too stiff for the simulation cycle")
+
+    def _reset_state(self, T: np.ndarray) -> None:
+        self._x = np.zeros(6)
+        self._x[:3] = T[:3, 3]
+        self._v = np.zeros(6)
+        self._xd = np.zeros(6)
+        self._xd[:3] = T[:3, 3]
+        self._R_d = T[:3, :3].copy()
+        self._wrench = np.zeros(6)
+        self._measured_wrench = np.zeros(6)
+        self._rotation_key = 0
+        self._pads.reset()
+        self._rebuild_rotation()
+        self._latest_forces: tuple[np.ndarray, np.ndarray] = (np.zeros((N_MODULES, 3)), self._T_skin[:3, :3].copy())
+        self._update_contact()
+
+    def _rebuild_rotation(self) -> None:
+        self._theta_built = self._x[3:].copy()
+        self._R = rotation_exp(self._theta_built) @ self._R_d
+        self._rotation_key += 1
+        self._T_ee = pose(self._x[:3], self._R)
+        self._T_skin = self._T_ee @ self.T_ee_skin
+        self._skin_offset = self._T_skin[:3, 3] - self._T_ee[:3, 3]
+
+    def _update_contact(self) -> None:
+        """Pad forces at the current pose; publishes them for module_forces()."""
+        x = self._x
+        if float(np.abs(x[3:] - self._theta_built).max()) > 1e-6:
+            self._rebuild_rotation()
+        self._T_skin[:3, 3] = x[:3] + self._skin_offset
+        forces, wrench = self._pads.evaluate(self._T_skin, self._v[:3], self._rotation_key)
+        self._wrench = wrench
+        if self._rotation_key != self._published_key:
+            self._published_rotation = self._T_skin[:3, :3].copy()
+            self._published_key = self._rotation_key
+        self._latest_forces = (forces, self._published_rotation)
+
+    _published_key = -1
+    _published_rotation = np.eye(3)
+
+    def _step(self) -> None:
+        """One control cycle: integrate the impedance dynamics, then update the contact."""
+        dt = self.cycle_s
+        a = (self._K * (self._xd - self._x) - self._D * self._v + self._wrench) / self._mass
+        self._v += a * dt
+        self._x += self._v * dt
+        self._t += dt
+        self._update_contact()
+
+    def _measured(self) -> np.ndarray:
+        if self._noise_std == (0.0, 0.0):
+            return self._wrench
+        noise = np.concatenate([self._rng.normal(0.0, self._noise_std[0], 3), self._rng.normal(0.0, self._noise_std[1], 3)])
+        return self._wrench + noise
+
+    def _setpoint_pose(self) -> np.ndarray:
+        return pose(self._xd[:3], self._R_d)
+
+    def _set_setpoint_rotation(self, R_d: np.ndarray) -> None:
+        if np.abs(R_d - self._R_d).max() == 0.0:
+            return
+        R = rotation_exp(self._x[3:]) @ self._R_d
+        self._R_d = R_d.copy()
+        self._x[3:] = rotation_log(R @ R_d.T)
+        self._rebuild_rotation()
+
+    # ------------------------------------------------------------------------------------------ lifecycle
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def close(self) -> None:
+        self._connected = False
+
+    def __enter__(self) -> SimArm:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _require_ready(self) -> None:
+        if not self._connected:
+            raise DeviceNotConnected("simulated arm is not connected")
+        if self._fault is not None:
+            raise ArmFault(f"arm is faulted ({self._fault}); call recover()")
+
+    # ------------------------------------------------------------------------------------------ Arm protocol
+
+    def state(self) -> ArmState:
+        """The measured state (lock-free snapshot; consistent between commands)."""
+        return ArmState(
+            time_s=self._t,
+            T_base_ee=pose(self._x[:3].copy(), rotation_exp(self._x[3:]) @ self._R_d),
+            wrench=self._measured().copy(),
+            T_base_ee_commanded=self._setpoint_pose(),
+            host_time_ns=time.monotonic_ns(),
+            fault=self._fault,
+        )
+
+    def set_impedance(self, params: ImpedanceParams) -> None:
+        validate_impedance(params)
+        with self._lock:
+            self._set_gains(params)
+            self._impedance = params
+
+    @property
+    def impedance(self) -> ImpedanceParams:
+        return self._impedance
+
+    def move_to(self, T_base_ee: np.ndarray, speed: float, timeout: float = 30.0) -> ArmState:
+        """Move the setpoint on a straight trapezoidal profile and wait until the TCP settles.
+
+        Raises
+        ------
+        SafetyLimitExceeded
+            Before moving, if the target is outside the workspace or ``speed`` above the
+            limit; while moving, if the measured force exceeds the limit (the arm then
+            backs off the contact and holds).
+        DeviceTimeout
+            If the move has not settled within ``timeout`` s of simulated time.
+        """
+        target = check_pose(T_base_ee, self.limits)
+        check_speed(speed, self.limits)
+        with self._lock:
+            self._require_ready()
+            self._stop_event.clear()
+            profile = TrapezoidProfile(self._setpoint_pose(), target, speed, self.acceleration)
+            rotates = bool(np.abs(target[:3, :3] - self._R_d).max() > 0.0)
+            pacer = self._pacer()
+            t0 = self._t
+            n = 0
+            limit_sq = self.limits.max_force**2
+            settle_sq = self.settle_speed**2
+            while True:
+                n += 1
+                elapsed = n * self.cycle_s
+                setpoint = profile.at(elapsed)
+                self._xd[:3] = setpoint[:3, 3]
+                if rotates:
+                    self._set_setpoint_rotation(setpoint[:3, :3])
+                self._step()
+                if self._stop_event.is_set():
+                    self._abort("stopped")
+                w = self._wrench
+                if w[0] * w[0] + w[1] * w[1] + w[2] * w[2] > limit_sq:
+                    force = math.sqrt(float(w[:3] @ w[:3]))
+                    self._back_off(-w[:3] / max(force, 1e-9), speed)
+                    raise SafetyLimitExceeded(f"contact force {force:.1f} N above the limit {self.limits.max_force} N in a move")
+                if elapsed >= profile.duration:
+                    v, e = self._v, self._xd - self._x
+                    slow = v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < settle_sq
+                    # Settled: slow and on target, or slow and held off the target by a contact.
+                    on_target = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < SETTLE_TOLERANCE_SQ
+                    arrived = on_target or w[0] * w[0] + w[1] * w[1] + w[2] * w[2] > 0.25
+                    if (slow and arrived) or elapsed > profile.duration + MAX_SETTLE_TIME:
+                        break
+                if elapsed > timeout:
+                    raise DeviceTimeout(f"move did not settle within {timeout} s")
+                pacer(self._t - t0)
+            return self.state()
+
+    def press(
+        self,
+        stop: StopCondition,
+        speed: float = 0.01,
+        direction: tuple[float, float, float] = (0.0, 0.0, -1.0),
+        skin: SkinMeasure | None = None,
+    ) -> PressResult:
+        """Move the setpoint along ``direction`` at ``speed`` until ``stop`` holds (see the module docstring).
+
+        The force limit (``limits.max_force``) ends every press with reason
+        ``"force_limit"``; the arm then backs off 5 mm and holds there, and the
+        returned state is the one measured when the limit tripped.
+        """
+        with self._lock:
+            self._require_ready()
+            self._stop_event.clear()
+            setpoint_start = self._xd[:3].copy()
+            d, travel = check_press(stop, speed, direction, self.limits, setpoint_start, skin, skin_available=True)
+            monitor = PressMonitor(stop, self._x[:3], d, travel, self.limits)
+            use_skin_callable = skin is not None and self.pacing
+            pacer = self._pacer()
+            dt = self.cycle_s
+            t0 = self._t
+            ramp = speed / self.acceleration
+            settle_sq = self.settle_speed**2
+            trace_t: list[float] = []
+            trace_depth: list[float] = []
+            trace_force: list[float] = []
+            reason = None
+            n = 0
+            n_max = int(math.ceil(stop.timeout / dt)) + 1
+            while n < n_max:
+                n += 1
+                elapsed = n * dt
+                # Setpoint travel with an acceleration ramp, capped at the allowed travel.
+                s = 0.5 * self.acceleration * elapsed * elapsed if elapsed < ramp else speed * (elapsed - 0.5 * ramp)
+                done = s >= travel
+                if done:
+                    s = travel
+                self._xd[:3] = setpoint_start + s * d
+                self._step()
+                if self._stop_event.is_set():
+                    self._abort("stopped")
+                measured = self._measured()
+                reason = monitor.check_force(measured)
+                if reason is None and monitor.needs_skin:
+                    forces = skin() if use_skin_callable else self._latest_forces[0]  # type: ignore[misc]
+                    reason = monitor.check_skin(np.asarray(forces))
+                if reason is None:
+                    v = self._v
+                    reason = monitor.check_motion(self._x[:3], elapsed, done, v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < settle_sq)
+                trace_t.append(self._t)
+                trace_depth.append(monitor.depth)
+                trace_force.append(monitor.max_force if reason else math.sqrt(float(measured[:3] @ measured[:3])))
+                if reason is not None:
+                    break
+                pacer(self._t - t0)
+            if reason is None:
+                reason = "timeout"
+                monitor.depth = float((self._x[:3] - monitor.start_position) @ d)
+            state = self.state()
+            duration = self._t - t0
+            if reason == "force_limit":
+                self._back_off(d, speed)
+            return PressResult(
+                reason=reason,
+                depth=monitor.depth,
+                max_force=monitor.max_force,
+                duration=duration,
+                state=state,
+                trace={"time_s": np.asarray(trace_t), "depth": np.asarray(trace_depth), "force": np.asarray(trace_force)},
+            )
+
+    def stop(self) -> None:
+        """Halt: any running motion ends (``MotionAborted``), the setpoint holds the measured pose, the arm is faulted."""
+        self._stop_event.set()
+        with self._lock:
+            self._hold()
+            self._fault = "stopped"
+
+    def recover(self) -> None:
+        """Clear a fault; the setpoint is set to the measured pose."""
+        with self._lock:
+            self._stop_event.clear()
+            self._hold()
+            self._fault = None
+
+    # ------------------------------------------------------------------------------------------ internals
+
+    def _hold(self) -> None:
+        self._xd[:3] = self._x[:3]
+        R = rotation_exp(self._x[3:]) @ self._R_d
+        self._set_setpoint_rotation(R)
+
+    def _abort(self, why: str) -> None:
+        self._hold()
+        self._fault = why
+        raise MotionAborted(f"motion aborted: {why}")
+
+    def _back_off(self, direction: np.ndarray, speed: float) -> None:
+        """Retreat the setpoint ``BACKOFF_DISTANCE`` against ``direction`` from the measured pose, then settle."""
+        start = self._setpoint_pose()
+        goal = start.copy()
+        goal[:3, 3] = self._x[:3] - BACKOFF_DISTANCE * direction
+        profile = TrapezoidProfile(start, goal, max(speed, 0.02), self.acceleration)
+        n_steps = int(math.ceil((profile.duration + 0.3) / self.cycle_s))
+        for n in range(1, n_steps + 1):
+            self._xd[:3] = profile.at(n * self.cycle_s)[:3, 3]
+            self._step()
+
+    def _pacer(self):  # -> Callable[[float], None]
+        if not self.pacing:
+            return _no_pacing
+        wall0 = time.monotonic()
+
+        def pace(sim_elapsed: float) -> None:
+            ahead = sim_elapsed - (time.monotonic() - wall0)
+            if ahead > 0.002:
+                time.sleep(ahead)
+
+        return pace
+
+    # ------------------------------------------------------------------------------------------ simulation API
+
+    def module_forces(self) -> np.ndarray:
+        """Latest pad forces ``(36, 3)`` on the skin, newtons, skin frame (thread-safe; for the simulated skin)."""
+        forces, R_base_skin = self._latest_forces  # one tuple, swapped atomically by the simulation
+        return forces @ R_base_skin
+
+    def module_forces_base(self) -> np.ndarray:
+        """Latest pad forces ``(36, 3)`` on the skin, newtons, base frame."""
+        return self._latest_forces[0].copy()
+
+    def T_base_skin(self) -> np.ndarray:
+        """True pose of the skin frame (4x4) at the measured end-effector pose."""
+        return self.state().T_base_ee @ self.T_ee_skin
+
+    def module_positions_base(self) -> np.ndarray:
+        """True module centres ``(36, 3)`` in the base frame (m)."""
+        T = self.T_base_skin()
+        return self.true_module_positions @ T[:3, :3].T + T[:3, 3]
+
+    def reference_wrench(self, frame: str = "skin", noise_std: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """A reference force/torque sensor between flange and skin: the exact pad wrench plus optional noise.
+
+        Parameters
+        ----------
+        frame
+            ``"skin"``: force and moment about the skin origin in the skin frame;
+            ``"base"``: about the skin origin in the base frame.
+        noise_std
+            Standard deviation of white noise on force (N) and torque (N m), drawn from the arm's seeded generator.
+
+        Returns
+        -------
+        (6,) Fx Fy Fz (N) Tx Ty Tz (N m), the wrench the pads exert on the skin.
+        """
+        if frame not in ("skin", "base"):
+            raise ConfigError("frame must be 'skin' or 'base'")
+        forces_base, R = self._latest_forces
+        T = self.T_base_skin()
+        lever = (self.true_module_positions @ T[:3, :3].T)
+        force = forces_base.sum(axis=0)
+        torque = np.cross(lever, forces_base).sum(axis=0)
+        if frame == "skin":
+            force, torque = force @ T[:3, :3], torque @ T[:3, :3]
+        wrench = np.concatenate([force, torque])
+        if noise_std[0] > 0 or noise_std[1] > 0:
+            wrench = wrench + np.concatenate([self._rng.normal(0, noise_std[0], 3), self._rng.normal(0, noise_std[1], 3)])
+        return wrench
+
+    def set_setpoint(self, T_base_ee: np.ndarray) -> None:
+        """Set the impedance setpoint directly (the KRC peer applies FRI commands this way; no profile)."""
+        with self._lock:
+            self._xd[:3] = T_base_ee[:3, 3]
+            self._set_setpoint_rotation(np.asarray(T_base_ee[:3, :3], dtype=np.float64))
+
+    def step(self, n: int = 1) -> None:
+        """Advance the simulation ``n`` cycles with the current setpoint."""
+        with self._lock:
+            for _ in range(n):
+                self._step()
+
+    def settle(self, duration: float) -> ArmState:
+        """Hold the current setpoint for ``duration`` s of simulated time (paced in real-time mode)."""
+        with self._lock:
+            self._require_ready()
+            pacer = self._pacer()
+            t0 = self._t
+            for _ in range(int(round(duration / self.cycle_s))):
+                self._step()
+                pacer(self._t - t0)
+            return self.state()
+
+    def teleport(self, T_base_ee: np.ndarray) -> None:
+        """Put the arm at rest at a pose (setpoint and measured), forgetting the contact history."""
+        T = check_pose(T_base_ee, self.limits)
+        with self._lock:
+            self._reset_state(T)
+
+    @property
+    def time_s(self) -> float:
+        return self._t
+
+
+def _no_pacing(_: float) -> None:
+    return None
+
+
+def make_sim_arm(config: ArmConfig, world: World | None = None) -> SimArm:
+    """Registry entry of ``type="sim"``: a :class:`SimArm` over ``world`` (or ``config.world``)."""
+    return SimArm.from_config(config, world=world)
