@@ -1,0 +1,277 @@
+"""The exploration controller: one press per grid vertex (Falco et al. 2019, Algorithm 3).
+
+Per vertex:
+
+1. move (stiff in x-y, compliant in z) to the approach pose above the vertex;
+2. take ``tare_frames`` skin frames off contact (a tare, when the calibration has force models);
+3. press along base -z until the first module reaches beta (or the arm feels beta,
+   ``contact_source="arm"``), capped by the force limit and the deepest planned height;
+4. press on by ``extra_depth`` or until the skin's total force reaches ``total_force``;
+5. settle on the final setpoint, average ``n_frames`` skin frames, take the modules
+   at or above beta as contacts, their points from the measured pose;
+6. retract to the approach pose.
+
+Safety: a measured force above the limit, a lost skin stream (a typed
+:class:`~drivers.errors.DeviceError` from the skin), an arm error or fault, or
+Ctrl-C abort the session: the arm is stopped and retracted straight up to the
+approach height, and :class:`~exploration.errors.ExplorationAborted` says what
+happened and at which vertex. Every target pose is checked against the arm's
+workspace before it is sent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from drivers.arm.base import Arm, ArmState, ImpedanceParams, PressResult, StopCondition
+from drivers.errors import DeviceError, DeviceTimeout
+from drivers.skin.base import Skin, SkinFrame
+from exploration.config import PressConfig
+from exploration.contacts import Contacts, extract_contacts
+from exploration.errors import ExplorationError, PlanError
+from exploration.grid import GridPlan, ee_pose_for_skin
+from exploration.recording import SessionWriter
+
+
+class SafetyAbort(ExplorationError):
+    """A safety condition the controller detected itself (force, fault); carries the abort reason."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class VertexResult:
+    """What one vertex produced."""
+
+    vertex: int
+    contacts: Contacts
+    press: PressResult | None  # the last press phase (None: no contact within the planned depth)
+    first_contact: PressResult | None
+
+
+def frame_forces(frames: list[SkinFrame], calibration: Any | None) -> np.ndarray:
+    """Forces ``(n, 36, 3)`` N of frames: the calibration's force models on the raw counts, else the device's forces."""
+    if calibration is not None and getattr(calibration, "has_force", False):
+        counts = np.stack([np.asarray(f.counts, dtype=np.float64) for f in frames])
+        return np.asarray(calibration.counts_to_force(counts), dtype=np.float64)
+    stack = []
+    for frame in frames:
+        if frame.forces is None:
+            raise ExplorationError(
+                f"skin frame {frame.sequence} has no forces: give a calibration with force models or stream device forces"
+            )
+        stack.append(np.asarray(frame.forces, dtype=np.float64))
+    return np.stack(stack)
+
+
+class Controller:
+    """Runs the per-vertex press cycle on an arm and a skin; records what it does.
+
+    Parameters
+    ----------
+    arm, skin
+        Connected devices (the arm usually a :class:`~exploration.armlog.RecordingArm`).
+    plan
+        The grid.
+    press
+        Press settings.
+    positions_ee : (36, 3)
+        Module positions in the end-effector frame, metres.
+    T_ee_skin : (4, 4)
+        Skin mounting (targets put the skin-frame origin on the vertex).
+    calibration
+        Skin calibration (or None): force models and tare.
+    writer
+        Session file (None: nothing recorded, e.g. replay).
+    press_measure
+        Module forces for the stop condition; default the skin's latest frame.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        skin: Skin,
+        plan: GridPlan,
+        press: PressConfig,
+        positions_ee: np.ndarray,
+        T_ee_skin: np.ndarray,
+        calibration: Any | None = None,
+        writer: SessionWriter | None = None,
+        press_measure: Callable[[], np.ndarray] | None = None,
+        on_tare_rejected: Callable[[int, str], None] | None = None,
+    ) -> None:
+        self.arm = arm
+        self.skin = skin
+        self.plan = plan
+        self.press_config = press
+        self.positions_ee = positions_ee
+        self.T_ee_skin = T_ee_skin
+        self.calibration = calibration
+        self.writer = writer
+        self.press_measure = press_measure or self._latest_skin_forces
+        self.on_tare_rejected = on_tare_rejected
+        self.last_state: ArmState | None = None
+
+    # ----------------------------------------------------------------------------------- helpers
+
+    def _latest_skin_forces(self) -> np.ndarray:
+        frame = self.skin.latest()
+        if frame is None:
+            raise DeviceTimeout("no skin frame yet")
+        forces = frame_forces([frame], self.calibration)[0]
+        return forces
+
+    def _check_target(self, T_base_ee: np.ndarray) -> None:
+        low, high = np.asarray(self.arm.limits.workspace_min), np.asarray(self.arm.limits.workspace_max)
+        position = T_base_ee[:3, 3]
+        if np.any(position < low) or np.any(position > high):
+            raise PlanError(f"target {position.round(4).tolist()} m is outside the workspace {low.tolist()} .. {high.tolist()}")
+
+    def _check_state(self, state: ArmState, vertex: int) -> ArmState:
+        self.last_state = state
+        if state.fault:
+            raise SafetyAbort(f"arm fault at vertex {vertex}: {state.fault}", "arm")
+        force = float(np.linalg.norm(np.asarray(state.wrench)[:3]))
+        if force > self.press_config.force_limit:
+            raise SafetyAbort(
+                f"measured force {force:.1f} N above the limit {self.press_config.force_limit:.1f} N at vertex {vertex}", "force"
+            )
+        return state
+
+    def _move(self, T_base_ee: np.ndarray, speed: float, vertex: int) -> ArmState:
+        self._check_target(T_base_ee)
+        return self._check_state(self.arm.move_to(T_base_ee, speed), vertex)
+
+    def _acquire(self, vertex: int, purpose: str, n: int) -> list[SkinFrame]:
+        frames = self.skin.wait_frames(n, timeout=self.press_config.frame_timeout + n * 0.05)
+        if self.writer is not None:
+            self.writer.write(
+                "/skin/acquisition",
+                {
+                    "vertex": vertex,
+                    "purpose": purpose,
+                    "sequences": [f.sequence for f in frames],
+                    "device_time_us": [f.device_time_us for f in frames],
+                    "host_time_ns": [f.host_time_ns for f in frames],
+                },
+            )
+        return frames
+
+    def approach_pose(self, vertex: int) -> np.ndarray:
+        return ee_pose_for_skin(self.plan.skin_target(vertex, self.plan.approach_z), self.T_ee_skin)
+
+    # ----------------------------------------------------------------------------------- the cycle
+
+    def prepare(self) -> None:
+        """Compliant along z, stiff elsewhere (the paper's Cartesian impedance for exploration)."""
+        c = self.press_config
+        self.arm.set_impedance(ImpedanceParams(stiffness=(c.stiffness_xy, c.stiffness_xy, c.stiffness_z, 200.0, 200.0, 200.0)))
+
+    def _tare(self, vertex: int, frames: list[SkinFrame]) -> None:
+        calibration = self.calibration
+        if calibration is None or not getattr(calibration, "has_force", False) or not hasattr(calibration, "with_tare"):
+            return
+        from calibration.errors import CalibrationError
+        from calibration.tare import estimate_tare
+
+        counts = np.stack([np.asarray(f.counts, dtype=np.float64) for f in frames])
+        wrench = None if self.last_state is None else np.asarray(self.last_state.wrench, dtype=np.float64)[None, :]
+        try:
+            result = estimate_tare(counts, wrench, calibration)
+        except CalibrationError as exc:
+            # A tare refused for load keeps the previous zero: the press itself is still valid.
+            if self.on_tare_rejected is not None:
+                self.on_tare_rejected(vertex, str(exc))
+            return
+        self.calibration = calibration.with_tare(result.counts, result.record())
+
+    def explore_vertex(self, vertex: int) -> VertexResult:
+        """Press at one vertex and return its contacts; raises on any safety condition (see the module docstring)."""
+        c, plan = self.press_config, self.plan
+        approach = self.approach_pose(vertex)
+        lowest = ee_pose_for_skin(plan.skin_target(vertex, plan.lowest_z), self.T_ee_skin)
+        self._check_target(lowest)
+        self._move(approach, c.travel_speed, vertex)
+        self._tare(vertex, self._acquire(vertex, "tare", c.tare_frames))
+
+        depth_budget = plan.approach_z - plan.lowest_z
+        if c.contact_source == "skin":
+            first_stop = StopCondition(force_above=c.force_limit, module_force_above=c.beta, depth=depth_budget, timeout=c.press_timeout)
+        else:
+            first_stop = StopCondition(force_above=c.beta, depth=depth_budget, timeout=c.press_timeout)
+        first = self.arm.press(first_stop, speed=c.press_speed, skin=self.press_measure if c.contact_source == "skin" else None)
+        self._check_press(first, vertex, contact_phase=True)
+        last: PressResult | None = None
+        if first.reason in ("module_force", "force"):
+            remaining = max(depth_budget - first.depth, 0.0)
+            extra = None if c.extra_depth is None else min(c.extra_depth, remaining)
+            if (extra is not None and extra > 0) or c.total_force is not None:
+                second_stop = StopCondition(
+                    force_above=c.force_limit,
+                    skin_force_above=c.total_force,
+                    depth=extra,
+                    timeout=c.press_timeout,
+                )
+                last = self.arm.press(second_stop, speed=c.press_speed, skin=self.press_measure)
+                self._check_press(last, vertex, contact_phase=False)
+            else:
+                last = first
+            # Settle on the final setpoint before measuring: the skin frames must see a static press.
+            self._move(last.state.T_base_ee_commanded, c.press_speed, vertex)
+            frames = self._acquire(vertex, "contact", c.n_frames)
+            state = self._check_state(self.arm.state(), vertex)
+            forces = frame_forces(frames, self.calibration).mean(axis=0)
+            contacts = extract_contacts(forces, state.T_base_ee, self.positions_ee, c.beta, vertex)
+        else:  # reached the deepest planned height without a contact: nothing under this vertex
+            state = first.state
+            contacts = extract_contacts(np.zeros((len(self.positions_ee), 3)), state.T_base_ee, self.positions_ee, c.beta, vertex)
+        self._move(approach, c.travel_speed, vertex)
+        return VertexResult(vertex, contacts, last, first)
+
+    def _check_press(self, result: PressResult, vertex: int, contact_phase: bool) -> None:
+        self._check_state(result.state, vertex)
+        c = self.press_config
+        if result.reason == "force_limit" or (result.reason == "force" and not (contact_phase and c.contact_source == "arm")):
+            raise SafetyAbort(
+                f"press at vertex {vertex} stopped on force {result.max_force:.1f} N (limit {c.force_limit:.1f} N)", "force"
+            )
+        if result.max_force > c.force_limit:
+            raise SafetyAbort(f"force {result.max_force:.1f} N above the limit {c.force_limit:.1f} N at vertex {vertex}", "force")
+        if result.reason == "timeout":
+            raise SafetyAbort(f"press at vertex {vertex} timed out after {result.duration:.1f} s at depth {result.depth * 1e3:.1f} mm", "arm")
+
+    def retract(self) -> bool:
+        """Stop, recover a fault, and move straight up to the approach height; True if the arm got there."""
+        for step in (self.arm.stop,):
+            try:
+                step()
+            except DeviceError:
+                pass
+        try:
+            state = self.arm.state()
+        except DeviceError:
+            state = self.last_state
+        if state is not None and state.fault:
+            try:
+                self.arm.recover()
+            except DeviceError:
+                return False
+        if state is None:
+            return False
+        # Straight up from the measured position: no lateral motion while possibly in contact.
+        target = np.array(state.T_base_ee, dtype=np.float64)
+        up = ee_pose_for_skin(np.array([0.0, 0.0, self.plan.approach_z]), self.T_ee_skin)[2, 3]
+        target[2, 3] = max(target[2, 3], up)
+        target[:3, :3] = self.approach_pose(0)[:3, :3]
+        try:
+            self._check_target(target)
+            self.arm.move_to(target, self.press_config.travel_speed / 2)
+        except (DeviceError, ExplorationError):
+            return False
+        return True

@@ -1,0 +1,234 @@
+"""The devices a session drives, bundled, and how to build them from a configuration.
+
+:class:`Devices` holds a connected arm and skin (any backend: live, simulated or
+replayed) and what the session records about them. :func:`make_devices` builds
+them from the ``skin``/``arm`` strings of a :class:`~exploration.config.SessionConfig`
+(``sim``, ``serial:URL``, ``can:INTERFACE:CHANNEL``, ``fri:HOST:PORT``);
+:func:`simulated_devices` builds the embedded default: a simulated table with one
+object, the simulated arm in process, and the simulated skin speaking the wire
+protocol over a pseudo-terminal, read by the real serial driver.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from drivers.arm.base import Arm, SkinMeasure
+from drivers.skin.base import Skin
+from exploration.config import ObjectConfig, SessionConfig
+from exploration.errors import ConfigError, ExplorationError
+from exploration.grid import Box
+
+RawListener = Callable[[int, Any], None]
+
+
+@dataclass
+class Devices:
+    """Connected devices of one session.
+
+    Attributes
+    ----------
+    arm, skin
+        The devices, connected.
+    skin_transport : str
+        ``"serial"`` or ``"can"``: how raw chunks are recorded.
+    press_measure : callable or None
+        Module forces ``(36, 3)`` N for the press's stop condition; ``None``: the skin's latest frame.
+        The simulated devices pass the simulated arm's pad model here, because a simulated arm
+        running faster than real time outruns the skin stream's wall-clock rate.
+    object_box : Box or None
+        The object's region when the devices know it (simulated world), for planning without a box.
+    table_height : float or None
+        Known table height (simulated world), metres.
+    description : dict
+        What the session file records about the devices (types, world set-up).
+    sim_time : callable or None
+        The simulated arm's clock (seconds), to report the session's real-time duration.
+    """
+
+    arm: Arm
+    skin: Skin
+    skin_transport: str = "serial"
+    press_measure: SkinMeasure | None = None
+    object_box: Box | None = None
+    table_height: float | None = None
+    description: dict[str, Any] = field(default_factory=dict)
+    sim_time: Callable[[], float] | None = None
+    world: Any = None
+    _closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def add_raw_listener(self, callback: RawListener) -> None:
+        """Receive every raw chunk of the skin's transport (the recording hook)."""
+        add = getattr(self.skin, "add_raw_listener", None)
+        if add is None:
+            raise ExplorationError(f"{type(self.skin).__name__} has no raw-chunk hook: its stream cannot be recorded")
+        add(callback)
+
+    def remove_raw_listener(self, callback: RawListener) -> None:
+        remove = getattr(self.skin, "remove_raw_listener", None)
+        if remove is not None:
+            remove(callback)
+
+    def close(self) -> None:
+        """Close the skin, then the arm, then whatever the devices were built on; idempotent."""
+        closers, self._closers = self._closers, []
+        for close in closers:
+            try:
+                close()
+            except Exception:  # closing the rest matters more than one failing close
+                pass
+
+    def __enter__(self) -> Devices:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def resolve_object(config: SessionConfig) -> ObjectConfig:
+    """Object name and pose for the simulated table: the configured ones, else random for the seed.
+
+    The result is what the session records, so a resumed session puts the same object in the same place.
+    """
+    from drivers.sim.objects import builtin_object_names
+
+    rng = np.random.default_rng(config.seed)
+    names = builtin_object_names()
+    name = config.object.name if config.object.name is not None else names[int(rng.integers(len(names)))]
+    if config.object.pose is not None:
+        return ObjectConfig(name=name, pose=config.object.pose)
+    x = float(rng.uniform(0.50, 0.60))
+    y = float(rng.uniform(-0.05, 0.05))
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    return ObjectConfig(name=name, pose=(x, y, yaw))
+
+
+def parse_skin(spec: str) -> dict[str, Any]:
+    """``sim``, ``serial:URL`` or ``can:INTERFACE:CHANNEL`` as SkinConfig keyword arguments."""
+    kind, _, rest = spec.partition(":")
+    if kind == "sim" and not rest:
+        return {"type": "sim"}
+    if kind == "serial" and rest:
+        return {"type": "serial", "url": rest}
+    if kind == "can":
+        interface, _, channel = rest.partition(":")
+        if interface and channel:
+            return {"type": "can", "interface": interface, "channel": channel}
+    raise ConfigError(f"skin {spec!r}: expected sim, serial:URL or can:INTERFACE:CHANNEL")
+
+
+def parse_arm(spec: str) -> dict[str, Any]:
+    """``sim`` or ``fri:HOST:PORT`` as ArmConfig keyword arguments."""
+    kind, _, rest = spec.partition(":")
+    if kind == "sim" and not rest:
+        return {"type": "sim"}
+    if kind == "fri":
+        host, _, port = rest.rpartition(":")
+        if host and port.isdigit():
+            return {"type": "fri", "host": host, "port": int(port)}
+    raise ConfigError(f"arm {spec!r}: expected sim or fri:HOST:PORT")
+
+
+def simulated_devices(
+    object_name: str | None = None,
+    pose: tuple[float, float, float] | None = None,
+    seed: int = 0,
+    pacing: bool = False,
+    table_height: float = 0.0,
+    skin_transport: str = "pty",
+    skin_options: dict[str, Any] | None = None,
+    arm_options: dict[str, Any] | None = None,
+    world: Any = None,
+) -> Devices:
+    """The embedded default devices: a simulated world, arm and skin (through the real skin driver).
+
+    Parameters
+    ----------
+    object_name, pose
+        Built-in object and its pose on the table (x m, y m, yaw rad); random for the seed when None.
+        Ignored when ``world`` is given.
+    seed
+        Seeds the object pose, the skin's noise and the arm.
+    pacing
+        Run the simulated arm at real-time pace.
+    skin_transport
+        ``"pty"`` (serial driver over a pseudo-terminal) or ``"can"`` (CAN driver on a virtual bus).
+    skin_options, arm_options
+        Extra :class:`~drivers.skin.config.SkinConfig` / ``ArmConfig`` fields.
+    world
+        A ready :class:`~drivers.sim.world.World` (e.g. with extra obstacles) instead of one object.
+    """
+    from drivers.arm.config import ArmConfig, make_arm  # type: ignore[import-not-found]
+    from drivers.sim.world import World
+    from drivers.skin.config import SkinConfig, make_skin
+
+    description: dict[str, Any] = {"arm": {"type": "sim", "pacing": pacing}, "skin": {"type": "sim", "transport": skin_transport}}
+    if world is None:
+        from drivers.sim.objects import builtin_object
+
+        resolved = resolve_object(SessionConfig(seed=seed, object=ObjectConfig(object_name, pose)))
+        assert resolved.name is not None and resolved.pose is not None
+        world = World(table_height=table_height)
+        world.add(builtin_object(resolved.name), resolved.pose[:2], resolved.pose[2])
+        description["world"] = {"object": resolved.name, "pose": list(resolved.pose), "table_height": table_height}
+    else:
+        description["world"] = {
+            "objects": [{"name": o.name, "T_base_object": o.T_base_object.tolist()} for o in world.objects],
+            "table_height": world.table_height,
+        }
+    arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)
+    devices = Devices(arm=arm, skin=None, world=world, table_height=world.table_height, description=description)  # type: ignore[arg-type]
+    try:
+        arm.connect()
+        devices._closers.append(arm.close)
+        # Counts and the device's own forces: points need forces without a calibration file, a later
+        # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
+        options = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, **(skin_options or {})}
+        skin = make_skin(SkinConfig(type="sim", sim_transport=skin_transport, **options), force_source=arm.module_forces)  # type: ignore[arg-type]
+        skin.connect()
+        devices._closers.insert(0, skin.close)
+    except BaseException:
+        devices.close()
+        raise
+    devices.skin = skin
+    devices.skin_transport = "can" if skin_transport == "can" else "serial"
+    devices.sim_time = lambda: float(arm.state().time_s)
+    if world.objects:
+        lows, highs = zip(*(o.world_bounds() for o in world.objects), strict=True)
+        low, high = np.min(lows, axis=0), np.max(highs, axis=0)
+        devices.object_box = Box((float(low[0]), float(low[1])), (float(high[0]), float(high[1])), float(high[2]))
+    return devices
+
+
+def make_devices(config: SessionConfig) -> Devices:
+    """Build and connect the devices a configuration names (``sim`` pieces on the simulated world)."""
+    skin_spec, arm_spec = parse_skin(config.skin), parse_arm(config.arm)
+    if skin_spec["type"] == "sim" and arm_spec["type"] == "sim":
+        obj = resolve_object(config)
+        height = config.table.height if config.table.height is not None else 0.0
+        return simulated_devices(obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height)
+    if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
+        raise ConfigError("a simulated skin needs the simulated arm (its forces come from the arm's contact model) and vice versa")
+    from drivers.arm.config import ArmConfig, make_arm
+    from drivers.skin.config import SkinConfig, make_skin
+
+    arm = make_arm(ArmConfig(**arm_spec))
+    devices = Devices(arm=arm, skin=None, description={"arm": arm_spec, "skin": skin_spec})  # type: ignore[arg-type]
+    try:
+        arm.connect()
+        devices._closers.append(arm.close)
+        skin = make_skin(SkinConfig(**skin_spec))
+        skin.connect()
+        devices._closers.insert(0, skin.close)
+    except BaseException:
+        devices.close()
+        raise
+    devices.skin = skin
+    devices.skin_transport = skin_spec["type"]
+    devices.table_height = config.table.height
+    return devices

@@ -1,0 +1,563 @@
+"""Sessions: run, resume and replay an exploration, and write its outputs.
+
+A session lives in one directory::
+
+    DIR/session.mcap             the recording (see docs/exploration.md for its channels)
+    DIR/session.resume-N.mcap    one more file per resumption
+    DIR/cloud.pcd                the tactile cloud, table removed (float32 PCD, as PCL writes it)
+    DIR/contacts.npz             every contact: points (float64), forces, modules, vertex ids, table mask
+
+:func:`run_session` explores (or, with ``resume=True``, continues after the last
+completed vertex); :func:`replay_session` runs the same controller on replay devices
+built from the recording and recomputes the cloud from the raw skin stream.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import DeviceError, SafetyLimitExceeded
+from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
+from exploration.armlog import RecordingArm, ReplayArm, limits_from_dict, limits_to_dict
+from exploration.config import ObjectConfig, SessionConfig, config_from_dict
+from exploration.contacts import Contacts, module_positions_ee
+from exploration.controller import Controller, SafetyAbort
+from exploration.devices import Devices
+from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError
+from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
+from exploration.recording import FORMAT_VERSION, SessionLog, SessionWriter, next_segment_path, read_session_file, session_segments
+from exploration.replay import ReplaySkin, decode_recording, encode_raw_chunk
+from exploration.table import TableFit, remove_table
+
+FLOOR_BELOW_TABLE = 0.005  # presses may end this far below a known table top (pad compression), metres
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Reported after every vertex (and once, with ``done == first``, before the first)."""
+
+    done: int  # vertices completed so far, this and earlier segments
+    total: int
+    vertex: int | None  # the vertex just completed
+    contacts: int  # contacts of that vertex
+    total_contacts: int
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+@dataclass
+class SessionResult:
+    """What a session (or a replay) produced."""
+
+    vertices: int  # planned
+    completed: int
+    contacts: int  # all contacts, table included
+    points: int  # cloud points (table removed)
+    table_points: int
+    aborts: int  # aborts recorded in the session, all segments
+    duration_s: float  # wall clock of this run
+    sim_duration_s: float | None  # simulated arm's clock over this run (the real-time duration)
+    cloud: Path | None
+    contacts_file: Path | None
+    session: Path
+    segments: list[Path] = field(default_factory=list)
+    cloud_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    table_method: str = "none"
+    abort: ExplorationAborted | None = None
+    identical: bool | None = None  # replay only: same contacts as recorded, bit for bit
+    recognition: dict[str, Any] | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary (``vtac explore --json``)."""
+        out: dict[str, Any] = {
+            "vertices": self.vertices,
+            "completed": self.completed,
+            "contacts": self.contacts,
+            "points": self.points,
+            "table_points": self.table_points,
+            "aborts": self.aborts,
+            "duration_s": round(self.duration_s, 3),
+            "sim_duration_s": None if self.sim_duration_s is None else round(self.sim_duration_s, 3),
+            "cloud": None if self.cloud is None else str(self.cloud),
+            "contacts_file": None if self.contacts_file is None else str(self.contacts_file),
+            "session": str(self.session),
+            "segments": [str(s) for s in self.segments],
+            "table_method": self.table_method,
+        }
+        if self.abort is not None:
+            out["abort"] = {"reason": self.abort.reason, "vertex": self.abort.vertex, "message": str(self.abort)}
+        if self.identical is not None:
+            out["identical"] = self.identical
+        if self.recognition is not None:
+            out["recognition"] = self.recognition
+        return out
+
+
+# ------------------------------------------------------------------------------------------- inputs
+
+
+def load_calibration(path: str | None, serial_number: str | None) -> Any | None:
+    """The skin's calibration file, checked against the skin's serial number (None without a file)."""
+    if path is None:
+        return None
+    from calibration.model import SkinCalibration
+
+    return SkinCalibration.load(path, expected_serial=serial_number)
+
+
+def calibration_from_record(record: dict[str, Any]) -> Any | None:
+    """The calibration a session recorded verbatim (None when it ran without one)."""
+    content = record.get("content")
+    if not content:
+        return None
+    from calibration.model import SkinCalibration
+
+    return SkinCalibration.from_dict(json.loads(content), source=record.get("source") or "session")
+
+
+def resolve_box(config: SessionConfig, devices: Devices | None) -> Box:
+    """The object's region: the configured box, else from the visual cloud, else what the devices know."""
+    grid = config.grid
+    if grid.bbox_min is not None and grid.bbox_max is not None:
+        top = grid.top_z
+        if top is None:
+            if devices is not None and devices.object_box is not None:
+                top = devices.object_box.top_z
+            else:
+                raise PlanError("grid.top_z is needed with a user box (the object's highest point, metres)")
+        return Box(grid.bbox_min, grid.bbox_max, float(top)).grown(grid.margin)
+    if grid.visual_cloud is not None:
+        from recognition.clouds import load_points
+
+        table = config.table.height if config.table.height is not None else (devices.table_height if devices else None)
+        box = box_from_cloud(load_points(grid.visual_cloud), margin=grid.margin, table_height=table)
+        return box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)
+    if devices is not None and devices.object_box is not None:
+        return devices.object_box.grown(grid.margin)
+    raise PlanError("no object box: give grid.bbox_min/bbox_max (and top_z) or grid.visual_cloud")
+
+
+def make_plan(config: SessionConfig, box: Box, table_height: float | None) -> GridPlan:
+    floor = None if table_height is None else table_height - FLOOR_BELOW_TABLE
+    g = config.grid
+    return plan_grid(box, step=g.step, clearance=g.clearance, max_depth=config.press.max_depth, order=g.order, floor_z=floor)
+
+
+# ------------------------------------------------------------------------------------------- outputs
+
+
+def assemble_cloud(contacts: list[Contacts], config: SessionConfig) -> tuple[np.ndarray, TableFit, dict[str, np.ndarray]]:
+    """All contacts in vertex order -> (object cloud, table fit, arrays for contacts.npz)."""
+    contacts = sorted(contacts, key=lambda c: c.vertex)
+    points = np.vstack([c.points for c in contacts]) if contacts else np.zeros((0, 3))
+    arrays = {
+        "points": points,
+        "forces": np.vstack([c.forces for c in contacts]) if contacts else np.zeros((0, 3)),
+        "modules": np.concatenate([c.modules for c in contacts]) if contacts else np.zeros(0, np.int64),
+        "vertices": np.concatenate([np.full(len(c.modules), c.vertex, np.int64) for c in contacts]) if contacts else np.zeros(0, np.int64),
+    }
+    fit = remove_table(points, config.table, seed=config.seed)
+    arrays["table"] = ~fit.keep
+    return np.ascontiguousarray(points[fit.keep]), fit, arrays
+
+
+def write_outputs(cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: Path) -> tuple[Path | None, Path]:
+    """Write the cloud (if it has points) and the contacts beside it (``<stem>.contacts.npz`` or ``contacts.npz``)."""
+    from recognition.clouds import write_cloud
+
+    cloud_path.parent.mkdir(parents=True, exist_ok=True)
+    contacts_path = cloud_path.parent / ("contacts.npz" if cloud_path.stem == "cloud" else f"{cloud_path.stem}.contacts.npz")
+    np.savez(contacts_path, cloud=cloud, **arrays)
+    if len(cloud) == 0:
+        if cloud_path.exists():
+            cloud_path.unlink()
+        return None, contacts_path
+    return write_cloud(cloud_path, cloud), contacts_path
+
+
+# ------------------------------------------------------------------------------------------- recorded state
+
+
+@dataclass
+class RecordedSession:
+    """A session read back: its start record, plan, and the contacts of the completed vertices."""
+
+    segments: list[Path]
+    logs: list[SessionLog]
+    start: dict[str, Any]
+    config: SessionConfig
+    plan: GridPlan
+    contacts: dict[int, Contacts]
+    aborts: int
+
+    @property
+    def completed(self) -> int:
+        return len(self.contacts)
+
+
+def read_recorded_session(session: str | Path) -> RecordedSession:
+    """Read every segment of a session; completed vertices are those with a vertex-completed marker."""
+    segments = session_segments(session)
+    logs = [read_session_file(s) for s in segments]
+    start = logs[0].first("/session/config")
+    if start.get("format_version") != FORMAT_VERSION:
+        raise SessionFileError(f"{segments[0]}: session format {start.get('format_version')} (this version reads {FORMAT_VERSION})")
+    contacts: dict[int, Contacts] = {}
+    aborts = 0
+    for log in logs:
+        done = {p["vertex"] for p in log.topic("/exploration/vertex_done")}
+        for payload in log.topic("/exploration/contacts"):
+            if payload["vertex"] in done:
+                contacts[payload["vertex"]] = Contacts.from_dict(payload)
+        aborts += sum(1 for e in log.topic("/exploration/event") if e.get("kind") == "abort")
+        # A segment without an end or abort event was killed: it counts as an abort too.
+        events = [e.get("kind") for e in log.topic("/exploration/event")]
+        if "end" not in events and "abort" not in events:
+            aborts += 1
+    expected = list(range(len(contacts)))
+    if sorted(contacts) != expected:
+        raise SessionFileError(f"{segments[0]}: completed vertices are not a prefix of the plan: {sorted(contacts)[:10]}...")
+    return RecordedSession(
+        segments, logs, start, config_from_dict(start["config"]), GridPlan.from_dict(start["plan"]), contacts, aborts
+    )
+
+
+# ------------------------------------------------------------------------------------------- live sessions
+
+
+def _identity_dict(identity: SkinIdentity) -> dict[str, Any]:
+    return {"serial_number": identity.serial_number, "firmware_version": identity.firmware_version, "n_modules": identity.n_modules}
+
+
+def _abort_reason(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted"
+    if isinstance(exc, SafetyAbort):
+        return exc.reason
+    if isinstance(exc, SafetyLimitExceeded):
+        return "force" if "force" in str(exc).lower() else "arm"
+    if isinstance(exc, DeviceError):
+        # Skin errors come from wait_frames / the press measure; everything else is the arm's.
+        return "skin" if getattr(exc, "_vtac_skin", False) else "arm"
+    return "error"
+
+
+class _SkinErrorTag:
+    """Marks DeviceErrors raised by the skin so the abort message can say which device failed."""
+
+    def __init__(self, skin: Any) -> None:
+        self._skin = skin
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._skin, name)
+
+    def wait_frames(self, n: int, timeout: float) -> list:
+        try:
+            return self._skin.wait_frames(n, timeout)  # type: ignore[no-any-return]
+        except DeviceError as exc:
+            exc._vtac_skin = True  # type: ignore[attr-defined]
+            raise
+
+    def latest(self) -> Any:
+        return self._skin.latest()
+
+
+def run_session(
+    config: SessionConfig,
+    devices: Devices,
+    output_dir: str | Path,
+    *,
+    progress: ProgressCallback | None = None,
+    resume: bool = False,
+    cloud_name: str = "cloud.pcd",
+) -> SessionResult:
+    """Explore the object with the devices and write the session directory.
+
+    Parameters
+    ----------
+    config
+        The session configuration (ignored on resume: the recorded one is used).
+    devices
+        Connected devices; not closed here.
+    output_dir
+        Session directory; must not hold a session unless ``resume``.
+    progress
+        Called after every vertex.
+    resume
+        Continue the session in ``output_dir`` after its last completed vertex.
+
+    Returns
+    -------
+    SessionResult
+        With ``abort`` set if the session was aborted (the arm retracted, the file closed).
+
+    Raises
+    ------
+    ExplorationAborted
+        Never: an abort is reported in the result. Planning and file errors raise before any motion.
+    """
+    started = time.monotonic()
+    output_dir = Path(output_dir)
+    previous: RecordedSession | None = None
+    identity = devices.skin.identify()
+    if resume:
+        previous = read_recorded_session(output_dir)
+        config = previous.config
+        plan = previous.plan
+        calibration = calibration_from_record(previous.logs[0].first("/session/calibration"))
+        if calibration is not None and calibration.serial_number != identity.serial_number:
+            raise SessionFileError(f"session was recorded with skin {calibration.serial_number}, this skin is {identity.serial_number}")
+        path = next_segment_path(output_dir)
+        first_vertex = previous.completed
+    else:
+        if (output_dir / "session.mcap").exists():
+            raise SessionFileError(f"{output_dir}: holds a session already (resume it with --resume, or choose another directory)")
+        calibration = load_calibration(config.calibration, identity.serial_number)
+        table_height = config.table.height if config.table.height is not None else devices.table_height
+        plan = make_plan(config, resolve_box(config, devices), table_height)
+        path = output_dir / "session.mcap"
+        first_vertex = 0
+        world = devices.description.get("world")
+        if world and "object" in world:  # record the resolved object so a resumption rebuilds the same world
+            config = config.replace(object=ObjectConfig(world["object"], tuple(world["pose"])))  # type: ignore[arg-type]
+    T_ee_skin = np.asarray(getattr(calibration, "T_ee_skin", DEFAULT_T_EE_SKIN), dtype=np.float64)
+    positions = module_positions_ee(calibration, T_ee_skin)
+    check_workspace(plan, devices.arm.limits, T_ee_skin)
+    if calibration is not None and getattr(calibration, "has_force", False):
+        devices.skin.set_calibration(calibration)
+
+    writer = SessionWriter(path)
+    sim_start = devices.sim_time() if devices.sim_time else None
+    segment = 0 if previous is None else len(previous.segments)
+    writer.write(
+        "/session/config",
+        {
+            "format_version": FORMAT_VERSION,
+            "segment": segment,
+            "first_vertex": first_vertex,
+            "wall_time": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+            "config": config.to_dict(),
+            "plan": plan.to_dict(),
+            "T_ee_skin": T_ee_skin.tolist(),
+            "skin": {**_identity_dict(identity), "transport": devices.skin_transport, **devices.description.get("skin", {})},
+            "arm": {"limits": limits_to_dict(devices.arm.limits), **devices.description.get("arm", {})},
+            "world": devices.description.get("world"),
+        },
+    )
+    calibration_source = None if previous is not None else config.calibration
+    content = None
+    if calibration is not None:
+        content = json.dumps(calibration.to_dict()) if hasattr(calibration, "to_dict") else None
+    writer.write(
+        "/session/calibration",
+        {
+            "serial_number": getattr(calibration, "serial_number", identity.serial_number),
+            "source": calibration_source,
+            "content": content,
+            "module_positions_ee": positions.tolist(),
+        },
+    )
+
+    def record_raw(host_time_ns: int, chunk: Any) -> None:
+        transport, data = encode_raw_chunk(chunk)
+        writer.write("/skin/raw", {"host_time_ns": host_time_ns, "transport": transport, "data": data}, log_time_ns=host_time_ns)
+
+    devices.add_raw_listener(record_raw)
+    arm = RecordingArm(devices.arm, writer)
+
+    def tare_rejected(vertex: int, message: str) -> None:
+        writer.write("/exploration/event", {"kind": "start", "vertex": vertex, "reason": "tare-rejected", "message": message})
+
+    controller = Controller(
+        arm,  # type: ignore[arg-type]
+        _SkinErrorTag(devices.skin),  # type: ignore[arg-type]
+        plan,
+        config.press,
+        positions,
+        T_ee_skin,
+        calibration=calibration,
+        writer=writer,
+        press_measure=devices.press_measure,
+        on_tare_rejected=tare_rejected,
+    )
+    contacts: dict[int, Contacts] = dict(previous.contacts) if previous else {}
+    total_contacts = sum(len(c.modules) for c in contacts.values())
+    abort: ExplorationAborted | None = None
+    vertex: int | None = None
+    try:
+        writer.write("/exploration/event", {"kind": "start", "vertex": first_vertex, "reason": None, "message": None}, flush=True)
+        if progress:
+            progress(Progress(first_vertex, len(plan), None, 0, total_contacts))
+        controller.prepare()
+        for vertex in range(first_vertex, len(plan)):
+            result = controller.explore_vertex(vertex)
+            payload = result.contacts.to_dict()
+            if result.press is not None:
+                payload["press"] = {"reason": result.press.reason, "depth": result.press.depth, "max_force": result.press.max_force}
+            writer.write("/exploration/contacts", payload)
+            writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": len(result.contacts.modules)}, flush=True)
+            contacts[vertex] = result.contacts
+            total_contacts += len(result.contacts.modules)
+            if progress:
+                progress(Progress(vertex + 1, len(plan), vertex, len(result.contacts.modules), total_contacts))
+        vertex = None
+    except (DeviceError, ExplorationError, KeyboardInterrupt, Exception) as exc:
+        reason = _abort_reason(exc)
+        retracted = controller.retract()
+        where = f"vertex {vertex}" if vertex is not None else "start"
+        if vertex is not None:
+            x, y = plan.vertices[vertex]
+            where += f" ({x:.3f}, {y:.3f}) m"
+        what = "interrupted (Ctrl-C)" if reason == "interrupted" else f"{type(exc).__name__}: {exc}"
+        message = (
+            f"aborted at {where} after {len(contacts)} of {len(plan)} vertices: {what}; "
+            f"arm {'retracted' if retracted else 'NOT retracted'}; session {path} (resume with --resume)"
+        )
+        writer.write("/exploration/event", {"kind": "abort", "vertex": vertex, "reason": reason, "message": message}, flush=True)
+        abort = ExplorationAborted(message, reason=reason, vertex=vertex, completed=len(contacts), session=str(path), retracted=retracted)
+        abort.__cause__ = exc
+    finally:
+        devices.remove_raw_listener(record_raw)
+        if abort is None:
+            writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": None, "message": None})
+        writer.close()
+
+    cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
+    cloud_path, contacts_path = write_outputs(cloud, arrays, output_dir / cloud_name)
+    aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
+    sim_end = devices.sim_time() if devices.sim_time else None
+    return SessionResult(
+        vertices=len(plan),
+        completed=len(contacts),
+        contacts=len(arrays["points"]),
+        points=len(cloud),
+        table_points=int(arrays["table"].sum()),
+        aborts=aborts,
+        duration_s=time.monotonic() - started,
+        sim_duration_s=None if sim_start is None or sim_end is None else sim_end - sim_start,
+        cloud=cloud_path,
+        contacts_file=contacts_path,
+        session=output_dir / "session.mcap",
+        segments=session_segments(output_dir),
+        cloud_points=cloud,
+        table_method=fit.method,
+        abort=abort,
+    )
+
+
+# ------------------------------------------------------------------------------------------- replay
+
+
+def replay_session(
+    session: str | Path,
+    output: str | Path | None = None,
+    *,
+    beta: float | None = None,
+    calibration: str | None = None,
+    progress: ProgressCallback | None = None,
+) -> SessionResult:
+    """Run the controller again on replay devices built from a recording and rebuild the cloud.
+
+    With the recorded settings the contacts are the recorded ones bit for bit
+    (``identical`` in the result); ``beta`` or ``calibration`` recompute them from the raw
+    skin stream (the motions stay the recorded ones).
+
+    Parameters
+    ----------
+    session
+        Session directory or file.
+    output
+        Cloud file to write (default ``replay.pcd`` in the session directory).
+    """
+    started = time.monotonic()
+    recorded = read_recorded_session(session)
+    config = recorded.config if beta is None else recorded.config.replace(press__beta=beta)
+    contacts: dict[int, Contacts] = {}
+    total = len(recorded.plan)
+    total_contacts = 0
+    for log in recorded.logs:
+        start = log.first("/session/config")
+        done = [p["vertex"] for p in log.topic("/exploration/vertex_done")]
+        if not done:
+            continue
+        skin_record = start.get("skin", {})
+        identity = SkinIdentity(str(skin_record.get("serial_number", "")), str(skin_record.get("firmware_version", "")), 36)
+        if calibration is not None:
+            cal = load_calibration(calibration, identity.serial_number)
+        else:
+            cal = calibration_from_record(log.first("/session/calibration"))
+        T_ee_skin = np.asarray(getattr(cal, "T_ee_skin", start.get("T_ee_skin", DEFAULT_T_EE_SKIN)), dtype=np.float64)
+        positions = module_positions_ee(cal, T_ee_skin)
+        arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
+        frames = decode_recording(log.topic("/skin/raw"), skin_record.get("transport", "serial"))
+        skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
+        controller = Controller(arm, skin, recorded.plan, config.press, positions, T_ee_skin, calibration=cal)  # type: ignore[arg-type]
+        controller.prepare()
+        for vertex in range(int(start["first_vertex"]), max(done) + 1):
+            result = controller.explore_vertex(vertex)
+            contacts[vertex] = result.contacts
+            total_contacts += len(result.contacts.modules)
+            if progress:
+                progress(Progress(len(contacts), total, vertex, len(result.contacts.modules), total_contacts))
+    identical = beta is None and calibration is None and _same_contacts(contacts, recorded.contacts)
+    cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
+    session_dir = recorded.segments[0].parent
+    cloud_path, contacts_path = write_outputs(cloud, arrays, Path(output) if output is not None else session_dir / "replay.pcd")
+    return SessionResult(
+        vertices=total,
+        completed=len(contacts),
+        contacts=len(arrays["points"]),
+        points=len(cloud),
+        table_points=int(arrays["table"].sum()),
+        aborts=recorded.aborts,
+        duration_s=time.monotonic() - started,
+        sim_duration_s=None,
+        cloud=cloud_path,
+        contacts_file=contacts_path,
+        session=recorded.segments[0],
+        segments=recorded.segments,
+        cloud_points=cloud,
+        table_method=fit.method,
+        identical=identical if beta is None and calibration is None else None,
+    )
+
+
+def _same_contacts(a: dict[int, Contacts], b: dict[int, Contacts]) -> bool:
+    if sorted(a) != sorted(b):
+        return False
+    for vertex in a:
+        x, y = a[vertex], b[vertex]
+        if not (
+            np.array_equal(x.modules, y.modules)
+            and np.array_equal(x.points, y.points)
+            and np.array_equal(x.forces, y.forces)
+            and np.array_equal(x.T_base_ee, y.T_base_ee)
+        ):
+            return False
+    return True
+
+
+def recognise(model_path: str | Path, cloud: np.ndarray) -> dict[str, Any]:
+    """Label and score of a tactile cloud with a trained model (``recognition.model_io``)."""
+    try:
+        from recognition.model_io import load_model  # type: ignore[import-not-found]
+    except ImportError as exc:
+        raise ExplorationError(f"recognition models are not available in this installation ({exc})") from None
+    model = load_model(model_path)
+    prediction = model.predict([cloud])
+    labels, scores = (prediction if isinstance(prediction, tuple) else (prediction, None))
+    label = str(labels[0])
+    score = None
+    if scores is not None:
+        row = np.asarray(scores[0], dtype=np.float64).ravel()
+        score = float(row.max()) if row.size else None
+    return {"label": label, "score": score}
