@@ -1,0 +1,668 @@
+"""The simulated skin: a device that speaks the skin's wire protocol over a pseudo-terminal or a CAN bus.
+
+Module forces come from a force source (the simulated arm's contact model, or
+:class:`ScriptedLoad`); the optoelectronic model (:mod:`drivers.skin.optics`) turns
+them into counts, with per-channel Gaussian noise, a slow sinusoidal drift of the
+offsets (a thermal cycle) and optional dead modules (emitters off: zero counts and
+the module-fault status bit). The device firmware is modelled: a sample timer at the
+configured rate, start/stop/rate/identify commands with acknowledgements, rates
+checked against the link budget, an on-board calibration (the model's own inverse)
+for the forces payload, and a reboot after a power loss.
+
+Serial: :meth:`SimulatedSkin.start_pty` opens a pseudo-terminal and returns a stable
+path (a symlink to the slave tty, re-pointed when the device comes back after a
+simulated unplug, as udev's ``/dev/serial/by-id`` links are) that the serial driver
+opens like a real port. CAN: :meth:`SimulatedSkin.start_can` uses separate TX and RX
+python-can bus objects (the ``virtual`` interface by default, so the reader must live
+in the same process).
+
+Not modelled: the serial line's baud rate (a pty moves bytes as fast as the host reads
+them; rates are still checked against the configured link), CAN arbitration, bit
+timing and automatic bus-off recovery timing, USB latency, elastomer hysteresis.
+Fault injection: :meth:`corrupt_next`, :meth:`drop_next`, :meth:`disconnect` /
+:meth:`reconnect`, :meth:`inject_error_frames`, :meth:`bus_off`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import shutil
+import tempfile
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from drivers.errors import ConfigError, DeviceError
+from drivers.skin.base import COUNTS_MAX, N_MODULES, nominal_module_positions
+from drivers.skin.codec import (
+    DEFAULT_BAUDRATE,
+    DEFAULT_CAN_BITRATE,
+    DEFAULT_CAN_RATE_HZ,
+    DEFAULT_SERIAL_RATE_HZ,
+    STATUS_MODULE_FAULT,
+    STATUS_OVERRUN,
+    STATUS_SATURATED,
+    AckResult,
+    MessageType,
+    SerialStreamDecoder,
+    StreamContent,
+    can_bus_load,
+    decode_can_command,
+    encode_can_ack,
+    encode_can_cycle,
+    encode_can_identity,
+    encode_frame,
+    encode_sample,
+    format_serial_number,
+    identity_payload,
+    serial_max_rate_hz,
+)
+from drivers.skin.optics import FULL_SCALE_NORMAL_N, OptoelectronicModel
+
+if TYPE_CHECKING:
+    from drivers.skin.config import SkinConfig
+    from drivers.skin.stream import StreamingSkin
+
+log = logging.getLogger(__name__)
+
+ForceSource = Callable[[], np.ndarray]
+FIRMWARE_VERSION = (1, 0, 0)
+_MAX_CATCH_UP_S = 0.5  # wall-clock lag beyond which the firmware skips samples (and flags an overrun)
+
+
+class ScriptedLoad:
+    """A force source: a contact patch that presses, travels across the skin and releases, in a loop.
+
+    The patch is a Gaussian pressure distribution of ``radius_m`` centred on a point
+    moving on a circle of ``orbit_m`` around the skin centre; its total normal load
+    rises and falls as ``peak_N * sin^2(pi t / period_s)``, with a tangential drag of
+    ``drag`` times the normal load along the direction of motion. Forces are in the
+    skin frame (pressing is -z). Time from ``clock`` (seconds).
+    """
+
+    def __init__(self, peak_N: float = 8.0, period_s: float = 2.0, radius_m: float = 0.008, orbit_m: float = 0.012,
+                 drag: float = 0.1, clock: Callable[[], float] = time.monotonic) -> None:
+        self.peak_N = peak_N
+        self.period_s = period_s
+        self.radius_m = radius_m
+        self.orbit_m = orbit_m
+        self.drag = drag
+        self.clock = clock
+        self._t0 = clock()
+        self._positions = nominal_module_positions()[:, :2]
+
+    def __call__(self) -> np.ndarray:
+        t = self.clock() - self._t0
+        phase = 2.0 * np.pi * t / (4.0 * self.period_s)
+        centre = self.orbit_m * np.array([np.cos(phase), np.sin(phase)])
+        heading = np.array([-np.sin(phase), np.cos(phase)])
+        load = self.peak_N * np.sin(np.pi * t / self.period_s) ** 2
+        weights = np.exp(-np.sum((self._positions - centre) ** 2, axis=1) / (2.0 * self.radius_m**2))
+        normal = load * weights / max(weights.sum(), 1e-12)
+        normal = np.minimum(normal, FULL_SCALE_NORMAL_N)
+        forces = np.zeros((N_MODULES, 3))
+        forces[:, 2] = -normal
+        forces[:, :2] = self.drag * normal[:, None] * heading[None, :]
+        return forces
+
+
+def no_load() -> np.ndarray:
+    """A force source with nothing touching the skin."""
+    return np.zeros((N_MODULES, 3))
+
+
+@dataclass
+class SimCounters:
+    samples: int = 0  # samples taken while streaming
+    sent: int = 0  # samples handed to the link
+    dropped: int = 0  # samples not sent by fault injection
+    tx_overflows: int = 0  # frames lost because the host did not read (pty buffer full)
+    corrupted: int = 0
+    overruns: int = 0  # samples skipped because the simulation fell behind the wall clock
+    commands: int = 0
+    reboots: int = 0
+
+
+class _PtyLink:
+    """The device end of a pseudo-terminal, published under a stable symlink."""
+
+    def __init__(self) -> None:
+        self._dir = tempfile.mkdtemp(prefix="vtac-skin-")
+        self.path = os.path.join(self._dir, "tty")
+        self.master: int | None = None
+        self._slave: int | None = None
+        self.decoder = SerialStreamDecoder()
+
+    def open(self) -> None:
+        master, slave = os.openpty()
+        # Raw mode before anybody opens the slave: no echo of the host's commands, no newline translation.
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        temporary = self.path + ".new"
+        if os.path.lexists(temporary):
+            os.unlink(temporary)
+        os.symlink(os.ttyname(slave), temporary)
+        os.replace(temporary, self.path)
+        self.master, self._slave = master, slave
+        self.decoder.reset()
+
+    def close(self) -> None:
+        if os.path.lexists(self.path):
+            os.unlink(self.path)
+        for fd in (self.master, self._slave):
+            if fd is not None:
+                os.close(fd)
+        self.master = self._slave = None
+
+    def remove(self) -> None:
+        self.close()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def write(self, data: bytes) -> bool:
+        if self.master is None:
+            return False
+        try:
+            written = os.write(self.master, data)
+        except BlockingIOError:
+            return False
+        except OSError:
+            return False
+        return written == len(data)
+
+    def wait_input(self, timeout: float) -> bytes:
+        if self.master is None:
+            time.sleep(max(timeout, 0.0))
+            return b""
+        readable, _, _ = select.select([self.master], [], [], max(timeout, 0.0))
+        if not readable:
+            return b""
+        try:
+            return os.read(self.master, 4096)
+        except (BlockingIOError, OSError):
+            # EIO: nobody has the slave open besides us; nothing to read.
+            return b""
+
+
+class _CanLink:
+    """Separate TX and RX python-can buses on one channel."""
+
+    def __init__(self, interface: str, channel: str, bitrate: int) -> None:
+        self.interface = interface
+        self.channel = channel
+        self.bitrate = bitrate
+        self.tx: Any = None
+        self.rx: Any = None
+
+    def open(self) -> None:
+        import can
+
+        self.tx = can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
+        self.rx = can.Bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate)
+
+    def close(self) -> None:
+        for bus in (self.tx, self.rx):
+            if bus is not None:
+                bus.shutdown()
+        self.tx = self.rx = None
+
+    def send(self, arbitration_id: int, data: bytes) -> bool:
+        import can
+
+        if self.tx is None:
+            return False
+        try:
+            self.tx.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+        except can.CanError:
+            return False
+        return True
+
+    def send_error_frame(self) -> None:
+        import can
+
+        if self.tx is not None:
+            self.tx.send(can.Message(is_error_frame=True, is_extended_id=False))
+
+    def commands(self, timeout: float) -> list[bytes]:
+        """Command frames addressed to the skin, waiting at most ``timeout`` s for the first frame."""
+        from drivers.skin.codec import CAN_COMMAND_ID
+
+        if self.rx is None:
+            time.sleep(max(timeout, 0.0))
+            return []
+        out = []
+        message = self.rx.recv(max(timeout, 0.0))
+        while message is not None:
+            if message.arbitration_id == CAN_COMMAND_ID and not message.is_error_frame and not message.is_extended_id:
+                out.append(bytes(message.data))
+            message = self.rx.recv(0.0)
+        return out
+
+
+class SimulatedSkin:
+    """A simulated skin device (production code: the real drivers read it through the real wire).
+
+    Parameters
+    ----------
+    force_source
+        ``() -> (36, 3)`` module forces in newtons, skin frame; called once per sample in
+        the device thread. Default :class:`ScriptedLoad`.
+    seed
+        Manufacturing variation of the optics (and the serial number).
+    noise_counts
+        Standard deviation of the Gaussian count noise per channel.
+    drift_counts
+        Amplitude of the slow offset drift (counts), a sinusoid of ``drift_period_s``.
+    dead_modules
+        Modules whose emitters are off (zero counts, module-fault status).
+    rate_hz
+        Sample rate at power-up; default from the link budget of the transport.
+    clock_scale
+        The device's time runs this many times faster than the wall clock: frames keep
+        their device-time spacing but arrive that much faster (a time-compressed run).
+    autostart
+        Stream at power-up without waiting for a start command.
+    """
+
+    def __init__(
+        self,
+        force_source: ForceSource | None = None,
+        *,
+        seed: int = 0,
+        noise_counts: float = 2.0,
+        drift_counts: float = 0.0,
+        drift_period_s: float = 600.0,
+        dead_modules: tuple[int, ...] | list[int] = (),
+        rate_hz: int | None = None,
+        content: StreamContent = StreamContent.COUNTS,
+        serial_number: int | None = None,
+        clock_scale: float = 1.0,
+        autostart: bool = True,
+        baudrate: int = DEFAULT_BAUDRATE,
+        can_bitrate: int = DEFAULT_CAN_BITRATE,
+    ) -> None:
+        if clock_scale <= 0:
+            raise ConfigError("clock_scale must be positive")
+        if any(not 0 <= m < N_MODULES for m in dead_modules):
+            raise ConfigError(f"dead modules must be in 0..{N_MODULES - 1}")
+        self.force_source: ForceSource = force_source if force_source is not None else ScriptedLoad()
+        self.seed = seed
+        self.serial_number = serial_number if serial_number is not None else 0x5C000000 + (seed & 0xFFFFFF)
+        self.model = OptoelectronicModel.from_seed(seed, serial_number=format_serial_number(self.serial_number))
+        self.noise_counts = noise_counts
+        self.drift_counts = drift_counts
+        self.drift_period_s = drift_period_s
+        self.dead_modules = tuple(sorted(set(dead_modules)))
+        self.clock_scale = clock_scale
+        self.autostart = autostart
+        self.baudrate = baudrate
+        self.can_bitrate = can_bitrate
+        self.counters = SimCounters()
+        self._requested_rate = rate_hz
+        self._power_up_content = content
+        self._rng = np.random.default_rng(seed + 1)
+        drift_rng = np.random.default_rng(seed + 2)
+        self._drift_phase = drift_rng.uniform(0, 2 * np.pi, (N_MODULES, 4))
+        self._dead_mask = np.zeros(N_MODULES, dtype=bool)
+        self._dead_mask[list(self.dead_modules)] = True
+        self._pty: _PtyLink | None = None
+        self._can: _CanLink | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._corrupt = 0
+        self._drop = 0
+        self._error_frames = 0
+        self._silent_until = 0.0  # wall time until which the device is unplugged / bus-off
+        self._reboot_on_return = False
+        self._unplugged = False
+        self.error: BaseException | None = None  # why the device thread died, if it did
+        self._power_up()
+
+    # ------------------------------------------------------------------------------- state
+    def _power_up(self) -> None:
+        self.rate_hz = self._requested_rate or (DEFAULT_CAN_RATE_HZ if self._can is not None else DEFAULT_SERIAL_RATE_HZ)
+        self.content = self._power_up_content
+        self.streaming = self.autostart
+        self.sequence = 0
+        self._tick = 0
+        self._anchor_wall = time.monotonic()
+        self._anchor_device_us = 0
+
+    @property
+    def tty_path(self) -> str | None:
+        return self._pty.path if self._pty is not None else None
+
+    @property
+    def transport(self) -> str | None:
+        return "pty" if self._pty is not None else "can" if self._can is not None else None
+
+    # ------------------------------------------------------------------------------ lifecycle
+    def start_pty(self) -> str:
+        """Power the device up on a new pseudo-terminal; returns the path to open (stable across reconnects)."""
+        if self._thread is not None:
+            raise DeviceError("simulated skin already running")
+        self._pty = _PtyLink()
+        self._pty.open()
+        self._power_up()
+        self._start_thread()
+        return self._pty.path
+
+    def start_can(self, channel: str, interface: str = "virtual") -> str:
+        """Power the device up on a CAN channel (python-can ``interface``); returns the channel."""
+        if self._thread is not None:
+            raise DeviceError("simulated skin already running")
+        self._can = _CanLink(interface, channel, self.can_bitrate)
+        self._can.open()
+        self._power_up()
+        self._start_thread()
+        return channel
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._pty is not None:
+            self._pty.remove()
+            self._pty = None
+        if self._can is not None:
+            self._can.close()
+            self._can = None
+
+    def __enter__(self) -> SimulatedSkin:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _start_thread(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="simulated-skin", daemon=True)
+        self._thread.start()
+
+    # -------------------------------------------------------------------------- fault injection
+    def corrupt_next(self, n: int = 1) -> None:
+        """Serial: flip one bit in each of the next ``n`` frames. CAN: the next ``n`` cycles each meet a bit error
+        (an error frame on the bus, then the controller's automatic retransmission)."""
+        with self._lock:
+            self._corrupt += n
+
+    def drop_next(self, n: int = 1) -> None:
+        """Do not send the next ``n`` samples (their sequence numbers are used up: the host sees a gap)."""
+        with self._lock:
+            self._drop += n
+
+    def disconnect(self, duration_s: float | None = None) -> None:
+        """Unplug: the pty disappears (reads fail on the host), CAN goes silent; the device loses power.
+
+        It comes back after ``duration_s`` wall seconds, or on :meth:`reconnect`, and reboots.
+        """
+        with self._lock:
+            self._unplugged = True
+            self._reboot_on_return = True
+            self._silent_until = float("inf") if duration_s is None else time.monotonic() + duration_s
+
+    def reconnect(self) -> None:
+        """Plug the device back in now."""
+        with self._lock:
+            self._silent_until = 0.0
+
+    def inject_error_frames(self, n: int = 1) -> None:
+        """CAN: put ``n`` error frames on the bus (samples are unaffected)."""
+        with self._lock:
+            self._error_frames += n
+
+    def bus_off(self, duration_s: float) -> None:
+        """CAN: the device's controller goes bus-off (after a burst of error frames) for ``duration_s`` wall seconds,
+        then recovers and resumes streaming; its sequence keeps counting, so the host sees the gap."""
+        with self._lock:
+            self._error_frames += 16
+            self._silent_until = time.monotonic() + duration_s
+            self._reboot_on_return = False
+
+    # ----------------------------------------------------------------------------- sampling
+    def sample(self, device_time_s: float) -> tuple[np.ndarray, int, np.ndarray]:
+        """Counts ``(36, 4)`` uint16, status bits and on-board forces ``(36, 3)`` N for the current load."""
+        forces = np.asarray(self.force_source(), dtype=np.float64)
+        if forces.shape != (N_MODULES, 3):
+            raise DeviceError(f"force source returned shape {forces.shape}, expected ({N_MODULES}, 3)")
+        counts = self.model.force_to_counts(forces, quantize=False)
+        if self.drift_counts:
+            counts = counts + self.drift_counts * np.sin(2 * np.pi * device_time_s / self.drift_period_s + self._drift_phase)
+        if self.noise_counts:
+            counts = counts + self._rng.normal(0.0, self.noise_counts, counts.shape)
+        counts[self._dead_mask] = 0.0
+        quantized = np.clip(np.rint(counts), 0, COUNTS_MAX).astype(np.uint16)
+        status = 0
+        if np.any((quantized == 0) | (quantized == COUNTS_MAX)):
+            status |= STATUS_SATURATED
+        if self._dead_mask.any():
+            status |= STATUS_MODULE_FAULT
+        onboard = self.model.counts_to_force(quantized)
+        onboard[self._dead_mask] = 0.0
+        return quantized, status, onboard
+
+    # -------------------------------------------------------------------------------- firmware
+    def _run(self) -> None:
+        try:
+            self._firmware_loop()
+        except Exception as exc:  # report, do not die silently: the host then sees a silent device
+            log.exception("simulated skin died")
+            self.error = exc
+
+    def _period_wall(self) -> float:
+        return 1.0 / (self.rate_hz * self.clock_scale)
+
+    def _firmware_loop(self) -> None:
+        overrun_pending = False
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._handle_power(now):
+                continue
+            deadline = self._anchor_wall + (self._tick + 1) * self._period_wall()
+            self._service_commands(deadline - now)
+            now = time.monotonic()
+            if now < deadline:
+                continue
+            if now - deadline > _MAX_CATCH_UP_S:
+                # The process was starved: a timer-driven MCU would not be, but a simulation can be. Skip ahead.
+                skipped = int((now - deadline) / self._period_wall())
+                self._tick += skipped
+                if self.streaming:
+                    self.sequence = (self.sequence + skipped) & 0xFFFF
+                    self.counters.overruns += skipped
+                    overrun_pending = True
+            self._tick += 1
+            if self.streaming:
+                self._emit_sample(overrun_pending)
+                overrun_pending = False
+
+    def _handle_power(self, now: float) -> bool:
+        """True while the device is unplugged or bus-off (nothing else happens)."""
+        with self._lock:
+            silent_until = self._silent_until
+            errors, self._error_frames = self._error_frames, 0
+        if errors and self._can is not None:
+            for _ in range(errors):
+                self._can.send_error_frame()
+        if self._unplugged and self._pty is not None and self._pty.master is not None:
+            self._pty.close()  # the tty vanishes: the host's reads fail
+        if now < silent_until:
+            self._stop.wait(min(silent_until - now, 0.01))
+            return True
+        if self._unplugged or self._reboot_on_return:
+            with self._lock:
+                self._unplugged = False
+                reboot, self._reboot_on_return = self._reboot_on_return, False
+            if reboot:
+                if self._pty is not None and self._pty.master is None:
+                    self._pty.open()
+                self.counters.reboots += 1
+                self._power_up()
+                return True
+        if silent_until:
+            with self._lock:
+                self._silent_until = 0.0
+            # Bus-off recovery: resume on the sample timer, which kept running.
+            self._tick = int((now - self._anchor_wall) / self._period_wall())
+        return False
+
+    def _emit_sample(self, overrun: bool) -> None:
+        counters = self.counters
+        counters.samples += 1
+        device_time_us = self._anchor_device_us + int(round(self._tick * 1e6 / self.rate_hz))
+        device_time_s = device_time_us * 1e-6
+        sequence = self.sequence
+        self.sequence = (sequence + 1) & 0xFFFF
+        with self._lock:
+            drop = self._drop > 0
+            if drop:
+                self._drop -= 1
+            corrupt = self._corrupt > 0 and not drop
+            if corrupt:
+                self._corrupt -= 1
+        if drop:
+            counters.dropped += 1
+            return
+        counts, status, onboard = self.sample(device_time_s)
+        if overrun:
+            status |= STATUS_OVERRUN
+        if self._pty is not None:
+            frame = encode_sample(sequence, device_time_us, status, counts, onboard, self.content)
+            if corrupt:
+                frame = self._flip_bit(frame)
+                counters.corrupted += 1
+            if self._pty.write(frame):
+                counters.sent += 1
+            else:
+                counters.tx_overflows += 1
+        elif self._can is not None:
+            faults = self._dead_mask.tolist()
+            frames = encode_can_cycle(sequence, device_time_us, status, counts, faults)
+            if corrupt:
+                counters.corrupted += 1
+                self._can.send_error_frame()  # a receiver flagged a bit error in the first frame; it is resent
+            sent_all = True
+            for arbitration_id, data in frames:
+                sent_all &= self._can.send(arbitration_id, data)
+            if sent_all:
+                counters.sent += 1
+            else:
+                counters.tx_overflows += 1
+
+    def _flip_bit(self, frame: bytes) -> bytes:
+        corrupted = bytearray(frame)
+        position = int(self._rng.integers(0, len(frame) - 1))  # never the delimiter
+        corrupted[position] ^= 1 << int(self._rng.integers(0, 8))
+        return bytes(corrupted)
+
+    # ------------------------------------------------------------------------------- commands
+    def _service_commands(self, timeout: float) -> None:
+        if self._pty is not None:
+            data = self._pty.wait_input(timeout)
+            if data:
+                for message in self._pty.decoder.feed(data):
+                    if message.msg_type >= 0x80:
+                        self._execute(message.msg_type, getattr(message, "payload", b""))
+        elif self._can is not None:
+            for data in self._can.commands(timeout):
+                try:
+                    command, payload = decode_can_command(data)
+                except DeviceError:
+                    continue
+                self._execute(command, payload)
+        else:
+            self._stop.wait(max(timeout, 0.0))
+
+    def _execute(self, command: int, payload: bytes) -> None:
+        self.counters.commands += 1
+        result = AckResult.OK
+        if command == MessageType.START_STREAM and len(payload) == 1 and payload[0] in {int(c) for c in StreamContent}:
+            content = StreamContent(payload[0])
+            if self._can is not None and content != StreamContent.COUNTS:
+                result = AckResult.BAD_ARGUMENT  # CAN carries counts only
+            elif not self._link_carries(self.rate_hz, content):
+                result = AckResult.BAD_ARGUMENT
+            else:
+                self.content = content
+                if not self.streaming:
+                    self._restart_timer()
+                self.streaming = True
+        elif command == MessageType.STOP_STREAM and not payload:
+            self.streaming = False
+        elif command == MessageType.SET_RATE and len(payload) == 2:
+            rate = int.from_bytes(payload, "little")
+            if not 1 <= rate <= 2000 or not self._link_carries(rate, self.content):
+                result = AckResult.BAD_ARGUMENT
+            elif rate != self.rate_hz:
+                self.rate_hz = rate
+                self._restart_timer()
+        elif command == MessageType.IDENTIFY and not payload:
+            self._send_identity()
+            return
+        elif command in (MessageType.START_STREAM, MessageType.SET_RATE, MessageType.STOP_STREAM):
+            result = AckResult.BAD_ARGUMENT
+        else:
+            result = AckResult.UNKNOWN_COMMAND
+        self._send_ack(command, result)
+
+    def _restart_timer(self) -> None:
+        # A new sample schedule from now on; the device clock itself stays continuous.
+        self._anchor_device_us = self._now_us()
+        self._anchor_wall = time.monotonic()
+        self._tick = 0
+
+    def _link_carries(self, rate_hz: int, content: StreamContent) -> bool:
+        if self._can is not None:
+            return can_bus_load(rate_hz, self.can_bitrate, worst_case=True) <= 1.0
+        return rate_hz <= serial_max_rate_hz(self.baudrate, content)
+
+    def _send_ack(self, command: int, result: int) -> None:
+        if self._pty is not None:
+            self._pty.write(encode_frame(int(MessageType.ACK), self.sequence, self._now_us(), bytes([command & 0xFF, result])))
+        elif self._can is not None:
+            from drivers.skin.codec import CAN_RESPONSE_ID
+
+            self._can.send(CAN_RESPONSE_ID, encode_can_ack(command, result))
+
+    def _send_identity(self) -> None:
+        if self._pty is not None:
+            payload = identity_payload(self.serial_number, FIRMWARE_VERSION, N_MODULES, 4, self.rate_hz, int(self.content))
+            self._pty.write(encode_frame(int(MessageType.IDENTITY), self.sequence, self._now_us(), payload))
+        elif self._can is not None:
+            from drivers.skin.codec import CAN_RESPONSE_ID
+
+            self._can.send(CAN_RESPONSE_ID, encode_can_identity(self.serial_number, FIRMWARE_VERSION))
+
+    def _now_us(self) -> int:
+        return self._anchor_device_us + int(round((time.monotonic() - self._anchor_wall) * self.clock_scale * 1e6))
+
+
+def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None, **_: Any) -> StreamingSkin:
+    """A simulated skin read through the real serial (pty) or CAN (virtual bus) driver, which owns it."""
+    device = SimulatedSkin(
+        force_source,
+        seed=config.sim_seed,
+        noise_counts=config.sim_noise_counts,
+        drift_counts=config.sim_drift_counts,
+        dead_modules=config.sim_dead_modules,
+        clock_scale=config.sim_clock_scale,
+        baudrate=config.baudrate,
+        can_bitrate=config.bitrate,
+    )
+    if config.sim_transport == "pty":
+        from drivers.skin.serial_skin import SerialSkin
+
+        return SerialSkin(config, device=device)
+    if config.sim_transport == "can":
+        from drivers.skin.can_skin import CanSkin
+
+        return CanSkin(config, device=device)
+    raise ConfigError(f"unknown simulated skin transport {config.sim_transport!r} (pty or can)")

@@ -1,0 +1,292 @@
+"""The skin on a classic CAN bus (1 Mbit/s, 11-bit identifiers) through python-can.
+
+``can.Bus(interface=..., channel=..., bitrate=...)`` is always given every key, so
+nothing is filled in from ``~/can.conf`` or ``CAN_*`` environment variables. A
+``can.Notifier`` thread receives frames; its listener stamps each with the host clock
+(microsecond resolution, the resolution of candump logs, so a replay of a log gives
+identical frames), hands it to the raw listeners and to the pure
+:class:`~drivers.skin.codec.CanCycleDecoder`. A supervisor thread watches the link:
+a receive error (``Listener.on_error``) restarts the bus with back-off; a silence of
+``timeout`` seconds while streaming (unplugged skin, bus-off) is reported as
+:class:`~drivers.errors.DeviceTimeout`, the start command is repeated with back-off,
+and the return of the stream counts as a reconnect.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+import can
+
+from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
+from drivers.skin.base import SkinIdentity
+from drivers.skin.codec import (
+    CAN_COMMAND_ID,
+    AckResult,
+    CanCycleDecoder,
+    IdentityInfo,
+    MessageType,
+    Packet,
+    SkinSample,
+    StreamContent,
+    decode_can_response,
+    encode_can_command,
+)
+from drivers.skin.config import SkinConfig
+from drivers.skin.stream import Backoff, StreamingSkin
+
+if TYPE_CHECKING:
+    from drivers.sim.skin import SimulatedSkin
+
+log = logging.getLogger(__name__)
+
+
+class _SkinListener(can.Listener):
+    def __init__(self, skin: CanSkin) -> None:
+        self._skin = skin
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._skin._on_message(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        # Without this, python-can's Notifier thread would die silently on a receive error.
+        self._skin._on_bus_error(exc)
+
+
+class CanSkin(StreamingSkin):
+    """A :class:`~drivers.skin.base.Skin` on a python-can bus.
+
+    ``device`` (optional) is a simulated skin this driver owns: :meth:`connect` powers it
+    up on ``config.channel`` with the same interface (``virtual`` for an in-process bus)
+    and :meth:`close` stops it.
+    """
+
+    def __init__(self, config: SkinConfig, device: SimulatedSkin | None = None) -> None:
+        interface = config.interface or ("virtual" if device is not None else None)
+        channel = config.channel or (f"vtac-skin-{id(self):x}" if device is not None else None)
+        if not interface or channel is None:
+            raise ConfigError("a CAN skin needs an interface and a channel (python-can names, e.g. socketcan can0)")
+        if config.content != "counts":
+            raise ConfigError("the CAN protocol carries counts only (content='counts')")
+        super().__init__(config.timeout)
+        self.config = config
+        self.device = device
+        self.interface = interface
+        self.channel = channel
+        self._bus: Any = None
+        self._notifier: can.Notifier | None = None
+        self._decoder = CanCycleDecoder()
+        self._decoder_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._bus_failed = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._answers: dict[int, tuple[threading.Event, list[Any]]] = {}
+        self._answers_lock = threading.Lock()
+        self._backoff = Backoff(config.backoff_initial, config.backoff_max)
+        self._last_frame = time.monotonic()
+        self._silent = False
+
+    # ------------------------------------------------------------------------------ lifecycle
+    def connect(self) -> None:
+        if self._connected:
+            return
+        if self.device is not None:
+            self.device.start_can(self.channel, self.interface)
+        try:
+            self._open_bus()
+        except (can.CanError, OSError, ValueError) as exc:
+            if self.device is not None:
+                self.device.close()
+            raise DeviceNotConnected(f"cannot open CAN {self.interface}:{self.channel}: {exc}") from exc
+        self._stop.clear()
+        self._connected = True
+        self._last_frame = time.monotonic()
+        self._supervisor = threading.Thread(target=self._supervise, name=f"skin-can {self.channel}", daemon=True)
+        self._supervisor.start()
+        try:
+            self._start_streaming(wait=self.config.handshake)
+        except DeviceError:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if not self._connected and self._supervisor is None:
+            return
+        if self._bus is not None:
+            try:
+                self._send_command(MessageType.STOP_STREAM)
+            except DeviceError:
+                pass
+        self._connected = False
+        self._stop.set()
+        if self._supervisor is not None:
+            self._supervisor.join(timeout=2.0)
+            self._supervisor = None
+        self._close_bus()
+        self._hub.wake()
+        if self.device is not None:
+            self.device.close()
+
+    def identify(self) -> SkinIdentity:
+        self._require_connected()
+        info = self._request(MessageType.IDENTIFY, b"", int(MessageType.IDENTITY))
+        assert isinstance(info, IdentityInfo)
+        return SkinIdentity(info.serial_number_text, info.firmware_text, info.n_modules)
+
+    # ------------------------------------------------------------------------------------ bus
+    def _open_bus(self) -> None:
+        bus = can.Bus(interface=self.interface, channel=self.channel, bitrate=self.config.bitrate)
+        self._bus = bus
+        self._bus_failed.clear()
+        self._notifier = can.Notifier(bus, [_SkinListener(self)], timeout=0.05)
+
+    def _close_bus(self) -> None:
+        notifier, self._notifier = self._notifier, None
+        bus, self._bus = self._bus, None
+        if notifier is not None:
+            notifier.stop(timeout=1.0)
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError):
+                pass
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        if self._stop.is_set() or self._bus_failed.is_set():
+            return
+        self._bus_failed.set()
+        self._post_error(DeviceDisconnected(f"CAN {self.interface}:{self.channel} receive failed: {exc}"))
+
+    def _supervise(self) -> None:
+        try:
+            self._supervise_loop()
+        except Exception as exc:  # report the supervisor's death to the consumers
+            log.exception("CAN skin supervisor died")
+            self._post_error(DeviceError(f"CAN skin supervisor died: {exc!r}"))
+
+    def _supervise_loop(self) -> None:
+        next_restart = 0.0
+        check = min(self.config.timeout / 4.0, 0.05)
+        while not self._stop.wait(check):
+            if self._bus_failed.is_set():
+                # Stop a failing notifier (it would call on_error in a tight loop), reopen with back-off.
+                self._close_bus()
+                with self._decoder_lock:
+                    self._decoder.reset()
+                while not self._stop.wait(self._backoff.next()):
+                    try:
+                        self._open_bus()
+                    except (can.CanError, OSError, ValueError):
+                        continue
+                    self._counters.reconnects += 1
+                    self._backoff.reset()
+                    self._last_frame = time.monotonic()
+                    try:
+                        self._start_streaming(wait=False)
+                    except DeviceError:
+                        pass
+                    break
+                continue
+            now = time.monotonic()
+            if now - self._last_frame > self.config.timeout:
+                if not self._silent:
+                    self._silent = True
+                    self._post_error(DeviceTimeout(f"skin silent on CAN {self.channel} for {self.config.timeout} s"))
+                if now >= next_restart:
+                    next_restart = now + self._backoff.next()
+                    try:
+                        self._start_streaming(wait=False)
+                    except DeviceError:
+                        pass
+
+    # ----------------------------------------------------------------------------- receiving
+    def _on_message(self, msg: can.Message) -> None:
+        host_time_ns = (time.monotonic_ns() // 1000) * 1000
+        self._emit_raw(host_time_ns, msg)
+        with self._decoder_lock:
+            result = self._decoder.feed(
+                msg.arbitration_id, msg.data, is_extended_id=msg.is_extended_id,
+                is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame,
+            )
+            self._sync_counters()
+        if isinstance(result, SkinSample):
+            self._last_frame = time.monotonic()
+            if self._silent:
+                self._silent = False  # the device is back after a silence (unplugged, bus-off)
+                self._counters.reconnects += 1
+                self._backoff.reset()
+            self._publish(result, host_time_ns)
+        elif isinstance(result, Packet):
+            self._answer(result)
+
+    def _sync_counters(self) -> None:
+        decoder = self._decoder.counters
+        counters = self._counters
+        counters.sequence_gaps = decoder.sequence_gaps
+        extra = counters.extra
+        extra["error_frames"] = decoder.error_frames
+        extra["incomplete_cycles"] = decoder.incomplete_cycles
+        extra["stray_module_frames"] = decoder.stray_module_frames
+        extra["malformed"] = decoder.malformed
+        extra["sequence_resets"] = decoder.sequence_resets
+        extra["module_frames"] = decoder.module_frames
+
+    def _answer(self, packet: Packet) -> None:
+        kind, value = decode_can_response(packet.payload)
+        key = kind << 8 | (value[0] if isinstance(value, tuple) else 0)
+        with self._answers_lock:
+            slot = self._answers.get(key)
+        if slot is not None:
+            slot[1].append(value)
+            slot[0].set()
+        elif isinstance(value, tuple) and value[1] != AckResult.OK:
+            self._post_error(DeviceError(f"skin rejected command 0x{value[0]:02X}"))
+
+    # ------------------------------------------------------------------------------ commands
+    def _start_streaming(self, wait: bool) -> None:
+        if self.config.rate_hz is not None:
+            self._command(MessageType.SET_RATE, int(self.config.rate_hz).to_bytes(2, "little"), wait)
+        self._command(MessageType.START_STREAM, bytes([int(StreamContent.COUNTS)]), wait)
+
+    def _command(self, msg_type: MessageType, payload: bytes, wait: bool) -> None:
+        if not wait:
+            self._send_command(msg_type, payload)
+            return
+        value = self._request(msg_type, payload, int(MessageType.ACK) << 0, key=int(msg_type))
+        assert isinstance(value, tuple)
+        if value[1] == AckResult.BAD_ARGUMENT:
+            raise ConfigError(f"skin rejected {msg_type.name} {payload.hex()} (argument out of range for its bus)")
+        if value[1] != AckResult.OK:
+            raise DeviceError(f"skin answered {msg_type.name} with result {value[1]}")
+
+    def _request(self, msg_type: MessageType, payload: bytes, answer: int, key: int = 0) -> Any:
+        slot_key = answer << 8 | key
+        event = threading.Event()
+        values: list[Any] = []
+        with self._answers_lock:
+            self._answers[slot_key] = (event, values)
+        try:
+            self._send_command(msg_type, payload)
+            if not event.wait(self.config.timeout):
+                raise DeviceTimeout(f"skin did not answer {msg_type.name} on CAN within {self.config.timeout} s")
+        finally:
+            with self._answers_lock:
+                self._answers.pop(slot_key, None)
+        return values[0]
+
+    def _send_command(self, msg_type: MessageType, payload: bytes = b"") -> None:
+        bus = self._bus
+        if bus is None:
+            raise DeviceDisconnected("CAN bus is down")
+        message = can.Message(arbitration_id=CAN_COMMAND_ID, data=encode_can_command(msg_type, payload), is_extended_id=False)
+        try:
+            bus.send(message, timeout=self.config.timeout)
+        except can.CanError as exc:
+            raise DeviceDisconnected(f"CAN send failed: {exc}") from exc
+
+
+def make_can_skin(config: SkinConfig, **_: Any) -> CanSkin:
+    return CanSkin(config)

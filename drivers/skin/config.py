@@ -1,0 +1,100 @@
+"""Skin configuration and the ``make_skin`` factory (a dict registry with lazy imports)."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from drivers.errors import ConfigError
+from drivers.skin.codec import DEFAULT_BAUDRATE, DEFAULT_CAN_BITRATE
+
+if TYPE_CHECKING:
+    from drivers.skin.stream import StreamingSkin
+
+SkinType = Literal["serial", "can", "sim", "replay"]
+StreamContentName = Literal["counts", "forces", "counts+forces"]
+ForceSource = Callable[[], np.ndarray]  # () -> (36, 3) module forces in newtons, skin frame
+
+
+@dataclass(frozen=True)
+class SkinConfig:
+    """How to reach a skin. Times in seconds, rates in hertz.
+
+    ``type``: ``"serial"`` (``url``: a tty path, ``socket://host:port``, ``loop://``,
+    ``hwgrep://VID:PID``), ``"can"`` (python-can ``interface``/``channel``/``bitrate``),
+    ``"sim"`` (a simulated skin started on a pseudo-terminal, or on the virtual CAN bus
+    with ``sim_transport="can"``, read by the real serial or CAN driver) or
+    ``"replay"`` (a recording at ``path``: ``.vtskin`` raw serial, or a python-can log
+    such as ``.log``/``.blf``/``.asc``).
+    """
+
+    type: SkinType = "sim"
+    # serial
+    url: str | None = None
+    baudrate: int = DEFAULT_BAUDRATE
+    # CAN
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int = DEFAULT_CAN_BITRATE
+    # streaming
+    rate_hz: int | None = None  # None: the device's default (200 Hz serial, 100 Hz CAN)
+    content: StreamContentName = "counts"
+    timeout: float = 0.5  # link supervision: silence before an error, command answers
+    handshake: bool = True  # connect() waits for the device to acknowledge start/rate commands
+    backoff_initial: float = 0.05
+    backoff_max: float = 1.0
+    # replay
+    path: str | None = None
+    pace: bool = False  # replay at the recorded pace instead of as fast as possible
+    speed: float = 1.0  # pace multiplier
+    replay_transport: Literal["serial", "can"] | None = None  # for a source of chunks; a path's suffix decides otherwise
+    # simulated device (type="sim")
+    sim_transport: Literal["pty", "can"] = "pty"
+    sim_seed: int = 0
+    sim_noise_counts: float = 2.0
+    sim_drift_counts: float = 0.0
+    sim_dead_modules: tuple[int, ...] = ()
+    sim_clock_scale: float = 1.0  # device clock runs this much faster than the wall clock (tests)
+
+
+SkinFactory = Callable[..., "StreamingSkin"]
+
+# type -> "module:function"; modules are imported on first use so that e.g. python-can loads only for CAN skins.
+SKIN_REGISTRY: dict[str, str] = {
+    "serial": "drivers.skin.serial_skin:make_serial_skin",
+    "can": "drivers.skin.can_skin:make_can_skin",
+    "sim": "drivers.sim.skin:make_sim_skin",
+    "replay": "drivers.skin.replay:make_replay_skin",
+}
+
+
+def make_skin(
+    config: SkinConfig,
+    *,
+    force_source: ForceSource | None = None,
+    source: Iterable[tuple[int, Any]] | None = None,
+    clock: Any = None,
+) -> StreamingSkin:
+    """Build (not connect) the skin ``config`` describes.
+
+    Parameters
+    ----------
+    force_source
+        ``type="sim"`` only: returns ``(36, 3)`` module forces in newtons (skin frame)
+        each sample, e.g. the simulated arm's ``module_forces``; default a scripted load profile.
+    source
+        ``type="replay"`` only: ``(host_time_ns, raw chunk)`` pairs instead of ``path``
+        (e.g. read back from a session file).
+    clock
+        ``type="replay"`` only: the clock pacing uses (``monotonic_ns()``, ``sleep(s)``).
+    """
+    entry = SKIN_REGISTRY.get(config.type)
+    if entry is None:
+        raise ConfigError(f"unknown skin type {config.type!r}; known: {', '.join(sorted(SKIN_REGISTRY))}")
+    module_name, function_name = entry.split(":")
+    factory: SkinFactory = getattr(importlib.import_module(module_name), function_name)
+    return factory(config, force_source=force_source, source=source, clock=clock)

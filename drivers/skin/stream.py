@@ -1,0 +1,249 @@
+"""What every skin backend shares: the frame hub consumers read from, listeners, counters, calibration.
+
+A backend's reader thread turns raw chunks into :class:`~drivers.skin.codec.SkinSample`
+objects through a pure decoder and hands them to :meth:`StreamingSkin._publish`;
+link problems go to :meth:`StreamingSkin._post_error`. Consumers (``frames()``,
+``wait_frames()``) read one ordered stream of frames and errors, so an error reaches
+every consumer in the place where it happened.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import DeviceError, DeviceNotConnected, DeviceTimeout, EndOfStream
+from drivers.skin.base import N_CHANNELS, N_MODULES, ForceCalibration, FrameCallback, SkinCounters, SkinFrame, SkinIdentity
+from drivers.skin.codec import FORCE_LSB_N, SkinSample
+
+log = logging.getLogger(__name__)
+
+RawListener = Callable[[int, Any], None]  # (host_time_ns, bytes for serial | can.Message for CAN)
+
+STATUS_NO_COUNTS = 0x8000  # host-side flag: the device streamed forces only, ``counts`` is zeros
+
+_END = object()
+_HUB_CAPACITY = 4096  # frames a slow consumer may lag behind before it skips ahead
+
+
+class _FrameHub:
+    """An ordered, bounded stream of frames and errors with many independent readers."""
+
+    def __init__(self, capacity: int = _HUB_CAPACITY) -> None:
+        self._items: deque[object] = deque(maxlen=capacity)
+        self._next = 0  # index the next published item gets
+        self._cond = threading.Condition()
+        self.latest: SkinFrame | None = None
+        self.skipped = 0
+
+    @property
+    def position(self) -> int:
+        with self._cond:
+            return self._next
+
+    def put(self, item: object) -> None:
+        with self._cond:
+            self._items.append(item)
+            self._next += 1
+            if isinstance(item, SkinFrame):
+                self.latest = item
+            self._cond.notify_all()
+
+    def get(self, cursor: int, deadline: float | None, closed: Callable[[], bool]) -> tuple[object, int]:
+        """The item at ``cursor`` (or the oldest kept one) and the next cursor; ``DeviceTimeout`` after ``deadline``."""
+        with self._cond:
+            while self._next <= cursor:
+                if closed():
+                    raise DeviceNotConnected("skin closed")
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    raise DeviceTimeout("no skin frame within the timeout")
+                self._cond.wait(remaining if remaining is None else min(remaining, 0.5))
+            first = self._next - len(self._items)
+            if cursor < first:
+                self.skipped += first - cursor
+                cursor = first
+            return self._items[cursor - first], cursor + 1
+
+    def wake(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+
+class StreamingSkin:
+    """Base of the serial, CAN and replay skins (implements the consumer half of :class:`~drivers.skin.base.Skin`)."""
+
+    def __init__(self, timeout: float) -> None:
+        self._timeout = timeout
+        self._hub = _FrameHub()
+        self._listeners: list[FrameCallback] = []
+        self._raw_listeners: list[RawListener] = []
+        self._calibration: ForceCalibration | None = None
+        self._counters = SkinCounters()
+        self._connected = False
+        self._lock = threading.Lock()
+
+    # --------------------------------------------------------------- lifecycle (backends extend)
+    def __enter__(self) -> StreamingSkin:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def connect(self) -> None:  # pragma: no cover - every backend overrides
+        raise NotImplementedError
+
+    def close(self) -> None:  # pragma: no cover - every backend overrides
+        raise NotImplementedError
+
+    def identify(self) -> SkinIdentity:  # pragma: no cover - every backend overrides
+        raise NotImplementedError
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    # ------------------------------------------------------------------------------- consumers
+    def set_calibration(self, calibration: ForceCalibration | None) -> None:
+        """Forces of the following frames come from ``calibration.counts_to_force`` (``None``: device forces, if any)."""
+        self._calibration = calibration
+
+    def add_listener(self, callback: FrameCallback) -> None:
+        """Call ``callback(frame)`` from the reader thread for every frame (keep it short; exceptions are counted)."""
+        with self._lock:
+            self._listeners = [*self._listeners, callback]
+
+    def remove_listener(self, callback: FrameCallback) -> None:
+        with self._lock:
+            self._listeners = [cb for cb in self._listeners if cb is not callback]
+
+    def add_raw_listener(self, callback: RawListener) -> None:
+        """Call ``callback(host_time_ns, chunk)`` for every raw chunk before decoding (bytes, or a ``can.Message``).
+
+        This is the recording hook: feeding the same chunks to a replay skin yields the same frames.
+        """
+        with self._lock:
+            self._raw_listeners = [*self._raw_listeners, callback]
+
+    def remove_raw_listener(self, callback: RawListener) -> None:
+        with self._lock:
+            self._raw_listeners = [cb for cb in self._raw_listeners if cb is not callback]
+
+    def latest(self) -> SkinFrame | None:
+        return self._hub.latest
+
+    @property
+    def counters(self) -> SkinCounters:
+        return self._counters
+
+    def frames(self, timeout: float | None = None) -> Iterator[SkinFrame]:
+        """Frames decoded from now on; raises the link's typed error where it happened.
+
+        Raises :class:`DeviceTimeout` when no frame arrives within ``timeout`` seconds
+        (default: the configured timeout), :class:`~drivers.errors.DeviceDisconnected`
+        when the link is lost. A replay ends the iteration at the end of its recording.
+        """
+        self._require_connected()
+        timeout = self._timeout if timeout is None else timeout
+        return self._iterate(self._hub.position, timeout)
+
+    def _iterate(self, cursor: int, timeout: float) -> Iterator[SkinFrame]:
+        while True:
+            item, cursor = self._hub.get(cursor, time.monotonic() + timeout, self._closed)
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            assert isinstance(item, SkinFrame)
+            yield item
+
+    def wait_frames(self, n: int, timeout: float) -> list[SkinFrame]:
+        """The next ``n`` frames decoded after the call, within ``timeout`` seconds in total."""
+        self._require_connected()
+        deadline = time.monotonic() + timeout
+        cursor = self._hub.position
+        out: list[SkinFrame] = []
+        while len(out) < n:
+            item, cursor = self._hub.get(cursor, deadline, self._closed)
+            if item is _END:
+                raise EndOfStream(f"recording ended after {len(out)} of {n} frames")
+            if isinstance(item, BaseException):
+                raise item
+            assert isinstance(item, SkinFrame)
+            out.append(item)
+        return out
+
+    # -------------------------------------------------------------------------------- backends
+    def _closed(self) -> bool:
+        return not self._connected
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise DeviceNotConnected("skin is not connected (call connect())")
+
+    def _emit_raw(self, host_time_ns: int, chunk: Any) -> None:
+        for callback in self._raw_listeners:
+            try:
+                callback(host_time_ns, chunk)
+            except Exception:  # a broken recorder must not stop the stream; it is counted and logged
+                self._count_extra("raw_listener_errors")
+                log.exception("skin raw listener failed")
+
+    def _publish(self, sample: SkinSample, host_time_ns: int) -> None:
+        frame = self._to_frame(sample, host_time_ns)
+        self._counters.frames += 1
+        self._hub.put(frame)
+        for callback in self._listeners:
+            try:
+                callback(frame)
+            except Exception:
+                self._count_extra("listener_errors")
+                log.exception("skin frame listener failed")
+
+    def _to_frame(self, sample: SkinSample, host_time_ns: int) -> SkinFrame:
+        status = sample.status
+        counts = sample.counts
+        if counts is None:
+            counts = np.zeros((N_MODULES, N_CHANNELS), dtype=np.uint16)
+            status |= STATUS_NO_COUNTS
+        forces: np.ndarray | None = None
+        calibration = self._calibration
+        if calibration is not None and sample.counts is not None:
+            forces = np.asarray(calibration.counts_to_force(counts), dtype=np.float64)
+        elif sample.forces_mN is not None:
+            forces = sample.forces_mN.astype(np.float64) * FORCE_LSB_N
+        return SkinFrame(sample.sequence, sample.device_time_us, host_time_ns, counts, forces, status)
+
+    def _post_error(self, error: DeviceError) -> None:
+        self._hub.put(error)
+
+    def _post_end(self) -> None:
+        self._hub.put(_END)
+
+    def _count_extra(self, name: str, n: int = 1) -> None:
+        extra = self._counters.extra
+        extra[name] = extra.get(name, 0) + n
+
+
+class Backoff:
+    """Exponential back-off between reconnection attempts (seconds)."""
+
+    def __init__(self, initial: float, maximum: float) -> None:
+        self.initial = initial
+        self.maximum = maximum
+        self.current = initial
+
+    def next(self) -> float:
+        delay = self.current
+        self.current = min(self.current * 2.0, self.maximum)
+        return delay
+
+    def reset(self) -> None:
+        self.current = self.initial
