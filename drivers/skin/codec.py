@@ -482,7 +482,7 @@ def decode_can_command(data: bytes | bytearray) -> tuple[int, bytes]:
     return data[0], bytes(data[1:])
 
 
-# CAN responses: ACK = [0x40, command, result]; IDENTITY = [0x41, serial u32, fw major, minor, patch] (8 bytes),
+# CAN responses (DLC 8): ACK = [0x40, command, result, 5 zero bytes]; IDENTITY = [0x41, serial u32, fw major, minor, patch],
 # module count and rate are not in it (the count is implied by the module frames, the rate by the sync spacing).
 _CAN_IDENTITY = struct.Struct("<BIBBB")
 
@@ -492,7 +492,7 @@ def encode_can_identity(serial_number: int, firmware: tuple[int, int, int]) -> b
 
 
 def encode_can_ack(command: int, result: int) -> bytes:
-    return bytes([int(MessageType.ACK), command & 0xFF, result & 0xFF])
+    return bytes([int(MessageType.ACK), command & 0xFF, result & 0xFF]) + bytes(5)  # padded to DLC 8
 
 
 def decode_can_response(data: bytes | bytearray) -> tuple[int, IdentityInfo | tuple[int, int]]:
@@ -500,7 +500,7 @@ def decode_can_response(data: bytes | bytearray) -> tuple[int, IdentityInfo | tu
     if len(data) == _CAN_IDENTITY.size and data[0] == MessageType.IDENTITY:
         _, serial, major, minor, patch = _CAN_IDENTITY.unpack(bytes(data))
         return int(MessageType.IDENTITY), IdentityInfo(serial, (major, minor, patch), N_MODULES)
-    if len(data) == 3 and data[0] == MessageType.ACK:
+    if len(data) == CAN_DLC and data[0] == MessageType.ACK:
         return int(MessageType.ACK), (data[1], data[2])
     raise FrameError("malformed CAN response frame")
 
