@@ -1,0 +1,138 @@
+"""``vtac skin``: run a simulated skin, monitor a live skin, record its raw stream."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("skin", help="tactile skin: simulate, monitor, record", description=__doc__)
+    commands = parser.add_subparsers(dest="skin_command", metavar="SKIN_COMMAND", required=True)
+
+    sim = commands.add_parser("sim", help="run a simulated skin until interrupted",
+                              description="Start a simulated skin speaking the wire protocol; prints where it is.")
+    where = sim.add_mutually_exclusive_group()
+    where.add_argument("--pty", action="store_true", help="on a pseudo-terminal (default); prints the tty path")
+    where.add_argument("--can-channel", metavar="NAME", help="on a CAN channel (virtual buses only reach this process)")
+    sim.add_argument("--can-interface", default="virtual", metavar="I", help="python-can interface for --can-channel")
+    sim.add_argument("--rate", type=int, metavar="HZ", help="sample rate at power-up (default from the link budget)")
+    sim.add_argument("--seed", type=int, default=0, help="manufacturing variation and noise seed")
+    sim.add_argument("--noise", type=float, default=2.0, metavar="COUNTS", help="count noise standard deviation")
+    sim.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds instead of waiting for Ctrl-C")
+    sim.set_defaults(func=run_sim)
+
+    for name, helptext in (("monitor", "live heatmap of module forces and link counters"),
+                           ("record", "record the raw stream with host timestamps")):
+        command = commands.add_parser(name, help=helptext, description=helptext)
+        source = command.add_mutually_exclusive_group(required=True)
+        source.add_argument("--serial", metavar="URL", help="tty path or pyserial URL (socket://, loop://, hwgrep://)")
+        source.add_argument("--can-channel", metavar="C", help="python-can channel")
+        command.add_argument("--can-interface", metavar="I", help="python-can interface (socketcan, pcan, virtual, ...)")
+        command.add_argument("--sim", action="store_true",
+                             help="with --can-channel: start a simulated skin on that channel in this process")
+        command.add_argument("--rate", type=int, metavar="HZ", help="ask the device for this sample rate")
+        command.add_argument("--device-forces", action="store_true",
+                             help="serial: ask for the device's calibrated forces beside the counts")
+        command.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+        command.add_argument("--timeout", type=float, default=0.5, metavar="S", help="link supervision timeout")
+        if name == "monitor":
+            command.add_argument("--json", action="store_true", help="no heatmap; print a JSON summary at the end")
+            command.set_defaults(func=run_monitor)
+        else:
+            command.add_argument("-o", "--output", required=True, metavar="FILE",
+                                 help=".vtskin for serial; a python-can log (.log candump, .blf, .asc) for CAN")
+            command.set_defaults(func=run_record)
+
+
+def _config(args: argparse.Namespace) -> Any:
+    from drivers.errors import ConfigError
+    from drivers.skin.config import SkinConfig
+
+    content = "counts+forces" if args.device_forces else "counts"
+    if args.device_forces and args.rate is None:
+        args.rate = 100  # counts and forces together fit a 1 Mbaud link up to 192 Hz only
+    if args.serial:
+        if args.sim:
+            raise ConfigError("--sim goes with --can-channel (a simulated serial skin: vtac skin sim --pty)")
+        return SkinConfig(type="serial", url=args.serial, rate_hz=args.rate, content=content, timeout=args.timeout)
+    if args.device_forces:
+        raise ConfigError("the CAN protocol carries counts only (--device-forces is for serial skins)")
+    if args.sim:
+        return SkinConfig(type="sim", sim_transport="can", interface=args.can_interface or "virtual",
+                          channel=args.can_channel, rate_hz=args.rate, timeout=args.timeout)
+    if not args.can_interface:
+        raise ConfigError("--can-channel needs --can-interface (or --sim for a simulated skin in this process)")
+    return SkinConfig(type="can", interface=args.can_interface, channel=args.can_channel, rate_hz=args.rate,
+                      timeout=args.timeout)
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from drivers.sim.skin import SimulatedSkin
+
+    device = SimulatedSkin(seed=args.seed, noise_counts=args.noise, rate_hz=args.rate)
+    stop = threading.Event()
+    try:
+        if args.can_channel:
+            device.start_can(args.can_channel, args.can_interface)
+            print(f"simulated skin {device.model.serial_number} on CAN {args.can_interface}:{args.can_channel} "
+                  f"at {device.rate_hz} Hz", flush=True)
+        else:
+            path = device.start_pty()
+            print(f"simulated skin {device.model.serial_number} on {path} at {device.rate_hz} Hz", flush=True)
+            print(f"  vtac skin monitor --serial {path}", flush=True)
+        stop.wait(args.seconds)
+    finally:
+        device.close()
+    return 0
+
+
+def run_monitor(args: argparse.Namespace) -> int:
+    from drivers.skin.config import make_skin
+    from drivers.skin.monitor import Heatmap, run_monitor
+
+    with make_skin(_config(args)) as skin:
+        if args.json:
+            summary = run_monitor(skin, args.seconds)
+            print(json.dumps(summary.as_dict()), flush=True)
+            return 0
+        from rich.live import Live
+
+        heatmap = Heatmap(skin)
+        with Live(heatmap, refresh_per_second=10, transient=False):
+            summary = run_monitor(skin, args.seconds, on_frame=heatmap.update)
+        print(f"{summary.frames} frames, {summary.rate} frames/s, crc errors {summary.crc_errors}, "
+              f"gaps {summary.gaps}, resyncs {summary.resyncs}, reconnects {summary.reconnects}")
+    return 0
+
+
+def run_record(args: argparse.Namespace) -> int:
+    from drivers.errors import ConfigError
+    from drivers.skin.config import make_skin
+    from drivers.skin.monitor import run_monitor
+    from drivers.skin.record import open_recorder, transport_of
+
+    config = _config(args)
+    wanted = "serial" if config.type == "serial" else "can"
+    if transport_of(args.output) != wanted:
+        raise ConfigError(f"{args.output}: a {wanted} skin records to "
+                          + ("a .vtskin file" if wanted == "serial" else "a python-can log (.log, .blf, .asc, ...)"))
+    with make_skin(config) as skin:
+        metadata: dict[str, Any] = {"url": config.url, "interface": config.interface, "channel": config.channel}
+        try:
+            identity = skin.identify()
+            metadata["identity"] = {"serial_number": identity.serial_number, "firmware_version": identity.firmware_version,
+                                    "n_modules": identity.n_modules}
+        except Exception:  # noqa: BLE001 - a device that cannot identify itself is still worth recording
+            pass
+        recorder = open_recorder(args.output, metadata)
+        skin.add_raw_listener(recorder)
+        try:
+            summary = run_monitor(skin, args.seconds)
+        finally:
+            skin.remove_raw_listener(recorder)
+            recorder.close()
+    print(json.dumps({"output": args.output, "chunks": recorder.chunks, **summary.as_dict()}), flush=True)
+    return 0
