@@ -44,6 +44,7 @@ from recognition.pipeline import (
     pipeline_entry,
 )
 from recognition.transfer import TRANSFERS, canonical_transfer_name
+from recognition.transfer._base import single_threaded_blas
 
 
 @dataclass(frozen=True)
@@ -158,6 +159,13 @@ def _confusion(labels: Sequence[str], truth: np.ndarray, predicted: np.ndarray) 
 def _fit_predict_row(
     configs: Sequence[PipelineConfig], X_source: np.ndarray, y_source: np.ndarray, X_target: np.ndarray
 ) -> list[np.ndarray]:
+    with single_threaded_blas():
+        return _fit_predict_row_unlimited(configs, X_source, y_source, X_target)
+
+
+def _fit_predict_row_unlimited(
+    configs: Sequence[PipelineConfig], X_source: np.ndarray, y_source: np.ndarray, X_target: np.ndarray
+) -> list[np.ndarray]:
     """Predictions on X_target of each config of one descriptor + transfer row."""
     entry = pipeline_entry(configs[0].type)
     X_fit_target = X_target if entry.uses_target else None
@@ -188,7 +196,7 @@ def _configs(descriptor: str, transfer: str, classifiers: Sequence[str], equaliz
     for classifier in classifiers:
         config = make_config(
             _pipeline_for(transfer, pipeline), descriptor=descriptor, transfer=transfer, classifier=classifier, equalize=equalize,
-            transfer_params=dict((transfer_params or {}).get(transfer, {})),
+            check_descriptor=False, transfer_params=dict((transfer_params or {}).get(transfer, {})),
             classifier_params=dict((classifier_params or {}).get(classifier, {})),
         )
         configs.append(config)

@@ -44,6 +44,13 @@ def _equalize(equalizer: Any, points: np.ndarray) -> np.ndarray:
 
 def _compute_chunk(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping[str, Any]) -> list[_Outcome]:
     """Worker body: equalize (unless already equalized) and describe each cloud of the chunk."""
+    from recognition.transfer._base import single_threaded_blas
+
+    with single_threaded_blas():
+        return _compute_chunk_unlimited(jobs, equalizer, descriptors)
+
+
+def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping[str, Any]) -> list[_Outcome]:
     outcomes: list[_Outcome] = []
     for index, points, is_equalized, wanted in jobs:
         equalized: np.ndarray | None = None
@@ -57,6 +64,10 @@ def _compute_chunk(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping
             continue
         outcomes.append((index, equalized, vectors, None))
     return outcomes
+
+
+def _equalizer_module(equalizer: Any | None) -> list[str]:
+    return [type(equalizer).__module__] if equalizer is not None else []
 
 
 def _reraise(error: tuple[str, str], where: str) -> None:
@@ -157,6 +168,8 @@ def compute_descriptors(
             chunk = max(1, min(16, len(jobs) // (n_workers * 4)))
             chunks = [jobs[i : i + chunk] for i in range(0, len(jobs), chunk)]
             context = multiprocessing.get_context("forkserver")
+            # Import the heavy modules once in the fork server, not once per worker.
+            context.set_forkserver_preload(["recognition.features", "recognition.descriptors", *_equalizer_module(equalizer)])
             with ProcessPoolExecutor(max_workers=min(n_workers, len(chunks)), mp_context=context) as pool:
                 pending: dict[Future[list[_Outcome]], int] = {
                     pool.submit(_compute_chunk, c, equalizer, dict(descriptors)): len(c) for c in chunks

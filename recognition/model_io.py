@@ -101,9 +101,10 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     if not path.is_file():
         raise ModelError(f"{path}: no such model file")
     try:
-        with np.load(path, allow_pickle=False) as archive:
-            if not hasattr(archive, "files"):
-                raise ModelError(f"{path}: not a vtac model (a bare array, not an archive)")
+        archive = np.load(path, allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            raise ModelError(f"{path}: not a vtac model (a bare array, not an archive)")
+        with archive:
             missing = [key for key in _REQUIRED if key not in archive.files]
             if missing:
                 raise ModelError(f"{path}: not a vtac model (missing {', '.join(missing)})")

@@ -39,6 +39,7 @@ from recognition.classifiers import canonical_classifier_name, class_scores, mak
 from recognition.errors import PipelineConfigError, UnknownNameError
 from recognition.features import compute_descriptors
 from recognition.transfer import canonical_transfer_name, make_transfer
+from recognition.transfer._base import single_threaded_blas
 
 #: the seed's descriptors, what ``all`` means in evaluations
 SEED_DESCRIPTORS = ("esf", "shot", "clue")
@@ -217,17 +218,20 @@ def make_config(
     transfer: str | None = None,
     classifier: str | None = None,
     equalize: bool = True,
+    check_descriptor: bool = True,
     **params: dict[str, Any],
 ) -> PipelineConfig:
     """Configuration of a named pipeline; parts left ``None`` take the pipeline's defaults.
 
     Names are canonicalised and validated; ``params`` may hold
     ``equalizer_params``, ``descriptor_params``, ``transfer_params``, ``classifier_params``.
+    ``check_descriptor=False`` accepts a descriptor name that is not registered
+    (descriptors computed elsewhere, e.g. in an evaluation of given arrays).
     """
     entry = pipeline_entry(pipeline)
     config = PipelineConfig(
         type=entry.name,
-        descriptor=canonical_descriptor_name(descriptor or entry.defaults["descriptor"]),
+        descriptor=(canonical_descriptor_name if check_descriptor else str)(descriptor or entry.defaults["descriptor"]),
         transfer=canonical_transfer_name(transfer or entry.defaults["transfer"]),
         classifier=canonical_classifier_name(classifier or entry.defaults["classifier"]),
         equalize=equalize,
@@ -308,8 +312,10 @@ class Recognizer:
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.X_source.shape[1]:
             raise PipelineConfigError(f"expected descriptors of shape (n, {self.X_source.shape[1]}), got {X.shape}")
-        labels = self.feature_model.predict(X)
-        return Predictions(self.classes, tuple(str(v) for v in labels), self.feature_model.scores(X))
+        with single_threaded_blas():
+            labels = self.feature_model.predict(X)
+            scores = self.feature_model.scores(X)
+        return Predictions(self.classes, tuple(str(v) for v in labels), scores)
 
     def predict(
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
@@ -336,7 +342,8 @@ def fit_recognizer(
     else:
         X_target = None
     model = entry.build_feature_model(config)
-    model.fit(X_source, y, X_target)
+    with single_threaded_blas():
+        model.fit(X_source, y, X_target)
     return Recognizer(config, model, X_source, y, X_target)
 
 

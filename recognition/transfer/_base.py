@@ -19,6 +19,8 @@ scikit-learn transformers.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -28,6 +30,21 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from recognition.errors import InsufficientSamplesError, PipelineConfigError
 
 SCALINGS = ("domain", "joint", "source", "none")
+
+
+@contextlib.contextmanager
+def single_threaded_blas() -> Iterator[None]:
+    """Run BLAS/LAPACK on one thread inside the block.
+
+    The matrices here are small (hundreds of samples); OpenBLAS's spinning
+    worker threads then cost far more than they save, and on a busy 2-core
+    machine an SVD of a 675 x 120 matrix was measured 40x slower with two
+    threads than with one. threadpoolctl ships with scikit-learn.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def _standard_stats(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,8 +105,9 @@ class DomainTransfer(TransformerMixin, BaseEstimator):
         if self.scaling not in SCALINGS:
             raise PipelineConfigError(f"scaling must be one of {', '.join(SCALINGS)}, got {self.scaling!r}")
         self._check_samples(Xs.shape[0], Xt.shape[0], Xs.shape[1])
-        self._fit_scaling(Xs, Xt)
-        self._fit(self._scale(Xs, "source"), self._scale(Xt, "target"))
+        with single_threaded_blas():
+            self._fit_scaling(Xs, Xt)
+            self._fit(self._scale(Xs, "source"), self._scale(Xt, "target"))
         return self
 
     def fit_transform(self, X: Any, y: Any = None, *, X_target: Any = None, **_: Any) -> np.ndarray:
@@ -100,13 +118,15 @@ class DomainTransfer(TransformerMixin, BaseEstimator):
         """Map target-domain samples (the samples to recognise)."""
         check_is_fitted(self)
         Z = validate_data(self, X, dtype=np.float64, reset=False)
-        return self._map(self._scale(Z, "target"), "target")
+        with single_threaded_blas():
+            return self._map(self._scale(Z, "target"), "target")
 
     def transform_source(self, X: Any) -> np.ndarray:
         """Map source-domain samples."""
         check_is_fitted(self)
         Z = validate_data(self, X, dtype=np.float64, reset=False)
-        return self._map(self._scale(Z, "source"), "source")
+        with single_threaded_blas():
+            return self._map(self._scale(Z, "source"), "source")
 
     # -- helpers ---------------------------------------------------------------------------------
 

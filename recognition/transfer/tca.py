@@ -23,7 +23,9 @@ class TransferComponentAnalysis(DomainTransfer):
     regulariser tr(W^T W) against the MMD term tr(W^T K L K W); a larger mu
     means less adaptation. They are solved as the symmetric-definite
     generalised problem K H K w = lambda (K L K + mu I) w. A sample x maps to
-    k(x, X_fit) W, training samples to their rows of K W.
+    k(x, X_fit) W, training samples to their rows of K W; W is then scaled by one
+    scalar so that the embedded fitting samples have unit mean variance per
+    component (the eigenvector normalisation fixes no meaningful scale).
 
     Parameters
     ----------
@@ -79,8 +81,15 @@ class TransferComponentAnalysis(DomainTransfer):
         pivot = np.argmax(np.abs(components), axis=0)
         signs = np.sign(components[pivot, np.arange(components.shape[1])])
         signs[signs == 0] = 1.0
+        components = components * signs
+        # The eigenvector normalisation (W^T (K L K + mu I) W = I) gives an arbitrary overall scale that
+        # SVMs with a fixed C are sensitive to: rescale isotropically (geometry unchanged) so the embedded
+        # fitting samples have unit variance per component on average.
+        embedded = K @ components
+        spread = float(np.sqrt(embedded.var(axis=0).mean()))
+        self.embedding_scale_ = 1.0 / spread if spread > 0 else 1.0
         self.eigenvalues_ = eigenvalues[order]
-        self.components_ = components * signs
+        self.components_ = components * self.embedding_scale_
         self.X_fit_ = Z
         self.n_components_ = self.n_components
 
