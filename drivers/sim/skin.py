@@ -510,8 +510,11 @@ class SimulatedSkin:
         if silent_until:
             with self._lock:
                 self._silent_until = 0.0
-            # Bus-off recovery: resume on the sample timer, which kept running.
-            self._tick = int((now - self._anchor_wall) / self._period_wall())
+            # Bus-off recovery: resume on the sample timer, which kept running (and kept numbering samples).
+            tick = int((now - self._anchor_wall) / self._period_wall())
+            if self.streaming and tick > self._tick:
+                self.sequence = (self.sequence + tick - self._tick) & 0xFFFF
+            self._tick = max(tick, self._tick)
         return False
 
     def _emit_sample(self, overrun: bool) -> None:

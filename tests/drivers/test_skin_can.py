@@ -1,0 +1,167 @@
+"""The CAN skin driver against the simulated skin on python-can's virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+import os
+
+import can
+import numpy as np
+import pytest
+
+from drivers.errors import ConfigError, DeviceDisconnected, DeviceTimeout
+from drivers.skin import SkinConfig, make_skin
+from drivers.skin.base import Skin
+from drivers.skin.can_skin import CanSkin
+from drivers.skin.codec import CAN_COMMAND_ID, STATUS_MODULE_FAULT
+
+_channels = itertools.count()
+
+
+def channel() -> str:
+    return f"test-skin-{os.getpid()}-{next(_channels)}"
+
+
+def constant_forces() -> np.ndarray:
+    forces = np.zeros((36, 3))
+    forces[0] = (0.2, 0.1, -3.0)
+    forces[35] = (-0.4, 0.0, -6.0)
+    return forces
+
+
+def sim_config(**kwargs: object) -> SkinConfig:
+    return SkinConfig(type="sim", sim_transport="can", channel=channel(), **kwargs)  # type: ignore[arg-type]
+
+
+def test_environment_is_clean() -> None:
+    # tests/conftest.py clears CAN_* so that python-can cannot fill in bus settings behind the driver's back
+    assert not [k for k in os.environ if k.startswith("CAN_")]
+
+
+def test_frames_identity_and_counts() -> None:
+    with make_skin(sim_config(sim_noise_counts=0.0, sim_seed=9), force_source=constant_forces) as skin:
+        assert isinstance(skin, CanSkin) and isinstance(skin, Skin) and skin.device is not None
+        identity = skin.identify()
+        assert identity.serial_number == "SK-5C000009" and identity.n_modules == 36
+        frames = skin.wait_frames(10, timeout=5.0)
+        expected = skin.device.model.force_to_counts(constant_forces())
+        assert all(np.array_equal(f.counts, expected) for f in frames)
+        assert {b.device_time_us - a.device_time_us for a, b in zip(frames, frames[1:], strict=False)} == {10_000}
+        skin.set_calibration(skin.device.model)
+        (frame,) = skin.wait_frames(1, timeout=5.0)
+        assert frame.forces is not None
+        np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
+
+
+def test_foreign_traffic_and_rate_command() -> None:
+    config = sim_config(rate_hz=50)
+    with make_skin(config) as skin:
+        other = can.Bus(interface="virtual", channel=config.channel, bitrate=1_000_000)
+        try:
+            other.send(can.Message(arbitration_id=0x7E0, data=b"\x02\x01\x0c", is_extended_id=False))
+            frames = skin.wait_frames(3, timeout=5.0)
+        finally:
+            other.shutdown()
+        assert frames[1].device_time_us - frames[0].device_time_us == 20_000
+        assert skin.counters.sequence_gaps == 0
+
+
+def test_rate_beyond_the_bus_and_forces_content_are_refused() -> None:
+    with pytest.raises(ConfigError, match="rejected"):
+        make_skin(sim_config(rate_hz=250)).connect()  # 37 x 135 bits x 250 Hz = 125 % of 1 Mbit/s
+    with pytest.raises(ConfigError, match="counts only"):
+        make_skin(sim_config(content="counts+forces"))
+
+
+def test_error_frames_corruption_and_drops_are_counted() -> None:
+    with make_skin(sim_config(sim_dead_modules=(7,))) as skin:
+        assert skin.device is not None
+        skin.wait_frames(2, timeout=5.0)
+        skin.device.inject_error_frames(2)
+        skin.device.corrupt_next(1)  # an error frame, then the controller resends: nothing lost
+        skin.device.drop_next(3)
+        frames = skin.wait_frames(10, timeout=5.0)
+        assert skin.counters.extra["error_frames"] == 3
+        assert skin.counters.sequence_gaps == 3
+        assert all(f.status & STATUS_MODULE_FAULT and not f.counts[7].any() for f in frames)
+
+
+def test_bus_off_reaches_the_caller_and_the_stream_resumes() -> None:
+    config = sim_config(timeout=0.3, backoff_initial=0.02, backoff_max=0.1)
+    with make_skin(config) as skin:
+        assert skin.device is not None
+        skin.wait_frames(3, timeout=5.0)
+        skin.device.bus_off(1.0)
+        with pytest.raises(DeviceTimeout, match="silent"):
+            # the supervisor's typed error arrives before this consumer's own, longer, timeout
+            for _ in skin.frames(timeout=5.0):
+                pass
+        frames = skin.wait_frames(5, timeout=5.0)
+        assert len(frames) == 5
+        assert skin.counters.reconnects == 1
+        assert skin.counters.sequence_gaps > 0  # the device's timer kept counting while it was off the bus
+        assert skin.counters.extra["error_frames"] >= 16
+
+
+def test_unplugged_skin_reboots_and_resumes() -> None:
+    config = sim_config(timeout=0.3, backoff_initial=0.02, backoff_max=0.1)
+    with make_skin(config) as skin:
+        assert skin.device is not None
+        skin.wait_frames(3, timeout=5.0)
+        skin.device.disconnect()
+        with pytest.raises(DeviceTimeout, match="silent"):
+            for _ in skin.frames(timeout=5.0):
+                pass
+        skin.device.reconnect()
+        assert len(skin.wait_frames(3, timeout=5.0)) == 3
+        assert skin.counters.reconnects == 1 and skin.device.counters.reboots == 1
+
+
+def test_host_adapter_failure_is_reported_and_the_bus_reopened() -> None:
+    config = sim_config(timeout=0.5, backoff_initial=0.02, backoff_max=0.1)
+    with make_skin(config) as skin:
+        assert isinstance(skin, CanSkin)
+        skin.wait_frames(3, timeout=5.0)
+        # The adapter vanishes under the driver: python-can's recv now raises in the Notifier thread.
+        skin._bus.shutdown()
+        with pytest.raises(DeviceDisconnected, match="receive failed"):
+            for _ in skin.frames(timeout=5.0):
+                pass
+        assert len(skin.wait_frames(3, timeout=5.0)) == 3
+        assert skin.counters.reconnects == 1
+
+
+def test_commands_use_standard_ids() -> None:
+    config = sim_config()
+    sniffer = can.Bus(interface="virtual", channel=config.channel, bitrate=1_000_000)
+    try:
+        with make_skin(config) as skin:
+            skin.wait_frames(1, timeout=5.0)
+        seen = []
+        while (message := sniffer.recv(0.0)) is not None:
+            seen.append(message)
+    finally:
+        sniffer.shutdown()
+    commands = [m for m in seen if m.arbitration_id == CAN_COMMAND_ID]
+    assert commands and all(not m.is_extended_id for m in seen)
+
+
+@pytest.mark.slow
+def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
+    """6 000 cycles (222 000 CAN frames): 60 s of device time at the default 100 Hz, time-compressed 5x.
+
+    Compression is equivalent here: python-can's virtual bus queues are unbounded, so a host
+    stall delays frames but cannot drop them at any rate; a lost frame can only come from the
+    driver's own assembly of cycles, which sees the same frames in the same order at any speed.
+    """
+    n = 6_000
+    config = sim_config(sim_clock_scale=5.0, timeout=2.0)
+    with make_skin(config) as skin:
+        assert skin.device is not None
+        frames = skin.wait_frames(n, timeout=180.0)
+        counters = skin.counters
+        device = skin.device.counters
+    assert np.all(np.diff([f.sequence for f in frames]) % 65536 == 1)
+    assert set(np.diff([f.device_time_us for f in frames]).tolist()) == {10_000}
+    assert counters.sequence_gaps == 0 and counters.extra["incomplete_cycles"] == 0
+    assert device.tx_overflows == 0 and device.overruns == 0
