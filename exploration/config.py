@@ -22,8 +22,9 @@ errors, never ignored. Example::
 
     [press]
     beta = 0.8                      # contact threshold per module (N)
-    extra_depth = 0.002             # further depth after the first contact (m)
-    force_limit = 25.0              # abort above this measured force (N)
+    extra_depth = 0.03              # further setpoint travel after the first contact (m)
+    total_force = 30.0              # or until the skin's total force reaches this (N)
+    force_limit = 38.0              # abort above this measured force (N)
 
     [table]
     height = 0.0                    # known table height (m); RANSAC plane if absent
@@ -73,19 +74,27 @@ class GridConfig:
 
 @dataclass(frozen=True)
 class PressConfig:
-    """One press per vertex: first contact >= beta, then a further depth or total force, capped by the limit."""
+    """One press per vertex: first module contact >= beta, then a further depth or total force, capped by the limit.
+
+    A module reads beta only once it carries that force itself: on a broad flat contact the press
+    force is shared by up to 36 modules, so the default second phase presses on to a total skin
+    force of ``total_force`` (36 x 0.8 N = 29 N puts a whole flat skin over beta), or
+    ``extra_depth`` of setpoint travel past the first contact, whichever comes first.
+    """
 
     beta: float = 0.8  # contact threshold on a module's force norm, newtons (the paper's 0.8 N)
-    extra_depth: float | None = 0.002  # metres past the first contact
-    total_force: float | None = None  # or: stop once the sum of module forces reaches this, newtons
-    force_limit: float = 25.0  # abort and retract above this measured force, newtons
+    extra_depth: float | None = 0.03  # setpoint travel past the first contact, metres
+    total_force: float | None = 30.0  # or: stop once the sum of module forces reaches this, newtons
+    force_limit: float = 38.0  # abort and retract above this measured force, newtons
     max_depth: float = 0.08  # give up looking for a contact this far below the approach height, metres
-    press_speed: float = 0.01  # m/s along -z
+    descent_margin: float = 0.004  # fast guarded descent ends this far above the object's top, metres
+    descent_speed: float = 0.05  # m/s, guarded descent from the approach height
+    press_speed: float = 0.02  # m/s along -z once near the object
     travel_speed: float = 0.10  # m/s between vertices
-    stiffness_z: float = 300.0  # Cartesian stiffness along z while pressing, N/m (compliant)
+    stiffness_z: float = 1000.0  # Cartesian stiffness along z while pressing, N/m (compliant)
     stiffness_xy: float = 2000.0  # N/m
     n_frames: int = 5  # skin frames averaged per contact measurement
-    tare_frames: int = 5  # off-contact frames taken above every vertex (tare when the calibration supports it)
+    tare_frames: int = 5  # off-contact frames above every vertex when the calibration can tare
     frame_timeout: float = 2.0  # seconds without skin frames before the stream counts as lost
     press_timeout: float = 20.0  # seconds (arm clock) per press phase
     contact_source: str = "skin"  # what detects the first contact: skin (module force) or arm (measured wrench)
@@ -96,7 +105,7 @@ class TableConfig:
     """The table plane filter: known height, else a RANSAC plane fitted to the tactile points."""
 
     height: float | None = None  # metres, base frame; RANSAC if None
-    tolerance: float = 0.002  # points within this of the plane are table, metres
+    tolerance: float = 0.0015  # points within this of the plane are table, metres
     ransac_iterations: int = 200
     min_inliers: float = 0.05  # fraction of the points a RANSAC plane must hold to count as the table
     max_tilt_deg: float = 10.0  # a RANSAC plane tilted more than this from horizontal is not the table
@@ -126,7 +135,8 @@ class SessionConfig:
             (press.total_force is None or press.total_force < press.force_limit, "press.total_force must be below force_limit"),
             (press.n_frames >= 1, "press.n_frames must be >= 1"),
             (press.tare_frames >= 1, "press.tare_frames must be >= 1"),
-            (press.press_speed > 0 and press.travel_speed > 0, "speeds must be > 0 m/s"),
+            (min(press.press_speed, press.travel_speed, press.descent_speed) > 0, "speeds must be > 0 m/s"),
+            (press.descent_margin >= 0, "press.descent_margin must be >= 0 m"),
             (press.max_depth > 0, "press.max_depth must be > 0 m"),
             (press.contact_source in ("skin", "arm"), "press.contact_source must be 'skin' or 'arm'"),
             (grid.step >= 0.001, "grid.step must be >= 1 mm"),

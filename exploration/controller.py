@@ -3,10 +3,12 @@
 Per vertex:
 
 1. move (stiff in x-y, compliant in z) to the approach pose above the vertex;
-2. take ``tare_frames`` skin frames off contact (a tare, when the calibration has force models);
-3. press along base -z until the first module reaches beta (or the arm feels beta,
-   ``contact_source="arm"``), capped by the force limit and the deepest planned height;
-4. press on by ``extra_depth`` or until the skin's total force reaches ``total_force``;
+2. take ``tare_frames`` skin frames off contact and tare (when the calibration has force models);
+3. descend fast (guarded) to just above the object's top, then press slowly along base -z
+   until the first module reaches beta (or the arm feels beta, ``contact_source="arm"``),
+   capped by the force limit and the deepest planned height (a few mm under a known table);
+4. press on by ``extra_depth`` of setpoint travel or until the skin's total force reaches
+   ``total_force``;
 5. settle on the final setpoint, average ``n_frames`` skin frames, take the modules
    at or above beta as contacts, their points from the measured pose;
 6. retract to the approach pose.
@@ -51,8 +53,8 @@ class VertexResult:
 
     vertex: int
     contacts: Contacts
-    press: PressResult | None  # the last press phase (None: no contact within the planned depth)
-    first_contact: PressResult | None
+    press: PressResult  # the last press phase
+    first_contact: PressResult  # the phase that found the first contact (or reached the planned depth)
 
 
 def frame_forces(frames: list[SkinFrame], calibration: Any | None) -> np.ndarray:
@@ -105,6 +107,7 @@ class Controller:
         writer: SessionWriter | None = None,
         press_measure: Callable[[], np.ndarray] | None = None,
         on_tare_rejected: Callable[[int, str], None] | None = None,
+        tare: bool | None = None,
     ) -> None:
         self.arm = arm
         self.skin = skin
@@ -116,6 +119,8 @@ class Controller:
         self.writer = writer
         self.press_measure = press_measure or self._latest_skin_forces
         self.on_tare_rejected = on_tare_rejected
+        can_tare = calibration is not None and getattr(calibration, "has_force", False) and hasattr(calibration, "with_tare")
+        self.tare = can_tare if tare is None else tare
         self.last_state: ArmState | None = None
 
     # ----------------------------------------------------------------------------------- helpers
@@ -176,7 +181,7 @@ class Controller:
     def _tare(self, vertex: int, frames: list[SkinFrame]) -> None:
         calibration = self.calibration
         if calibration is None or not getattr(calibration, "has_force", False) or not hasattr(calibration, "with_tare"):
-            return
+            return  # frames recorded all the same: a replay with a calibration can tare from them
         from calibration.errors import CalibrationError
         from calibration.tare import estimate_tare
 
@@ -191,6 +196,18 @@ class Controller:
             return
         self.calibration = calibration.with_tare(result.counts, result.record())
 
+    def _stop(self, depth: float | None, first_contact: bool) -> StopCondition:
+        c = self.press_config
+        if first_contact and c.contact_source == "arm":
+            return StopCondition(force_above=c.beta, skin_force_above=c.total_force, depth=depth, timeout=c.press_timeout)
+        return StopCondition(
+            force_above=c.force_limit,
+            module_force_above=c.beta if first_contact else None,
+            skin_force_above=c.total_force,
+            depth=depth,
+            timeout=c.press_timeout,
+        )
+
     def explore_vertex(self, vertex: int) -> VertexResult:
         """Press at one vertex and return its contacts; raises on any safety condition (see the module docstring)."""
         c, plan = self.press_config, self.plan
@@ -198,39 +215,32 @@ class Controller:
         lowest = ee_pose_for_skin(plan.skin_target(vertex, plan.lowest_z), self.T_ee_skin)
         self._check_target(lowest)
         self._move(approach, c.travel_speed, vertex)
-        self._tare(vertex, self._acquire(vertex, "tare", c.tare_frames))
+        if self.tare:
+            self._tare(vertex, self._acquire(vertex, "tare", c.tare_frames))
 
-        depth_budget = plan.approach_z - plan.lowest_z
-        if c.contact_source == "skin":
-            first_stop = StopCondition(force_above=c.force_limit, module_force_above=c.beta, depth=depth_budget, timeout=c.press_timeout)
-        else:
-            first_stop = StopCondition(force_above=c.beta, depth=depth_budget, timeout=c.press_timeout)
-        first = self.arm.press(first_stop, speed=c.press_speed, skin=self.press_measure if c.contact_source == "skin" else None)
-        self._check_press(first, vertex, contact_phase=True)
-        last: PressResult | None = None
-        if first.reason in ("module_force", "force"):
-            remaining = max(depth_budget - first.depth, 0.0)
-            extra = None if c.extra_depth is None else min(c.extra_depth, remaining)
-            if (extra is not None and extra > 0) or c.total_force is not None:
-                second_stop = StopCondition(
-                    force_above=c.force_limit,
-                    skin_force_above=c.total_force,
-                    depth=extra,
-                    timeout=c.press_timeout,
-                )
-                last = self.arm.press(second_stop, speed=c.press_speed, skin=self.press_measure)
-                self._check_press(last, vertex, contact_phase=False)
-            else:
-                last = first
-            # Settle on the final setpoint before measuring: the skin frames must see a static press.
-            self._move(last.state.T_base_ee_commanded, c.press_speed, vertex)
-            frames = self._acquire(vertex, "contact", c.n_frames)
-            state = self._check_state(self.arm.state(), vertex)
-            forces = frame_forces(frames, self.calibration).mean(axis=0)
-            contacts = extract_contacts(forces, state.T_base_ee, self.positions_ee, c.beta, vertex)
-        else:  # reached the deepest planned height without a contact: nothing under this vertex
-            state = first.state
-            contacts = extract_contacts(np.zeros((len(self.positions_ee), 3)), state.T_base_ee, self.positions_ee, c.beta, vertex)
+        budget = plan.approach_z - plan.lowest_z
+        measure = self.press_measure if c.contact_source == "skin" else None
+        # Guarded descent: fast down to just above the object's top, stopping on any contact on the way.
+        descent = min(max(plan.approach_z - plan.box.top_z - c.descent_margin, 0.0), budget)
+        first: PressResult | None = None
+        travelled = 0.0
+        if descent > 0:
+            first = self.arm.press(self._stop(descent, True), speed=c.descent_speed, skin=measure)
+            self._check_press(first, vertex, contact_phase=True)
+            travelled = descent
+        if first is None or first.reason == "depth":
+            first = self.arm.press(self._stop(budget - travelled, True), speed=c.press_speed, skin=measure)
+            self._check_press(first, vertex, contact_phase=True)
+        last = first
+        if first.reason in ("module_force", "force") and (c.extra_depth is None or c.extra_depth > 0):
+            last = self.arm.press(self._stop(c.extra_depth, False), speed=c.press_speed, skin=self.press_measure)
+            self._check_press(last, vertex, contact_phase=False)
+        # Settle on the final setpoint before measuring: the skin frames must see a static press.
+        self._move(last.state.T_base_ee_commanded, c.press_speed, vertex)
+        frames = self._acquire(vertex, "contact", c.n_frames)
+        state = self._check_state(self.arm.state(), vertex)
+        forces = frame_forces(frames, self.calibration).mean(axis=0)
+        contacts = extract_contacts(forces, state.T_base_ee, self.positions_ee, c.beta, vertex)
         self._move(approach, c.travel_speed, vertex)
         return VertexResult(vertex, contacts, last, first)
 

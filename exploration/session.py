@@ -401,8 +401,8 @@ def run_session(
         for vertex in range(first_vertex, len(plan)):
             result = controller.explore_vertex(vertex)
             payload = result.contacts.to_dict()
-            if result.press is not None:
-                payload["press"] = {"reason": result.press.reason, "depth": result.press.depth, "max_force": result.press.max_force}
+            press = result.press
+            payload["press"] = {"reason": press.reason, "depth": press.depth, "max_force": press.max_force}
             writer.write("/exploration/contacts", payload)
             writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": len(result.contacts.modules)}, flush=True)
             contacts[vertex] = result.contacts
@@ -500,7 +500,10 @@ def replay_session(
         arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
         frames = decode_recording(log.topic("/skin/raw"), skin_record.get("transport", "serial"))
         skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
-        controller = Controller(arm, skin, recorded.plan, config.press, positions, T_ee_skin, calibration=cal)  # type: ignore[arg-type]
+        recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
+        controller = Controller(
+            arm, skin, recorded.plan, config.press, positions, T_ee_skin, calibration=cal, tare=recorded_tare  # type: ignore[arg-type]
+        )
         controller.prepare()
         for vertex in range(int(start["first_vertex"]), max(done) + 1):
             result = controller.explore_vertex(vertex)
