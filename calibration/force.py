@@ -178,6 +178,7 @@ class ForceFitConfig:
     min_r2_normal: float = 0.9  # below this on Fz the module did not calibrate
     loaded_threshold_n: float = 0.05  # reference force norm above which a sample counts as loaded
     other_module_samples: float = 0.25  # zero-force samples from other modules' trials, per own sample
+    outlier_sigmas: float = 6.0  # samples this many robust sigmas off a preliminary fit are dropped
     seed: int = 0
 
 
@@ -301,7 +302,8 @@ def _fit_module(
     railed_rows = np.any((raw <= 0) | (raw >= COUNTS_MAX), axis=1)
     saturated = bool(raw.shape[0] and railed_rows.mean() > config.saturation_fraction)
     response = np.percentile(own_loaded_delta, 99, axis=0) - np.percentile(own_loaded_delta, 1, axis=0)
-    dead = bool(np.max(np.abs(response)) < config.dead_response_counts)
+    dead = bool(np.max(np.abs(response)) < config.dead_response_counts) or bool(np.all(raw <= 0))
+    saturated = saturated and not dead  # a dead module's emitters are off: its counts sit at zero
     if dead or saturated:
         return ModuleForceModel.uncalibrated(dead=dead, saturated=saturated)
 
@@ -310,6 +312,11 @@ def _fit_module(
     delta, forces, groups = delta[keep], forces[keep], groups[keep]
     scale = np.maximum(np.std(delta, axis=0), 1.0)
     z = delta / scale
+    # Gross outliers (a frame paired with the wrong reference reading) would dominate a least-squares fit:
+    # drop samples far off a preliminary quadratic fit (robust sigma from the median absolute deviation).
+    keep = _inliers(z, forces, config.outlier_sigmas)
+    n_rejected = int((~keep).sum())
+    delta, forces, groups, z = delta[keep], forces[keep], groups[keep], z[keep]
 
     heldout = _heldout_mask(groups, config.heldout_fraction, rng)
     if heldout.sum() < 5 or (~heldout).sum() < 10:
@@ -357,6 +364,7 @@ def _fit_module(
         n_samples=int(z.shape[0]),
         n_heldout=int(heldout.sum()),
         candidates={k: v[0] for k, v in candidates.items()},
+        n_rejected=n_rejected,
     )
     model = ModuleForceModel(
         kind="affine" if degree == 1 else "polynomial",
@@ -370,6 +378,16 @@ def _fit_module(
     if not (np.isfinite(r2[2]) and r2[2] >= config.min_r2_normal):
         return ModuleForceModel.uncalibrated(stats=stats)
     return model
+
+
+def _inliers(z: np.ndarray, forces: np.ndarray, sigmas: float) -> np.ndarray:
+    exponents = monomial_exponents(2)
+    phi = polynomial_features(z, exponents)
+    if phi.shape[0] <= 2 * phi.shape[1]:
+        return np.ones(z.shape[0], dtype=bool)
+    residual = np.linalg.norm(phi @ _ridge(phi, forces, 1e-6).T - forces, axis=1)
+    sigma = 1.4826 * float(np.median(np.abs(residual - np.median(residual))))
+    return np.asarray(residual <= np.median(residual) + sigmas * max(sigma, 1e-3))
 
 
 def _heldout_mask(groups: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:

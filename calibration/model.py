@@ -115,6 +115,7 @@ class FitStatistics:
     n_samples: int
     n_heldout: int
     candidates: dict[str, float] = field(default_factory=dict)  # model kind -> mean held-out RMSE (N)
+    n_rejected: int = 0  # outlier samples dropped before the fit
 
     def rmse_fraction_of_full_scale(self) -> np.ndarray:
         """Held-out RMSE per axis as a fraction of the largest reference force magnitude of the module."""
@@ -536,6 +537,7 @@ def _model_to_dict(model: ModuleForceModel) -> dict[str, Any]:
             "n_samples": s.n_samples,
             "n_heldout": s.n_heldout,
             "candidates": {k: (float(v) if math.isfinite(v) else None) for k, v in s.candidates.items()},
+            "n_rejected": s.n_rejected,
         }
     return out
 
@@ -560,6 +562,7 @@ def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
             n_samples=int(s["n_samples"]),
             n_heldout=int(s["n_heldout"]),
             candidates={k: float("nan") if v is None else float(v) for k, v in s.get("candidates", {}).items()},
+            n_rejected=int(s.get("n_rejected", 0)),
         )
     model = ModuleForceModel(
         kind=str(data["kind"]),
