@@ -164,6 +164,23 @@ class World:
                 self._scene = scene
             return self._scene
 
+    def cast_rays_f32(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fast path of :meth:`raycast` for ``(N, 6)`` float32 rays (origin, unit direction).
+
+        Returns hit distance (inf on a miss), the primitive normal as stored (not
+        flipped) and the object index (TABLE_ID, NO_HIT or an index into ``objects``).
+        """
+        scene = self.scene()
+        result = scene.cast_rays(_tensor(rays, np.float32))
+        distance = result["t_hit"].numpy()
+        normal = result["primitive_normals"].numpy()
+        geometry = result["geometry_ids"].numpy().astype(np.int64)
+        lookup = np.full(max(self._geometry_to_object) + 2, NO_HIT, dtype=np.int64)
+        for gid, index in self._geometry_to_object.items():
+            lookup[gid] = index
+        object_index = np.where(np.isfinite(distance), lookup[np.clip(geometry, 0, len(lookup) - 1)], NO_HIT)
+        return distance, normal, object_index
+
     def raycast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """Exact first hits of rays (origins and directions ``(N, 3)``, directions normalised here)."""
 

@@ -1,0 +1,140 @@
+"""The seed's visual pipeline: remove the table plane, keep the object's Euclidean cluster.
+
+Falco et al. segment each camera view by fitting the dominant plane with RANSAC
+(the table), dropping its inliers and everything below it, and extracting
+Euclidean clusters (connected components under a distance tolerance, as PCL's
+``EuclideanClusterExtraction``); the object is the largest cluster.
+
+Both steps are seeded and vectorised: RANSAC scores many plane hypotheses at once
+on a random subsample and refines the best by least squares on all its inliers;
+clustering links occupied voxels of ``cluster_voxel`` side whose centroids are
+within ``cluster_tolerance`` (a voxel-level approximation of point-level
+clustering, exact up to one voxel).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.errors import DeviceError
+
+
+class SegmentationError(DeviceError):
+    """A view holds no table plane or no object cluster."""
+
+
+@dataclass(frozen=True)
+class SegmentationParams:
+    plane_threshold: float = 0.005  # m, RANSAC inlier distance (depth noise at 1 m is ~1.7 mm)
+    plane_hypotheses: int = 256
+    plane_sample: int = 4000  # points used to score hypotheses
+    plane_normal_hint: tuple[float, float, float] | None = None  # expected table normal, camera frame (reject walls)
+    above_margin: float = 0.0015  # m: points closer to the plane than this are table ...
+    # ... or closer than this times depth^2 (m^-1): the sensor's depth noise grows with z^2 (about 2.5 sigma).
+    above_margin_per_depth2: float = 0.0042
+    outlier_radius: float = 0.005  # m: radius outlier removal before clustering (PCL RadiusOutlierRemoval)
+    outlier_min_neighbours: int = 5
+    cluster_tolerance: float = 0.01  # m, PCL's ClusterTolerance
+    cluster_voxel: float = 0.003  # m
+    min_cluster_points: int = 50
+
+
+def fit_plane_ransac(points: np.ndarray, params: SegmentationParams, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Dominant plane ``n . p + d = 0`` (unit n) of a cloud by vectorised RANSAC and least-squares refinement."""
+    if len(points) < 3:
+        raise SegmentationError("too few points to fit a plane")
+    sample = points[rng.integers(0, len(points), size=min(params.plane_sample, len(points)))]
+    idx = rng.integers(0, len(sample), size=(params.plane_hypotheses, 3))
+    a, b, c = sample[idx[:, 0]], sample[idx[:, 1]], sample[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-9
+    if params.plane_normal_hint is not None:
+        hint = np.asarray(params.plane_normal_hint, dtype=np.float64)
+        hint = hint / np.linalg.norm(hint)
+        ok &= np.abs(normals @ hint) > 0.8 * np.maximum(norms, 1e-12)
+    if not ok.any():
+        raise SegmentationError("no plane hypothesis: the view is degenerate")
+    normals = normals[ok] / norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    inliers = np.abs(sample @ normals.T + offsets) < params.plane_threshold  # (S, H)
+    best = int(np.argmax(inliers.sum(axis=0)))
+    n, d = normals[best], offsets[best]
+    # Refine on all inliers of the whole cloud (total least squares).
+    mask = np.abs(points @ n + d) < params.plane_threshold
+    inlier_points = points[mask]
+    if len(inlier_points) > 20000:  # the fit is as good on a random subset and far cheaper
+        inlier_points = inlier_points[rng.integers(0, len(inlier_points), 20000)]
+    if len(inlier_points) >= 3:
+        centroid = inlier_points.mean(axis=0)
+        _, _, vt = np.linalg.svd(inlier_points - centroid, full_matrices=False)
+        refined = vt[2]
+        if refined @ n < 0:
+            refined = -refined
+        n, d = refined, -float(refined @ centroid)
+    return n, float(d)
+
+
+def euclidean_clusters(points: np.ndarray, tolerance: float, voxel: float) -> np.ndarray:
+    """Cluster label per point (connected components of voxels within ``tolerance``), ``(N,)`` int, largest first."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    centroids = np.zeros((len(counts), 3))
+    np.add.at(centroids, inverse, points)
+    centroids /= counts[:, None]
+    pairs = cKDTree(centroids).query_pairs(tolerance, output_type="ndarray")
+    n = len(centroids)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else coo_matrix((n, n))
+    _, voxel_labels = connected_components(graph, directed=False)
+    sizes = np.bincount(voxel_labels, weights=counts)
+    order = np.argsort(-sizes, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[voxel_labels][inverse]
+
+
+def segment_object(
+    points: np.ndarray, params: SegmentationParams | None = None, seed: int | np.random.Generator = 0
+) -> tuple[np.ndarray, tuple[np.ndarray, float]]:
+    """Object points of a view: drop the table plane and what lies below it, keep the largest cluster.
+
+    ``points`` are in the camera frame (origin at the camera, z the depth): the
+    plane's normal is oriented towards the camera, so "above the table" is the
+    camera's side, and the table margin grows with depth like the sensor's noise.
+    Sparse points that survive the margin (noise) are removed by a radius outlier
+    filter before clustering.
+
+    Returns
+    -------
+    object_points : (M, 3), plane : (normal (3,), offset) in the cloud's frame.
+    """
+    params = params or SegmentationParams()
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    points = np.asarray(points, dtype=np.float64)
+    n, d = fit_plane_ransac(points, params, rng)
+    if d < 0:  # orient the normal towards the origin: the camera is above the table
+        n, d = -n, -d
+    height = points @ n + d
+    margin = np.maximum(params.above_margin, params.above_margin_per_depth2 * points[:, 2] ** 2)
+    above = points[height > margin]
+    if len(above) and params.outlier_min_neighbours > 0:
+        from scipy.spatial import cKDTree
+
+        neighbours = cKDTree(above).query_ball_point(above, params.outlier_radius, return_length=True)
+        above = above[neighbours > params.outlier_min_neighbours]  # the count includes the point itself
+    if len(above) < params.min_cluster_points:
+        raise SegmentationError("nothing above the table plane")
+    labels = euclidean_clusters(above, params.cluster_tolerance, params.cluster_voxel)
+    cluster = above[labels == 0]
+    if len(cluster) < params.min_cluster_points:
+        raise SegmentationError(f"largest cluster has only {len(cluster)} points")
+    return cluster, (n, d)
