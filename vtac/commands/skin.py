@@ -51,7 +51,7 @@ def _config(args: argparse.Namespace) -> Any:
     from drivers.errors import ConfigError
     from drivers.skin.config import SkinConfig
 
-    content = "counts+forces" if args.device_forces else "counts"
+    content: Any = "counts+forces" if args.device_forces else "counts"
     if args.device_forces and args.rate is None:
         args.rate = 100  # counts and forces together fit a 1 Mbaud link up to 192 Hz only
     if args.serial:
