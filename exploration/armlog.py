@@ -189,7 +189,9 @@ class ReplayArm:
             raise ReplayMismatch(f"replay asked for arm call {call!r} after the last recorded one")
         command, result = self._calls[self._position]
         if command["call"] != call:
-            raise ReplayMismatch(f"replay asked for arm call {call!r} where the recording has {command['call']!r} (call {self._position})")
+            raise ReplayMismatch(
+                f"replay asked for arm call {call!r} where the recording has {command['call']!r} (call {self._position})"
+            )
         if result is None:
             raise ReplayMismatch(f"recording ends inside arm call {self._position} ({call})")
         self._position += 1

@@ -254,15 +254,17 @@ class Controller:
         if result.max_force > c.force_limit:
             raise SafetyAbort(f"force {result.max_force:.1f} N above the limit {c.force_limit:.1f} N at vertex {vertex}", "force")
         if result.reason == "timeout":
-            raise SafetyAbort(f"press at vertex {vertex} timed out after {result.duration:.1f} s at depth {result.depth * 1e3:.1f} mm", "arm")
+            raise SafetyAbort(
+                f"press at vertex {vertex} timed out after {result.duration:.1f} s at depth {result.depth * 1e3:.1f} mm", "arm"
+            )
 
     def retract(self) -> bool:
         """Stop, recover a fault, and move straight up to the approach height; True if the arm got there."""
-        for step in (self.arm.stop,):
-            try:
-                step()
-            except DeviceError:
-                pass
+        try:
+            self.arm.stop()
+        except DeviceError:
+            pass
+        state: ArmState | None
         try:
             state = self.arm.state()
         except DeviceError:

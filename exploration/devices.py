@@ -213,7 +213,9 @@ def make_devices(config: SessionConfig) -> Devices:
         height = config.table.height if config.table.height is not None else 0.0
         return simulated_devices(obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height)
     if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
-        raise ConfigError("a simulated skin needs the simulated arm (its forces come from the arm's contact model) and vice versa")
+        raise ConfigError(
+            "a simulated skin needs the simulated arm (its forces come from the arm's contact model) and vice versa"
+        )
     from drivers.arm.config import ArmConfig, make_arm
     from drivers.skin.config import SkinConfig, make_skin
 

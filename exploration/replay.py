@@ -57,9 +57,12 @@ def decode_recording(raw: Sequence[dict[str, Any]], transport_hint: str = "seria
     """Every frame of a recorded raw stream, decoded by the skin driver's replay backend (no calibration)."""
     from drivers.skin.config import SkinConfig, make_skin
 
-    source = [(int(r["host_time_ns"]), decode_raw_chunk(r.get("transport", transport_hint), r["data"], int(r["host_time_ns"]))) for r in raw]
+    source = [
+        (int(r["host_time_ns"]), decode_raw_chunk(r.get("transport", transport_hint), r["data"], int(r["host_time_ns"])))
+        for r in raw
+    ]
     transport = raw[0].get("transport", transport_hint) if raw else transport_hint
-    skin = make_skin(SkinConfig(type="replay", timeout=5.0, handshake=False, path=f"session:{transport}"), source=source)
+    skin = make_skin(SkinConfig(type="replay", timeout=5.0, replay_transport=transport), source=source)  # type: ignore[arg-type]
     frames: list[SkinFrame] = []
     skin.connect()
     try:
@@ -137,7 +140,9 @@ class ReplaySkin:
         acquisition = self._acquisitions[self._position]
         keys = list(zip(acquisition["sequences"], acquisition["device_time_us"], strict=True))
         if len(keys) != n:
-            raise ReplayMismatch(f"replay asked for {n} frames where the recording averaged {len(keys)} (acquisition {self._position})")
+            raise ReplayMismatch(
+                f"replay asked for {n} frames where the recording averaged {len(keys)} (acquisition {self._position})"
+            )
         out = []
         for key in keys:
             index = self._index.get((int(key[0]), int(key[1])))

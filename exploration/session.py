@@ -33,7 +33,14 @@ from exploration.controller import Controller, SafetyAbort
 from exploration.devices import Devices
 from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError
 from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
-from exploration.recording import FORMAT_VERSION, SessionLog, SessionWriter, next_segment_path, read_session_file, session_segments
+from exploration.recording import (
+    FORMAT_VERSION,
+    SessionLog,
+    SessionWriter,
+    next_segment_path,
+    read_session_file,
+    session_segments,
+)
 from exploration.replay import ReplaySkin, decode_recording, encode_raw_chunk
 from exploration.table import TableFit, remove_table
 
@@ -163,7 +170,9 @@ def assemble_cloud(contacts: list[Contacts], config: SessionConfig) -> tuple[np.
         "points": points,
         "forces": np.vstack([c.forces for c in contacts]) if contacts else np.zeros((0, 3)),
         "modules": np.concatenate([c.modules for c in contacts]) if contacts else np.zeros(0, np.int64),
-        "vertices": np.concatenate([np.full(len(c.modules), c.vertex, np.int64) for c in contacts]) if contacts else np.zeros(0, np.int64),
+        "vertices": np.concatenate([np.full(len(c.modules), c.vertex, np.int64) for c in contacts])
+        if contacts
+        else np.zeros(0, np.int64),
     }
     fit = remove_table(points, config.table, seed=config.seed)
     arrays["table"] = ~fit.keep
@@ -176,7 +185,7 @@ def write_outputs(cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: 
 
     cloud_path.parent.mkdir(parents=True, exist_ok=True)
     contacts_path = cloud_path.parent / ("contacts.npz" if cloud_path.stem == "cloud" else f"{cloud_path.stem}.contacts.npz")
-    np.savez(contacts_path, cloud=cloud, **arrays)
+    np.savez(contacts_path, cloud=cloud, **arrays)  # type: ignore[arg-type]
     if len(cloud) == 0:
         if cloud_path.exists():
             cloud_path.unlink()
@@ -210,7 +219,9 @@ def read_recorded_session(session: str | Path) -> RecordedSession:
     logs = [read_session_file(s) for s in segments]
     start = logs[0].first("/session/config")
     if start.get("format_version") != FORMAT_VERSION:
-        raise SessionFileError(f"{segments[0]}: session format {start.get('format_version')} (this version reads {FORMAT_VERSION})")
+        raise SessionFileError(
+            f"{segments[0]}: session format {start.get('format_version')} (this version reads {FORMAT_VERSION})"
+        )
     contacts: dict[int, Contacts] = {}
     aborts = 0
     for log in logs:
@@ -235,7 +246,11 @@ def read_recorded_session(session: str | Path) -> RecordedSession:
 
 
 def _identity_dict(identity: SkinIdentity) -> dict[str, Any]:
-    return {"serial_number": identity.serial_number, "firmware_version": identity.firmware_version, "n_modules": identity.n_modules}
+    return {
+        "serial_number": identity.serial_number,
+        "firmware_version": identity.firmware_version,
+        "n_modules": identity.n_modules,
+    }
 
 
 def _abort_reason(exc: BaseException) -> str:
@@ -315,12 +330,16 @@ def run_session(
         plan = previous.plan
         calibration = calibration_from_record(previous.logs[0].first("/session/calibration"))
         if calibration is not None and calibration.serial_number != identity.serial_number:
-            raise SessionFileError(f"session was recorded with skin {calibration.serial_number}, this skin is {identity.serial_number}")
+            raise SessionFileError(
+                f"session was recorded with skin {calibration.serial_number}, this skin is {identity.serial_number}"
+            )
         path = next_segment_path(output_dir)
         first_vertex = previous.completed
     else:
         if (output_dir / "session.mcap").exists():
-            raise SessionFileError(f"{output_dir}: holds a session already (resume it with --resume, or choose another directory)")
+            raise SessionFileError(
+                f"{output_dir}: holds a session already (resume it with --resume, or choose another directory)"
+            )
         calibration = load_calibration(config.calibration, identity.serial_number)
         table_height = config.table.height if config.table.height is not None else devices.table_height
         plan = make_plan(config, resolve_box(config, devices), table_height)
@@ -423,7 +442,9 @@ def run_session(
             f"arm {'retracted' if retracted else 'NOT retracted'}; session {path} (resume with --resume)"
         )
         writer.write("/exploration/event", {"kind": "abort", "vertex": vertex, "reason": reason, "message": message}, flush=True)
-        abort = ExplorationAborted(message, reason=reason, vertex=vertex, completed=len(contacts), session=str(path), retracted=retracted)
+        abort = ExplorationAborted(
+            message, reason=reason, vertex=vertex, completed=len(contacts), session=str(path), retracted=retracted
+        )
         abort.__cause__ = exc
     finally:
         devices.remove_raw_listener(record_raw)
@@ -502,7 +523,14 @@ def replay_session(
         skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
         recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
         controller = Controller(
-            arm, skin, recorded.plan, config.press, positions, T_ee_skin, calibration=cal, tare=recorded_tare  # type: ignore[arg-type]
+            arm,
+            skin,
+            recorded.plan,
+            config.press,
+            positions,
+            T_ee_skin,
+            calibration=cal,
+            tare=recorded_tare,  # type: ignore[arg-type]
         )
         controller.prepare()
         for vertex in range(int(start["first_vertex"]), max(done) + 1):
@@ -550,17 +578,12 @@ def _same_contacts(a: dict[int, Contacts], b: dict[int, Contacts]) -> bool:
 
 
 def recognise(model_path: str | Path, cloud: np.ndarray) -> dict[str, Any]:
-    """Label and score of a tactile cloud with a trained model (``recognition.model_io``)."""
-    try:
-        from recognition.model_io import load_model  # type: ignore[import-not-found]
-    except ImportError as exc:
-        raise ExplorationError(f"recognition models are not available in this installation ({exc})") from None
-    model = load_model(model_path)
-    prediction = model.predict([cloud])
-    labels, scores = (prediction if isinstance(prediction, tuple) else (prediction, None))
-    label = str(labels[0])
-    score = None
-    if scores is not None:
-        row = np.asarray(scores[0], dtype=np.float64).ravel()
-        score = float(row.max()) if row.size else None
-    return {"label": label, "score": score}
+    """Label and score of a tactile cloud with a trained model (:func:`recognition.model_io.load_model`)."""
+    from recognition.model_io import load_model
+
+    if len(cloud) == 0:
+        raise ExplorationError("the session produced no points to recognise")
+    predictions = load_model(model_path).predict([cloud])
+    result = predictions.per_cloud()[0]
+    label = result["label"]
+    return {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}

@@ -95,9 +95,7 @@ def remove_table(points: np.ndarray, config: TableConfig, seed: int = 0) -> Tabl
     # A plane is a table candidate if it holds enough points and something stands on it: a flat
     # object explored without touching the table gives one plane, its own top, which must stay.
     supported = [
-        p
-        for p in planes
-        if len(p[2]) >= config.min_inliers * len(points) and np.any(points @ p[0] + p[1] > 2 * config.tolerance)
+        p for p in planes if len(p[2]) >= config.min_inliers * len(points) and np.any(points @ p[0] + p[1] > 2 * config.tolerance)
     ]
     if not supported:
         return TableFit(np.ones(len(points), dtype=bool), None, None, "none")

@@ -1,0 +1,132 @@
+"""``vtac explore`` and ``vtac replay``: tactile exploration sessions on live or simulated devices."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    explore = subparsers.add_parser(
+        "explore",
+        help="explore an object by touch and write its tactile cloud and session",
+        description="Press the tactile skin on a grid over the object (Falco et al. 2019, Algorithm 3). "
+        "Defaults run on the simulated arm and skin, through the real drivers.",
+    )
+    explore.add_argument("-o", "--output", metavar="DIR", help="session directory (cloud.pcd, contacts.npz, session.mcap)")
+    explore.add_argument("--config", metavar="TOML", help="session.toml (see docs/exploration.md)")
+    explore.add_argument("--resume", metavar="SESSION", help="continue a session after its last completed vertex")
+    explore.add_argument("--object", metavar="NAME", help="built-in object on the simulated table (random for the seed)")
+    explore.add_argument(
+        "--pose", nargs=3, type=float, metavar=("X", "Y", "YAW"), help="object pose on the simulated table (m, m, rad)"
+    )
+    explore.add_argument("--skin", metavar="SPEC", help="sim | serial:URL | can:INTERFACE:CHANNEL")
+    explore.add_argument("--arm", metavar="SPEC", help="sim | fri:HOST:PORT")
+    explore.add_argument("--step", type=float, metavar="M", help="grid step in metres (default 0.01)")
+    explore.add_argument("--beta", type=float, metavar="N", help="contact threshold per module in newtons (default 0.8)")
+    explore.add_argument("--calibration", metavar="CAL", help="skin calibration file")
+    explore.add_argument("--model", metavar="MODEL", help="recognise the explored object with this trained model")
+    explore.add_argument("--seed", type=int, metavar="S", help="seed of the simulated object pose and devices")
+    explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
+    explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
+    explore.set_defaults(func=run_explore)
+
+    replay = subparsers.add_parser(
+        "replay",
+        help="rerun a recorded session on replay devices and rebuild its cloud",
+        description="Run the exploration controller on devices replayed from a session file; with the recorded "
+        "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
+    )
+    replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
+    replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
+    replay.add_argument("--beta", type=float, metavar="N", help="contact threshold in newtons")
+    replay.add_argument("--calibration", metavar="CAL", help="recompute forces with this calibration file")
+    replay.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    replay.set_defaults(func=run_replay)
+
+
+def _config(args: argparse.Namespace):  # -> SessionConfig
+    from exploration.config import load_config
+
+    config = load_config(args.config)
+    changes = {}
+    for name, key in [("skin", "skin"), ("arm", "arm"), ("seed", "seed"), ("calibration", "calibration")]:
+        if getattr(args, name) is not None:
+            changes[key] = getattr(args, name)
+    if args.object is not None:
+        changes["object__name"] = args.object
+    if args.pose is not None:
+        changes["object__pose"] = tuple(args.pose)
+    if args.step is not None:
+        changes["grid__step"] = args.step
+    if args.beta is not None:
+        changes["press__beta"] = args.beta
+    if args.pacing:
+        changes["pacing"] = True
+    return config.replace(**changes) if changes else config
+
+
+def _print_summary(summary: dict, stream=sys.stdout) -> None:
+    lines = [
+        f"vertices   {summary['completed']} of {summary['vertices']}",
+        f"contacts   {summary['contacts']} ({summary['table_points']} on the table, {summary['table_method']} filter)",
+        f"points     {summary['points']}",
+        f"aborts     {summary['aborts']}",
+        f"duration   {summary['duration_s']:.1f} s"
+        + (f" (simulated {summary['sim_duration_s']:.1f} s)" if summary.get("sim_duration_s") else ""),
+        f"cloud      {summary['cloud']}",
+        f"session    {summary['session']}",
+    ]
+    if "recognition" in summary:
+        rec = summary["recognition"]
+        score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
+        lines.append(f"object     {rec['label']}{score}")
+    if "identical" in summary:
+        lines.append(f"identical  {summary['identical']}")
+    print("\n".join(lines), file=stream, flush=True)
+
+
+def run_explore(args: argparse.Namespace) -> int:
+    from exploration.devices import make_devices
+    from exploration.errors import ConfigError
+    from exploration.session import read_recorded_session, recognise, run_session
+    from exploration.view import LiveView
+
+    if args.resume:
+        if args.output and args.output != args.resume:
+            raise ConfigError("--resume continues the session in its own directory; leave out -o")
+        output = args.resume
+        config = read_recorded_session(args.resume).config
+    else:
+        if not args.output:
+            raise ConfigError("give -o DIR (the session directory)")
+        output = args.output
+        config = _config(args)
+    with make_devices(config) as devices:
+        with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
+            result = run_session(config, devices, output, progress=view.update, resume=bool(args.resume))
+    summary = result.summary()
+    if args.model and result.abort is None:
+        result.recognition = recognise(args.model, result.cloud_points)
+        summary = result.summary()
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        _print_summary(summary)
+    if result.abort is not None:
+        print(f"vtac explore: {result.abort}", file=sys.stderr, flush=True)
+        return 130 if result.abort.reason == "interrupted" else 3
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from exploration.session import replay_session
+
+    result = replay_session(args.session, args.output, beta=args.beta, calibration=args.calibration)
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        _print_summary(summary)
+    return 0
