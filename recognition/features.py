@@ -62,6 +62,10 @@ def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptor
         except RecognitionError as exc:
             outcomes.append((index, None, {}, (type(exc).__module__ + ":" + type(exc).__qualname__, str(exc))))
             continue
+        except Exception as exc:
+            # Not an input problem but a defect: keep its type and traceback, say which cloud triggered it.
+            exc.add_note(f"while describing cloud #{index} ({', '.join(wanted)})")
+            raise
         outcomes.append((index, equalized, vectors, None))
     return outcomes
 

@@ -1,0 +1,96 @@
+"""``vtac train`` / ``vtac recognize`` end to end on synthetic visual and tactile datasets."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recognition.clouds import list_dataset
+from tests.recognition.test_pipeline import OBJECTS, write_dataset
+from vtac.cli import main
+
+Capture = pytest.CaptureFixture[str]
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("data")
+    return write_dataset(root / "visual", "visual", 6, seed=0), write_dataset(root / "tactile", "tactile", 5, seed=1)
+
+
+@pytest.fixture(autouse=True)
+def _cache_in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+FAST = ["--descriptor", "esf", "--no-equalize", "--workers", "1"]
+
+
+def test_train_tl_cmr_then_recognize_json(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
+    visual, tactile = datasets
+    model = tmp_path / "model.npz"
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--transfer", "gfk", "--dimension", "5",
+                 "--classifier", "1nn", *FAST, "-o", str(model)]) == 0
+    out = capsys.readouterr().out
+    assert "tl-cmr esf + gfk + 1nn" in out and "4 classes, 24 source / 20 target clouds" in out
+    clouds = [str(path) for _, path in list_dataset(tactile)][:6]
+    assert main(["recognize", "--model", str(model), *clouds, "--json", "--workers", "1"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [row["path"] for row in rows] == clouds
+    for row in rows:
+        assert row["label"] in OBJECTS
+        assert set(row["scores"]) == set(OBJECTS)
+        assert row["scores"][row["label"]] == max(row["scores"].values())
+    header = json.loads(np.load(model, allow_pickle=False)["meta"].tobytes())
+    assert header["config"]["transfer_params"] == {"n_components": 5}
+
+
+def test_train_defaults_to_cmr_without_target(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
+    visual, _ = datasets
+    model = tmp_path / "cmr.npz"
+    assert main(["train", "--source", str(visual), *FAST, "-o", str(model)]) == 0
+    assert "cmr esf + none + 5nn" in capsys.readouterr().out
+    views = [str(path) for label, path in list_dataset(visual) if path.name == "000.pcd"]
+    assert main(["recognize", "--model", str(model), *views]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(OBJECTS)
+    # a source-only model recognises the very views it was trained on
+    assert [line.split("\t")[1] for line in lines] == [Path(v).parent.name for v in views]
+
+
+def test_train_with_equalization(tmp_path: Path) -> None:
+    pytest.importorskip("recognition.equalize")
+    labels = ("box", "cylinder")
+    visual = write_dataset(tmp_path / "visual", "visual", 5, seed=5, labels=labels)
+    tactile = write_dataset(tmp_path / "tactile", "tactile", 5, seed=6, labels=labels)
+    model = tmp_path / "eq.npz"
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--descriptor", "esf", "--transfer", "sa",
+                 "--dimension", "4", "-o", str(model), "--workers", "2"]) == 0
+    assert json.loads(np.load(model, allow_pickle=False)["meta"].tobytes())["config"]["equalize"] is True
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
+    visual, tactile = datasets
+    assert main(["train", "--source", str(visual), "--pipeline", "tl-cmr", *FAST, "-o", str(tmp_path / "m.npz")]) == 2
+    assert "needs --target" in capsys.readouterr().err
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--pipeline", "cmr", "--transfer", "gfk", *FAST,
+                 "-o", str(tmp_path / "m.npz")]) == 2
+    assert "does not take transfer 'gfk'" in capsys.readouterr().err
+    # d = 27 needs 28 target clouds; there are 20
+    assert main(["train", "--source", str(visual), "--target", str(tactile), *FAST, "-o", str(tmp_path / "m.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "d + 1 = 28" in err
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"PK\x03\x04 not really a zip")
+    cloud = str(next(iter(list_dataset(tactile)))[1])
+    assert main(["recognize", "--model", str(corrupt), cloud]) == 2
+    assert "vtac recognize: error:" in capsys.readouterr().err
+    empty = tmp_path / "with-empty"
+    write_dataset(empty, "visual", 2, seed=3, labels=("box", "plate"))
+    (empty / "mug").mkdir()
+    assert main(["train", "--source", str(empty), *FAST, "-o", str(tmp_path / "m.npz")]) == 2
+    assert "mug: empty class folder" in capsys.readouterr().err

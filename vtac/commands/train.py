@@ -1,0 +1,105 @@
+"""``vtac train`` and ``vtac recognize``: build a model from labelled visual (and unlabelled tactile) clouds, then use it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _add_common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="descriptor processes (default: all cores)")
+    parser.add_argument("--no-cache", action="store_true", help="neither read nor write the descriptor cache")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    train = subparsers.add_parser(
+        "train",
+        help="train a recognition model (CMR or TL-CMR) from dataset directories",
+        description="Train on labelled source clouds DIR/<label>/*.pcd (visual) and, for tl-cmr, unlabelled target clouds "
+        "(tactile; their folder names are not used). Writes a model file (.npz + JSON header, no pickle).",
+    )
+    train.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset (visual clouds)")
+    train.add_argument("--target", metavar="DIR", help="target dataset (tactile clouds), used unlabelled to fit the transfer")
+    train.add_argument("--pipeline", default=None, help="named pipeline: cmr, tl-cmr (default: tl-cmr with --target, else cmr)")
+    train.add_argument("--descriptor", default=None, help="esf, shot, clue, ... (default: the pipeline's)")
+    train.add_argument("--transfer", default=None, help="none, pca, tca, sa, gfk (default: the pipeline's)")
+    train.add_argument("--classifier", default=None, help="1nn, 3nn, 5nn, svm-lin, svm-rbf (default: the pipeline's)")
+    train.add_argument("--dimension", type=int, default=None, metavar="D", help="transfer subspace dimension d (default 27)")
+    train.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
+    train.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
+    _add_common(train)
+    train.set_defaults(func=run_train)
+
+    recognize = subparsers.add_parser(
+        "recognize", help="recognise clouds with a trained model", description="Print each cloud's label and per-class scores."
+    )
+    recognize.add_argument("--model", required=True, metavar="MODEL", help="model file written by vtac train")
+    recognize.add_argument("clouds", nargs="+", metavar="CLOUD", help=".pcd, .ply, .xyz, .txt or .npy file")
+    recognize.add_argument("--json", action="store_true", help="one JSON object per cloud and line")
+    _add_common(recognize)
+    recognize.set_defaults(func=run_recognize)
+
+
+def _cache(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from recognition.cache import DescriptorCache
+
+    return None if args.no_cache else DescriptorCache()
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from recognition.evaluate import load_dataset_clouds
+    from recognition.model_io import save_model
+    from recognition.pipeline import make_config, pipeline_entry, train
+
+    pipeline = args.pipeline
+    if pipeline is None:
+        pipeline = "cmr" if args.target is None or args.transfer == "none" else "tl-cmr"
+    entry = pipeline_entry(pipeline)
+    transfer_params = {"n_components": args.dimension} if args.dimension is not None and args.transfer != "none" else {}
+    config = make_config(
+        entry.name, descriptor=args.descriptor, transfer=args.transfer, classifier=args.classifier,
+        equalize=not args.no_equalize, transfer_params=transfer_params,
+    )
+    if config.transfer == "none" and transfer_params:
+        config = config.replace(transfer_params={})
+    if entry.uses_target and args.target is None:
+        from vtac.cli import UsageError
+
+        raise UsageError(f"pipeline {entry.name!r} needs --target (unlabelled tactile clouds)")
+    if not entry.uses_target and args.target is not None:
+        print(f"vtac train: note: pipeline {entry.name!r} trains on the source only; --target is not used", file=sys.stderr)
+    source_clouds, source_labels, source_paths = load_dataset_clouds(args.source)
+    target_clouds, target_paths = None, None
+    if entry.uses_target:
+        target_clouds, _, target_paths = load_dataset_clouds(args.target)
+    progress = not args.quiet and sys.stderr.isatty()
+    recognizer = train(
+        source_clouds, source_labels, target_clouds, config=config, workers=args.workers, cache=_cache(args),
+        progress=progress, source_names=source_paths, target_names=target_paths,
+    )
+    path = save_model(recognizer, args.output)
+    n_target = 0 if recognizer.X_target is None else len(recognizer.X_target)
+    print(
+        f"{path}: {config.type} {config.descriptor} + {config.transfer} + {config.classifier}, "
+        f"{len(recognizer.classes)} classes, {len(source_clouds)} source / {n_target} target clouds"
+    )
+    return 0
+
+
+def run_recognize(args: argparse.Namespace) -> int:
+    from recognition.clouds import load_points
+    from recognition.model_io import load_model
+
+    recognizer = load_model(args.model)
+    clouds = [load_points(path) for path in args.clouds]
+    predictions = recognizer.predict(clouds, workers=args.workers, cache=_cache(args), names=args.clouds)
+    for path, row in zip(args.clouds, predictions.per_cloud(), strict=True):
+        if args.json:
+            print(json.dumps({"path": path, **row}), flush=True)
+            continue
+        ranked = sorted(row["scores"].items(), key=lambda item: -item[1])
+        others = ", ".join(f"{label} {score:.3g}" for label, score in ranked[:3])
+        print(f"{path}\t{row['label']}\t({others})", flush=True)
+    return 0
