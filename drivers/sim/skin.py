@@ -25,6 +25,7 @@ Fault injection: :meth:`corrupt_next`, :meth:`drop_next`, :meth:`disconnect` /
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import select
@@ -667,5 +668,11 @@ def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None
     if config.sim_transport == "can":
         from drivers.skin.can_skin import CanSkin
 
-        return CanSkin(config, device=device)
+        if config.content == "counts":
+            return CanSkin(config, device=device)
+        # CAN carries counts only. Forces asked of a simulated CAN skin come from its factory calibration
+        # applied on the host, as a real CAN skin's forces come from its calibration file.
+        skin = CanSkin(dataclasses.replace(config, content="counts"), device=device)
+        skin.set_calibration(device.model)
+        return skin
     raise ConfigError(f"unknown simulated skin transport {config.sim_transport!r} (pty or can)")

@@ -165,3 +165,10 @@ def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
     assert set(np.diff([f.device_time_us for f in frames]).tolist()) == {10_000}
     assert counters.sequence_gaps == 0 and counters.extra["incomplete_cycles"] == 0
     assert device.tx_overflows == 0 and device.overruns == 0
+
+
+def test_simulated_can_skin_asked_for_forces_uses_its_factory_calibration() -> None:
+    with make_skin(sim_config(content="counts+forces", sim_noise_counts=0.0), force_source=constant_forces) as skin:
+        (frame,) = skin.wait_frames(1, timeout=5.0)
+    assert frame.forces is not None
+    np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
