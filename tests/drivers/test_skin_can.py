@@ -70,7 +70,7 @@ def test_rate_beyond_the_bus_and_forces_content_are_refused() -> None:
     with pytest.raises(ConfigError, match="rejected"):
         make_skin(sim_config(rate_hz=250)).connect()  # 37 x 135 bits x 250 Hz = 125 % of 1 Mbit/s
     with pytest.raises(ConfigError, match="counts only"):
-        make_skin(sim_config(content="counts+forces"))
+        make_skin(SkinConfig(type="can", interface="virtual", channel=channel(), content="counts+forces"))
 
 
 def test_error_frames_corruption_and_drops_are_counted() -> None:
