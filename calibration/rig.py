@@ -25,6 +25,7 @@ import numpy as np
 
 from calibration.errors import CalibrationError
 from calibration.force import UNLOADED, ForceRecording
+from calibration.sampling import FrameClock, frames_after
 from drivers.skin.base import N_MODULES, Skin, nominal_module_positions
 
 # The skin's datasheet full scale per module (drivers/skin/optics.py): 10 N normal, 3 N shear per axis.
@@ -142,49 +143,6 @@ class SimulatedIndenterRig:
         return np.concatenate([force, torque]) + noise
 
 
-class FrameClock:
-    """Maps a skin frame's device time to the host time at which it was sampled.
-
-    ``host_ns ~= scale * device_us + offset``: the scale from the span of the frames seen, the offset from
-    their lower envelope (the frames with the least transport latency). A load change at host time ``t``
-    is then seen by the frames sampled after ``t``, whatever the link's queueing or the reader thread's
-    scheduling delays. The estimate is late by the link's minimum latency, so callers keep a margin.
-    """
-
-    def __init__(self, window: int = 200) -> None:
-        self.window = window
-        self._device_us: list[int] = []
-        self._host_ns: list[int] = []
-        self.scale = 1000.0  # ns per device us until measured
-        self.period_ns = 0.0  # median host-time spacing of consecutive samples
-        self._offset: float | None = None
-
-    def observe(self, device_us: int, host_ns: int) -> None:
-        if self._device_us and device_us <= self._device_us[-1]:
-            self._device_us.clear()  # device clock wrapped or the device rebooted: start over
-            self._host_ns.clear()
-        self._device_us.append(device_us)
-        self._host_ns.append(host_ns)
-        if len(self._device_us) > 2 * self.window:
-            del self._device_us[: self.window]
-            del self._host_ns[: self.window]
-        self._offset = None
-
-    def _fit(self) -> float:
-        if self._offset is None:
-            dev = np.asarray(self._device_us, dtype=np.float64)
-            host = np.asarray(self._host_ns, dtype=np.float64)
-            if dev.size >= 2 and dev[-1] > dev[0]:
-                self.scale = float((host[-1] - host[0]) / (dev[-1] - dev[0]))
-                self.period_ns = float(np.median(np.diff(dev))) * self.scale
-            self._offset = float(np.min(host - self.scale * dev)) if dev.size else 0.0
-        return self._offset
-
-    def sampled_ns(self, device_us: int) -> float:
-        """Host time (ns) at which a frame with this device time was sampled (lower-envelope estimate)."""
-        return self.scale * device_us + self._fit()
-
-
 def record_force_calibration(
     skin: Skin,
     rig: IndenterRig,
@@ -213,19 +171,11 @@ def record_force_calibration(
     trials: list[int] = []
     times: list[float] = []
     t0 = time.monotonic_ns()
-    margin_ns = margin_s * 1e9
     for step in range(plan.n_steps):
         rig.apply(plan.loads[step])
         applied_ns = time.monotonic_ns()
         module = int(plan.loaded_module[step])
-        kept = 0
-        while kept < frames_per_step:
-            frame = skin.wait_frames(1, timeout=timeout_s)[0]
-            clock.observe(frame.device_time_us, frame.host_time_ns)
-            # Margin: the estimate is late by the link's minimum latency, and a starved device samples late.
-            if clock.sampled_ns(frame.device_time_us) <= applied_ns + 2 * clock.period_ns + margin_ns:
-                continue
-            kept += 1
+        for frame in frames_after(skin, clock, applied_ns, frames_per_step, timeout_s, margin_s):
             wrench = rig.reference_wrench()
             reference = np.zeros((N_MODULES, 3))
             if module >= 0:

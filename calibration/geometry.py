@@ -1,0 +1,269 @@
+"""Geometric calibration: where each module sits in the end-effector frame, and how the skin is mounted.
+
+Two references at known base-frame positions, touched by the arm with the skin facing down:
+
+**Flat plate (skin plane).** The skin is lowered onto a level plate in small set-point steps under a stiff
+impedance; at every step the measured pose and the module forces are recorded. A pad on a flat surface
+follows Hertz's law ``F ~ delta^1.5`` (drivers/sim/pads.py; a rounded silicone pad), so ``F^(2/3)`` is linear
+in the module's height above the plate: each module's line crosses zero where its sensing surface meets
+the plate, which gives the module's coordinate along the end-effector z axis (least squares per module).
+
+**Sphere (module centres).** A sphere of known top position is pressed by one module at a time. Because
+the module's pad and the sphere are both symmetric, the module's normal force for the sphere at
+``c + o`` equals the force at ``c - o`` exactly when ``c`` is the module's centre, whatever the contact law.
+Per axis the procedure presses at ``estimate +- d`` and moves the estimate towards the stronger side by
+``d (f+ - f-) / (f+ + f-)`` (mirror balance); a few iterations converge to the centre. It measures with the
+arm's measured pose, so the press depth and the arm's compliance do not bias it.
+
+The module positions are the result (the point cloud is built from them); the mounting ``T_ee_skin`` is the
+rigid transform that best maps the nominal grid onto them (least squares, Kabsch), and the normals are
+the plate-fitted skin plane's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from calibration.errors import InsufficientDataError
+from calibration.model import ProcedureRecord, SkinCalibration, transform_points, utc_now
+from drivers.arm.base import TOOL_DOWN, Arm, ImpedanceParams, pose
+from drivers.skin.base import N_MODULES
+
+ForceReader = Callable[[], np.ndarray]  # () -> (36, 3) module forces, N, skin frame
+
+
+@dataclass(frozen=True)
+class SphereReference:
+    """A rigid sphere whose top (highest point) is at ``top_base`` (m, base frame)."""
+
+    top_base: tuple[float, float, float]
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class PlateReference:
+    """A level rigid plate: top face at ``height_m`` (base z), large enough under ``centre_xy``."""
+
+    height_m: float
+    centre_xy: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """Parameters of the geometric calibration (metres, seconds, newtons)."""
+
+    probe_offset_m: float = 2.5e-3  # mirror-balance half-distance d
+    press_depth_m: float = 0.3e-3  # set-point below the sphere top
+    iterations: int = 4
+    clearance_m: float = 3e-3  # approach height above the reference
+    speed: float = 0.02  # m/s for the short moves
+    transit_speed: float = 0.1  # m/s between modules
+    plate_start_m: float = 1.5e-3  # first plate step, skin plane above the plate (nominal)
+    plate_step_m: float = 0.05e-3
+    plate_max_force_n: float = 25.0  # stop stepping onto the plate at this total force
+    plate_fit_force_n: tuple[float, float] = (0.03, 1.5)  # module forces used in the Hertz fit
+    min_balance_force_n: float = 0.02  # below this on both sides the sphere missed the module
+    stiffness: ImpedanceParams = field(
+        default_factory=lambda: ImpedanceParams(stiffness=(5000.0, 5000.0, 5000.0, 300.0, 300.0, 300.0))
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class GeometryResult:
+    calibration: SkinCalibration
+    module_positions_ee: np.ndarray  # (36, 3)
+    T_ee_skin: np.ndarray  # (4, 4)
+    plane_normal_ee: np.ndarray  # (3,)
+    balance_residual: np.ndarray  # (36, 2) last normalised force imbalance per axis
+    presses: int
+    details: dict[str, Any]
+
+
+def normal_force(forces_skin: np.ndarray) -> np.ndarray:
+    """Pressing force per module (N): minus the skin-frame z component, clipped at zero."""
+    return np.maximum(-np.asarray(forces_skin)[..., 2], 0.0)
+
+
+def _pose_for(point_ee: np.ndarray, target_base: np.ndarray) -> np.ndarray:
+    """Tool-down end-effector pose that puts the end-effector point ``point_ee`` at ``target_base``."""
+    return pose(np.asarray(target_base) - TOOL_DOWN @ np.asarray(point_ee), TOOL_DOWN)
+
+
+def fit_plate_heights(
+    poses: np.ndarray, forces: np.ndarray, plate: PlateReference, positions_ee: np.ndarray, config: GeometryConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Module z coordinates (end-effector frame) from a plate descent; returns (z (36,), residual rms (36,)).
+
+    For module ``i`` at step ``j`` the height of its estimated point above the plate is
+    ``h_ij = (T_j p_i)_z - plate``; ``F_ij^(2/3) = a_i (c_i - h_ij)`` by least squares, and the zero
+    crossing ``h = c_i`` means the true point is ``c_i`` further along the pressing direction.
+    """
+    z = positions_ee[:, 2].copy()
+    residual = np.full(N_MODULES, np.nan)
+    lo, hi = config.plate_fit_force_n
+    for i in range(N_MODULES):
+        h = np.einsum("jk,k->j", poses[:, 2, :3], positions_ee[i]) + poses[:, 2, 3] - plate.height_m
+        f = normal_force(forces[:, i])
+        use = (f >= lo) & (f <= hi)
+        if use.sum() < 3:
+            continue
+        y = f[use] ** (2.0 / 3.0)
+        A = np.column_stack([h[use], np.ones(int(use.sum()))])
+        (slope, intercept), *_ = np.linalg.lstsq(A, y, rcond=None)
+        if slope >= 0:
+            continue
+        crossing = -intercept / slope
+        residual[i] = float(np.sqrt(np.mean((A @ [slope, intercept] - y) ** 2)))
+        # (R p_true)_z = (R p_est)_z - crossing; R[2, 2] is the z-to-z term of the pose at the crossing.
+        R22 = float(np.mean(poses[use, 2, 2]))
+        z[i] = positions_ee[i, 2] - crossing / R22
+    return z, residual
+
+
+def fit_mounting(nominal_skin: np.ndarray, positions_ee: np.ndarray) -> np.ndarray:
+    """Rigid ``T_ee_skin`` minimising ``sum |T p_nominal - p_ee|^2`` (Kabsch; SVD of the cross-covariance)."""
+    a = nominal_skin - nominal_skin.mean(axis=0)
+    b = positions_ee - positions_ee.mean(axis=0)
+    U, _, Vt = np.linalg.svd(a.T @ b)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = positions_ee.mean(axis=0) - R @ nominal_skin.mean(axis=0)
+    return T
+
+
+def fit_plane_normal(positions_ee: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Unit normal of the best plane through the points, oriented like ``reference``."""
+    centred = positions_ee - positions_ee.mean(axis=0)
+    normal = np.linalg.svd(centred)[2][-1]
+    return normal if normal @ reference >= 0 else -normal
+
+
+class GeometryProcedure:
+    """Runs the plate descent and the sphere mirror balance on an arm, reading module forces.
+
+    Parameters
+    ----------
+    arm
+        Connected arm carrying the skin.
+    read_forces
+        ``() -> (36, 3)`` module forces (N, skin frame) measured after the call, e.g.
+        :class:`calibration.sampling.SkinForceReader`.
+    sphere, plate
+        The references, at known base-frame positions.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        read_forces: ForceReader,
+        sphere: SphereReference,
+        plate: PlateReference,
+        config: GeometryConfig | None = None,
+    ) -> None:
+        self.arm = arm
+        self.read_forces = read_forces
+        self.sphere = sphere
+        self.plate = plate
+        self.config = config or GeometryConfig()
+        self.presses = 0
+
+    # -------------------------------------------------------------------------------------------------------
+
+    def plate_descent(self, positions_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Step the skin onto the plate; returns measured poses ``(K, 4, 4)`` and forces ``(K, 36, 3)``."""
+        c = self.config
+        centre_ee = positions_ee.mean(axis=0)
+        target = np.array([self.plate.centre_xy[0], self.plate.centre_xy[1], self.plate.height_m])
+        above = _pose_for(centre_ee, target + [0.0, 0.0, c.clearance_m + c.plate_start_m])
+        self.arm.move_to(above, c.transit_speed)
+        poses, forces = [], []
+        offset = c.plate_start_m
+        while offset > -20 * c.plate_start_m:
+            state = self.arm.move_to(_pose_for(centre_ee, target + [0.0, 0.0, offset]), c.speed)
+            poses.append(state.T_base_ee)
+            forces.append(self.read_forces())
+            self.presses += 1
+            if float(np.linalg.norm(state.wrench[:3])) >= c.plate_max_force_n:
+                break
+            offset -= c.plate_step_m
+        self.arm.move_to(above, c.speed)
+        return np.stack(poses), np.stack(forces)
+
+    def _sphere_press(self, point_ee: np.ndarray) -> np.ndarray:
+        """Press the end-effector point ``point_ee`` onto the sphere top (``press_depth_m`` below it)."""
+        c = self.config
+        top = np.asarray(self.sphere.top_base, dtype=float)
+        self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m]), c.speed)
+        self.arm.move_to(_pose_for(point_ee, top - [0.0, 0.0, c.press_depth_m]), c.speed)
+        forces = self.read_forces()
+        self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m]), c.speed)
+        self.presses += 1
+        return normal_force(forces)
+
+    def balance_module(self, module: int, estimate_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mirror-balance one module's centre (x, y in the end-effector frame); returns (position, last imbalance)."""
+        c = self.config
+        estimate = np.asarray(estimate_ee, dtype=float).copy()
+        imbalance = np.zeros(2)
+        top = np.asarray(self.sphere.top_base, dtype=float)
+        self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005]), c.transit_speed)
+        for _ in range(c.iterations):
+            for axis in (0, 1):
+                step = np.zeros(3)
+                step[axis] = c.probe_offset_m
+                f_plus = self._sphere_press(estimate + step)[module]
+                f_minus = self._sphere_press(estimate - step)[module]
+                total = f_plus + f_minus
+                if total < c.min_balance_force_n:
+                    raise InsufficientDataError(
+                        f"module {module}: the sphere was not felt on either side ({total:.3f} N); "
+                        "check the sphere position and the module heights"
+                    )
+                imbalance[axis] = (f_plus - f_minus) / total
+                estimate[axis] += imbalance[axis] * c.probe_offset_m
+        self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005]), c.transit_speed)
+        return estimate, imbalance
+
+    # -------------------------------------------------------------------------------------------------------
+
+    def run(self, base: SkinCalibration, modules: list[int] | None = None) -> GeometryResult:
+        """Plate, then sphere, then the plate fit again with the refined centres; returns the new calibration."""
+        c = self.config
+        previous_impedance = getattr(self.arm, "impedance", None)
+        self.arm.set_impedance(c.stiffness)
+        try:
+            positions = base.module_positions_ee.copy()
+            poses, forces = self.plate_descent(positions)
+            positions[:, 2], _ = fit_plate_heights(poses, forces, self.plate, positions, c)
+            imbalance = np.zeros((N_MODULES, 2))
+            for module in modules if modules is not None else range(N_MODULES):
+                positions[module], imbalance[module] = self.balance_module(module, positions[module])
+            positions[:, 2], plate_residual = fit_plate_heights(poses, forces, self.plate, positions, c)
+        finally:
+            if previous_impedance is not None:
+                self.arm.set_impedance(previous_impedance)
+        nominal_skin = base.grid.module_positions()
+        T_ee_skin = fit_mounting(nominal_skin, positions)
+        normal = fit_plane_normal(positions, T_ee_skin[:3, 2])
+        deviation = positions - transform_points(T_ee_skin, nominal_skin)
+        details = {
+            "sphere": {"top_base": list(self.sphere.top_base), "radius_m": self.sphere.radius_m},
+            "plate": {"height_m": self.plate.height_m, "centre_xy": list(self.plate.centre_xy)},
+            "presses": self.presses,
+            "plate_steps": int(poses.shape[0]),
+            "plate_fit_residual_max": float(np.nanmax(plate_residual)) if np.isfinite(plate_residual).any() else None,
+            "balance_imbalance_max": float(np.abs(imbalance).max()),
+            "deviation_from_rigid_grid_rms_m": float(np.sqrt(np.mean(np.sum(deviation**2, axis=1)))),
+            "shift_from_previous_rms_m": float(np.sqrt(np.mean(np.sum((positions - base.module_positions_ee) ** 2, axis=1)))),
+            "config": {k: v for k, v in c.__dict__.items() if k != "stiffness"},
+        }
+        record = ProcedureRecord(utc_now(), "plate-and-sphere", details)
+        normals = np.tile(normal, (N_MODULES, 1))
+        calibration = base.with_geometry(T_ee_skin, positions, normals, record)
+        return GeometryResult(calibration, positions, T_ee_skin, normal, imbalance, self.presses, details)
