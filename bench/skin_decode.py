@@ -21,8 +21,8 @@ from drivers.skin.codec import (
     CAN_FRAME_BITS_WORST,
     DEFAULT_BAUDRATE,
     DEFAULT_CAN_BITRATE,
-    MessageType,
     CanCycleDecoder,
+    MessageType,
     SerialStreamDecoder,
     SkinSample,
     encode_can_cycle,
@@ -155,8 +155,10 @@ def main() -> None:
     print(f"serial: {n} COUNTS frames ({len(stream) / n:.1f} bytes each on the wire, at most {frame_bytes}), 4 KiB chunks")
     print(f"  streaming decoder          {n / t_serial:12,.0f} frames/s   ({len(stream) / t_serial / 1e6:.1f} MB/s)")
     print(f"  decoder + SkinFrame        {n / t_serial_frames:12,.0f} frames/s")
-    print(f"  byte-at-a-time reference   {n / t_reference:12,.0f} frames/s   (streaming decoder is {t_reference / t_serial:.1f}x faster)")
-    print(f"  1 Mbaud link maximum       {serial_link:12,.0f} frames/s   (decoder is {n / t_serial / serial_link:,.0f}x the link)")
+    print(f"  byte-at-a-time reference   {n / t_reference:12,.0f} frames/s   "
+          f"(streaming decoder is {t_reference / t_serial:.1f}x faster)")
+    print(f"  1 Mbaud link maximum       {serial_link:12,.0f} frames/s   "
+          f"(decoder is {n / t_serial / serial_link:,.0f}x the link)")
     print(f"CAN: {cycles} cycles = {module_frames} module frames + {cycles} sync frames")
     print(f"  cycle decoder              {module_frames / t_can:12,.0f} module frames/s ({cycles / t_can:,.0f} samples/s)")
     print(f"  can.Message + SkinFrame    {module_frames / t_can_messages:12,.0f} module frames/s")

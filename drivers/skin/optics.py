@@ -60,7 +60,7 @@ NOMINAL_OFFSET_COUNTS = 300.0
 PAIR_SIGNS = np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])  # (sx_j, sy_j)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False)
 class OptoelectronicModel:
     """Per-module model parameters; use :meth:`from_seed` or :meth:`nominal`.
 
@@ -117,7 +117,7 @@ class OptoelectronicModel:
         cached = self.__dict__.get("_pinv_cache")
         if cached is None:
             cached = np.linalg.pinv(self.compliance())  # (36, 3, 4)
-            object.__setattr__(self, "_pinv_cache", cached)
+            self.__dict__["_pinv_cache"] = cached
         return cached
 
     def compression(self, forces: np.ndarray) -> np.ndarray:
