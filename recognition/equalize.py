@@ -1,0 +1,507 @@
+"""Equalization of visual and tactile clouds (the seed's Algorithm 1): MLS upsampling, then a voxel grid.
+
+What PCL computes (``MovingLeastSquares`` with ``SAMPLE_LOCAL_PLANE``, then ``VoxelGrid``):
+for every input point, its neighbours within ``search_radius`` give a plane
+(centroid and smallest covariance eigenvector; fewer than 3 neighbours drop the
+point) and, with at least 6 neighbours, a weighted least-squares height field
+``f(u, v) = c0 + c1 v + c2 v^2 + c3 u + c4 uv + c5 u^2`` over that plane,
+weights ``exp(-d^2 / r^2)``. Every lattice point of step ``upsampling_step``
+within ``upsampling_radius`` of the point's projection is lifted onto its
+polynomial; a voxel grid of ``leaf`` anchored at the origin then keeps the mean
+of each occupied voxel.
+
+The lattice is 0.3 mm while the voxels are 5 mm, so almost every sample only
+re-confirms a voxel that other samples already fill, and with a 6 cm search
+radius PCL's fits are quadratic in the number of points. This module computes
+the same result with far less work:
+
+1. **Fits where they differ.** The fit changes slowly with the query (its
+   Gaussian weights span 6 cm), so neighbourhoods are summarised per cell of a
+   fine grid (count, first and second moments: the plane is exact up to cell
+   membership at the ball's boundary) and fits are computed once per cell of
+   a query grid (every point itself when the cloud is small enough; otherwise
+   cells of ``leaf / 4`` to ``leaf``) by matrix products over all
+   query-cell pairs at once.
+2. **Every point keeps its own disc.** Each input point is projected onto its
+   cell's plane and its disc is lifted onto its cell's polynomial, so the
+   extent of the union of discs (what decides the border voxels) is the
+   same as PCL's.
+3. **Samples where they matter for occupancy.** Discs are sampled on PCL's own
+   lattice when the total stays within a budget; otherwise on a coarser
+   lattice plus the disc's rim (so that no voxel the disc reaches is lost),
+   with area weights so that voxel means stay area-weighted as PCL's are.
+   Overlapping discs of a dense cloud fill each voxel many times anyway.
+
+Equivalence is checked against pclref on the golden fixtures by voxel IoU
+(``tests/recognition/test_equalize_parity.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.distance import cdist
+from sklearn.base import BaseEstimator, TransformerMixin
+
+from recognition.errors import RecognitionError
+
+MIN_PLANE_NEIGHBOURS = 3
+MIN_POLYNOMIAL_NEIGHBOURS = 6
+# Budgets of the fast design (see the module docstring).
+EXACT_POINTS = 800  # up to this many points, every point gets its own fit over every point (as PCL)
+ATOM_CELL = 1.0  # neighbour summary cell, in leaves
+QUERY_CELLS = (0.25, 0.5, 1.0, 2.0)  # query cells tried in turn, in leaves
+MAX_PAIRS = 2_000_000  # query x neighbour-cell pairs of the fits
+MAX_QUERIES_FLOOR = 200
+STRETCH_TOLERANCE = 1.5  # a lifted disc may stretch this much before its lattice is refined
+CLASS_RATIO = np.sqrt(2.0)  # lattice refinement between sample classes
+MAX_SAMPLES = 300_000  # below this, every disc uses PCL's own lattice
+SAMPLE_SPACING = 0.25  # coarse lattice spacing on the lifted surface, in leaves
+RIM_WEIGHT = 1e-6  # rim samples mark occupancy; their area weight is negligible
+
+
+class EqualizationError(RecognitionError):
+    """A cloud cannot be equalized (empty, non-finite, bad parameters, nothing left after MLS)."""
+
+
+def _check_points(points: Any, what: str) -> np.ndarray:
+    try:
+        cloud = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise EqualizationError(f"{what}: not a numeric point array ({exc})") from None
+    if cloud.ndim != 2 or cloud.shape[1] != 3:
+        raise EqualizationError(f"{what}: expected an (N, 3) cloud, got shape {cloud.shape}")
+    if len(cloud) == 0:
+        raise EqualizationError(f"{what}: empty cloud")
+    if not np.isfinite(cloud).all():
+        raise EqualizationError(f"{what}: cloud has non-finite (NaN/inf) points")
+    return cloud
+
+
+def _voxel_keys(points: np.ndarray, leaf: float) -> np.ndarray:
+    return np.floor(points / leaf).astype(np.int64)
+
+
+def _group(keys: np.ndarray) -> tuple[np.ndarray, int]:
+    """Group integer 3-D keys: (inverse index per row, number of groups)."""
+    low = keys.min(axis=0)
+    span = keys.max(axis=0) - low + 1
+    if float(np.prod(span.astype(np.float64))) <= 8e6:
+        flat = ((keys[:, 0] - low[0]) * span[1] + (keys[:, 1] - low[1])) * span[2] + (keys[:, 2] - low[2])
+        present = np.zeros(int(np.prod(span)), dtype=np.int64)
+        present[flat] = 1
+        numbering = np.cumsum(present) - 1
+        return numbering[flat], int(present.sum())
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return inverse, int(inverse.max()) + 1
+
+
+def weighted_voxel_means(points: np.ndarray, weights: np.ndarray | None, leaf: float) -> np.ndarray:
+    """Mean of the points of every occupied voxel (``floor(p / leaf)``, anchored at the origin)."""
+    inverse, n = _group(_voxel_keys(points, leaf))
+    w = np.ones(len(points)) if weights is None else weights
+    total = np.bincount(inverse, weights=w, minlength=n)
+    means = np.stack([np.bincount(inverse, weights=w * points[:, k], minlength=n) for k in range(3)], axis=1)
+    return means / total[:, None]
+
+
+def voxel_grid(points: np.ndarray, leaf: float = 0.005) -> np.ndarray:
+    """PCL's ``VoxelGrid``: the centroid of the points of every occupied ``leaf`` voxel (grid anchored at the origin).
+
+    Raises
+    ------
+    EqualizationError
+        On an empty or non-finite cloud or a non-positive leaf.
+    """
+    cloud = _check_points(points, "voxel grid")
+    if not leaf > 0:
+        raise EqualizationError(f"voxel grid: leaf must be positive, got {leaf}")
+    return weighted_voxel_means(cloud, None, leaf)
+
+
+@dataclass(frozen=True)
+class _Atoms:
+    """Points summarised per cell: count, centroid, second moment (relative to a common origin)."""
+
+    count: np.ndarray  # (M,)
+    centroid: np.ndarray  # (M, 3)
+    second: np.ndarray  # (M, 3, 3) sum of p p^T
+    inverse: np.ndarray  # (N,) cell of every point
+
+
+def _summarise(rel: np.ndarray, cell: float) -> _Atoms:
+    if cell <= 0:
+        n = len(rel)
+        return _Atoms(np.ones(n), rel, rel[:, :, None] * rel[:, None, :], np.arange(n))
+    inverse, m = _group(np.floor(rel / cell).astype(np.int64))
+    count = np.bincount(inverse, minlength=m).astype(np.float64)
+    centroid = np.stack([np.bincount(inverse, weights=rel[:, k], minlength=m) for k in range(3)], axis=1) / count[:, None]
+    second = np.empty((m, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            second[:, i, j] = second[:, j, i] = np.bincount(inverse, weights=rel[:, i] * rel[:, j], minlength=m)
+    return _Atoms(count, centroid, second, inverse)
+
+
+def _choose_cell(rel: np.ndarray, candidates: Sequence[float], limit: int) -> _Atoms:
+    """The finest summary (first candidate; 0 = every point) with at most ``limit`` cells."""
+    atoms = _summarise(rel, candidates[0])
+    for cell in candidates[1:]:
+        if len(atoms.count) <= limit:
+            break
+        atoms = _summarise(rel, cell)
+    return atoms
+
+
+def _unit_orthogonal(normal: np.ndarray) -> np.ndarray:
+    """A unit vector orthogonal to each normal (the construction of Eigen's ``unitOrthogonal``)."""
+    x, y, z = normal[:, 0], normal[:, 1], normal[:, 2]
+    use_xy = (np.abs(x) > 1e-6 * np.abs(z)) | (np.abs(y) > 1e-6 * np.abs(z))
+    first = np.stack([-y, x, np.zeros_like(x)], axis=1)
+    second = np.stack([np.zeros_like(x), -z, y], axis=1)
+    out = np.where(use_xy[:, None], first, second)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class _Fits:
+    valid: np.ndarray  # (Q,) at least 3 neighbours
+    mean: np.ndarray  # (Q, 3) the query projected on its plane (relative coordinates)
+    u_axis: np.ndarray
+    v_axis: np.ndarray
+    normal: np.ndarray
+    coefficients: np.ndarray  # (Q, 6) of h/r over (u/r, v/r): 1, u, v, u^2, uv, v^2 (zeros: the plane)
+
+
+# Quadratic monomials of a point: g = (1, x, y, z, xx, xy, xz, yy, yz, zz).
+_N_MONOMIALS = 10
+_QUADRATIC_PAIRS = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+_UPPER = np.triu_indices(_N_MONOMIALS)
+
+
+def _monomials(points: np.ndarray) -> np.ndarray:
+    x = points
+    return np.column_stack([np.ones(len(x)), x] + [x[:, a] * x[:, b] for a, b in _QUADRATIC_PAIRS])
+
+
+def _affine_product(c0: np.ndarray, c: np.ndarray, d0: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Coefficients on the quadratic monomials g of ``(c0 + c.x) (d0 + d.x)``, per row."""
+    out = np.empty((len(c0), _N_MONOMIALS))
+    out[:, 0] = c0 * d0
+    out[:, 1:4] = c0[:, None] * d + d0[:, None] * c
+    for k, (a, b) in enumerate(_QUADRATIC_PAIRS):
+        out[:, 4 + k] = c[:, a] * d[:, a] if a == b else c[:, a] * d[:, b] + c[:, b] * d[:, a]
+    return out
+
+
+def _affine(c0: np.ndarray, c: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(c0), _N_MONOMIALS))
+    out[:, 0] = c0
+    out[:, 1:4] = c
+    return out
+
+
+def summarise_monomials(rel: np.ndarray, radius: float, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Atoms for :func:`_fit_surfaces`: per cell (``cell`` metres; 0 = every point) the centroid and the
+    exact sums of the quadratic monomials ``g`` and of their pairwise products, in units of ``radius``."""
+    p = rel / radius
+    g = _monomials(p)
+    products = g[:, _UPPER[0]] * g[:, _UPPER[1]]
+    if cell <= 0:
+        return p, g, products
+    inverse, m = _group(np.floor(rel / cell).astype(np.int64))
+    sums = np.zeros((m, g.shape[1] + products.shape[1]))
+    np.add.at(sums, inverse, np.hstack([g, products]))
+    g_sum, products_sum = sums[:, : g.shape[1]], sums[:, g.shape[1] :]
+    return g_sum[:, 1:4] / g_sum[:, :1], g_sum, products_sum
+
+
+def _fit_surfaces(
+    queries: np.ndarray, atoms: tuple[np.ndarray, np.ndarray, np.ndarray], radius: float, order: int
+) -> _Fits:
+    """PCL's per-point plane and weighted polynomial fit for every query, over every input point.
+
+    Coordinates are relative to the cloud centroid and scaled by ``radius``. Both fits only need
+    weighted sums of the quadratic monomials ``g`` of the neighbours and of their pairwise products
+    (degree 4): ``B @ g`` and ``W @ (g g^T)`` are two matrix products over all query-point pairs,
+    and each query's local height-field system follows by expressing its local monomials
+    (1, u, v, u^2, uv, v^2) and height f as linear maps of ``g``.
+    """
+    q = queries / radius
+    p, g, pair_products = atoms
+    # Pair matrices are laid out (neighbour, query): the products below then run as wide, fast GEMMs.
+    in_ball = cdist(p, q, "sqeuclidean") <= 1.0
+    moments = (g.T @ in_ball).T
+    count = moments[:, 0]
+    valid = count >= MIN_PLANE_NEIGHBOURS
+    safe = np.maximum(count, 1.0)
+    centroid = moments[:, 1:4] / safe[:, None]
+    second = np.empty((len(q), 3, 3))
+    for k, (a, b) in enumerate(_QUADRATIC_PAIRS):
+        second[:, a, b] = second[:, b, a] = moments[:, 4 + k] / safe
+    covariance = second - centroid[:, :, None] * centroid[:, None, :]
+    _, vectors = np.linalg.eigh(covariance)
+    normal = vectors[:, :, 0]
+    mean = q - np.einsum("ij,ij->i", q - centroid, normal)[:, None] * normal
+    v_axis = _unit_orthogonal(normal)
+    u_axis = np.cross(normal, v_axis)
+    coefficients = np.zeros((len(q), 6))
+    polynomial = valid & (count >= MIN_POLYNOMIAL_NEIGHBOURS)
+    if order >= 2 and polynomial.any():
+        idx = np.flatnonzero(polynomial)
+        m = mean[idx]
+        weights = np.exp(-cdist(p, m, "sqeuclidean"))
+        weights *= in_ball[:, idx]
+        upper = (pair_products.T @ weights).T
+        gram = np.empty((len(idx), _N_MONOMIALS, _N_MONOMIALS))
+        gram[:, _UPPER[0], _UPPER[1]] = upper
+        gram[:, _UPPER[1], _UPPER[0]] = upper
+        ua, va, nn = u_axis[idx], v_axis[idx], normal[idx]
+        u0 = -np.einsum("ij,ij->i", ua, m)
+        v0 = -np.einsum("ij,ij->i", va, m)
+        f0 = -np.einsum("ij,ij->i", nn, m)
+        one = np.ones(len(idx))
+        # Local monomials in PCL-equivalent order-free form: 1, u, v, u^2, uv, v^2.
+        local = np.stack(
+            [
+                _affine(one, np.zeros_like(ua)),
+                _affine(u0, ua),
+                _affine(v0, va),
+                _affine_product(u0, ua, u0, ua),
+                _affine_product(u0, ua, v0, va),
+                _affine_product(v0, va, v0, va),
+            ],
+            axis=1,
+        )
+        height = _affine(f0, nn)
+        local_gram = local @ gram
+        normal_matrix = local_gram @ local.transpose(0, 2, 1)
+        rhs = (local_gram @ height[:, :, None])[:, :, 0]
+        with np.errstate(all="ignore"):
+            try:
+                solved = np.linalg.solve(normal_matrix, rhs[:, :, None])[:, :, 0]
+            except np.linalg.LinAlgError:
+                solved = np.stack([_solve_or_zero(a, b) for a, b in zip(normal_matrix, rhs, strict=True)])
+        ok = np.isfinite(solved).all(axis=1) & (np.abs(solved) < 1e6).all(axis=1)
+        coefficients[idx[ok]] = solved[ok]
+    return _Fits(valid, mean * radius, u_axis, v_axis, normal, coefficients)
+
+
+def _solve_or_zero(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    # A singular system (e.g. all neighbours collinear): PCL's Cholesky fails too; fall back to the plane.
+    try:
+        return np.linalg.solve(matrix, rhs)
+    except np.linalg.LinAlgError:
+        return np.zeros_like(rhs)
+
+
+def _disc_offsets(radius: float, step: float) -> np.ndarray:
+    """PCL's upsampling lattice: u, v = -R, -R + s, ... <= R, kept where u^2 + v^2 < R^2."""
+    axis = -radius + step * np.arange(int(np.floor(2 * radius / step + 1e-9)) + 1)
+    u, v = np.meshgrid(axis, axis, indexing="ij")
+    inside = u * u + v * v < radius * radius
+    return np.stack([u[inside], v[inside]], axis=1)
+
+
+def _rim(radius: float, spacing: float) -> np.ndarray:
+    count = max(8, int(np.ceil(2 * np.pi * radius / spacing)))
+    angles = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    return (radius * (1 - 1e-6)) * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def _sample_classes(radius: float, step: float, spacing: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Disc samples per class k (lattice step ``spacing / CLASS_RATIO^k``, down to PCL's ``step``), area weights.
+
+    Coarse classes add the disc's rim (weight ~0) so that the voxels a disc reaches are all marked.
+    """
+    classes = []
+    current = spacing
+    while current > step * (1 + 1e-9):
+        interior = _disc_offsets(radius, current)
+        rim = _rim(radius, current)
+        weights = np.r_[np.full(len(interior), (current / step) ** 2), np.full(len(rim), RIM_WEIGHT)]
+        classes.append((np.vstack([interior, rim]), weights))
+        current /= CLASS_RATIO
+    exact = _disc_offsets(radius, step)
+    classes.append((exact, np.ones(len(exact))))
+    return classes
+
+
+def _stretch(coefficients: np.ndarray, us: np.ndarray, vs: np.ndarray, disc: float) -> np.ndarray:
+    """Upper bound of the surface/plane length ratio of a lifted disc (``disc`` = R / r, scaled units)."""
+    k = coefficients
+    gu = k[:, 1] + 2 * k[:, 3] * us + k[:, 4] * vs
+    gv = k[:, 2] + k[:, 4] * us + 2 * k[:, 5] * vs
+    hessian = np.sqrt(4 * k[:, 3] ** 2 + 2 * k[:, 4] ** 2 + 4 * k[:, 5] ** 2)
+    slope = np.hypot(gu, gv) + hessian * disc
+    return np.sqrt(1.0 + slope * slope)
+
+
+def equalize(
+    points: np.ndarray,
+    search_radius: float = 0.06,
+    polynomial_order: int = 2,
+    upsampling_step: float = 0.0003,
+    upsampling_radius: float = 0.005,
+    leaf: float = 0.005,
+    *,
+    max_samples: int = MAX_SAMPLES,
+) -> np.ndarray:
+    """MLS surface upsampling followed by a voxel grid, equivalent to PCL's (see the module docstring).
+
+    Parameters
+    ----------
+    points : (N, 3) array
+        Cloud in metres.
+    search_radius : float
+        MLS neighbourhood radius r, metres; the weights are ``exp(-d^2 / r^2)``.
+    polynomial_order : int
+        0 or 1: project on the local plane; 2: quadratic height field.
+    upsampling_step, upsampling_radius : float
+        Lattice step and disc radius of SAMPLE_LOCAL_PLANE upsampling, metres.
+    leaf : float
+        Voxel size of the grid (anchored at the origin), metres.
+    max_samples : int
+        Budget of disc samples above which the lattice is coarsened (plus the disc rim).
+
+    Returns
+    -------
+    (M, 3) array
+        The mean of every occupied voxel.
+
+    Raises
+    ------
+    EqualizationError
+        On empty or non-finite input, bad parameters, or when no point has the 3 neighbours MLS needs.
+    """
+    cloud = _check_points(points, "equalize")
+    for name, value in (("search_radius", search_radius), ("upsampling_step", upsampling_step),
+                        ("upsampling_radius", upsampling_radius), ("leaf", leaf)):  # fmt: skip
+        if not (np.isfinite(value) and value > 0):
+            raise EqualizationError(f"equalize: {name} must be positive, got {value}")
+    if polynomial_order not in (0, 1, 2):
+        raise EqualizationError(f"equalize: polynomial_order must be 0, 1 or 2, got {polynomial_order}")
+    if upsampling_step > upsampling_radius:
+        raise EqualizationError("equalize: upsampling_step must not exceed upsampling_radius")
+
+    origin = cloud.mean(axis=0)
+    rel = cloud - origin
+    n = len(rel)
+    # Fits at every point when affordable (PCL's computation); otherwise at the cells of a query grid,
+    # against neighbours summarised per cell of a coarser grid (exact monomial sums per cell).
+    if n <= EXACT_POINTS:
+        queries = _summarise(rel, 0.0)
+        atoms = summarise_monomials(rel, search_radius, 0.0)
+    else:
+        atoms = summarise_monomials(rel, search_radius, ATOM_CELL * leaf)
+        limit = max(MAX_QUERIES_FLOOR, MAX_PAIRS // len(atoms[0]))
+        queries = _choose_cell(rel, [cell * leaf for cell in QUERY_CELLS], limit)
+    fits = _fit_surfaces(queries.centroid, atoms, search_radius, polynomial_order)
+
+    owner = queries.inverse
+    keep = fits.valid[owner]
+    if not keep.any():
+        raise EqualizationError(
+            f"equalize: no point has {MIN_PLANE_NEIGHBOURS} neighbours within {search_radius:g} m; nothing to resample"
+        )
+    owner = owner[keep]
+    offset_to_mean = rel[keep] - fits.mean[owner]
+    u0 = np.einsum("ij,ij->i", offset_to_mean, fits.u_axis[owner])
+    v0 = np.einsum("ij,ij->i", offset_to_mean, fits.v_axis[owner])
+
+    exact = _disc_offsets(upsampling_radius, upsampling_step)
+    if len(owner) * len(exact) <= max_samples:
+        classes = [(exact, np.ones(len(exact)))]
+        disc_class = np.zeros(len(owner), dtype=np.int64)
+    else:
+        spacing = max(upsampling_step, SAMPLE_SPACING * leaf)
+        classes = _sample_classes(upsampling_radius, upsampling_step, spacing)
+        stretch = _stretch(fits.coefficients[owner], u0 / search_radius, v0 / search_radius, upsampling_radius / search_radius)
+        refine = np.log(np.maximum(stretch / STRETCH_TOLERANCE, 1.0)) / np.log(CLASS_RATIO)
+        disc_class = np.clip(np.ceil(refine).astype(np.int64), 0, len(classes) - 1)
+
+    # Height over the point's disc, h(u0 + du, v0 + dv), is a quadratic in (du, dv) per disc, and so is
+    # each coordinate of the lifted sample: positions are one matrix product of per-disc coefficients
+    # with the monomials (1, du, dv, du^2, du dv, dv^2) of the class's lattice.
+    r = search_radius
+    c = fits.coefficients[owner]
+    x0, y0 = u0 / r, v0 / r
+    h0 = r * (c[:, 0] + c[:, 1] * x0 + c[:, 2] * y0 + c[:, 3] * x0 * x0 + c[:, 4] * x0 * y0 + c[:, 5] * y0 * y0)
+    h_u = c[:, 1] + 2 * c[:, 3] * x0 + c[:, 4] * y0
+    h_v = c[:, 2] + c[:, 4] * x0 + 2 * c[:, 5] * y0
+    ua, va, nn = fits.u_axis[owner], fits.v_axis[owner], fits.normal[owner]
+    centre = fits.mean[owner] + origin + u0[:, None] * ua + v0[:, None] * va
+    lift = np.stack(
+        [centre + h0[:, None] * nn, ua + h_u[:, None] * nn, va + h_v[:, None] * nn,
+         (c[:, 3, None] / r) * nn, (c[:, 4, None] / r) * nn, (c[:, 5, None] / r) * nn],
+        axis=2,
+    )  # fmt: skip  (discs, xyz, monomial)
+    positions: list[np.ndarray] = []
+    sample_weights: list[np.ndarray] = []
+    for k, (offsets, weights) in enumerate(classes):
+        members = np.flatnonzero(disc_class == k)
+        if len(members) == 0:
+            continue
+        du, dv = offsets[:, 0], offsets[:, 1]
+        monomials = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv])
+        lifted = lift[members].reshape(-1, 6) @ monomials  # (discs * 3, samples)
+        positions.append(lifted.reshape(len(members), 3, -1).transpose(0, 2, 1).reshape(-1, 3))
+        sample_weights.append(np.tile(weights, len(members)))
+    return weighted_voxel_means(np.concatenate(positions), np.concatenate(sample_weights), leaf)
+
+
+class Equalizer(TransformerMixin, BaseEstimator):
+    """Equalization as a scikit-learn transformer: a list of clouds in, a list of equalized clouds out.
+
+    Parameters are those of :func:`equalize` (metres); ``enabled=False`` passes clouds through unchanged.
+    ``fit`` learns nothing.
+    """
+
+    def __init__(
+        self,
+        search_radius: float = 0.06,
+        polynomial_order: int = 2,
+        upsampling_step: float = 0.0003,
+        upsampling_radius: float = 0.005,
+        leaf: float = 0.005,
+        enabled: bool = True,
+    ) -> None:
+        self.search_radius = search_radius
+        self.polynomial_order = polynomial_order
+        self.upsampling_step = upsampling_step
+        self.upsampling_radius = upsampling_radius
+        self.leaf = leaf
+        self.enabled = enabled
+
+    def fit(self, X: Any = None, y: Any = None) -> Equalizer:
+        """No-op."""
+        return self
+
+    def transform_one(self, points: np.ndarray) -> np.ndarray:
+        """Equalize one ``(N, 3)`` cloud."""
+        if not self.enabled:
+            return _check_points(points, "equalize").copy()
+        return equalize(
+            points,
+            search_radius=self.search_radius,
+            polynomial_order=self.polynomial_order,
+            upsampling_step=self.upsampling_step,
+            upsampling_radius=self.upsampling_radius,
+            leaf=self.leaf,
+        )
+
+    def transform(self, X: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Equalize every cloud of the list."""
+        if isinstance(X, np.ndarray) and X.ndim == 2 and X.shape[1] == 3:
+            raise EqualizationError("equalize: transform takes a list of clouds; wrap a single cloud in a list")
+        return [self.transform_one(cloud) for cloud in X]
+
+    def __sklearn_tags__(self):  # type: ignore[no-untyped-def]
+        tags = super().__sklearn_tags__()
+        tags.input_tags.two_d_array = False
+        tags.requires_fit = False
+        return tags
