@@ -60,8 +60,13 @@ def check_speed(speed: float, limits: SafetyLimits) -> float:
 
 
 def check_press(
-    stop: StopCondition, speed: float, direction: tuple[float, float, float], limits: SafetyLimits, start_position: np.ndarray,
-    skin: SkinMeasure | None, skin_available: bool,
+    stop: StopCondition,
+    speed: float,
+    direction: tuple[float, float, float],
+    limits: SafetyLimits,
+    start_position: np.ndarray,
+    skin: SkinMeasure | None,
+    skin_available: bool,
 ) -> tuple[np.ndarray, float]:
     """Validate a press; returns the unit direction and the travel allowed (depth or distance to the workspace box)."""
     check_speed(speed, limits)

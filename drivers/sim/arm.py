@@ -493,7 +493,7 @@ class SimArm:
             raise ConfigError("frame must be 'skin' or 'base'")
         forces_base, R = self._latest_forces
         T = self.T_base_skin()
-        lever = (self.true_module_positions @ T[:3, :3].T)
+        lever = self.true_module_positions @ T[:3, :3].T
         force = forces_base.sum(axis=0)
         torque = np.cross(lever, forces_base).sum(axis=0)
         if frame == "skin":

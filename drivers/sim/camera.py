@@ -61,7 +61,9 @@ class PrimeSenseNoise:
         return z * z * sigma_d / (focal_px * self.baseline)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+def look_at(
+    eye: np.ndarray, target: np.ndarray, roll: float = 0.0, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+) -> np.ndarray:
     """Camera pose ``T_base_camera`` (optical frame: x right, y down, z forward) looking from ``eye`` at ``target``."""
     eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
     z = target - eye
@@ -105,7 +107,9 @@ def handheld_views(
     for azimuth in azimuths:
         elevation = math.radians(rng.uniform(*elevation_deg))
         r = rng.uniform(*distance)
-        eye = target + r * np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+        eye = target + r * np.array(
+            [math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)]
+        )
         aim = target + rng.normal(0.0, aim_jitter, 3) * (1.0, 1.0, 0.3)
         poses.append(look_at(eye, aim, roll=math.radians(rng.normal(0.0, roll_jitter_deg))))
     return poses
@@ -204,7 +208,9 @@ class SimCamera:
             z[valid] = np.where(disparity > 0, fb / np.maximum(disparity, 1e-9), np.nan)
         return z.reshape(intr.height, intr.width).astype(np.float32)
 
-    def _lit_by_projector(self, T_base_camera: np.ndarray, rays: np.ndarray, distance: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    def _lit_by_projector(
+        self, T_base_camera: np.ndarray, rays: np.ndarray, distance: np.ndarray, valid: np.ndarray
+    ) -> np.ndarray:
         """Whether the projector (``baseline`` along camera +x) lights each valid hit point."""
         projector = (T_base_camera[:3, :3] @ np.array([self.noise.baseline, 0.0, 0.0]) + T_base_camera[:3, 3]).astype(np.float32)
         idx = np.flatnonzero(valid)
@@ -230,7 +236,9 @@ class CapturedView:
     object_pose: tuple[float, float, float]  # x, y (m), yaw (rad) on the table
 
 
-def object_placements(n_poses: int, rng: np.random.Generator, centre: tuple[float, float] = (0.55, 0.0)) -> list[tuple[float, float, float]]:
+def object_placements(
+    n_poses: int, rng: np.random.Generator, centre: tuple[float, float] = (0.55, 0.0)
+) -> list[tuple[float, float, float]]:
     """Poses (x, y, yaw) of an object on the table for ``n_poses`` capture sessions: spread yaw, a few cm apart."""
     base_yaw = rng.uniform(0, 2 * np.pi)
     placements = []

@@ -66,7 +66,7 @@ from drivers.errors import (
     SafetyLimitExceeded,
 )
 
-LINK_TIMEOUT = 0.1  # s without a measurement while commanding: the link is lost
+LINK_TIMEOUT = 0.5  # s without a measurement while a motion runs: the link is lost (the KRC stops long before)
 BACKOFF_DISTANCE = 0.005  # m
 MAX_SETTLE_TIME = 2.0  # s
 SETTLE_TOLERANCE = 0.0002  # m
@@ -136,7 +136,9 @@ class _MoveJob(_Job):
 class _RetreatJob(_MoveJob):
     """Backing off after the force limit; when settled it delivers its parent's outcome."""
 
-    def __init__(self, profile: TrapezoidProfile, settle_speed: float, parent: _Job, result: object, error: BaseException | None) -> None:
+    def __init__(
+        self, profile: TrapezoidProfile, settle_speed: float, parent: _Job, result: object, error: BaseException | None
+    ) -> None:
         super().__init__(profile, settle_speed)
         self.parent, self.outcome_result, self.outcome_error = parent, result, error
 
@@ -146,8 +148,17 @@ class _RetreatJob(_MoveJob):
 
 
 class _PressJob(_Job):
-    def __init__(self, monitor: PressMonitor, setpoint_start: np.ndarray, direction: np.ndarray, travel: float,
-                 speed: float, acceleration: float, skin: SkinMeasure | None, settle_speed: float) -> None:
+    def __init__(
+        self,
+        monitor: PressMonitor,
+        setpoint_start: np.ndarray,
+        direction: np.ndarray,
+        travel: float,
+        speed: float,
+        acceleration: float,
+        skin: SkinMeasure | None,
+        settle_speed: float,
+    ) -> None:
         super().__init__()
         self.monitor = monitor
         self.setpoint_start = setpoint_start
@@ -207,8 +218,17 @@ class FriArm:
 
     @classmethod
     def from_config(cls, config: ArmConfig) -> FriArm:
-        return cls(config.limits, config.impedance, config.fri_host, config.fri_port, config.connect_timeout, config.max_step,
-                   config.max_rotation_step, config.acceleration, config.settle_speed)
+        return cls(
+            config.limits,
+            config.impedance,
+            config.fri_host,
+            config.fri_port,
+            config.connect_timeout,
+            config.max_step,
+            config.max_rotation_step,
+            config.acceleration,
+            config.settle_speed,
+        )
 
     # ------------------------------------------------------------------------------------------ lifecycle
 
@@ -294,14 +314,18 @@ class FriArm:
         with self._cond:
             ok = self._cond.wait_for(lambda: self.commanding() or self._thread_error is not None, timeout or self.connect_timeout)
         if not ok or self._thread_error is not None:
-            raise DeviceTimeout(f"KRC did not enter Cartesian impedance command mode (state {self.fri_state.name}, quality {self.quality.name})")
+            raise DeviceTimeout(
+                f"KRC did not enter Cartesian impedance command mode (state {self.fri_state.name}, quality {self.quality.name})"
+            )
 
     def request_monitor_mode(self, timeout: float | None = None) -> None:
         """Ask the KRL program to stop command mode (``$FRI_FRM_INT[1] = 0``) and wait until it has."""
         self._require_link()
         self._mode_request = 0
         with self._cond:
-            self._cond.wait_for(lambda: self.fri_state != FriState.CMD or self._thread_error is not None, timeout or self.connect_timeout)
+            self._cond.wait_for(
+                lambda: self.fri_state != FriState.CMD or self._thread_error is not None, timeout or self.connect_timeout
+            )
 
     # ------------------------------------------------------------------------------------------ Arm protocol
 
@@ -418,8 +442,14 @@ class FriArm:
         job.depths.append(monitor.depth)
         job.forces.append(force)
         if reason is not None:
-            result = PressResult(reason, monitor.depth, monitor.max_force, elapsed, state,
-                                 {"time_s": np.asarray(job.times), "depth": np.asarray(job.depths), "force": np.asarray(job.forces)})
+            result = PressResult(
+                reason,
+                monitor.depth,
+                monitor.max_force,
+                elapsed,
+                state,
+                {"time_s": np.asarray(job.times), "depth": np.asarray(job.depths), "force": np.asarray(job.forces)},
+            )
             if reason == "force_limit":
                 self._back_off(job, state, job.direction, job.speed, result, None)
                 return self._setpoint
@@ -495,14 +525,26 @@ class FriArm:
             # Bumpless start: follow what the KRC itself commands while not commanding.
             self._setpoint = cart_to_pose(msr.data.cmd_cart_pos) if np.any(msr.data.cmd_cart_pos) else T_meas.copy()
             if self._was_commanding or (self._job is not None and msr.interface.quality < FriQuality.OK):
-                self._fail_job(ArmFault(f"FRI left command mode (state {FriState(msr.interface.state).name}, "
-                                        f"quality {FriQuality(msr.interface.quality).name})"), fault="link quality")
+                self._fail_job(
+                    ArmFault(
+                        f"FRI left command mode (state {FriState(msr.interface.state).name}, "
+                        f"quality {FriQuality(msr.interface.quality).name})"
+                    ),
+                    fault="link quality",
+                )
         self._was_commanding = commanding
-        state = ArmState(now, T_meas, wrench, (self._setpoint if self._setpoint is not None else T_meas).copy(), time.monotonic_ns(), self._fault)
+        state = ArmState(
+            now,
+            T_meas,
+            wrench,
+            (self._setpoint if self._setpoint is not None else T_meas).copy(),
+            time.monotonic_ns(),
+            self._fault,
+        )
         packet = CmdPacket()
         packet.header.send_seq = self._seq = (self._seq + 1) & 0xFFFF
         packet.header.refl_seq = msr.header.send_seq
-        packet.krl.int[0] = self._mode_request
+        packet.krl.ints[0] = self._mode_request
         stiffness, damping = impedance_to_fri(self._impedance.stiffness, self._impedance.damping)
         c = packet.command
         c.flags = int(CART_IMPEDANCE_FLAGS)
@@ -524,7 +566,14 @@ class FriArm:
         else:
             c.cart_pos = msr.data.msr_cart_pos.copy()  # monitor mode: answer with the measured values
         with self._cond:
-            self._state = ArmState(now, T_meas, wrench, self._setpoint.copy() if self._setpoint is not None else T_meas, state.host_time_ns, self._fault)
+            self._state = ArmState(
+                now,
+                T_meas,
+                wrench,
+                self._setpoint.copy() if self._setpoint is not None else T_meas,
+                state.host_time_ns,
+                self._fault,
+            )
             self._cond.notify_all()
         return packet
 
@@ -532,5 +581,3 @@ class FriArm:
 def make_fri_arm(config: ArmConfig) -> FriArm:
     """Registry entry of ``type="fri"``."""
     return FriArm.from_config(config)
-
-

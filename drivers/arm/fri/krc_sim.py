@@ -229,7 +229,7 @@ class KrcSim:
                 continue
             self.counters.answered += 1
             self._last_answer_latency = time.monotonic() - t_sent
-            self._remote_request = int(command.krl.int[0])
+            self._remote_request = int(command.krl.ints[0])
             self._apply(command.command)
             return True
 
@@ -266,7 +266,7 @@ class KrcSim:
         packet = MsrPacket()
         self._seq = (self._seq + 1) & 0xFFFF
         packet.header.send_seq = self._seq
-        packet.krl.int[0] = 1 if self._state == FriState.CMD else 0  # $FRI_TO_INT[1]: command mode active
+        packet.krl.ints[0] = 1 if self._state == FriState.CMD else 0  # $FRI_TO_INT[1]: command mode active
         i = packet.interface
         i.timestamp = state.time_s
         i.state = int(self._state)

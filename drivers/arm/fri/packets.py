@@ -32,7 +32,9 @@ INTERFACE_STATE = struct.Struct("<fHHfffffffI")
 ROBOT_STATE = struct.Struct("<HHHH7f")
 ROBOT_DATA_FLOATS = 7 + 12 + 7 + 7 + 12 + 12 + 7 + 7 + 6 + 42 + 49 + 7  # 175
 ROBOT_DATA = struct.Struct(f"<{ROBOT_DATA_FLOATS}f")
-ROBOT_COMMAND = struct.Struct("<I58f")  # flags, jntPos 7, cartPos 12, addJntTrq 7, addTcpFT 6, jntStiff 7, jntDamp 7, cartStiff 6, cartDamp 6
+ROBOT_COMMAND = struct.Struct(
+    "<I58f"
+)  # flags, jntPos 7, cartPos 12, addJntTrq 7, addTcpFT 6, jntStiff 7, jntDamp 7, cartStiff 6, cartDamp 6
 
 MSR_SIZE = HEADER.size + KRL.size + INTERFACE_STATE.size + ROBOT_STATE.size + ROBOT_DATA.size
 CMD_SIZE = HEADER.size + KRL.size + ROBOT_COMMAND.size
@@ -90,9 +92,9 @@ class Header:
 class KrlData:
     """The hand-shake channel with the KRL program ($FRI_TO_REA/INT/BOOL, $FRI_FRM_REA/INT/BOOL)."""
 
-    real: np.ndarray = field(default_factory=lambda: _zeros(16))
-    int: np.ndarray = field(default_factory=lambda: np.zeros(16, dtype=np.int32))
-    bool: int = 0  # 16 booleans as bits
+    reals: np.ndarray = field(default_factory=lambda: _zeros(16))
+    ints: np.ndarray = field(default_factory=lambda: np.zeros(16, dtype=np.int32))
+    bools: int = 0  # 16 booleans as bits
 
 
 @dataclass
@@ -180,12 +182,25 @@ class CmdPacket:
     command: RobotCommand = field(default_factory=RobotCommand)
 
 
-COMMAND_FIELDS = (("jnt_pos", 7), ("cart_pos", 12), ("add_jnt_trq", 7), ("add_tcp_ft", 6), ("jnt_stiffness", 7),
-                  ("jnt_damping", 7), ("cart_stiffness", 6), ("cart_damping", 6))
+COMMAND_FIELDS = (
+    ("jnt_pos", 7),
+    ("cart_pos", 12),
+    ("add_jnt_trq", 7),
+    ("add_tcp_ft", 6),
+    ("jnt_stiffness", 7),
+    ("jnt_damping", 7),
+    ("cart_stiffness", 6),
+    ("cart_damping", 6),
+)
 
 
 def _krl_values(krl: KrlData) -> list:
-    return [*np.asarray(krl.real, dtype=np.float32).tolist(), *np.asarray(krl.int, dtype=np.int32).tolist(), int(krl.bool) & 0xFFFF, 0]
+    return [
+        *np.asarray(krl.reals, dtype=np.float32).tolist(),
+        *np.asarray(krl.ints, dtype=np.int32).tolist(),
+        int(krl.bools) & 0xFFFF,
+        0,
+    ]
 
 
 def _krl_from(values: tuple) -> KrlData:
@@ -231,7 +246,7 @@ def decode_msr(data: bytes) -> MsrPacket:
     values = np.asarray(v[60:], dtype=np.float32)
     fields, offset = {}, 0
     for name, n in ROBOT_DATA_FIELDS:
-        fields[name] = values[offset:offset + n]
+        fields[name] = values[offset : offset + n]
         offset += n
     return MsrPacket(header, krl, interface, robot, RobotData(**fields))
 
@@ -244,7 +259,9 @@ def encode_cmd(packet: CmdPacket) -> bytes:
         if len(field_values) != n:
             raise FrameError(f"command field {name} needs {n} values, got {len(field_values)}")
         values.extend(field_values.tolist())
-    return CMD.pack(h.send_seq & 0xFFFF, h.refl_seq & 0xFFFF, CMD_SIZE, CMD_DATAGRAM_ID, *_krl_values(packet.krl), int(c.flags), *values)
+    return CMD.pack(
+        h.send_seq & 0xFFFF, h.refl_seq & 0xFFFF, CMD_SIZE, CMD_DATAGRAM_ID, *_krl_values(packet.krl), int(c.flags), *values
+    )
 
 
 def decode_cmd(data: bytes) -> CmdPacket:
@@ -254,7 +271,7 @@ def decode_cmd(data: bytes) -> CmdPacket:
     values = np.asarray(v[39:], dtype=np.float32)
     fields, offset = {}, 0
     for name, n in COMMAND_FIELDS:
-        fields[name] = values[offset:offset + n]
+        fields[name] = values[offset : offset + n]
         offset += n
     return CmdPacket(Header(*v[0:4]), _krl_from(v[4:38]), RobotCommand(int(v[38]), **fields))
 

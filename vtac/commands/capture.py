@@ -1,0 +1,81 @@
+"""``vtac capture`` (a simulated visual dataset) and ``vtac objects`` (the built-in objects)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    capture = subparsers.add_parser(
+        "capture",
+        help="capture a visual dataset with the simulated RGB-D camera",
+        description="Render views of built-in objects with the simulated Xtion-like camera, remove the table plane, "
+        "keep the object cluster and write DIR/<label>/NNN.pcd (like a person walking around the table with a camera).",
+    )
+    capture.add_argument("--object", default="all", metavar="NAME", help="built-in object name, or 'all' (default)")
+    capture.add_argument("--views", type=int, default=40, metavar="N", help="views per object (default 40)")
+    capture.add_argument("--poses", type=int, default=2, metavar="P", help="placements of each object on the table (default 2)")
+    capture.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    capture.add_argument(
+        "--frame",
+        choices=("camera", "base"),
+        default="camera",
+        help="frame of the written clouds: the camera's own (default) or the robot base",
+    )
+    capture.add_argument("-o", "--output", required=True, metavar="DIR", help="dataset directory")
+    capture.set_defaults(func=run_capture)
+
+    objects = subparsers.add_parser("objects", help="list the built-in objects and their dimensions")
+    objects.add_argument("--json", action="store_true", help="one JSON object per line")
+    objects.set_defaults(func=run_objects)
+
+
+def run_capture(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from drivers.sim.camera import capture_object_views
+    from drivers.sim.objects import builtin_object_names
+    from recognition.clouds import write_cloud
+    from vtac.cli import UsageError
+
+    names = builtin_object_names() if args.object == "all" else [args.object]
+    unknown = [n for n in names if n not in builtin_object_names()]
+    if unknown:
+        raise UsageError(f"unknown object {unknown[0]!r}; see 'vtac objects'")
+    if args.views <= 0 or args.poses <= 0 or args.views < args.poses:
+        raise UsageError("--views and --poses must be positive, with at least one view per pose")
+    output = Path(args.output)
+    from rich.console import Console
+
+    console = Console(file=sys.stderr)
+    columns = (TextColumn("{task.description:<14}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=False) as progress:
+        task = progress.add_task("capture", total=len(names) * args.views)
+        for name in names:
+            progress.update(task, description=name)
+            for view in capture_object_views(name, args.views, args.poses, args.seed, args.frame):
+                write_cloud(output / name / f"{view.index:03d}.pcd", view.points)
+                progress.advance(task)
+    print(f"wrote {len(names) * args.views} clouds of {len(names)} objects to {output}", file=sys.stderr)
+    return 0
+
+
+def run_objects(args: argparse.Namespace) -> int:
+    from drivers.sim.objects import BUILTIN_OBJECTS
+
+    for name, build in BUILTIN_OBJECTS.items():
+        model = build()
+        length, width, height = (float(v) for v in model.dimensions)
+        if args.json:
+            print(
+                json.dumps(
+                    {"name": name, "length_m": length, "width_m": width, "height_m": height, "description": model.description}
+                )
+            )
+        else:
+            print(f"{name:<14} {length * 1e3:6.1f} x {width * 1e3:5.1f} x {height * 1e3:5.1f} mm  {model.description}")
+    return 0
