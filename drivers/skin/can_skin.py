@@ -93,6 +93,7 @@ class CanSkin(StreamingSkin):
     def connect(self) -> None:
         if self._connected:
             return
+        self._fatal = None
         if self.device is not None:
             self.device.start_can(self.channel, self.interface)
         try:
@@ -157,6 +158,12 @@ class CanSkin(StreamingSkin):
     def _on_bus_error(self, exc: Exception) -> None:
         if self._stop.is_set() or self._bus_failed.is_set():
             return
+        if not isinstance(exc, (can.CanError, OSError)):
+            # Not the bus: our own frame handling failed. Restarting would fail again; report the death.
+            log.error("CAN skin frame handling failed", exc_info=exc)
+            self._post_fatal(DeviceError(f"CAN skin frame handling died: {exc!r}"))
+            self._stop.set()
+            return
         self._bus_failed.set()
         self._post_error(DeviceDisconnected(f"CAN {self.interface}:{self.channel} receive failed: {exc}"))
 
@@ -165,7 +172,7 @@ class CanSkin(StreamingSkin):
             self._supervise_loop()
         except Exception as exc:  # report the supervisor's death to the consumers
             log.exception("CAN skin supervisor died")
-            self._post_error(DeviceError(f"CAN skin supervisor died: {exc!r}"))
+            self._post_fatal(DeviceError(f"CAN skin supervisor died: {exc!r}"))
 
     def _supervise_loop(self) -> None:
         next_restart = 0.0

@@ -60,6 +60,15 @@ class SkinConfig:
     sim_dead_modules: tuple[int, ...] = ()
     sim_clock_scale: float = 1.0  # device clock runs this much faster than the wall clock (tests)
 
+    def __post_init__(self) -> None:
+        if self.rate_hz is not None and not 1 <= self.rate_hz <= 2000:
+            raise ConfigError(f"rate_hz must be in 1..2000 Hz, got {self.rate_hz}")
+        for name in ("timeout", "backoff_initial", "backoff_max", "speed", "sim_clock_scale"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.content not in ("counts", "forces", "counts+forces"):
+            raise ConfigError(f"content must be counts, forces or counts+forces, got {self.content!r}")
+
 
 SkinFactory = Callable[..., "StreamingSkin"]
 

@@ -92,6 +92,7 @@ class SerialSkin(StreamingSkin):
     def connect(self) -> None:
         if self._connected:
             return
+        self._fatal = None
         if self.device is not None:
             self._url = self.device.start_pty()
         try:
@@ -216,7 +217,7 @@ class SerialSkin(StreamingSkin):
             self._read_loop()
         except Exception as exc:  # a bug in decoding: report the reader's death instead of dying silently
             log.exception("skin reader thread died")
-            self._post_error(DeviceError(f"skin reader thread died: {exc!r}"))
+            self._post_fatal(DeviceError(f"skin reader thread died: {exc!r}"))
 
     def _read_loop(self) -> None:
         last_frame = time.monotonic()

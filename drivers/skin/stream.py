@@ -88,6 +88,7 @@ class StreamingSkin:
         self._counters = SkinCounters()
         self._connected = False
         self._lock = threading.Lock()
+        self._fatal: DeviceError | None = None  # why a reader thread died; raised to every later consumer
 
     # --------------------------------------------------------------- lifecycle (backends extend)
     def __enter__(self) -> StreamingSkin:
@@ -185,8 +186,15 @@ class StreamingSkin:
         return not self._connected
 
     def _require_connected(self) -> None:
+        if self._fatal is not None:
+            raise self._fatal
         if not self._connected:
             raise DeviceNotConnected("skin is not connected (call connect())")
+
+    def _post_fatal(self, error: DeviceError) -> None:
+        """A reader thread died: every waiting consumer gets ``error`` now, every later call too."""
+        self._fatal = error
+        self._hub.put(error)
 
     def _emit_raw(self, host_time_ns: int, chunk: Any) -> None:
         for callback in self._raw_listeners:

@@ -9,7 +9,7 @@ import can
 import numpy as np
 import pytest
 
-from drivers.errors import ConfigError, DeviceDisconnected, DeviceTimeout
+from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceTimeout
 from drivers.skin import SkinConfig, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.can_skin import CanSkin
@@ -172,3 +172,19 @@ def test_simulated_can_skin_asked_for_forces_uses_its_factory_calibration() -> N
         (frame,) = skin.wait_frames(1, timeout=5.0)
     assert frame.forces is not None
     np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
+
+
+def test_frame_handling_death_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+    with make_skin(sim_config()) as skin:
+        assert isinstance(skin, CanSkin)
+        skin.wait_frames(1, timeout=5.0)
+
+        def broken_feed(*args: object, **kwargs: object) -> None:
+            raise RuntimeError("decoder bug")
+
+        monkeypatch.setattr(skin._decoder, "feed", broken_feed)
+        with pytest.raises(DeviceError, match="died"):
+            for _ in skin.frames(timeout=5.0):
+                pass
+        with pytest.raises(DeviceError, match="died"):
+            skin.wait_frames(1, timeout=0.1)

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from drivers.errors import ConfigError, DeviceDisconnected, DeviceNotConnected, DeviceTimeout
+from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
 from drivers.skin import SkinConfig, SkinFrame, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.codec import STATUS_MODULE_FAULT, encode_sample
@@ -188,3 +188,25 @@ def test_sixty_seconds_over_the_pty_lose_no_frame() -> None:
     assert set(np.diff([f.device_time_us for f in frames]).tolist()) == {5000}
     assert counters.sequence_gaps == 0 and counters.crc_errors == 0
     assert device_counters.tx_overflows == 0 and device_counters.overruns == 0
+
+
+def test_reader_death_is_reported_to_every_later_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    with make_skin(SkinConfig(type="sim")) as skin:
+        assert isinstance(skin, SerialSkin)
+        skin.wait_frames(1, timeout=5.0)
+
+        def broken_feed(data: bytes) -> list:  # type: ignore[type-arg]
+            raise RuntimeError("decoder bug")
+
+        monkeypatch.setattr(skin._decoder, "feed", broken_feed)
+        with pytest.raises(DeviceError, match="reader thread died"):
+            for _ in skin.frames(timeout=5.0):
+                pass
+        with pytest.raises(DeviceError, match="reader thread died"):
+            skin.wait_frames(1, timeout=0.1)
+
+
+def test_config_is_validated() -> None:
+    for bad in ({"rate_hz": 0}, {"timeout": 0.0}, {"speed": -1.0}, {"content": "pressure"}):
+        with pytest.raises(ConfigError):
+            SkinConfig(type="sim", **bad)  # type: ignore[arg-type]

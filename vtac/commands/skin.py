@@ -79,6 +79,9 @@ def run_sim(args: argparse.Namespace) -> int:
             device.start_can(args.can_channel, args.can_interface)
             print(f"simulated skin {device.model.serial_number} on CAN {args.can_interface}:{args.can_channel} "
                   f"at {device.rate_hz} Hz", flush=True)
+            if args.can_interface == "virtual":
+                print("  a virtual CAN bus reaches this process only: use --can-interface socketcan (e.g. vcan0), "
+                      "or vtac skin monitor --sim --can-channel NAME", flush=True)
         else:
             path = device.start_pty()
             print(f"simulated skin {device.model.serial_number} on {path} at {device.rate_hz} Hz", flush=True)
