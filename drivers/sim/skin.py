@@ -43,6 +43,8 @@ import numpy as np
 from drivers.errors import ConfigError, DeviceError
 from drivers.skin.base import COUNTS_MAX, N_MODULES, nominal_module_positions
 from drivers.skin.codec import (
+    CAN_COMMAND_ID,
+    CAN_RESPONSE_ID,
     DEFAULT_BAUDRATE,
     DEFAULT_CAN_BITRATE,
     DEFAULT_CAN_RATE_HZ,
@@ -232,8 +234,6 @@ class _CanLink:
 
     def commands(self, timeout: float) -> list[bytes]:
         """Command frames addressed to the skin, waiting at most ``timeout`` s for the first frame."""
-        from drivers.skin.codec import CAN_COMMAND_ID
-
         if self.rx is None:
             time.sleep(max(timeout, 0.0))
             return []
@@ -632,8 +632,6 @@ class SimulatedSkin:
         if self._pty is not None:
             self._pty.write(encode_frame(int(MessageType.ACK), self.sequence, self._now_us(), bytes([command & 0xFF, result])))
         elif self._can is not None:
-            from drivers.skin.codec import CAN_RESPONSE_ID
-
             self._can.send(CAN_RESPONSE_ID, encode_can_ack(command, result))
 
     def _send_identity(self) -> None:
@@ -641,8 +639,6 @@ class SimulatedSkin:
             payload = identity_payload(self.serial_number, FIRMWARE_VERSION, N_MODULES, 4, self.rate_hz, int(self.content))
             self._pty.write(encode_frame(int(MessageType.IDENTITY), self.sequence, self._now_us(), payload))
         elif self._can is not None:
-            from drivers.skin.codec import CAN_RESPONSE_ID
-
             self._can.send(CAN_RESPONSE_ID, encode_can_identity(self.serial_number, FIRMWARE_VERSION))
 
     def _now_us(self) -> int:

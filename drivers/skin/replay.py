@@ -18,7 +18,15 @@ from typing import Any, Literal, Protocol
 
 from drivers.errors import ConfigError, DeviceError, EndOfStream
 from drivers.skin.base import SkinFrame, SkinIdentity
-from drivers.skin.codec import CanCycleDecoder, MessageType, Packet, SerialStreamDecoder, SkinSample, parse_identity
+from drivers.skin.codec import (
+    CanCycleDecoder,
+    MessageType,
+    Packet,
+    SerialStreamDecoder,
+    SkinSample,
+    decode_can_response,
+    parse_identity,
+)
 from drivers.skin.config import SkinConfig
 from drivers.skin.record import can_message_from_bytes, read_raw_metadata, read_recording, transport_of
 from drivers.skin.stream import StreamingSkin
@@ -195,8 +203,6 @@ class ReplaySkin(StreamingSkin):
         if isinstance(result, SkinSample):
             samples.append(result)
         elif isinstance(result, Packet) and result.msg_type == MessageType.IDENTITY and self._identity is None:
-            from drivers.skin.codec import decode_can_response
-
             _, info = decode_can_response(result.payload)
             if not isinstance(info, tuple):
                 self._identity = SkinIdentity(info.serial_number_text, info.firmware_text, info.n_modules)

@@ -210,3 +210,13 @@ def test_config_is_validated() -> None:
     for bad in ({"rate_hz": 0}, {"timeout": 0.0}, {"speed": -1.0}, {"content": "pressure"}):
         with pytest.raises(ConfigError):
             SkinConfig(type="sim", **bad)  # type: ignore[arg-type]
+
+
+def test_loop_url_without_a_device_times_out_on_identify() -> None:
+    # loop:// reflects the driver's own commands: nothing answers them, identify() must say so in time.
+    with make_skin(SkinConfig(type="serial", url="loop://", handshake=False, timeout=0.2)) as skin:
+        with pytest.raises(DeviceTimeout, match="IDENTIFY"):
+            skin.identify()
+        assert skin.counters.frames == 0
+    with pytest.raises(DeviceTimeout):
+        make_skin(SkinConfig(type="serial", url="loop://", timeout=0.2)).connect()  # handshake: no ACK comes back
