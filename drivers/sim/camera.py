@@ -301,3 +301,11 @@ def capture_object_views(
                 points = points @ T[:3, :3].T + T[:3, 3]
             yield CapturedView(label, index, points, T, placement)
             index += 1
+
+
+def make_sim_camera(config, world: World | None = None) -> SimCamera:  # config: drivers.camera.config.CameraConfig
+    """Registry entry of camera ``type="sim"``: a :class:`SimCamera` over ``world`` (or ``config.world``)."""
+    world = world if world is not None else config.world
+    if world is None:
+        raise ConfigError("a simulated camera needs a world")
+    return SimCamera(world, config.intrinsics, config.noise, config.seed)

@@ -1,0 +1,54 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recognition.clouds import list_dataset, load_points
+from vtac.cli import main
+
+
+def test_capture_writes_the_dataset_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "visual"
+    assert main(["capture", "--object", "cup_mat", "--views", "4", "--poses", "2", "--seed", "3", "-o", str(out)]) == 0
+    entries = list_dataset(out)
+    assert [label for label, _ in entries] == ["cup_mat"] * 4
+    assert [p.name for _, p in entries] == ["000.pcd", "001.pcd", "002.pcd", "003.pcd"]
+    cloud = load_points(entries[0][1])
+    assert len(cloud) > 500 and 0.5 < np.median(cloud[:, 2]) < 1.1  # camera frame: z is depth
+    err = capsys.readouterr().err
+    assert "wrote 4 clouds" in err
+
+
+def test_capture_in_base_frame_is_reproducible(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert main(["capture", "--object", "mouse", "--views", "2", "--poses", "1", "--frame", "base", "-o", str(out)]) == 0
+    first, again = load_points(a / "mouse" / "000.pcd"), load_points(b / "mouse" / "000.pcd")
+    assert np.array_equal(first, again)
+    assert first[:, 2].max() == pytest.approx(0.032, abs=0.004)  # the mouse's height above the table
+
+
+def test_objects_lists_fifteen(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["objects", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(rows) == 15 and {"name", "length_m", "width_m", "height_m"} <= set(rows[0])
+    assert {r["name"] for r in rows} >= {"cup_mat", "socket_wrench", "allen_key", "small_tape", "mouse"}
+    assert main(["objects"]) == 0
+    assert "mouse" in capsys.readouterr().out
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "vtac", "capture", "--object", "teapot", "-o", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "teapot" in result.stderr
+    assert main(["capture", "--views", "1", "--poses", "2", "-o", str(tmp_path)]) == 2
