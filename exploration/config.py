@@ -85,6 +85,7 @@ class PressConfig:
     beta: float = 0.8  # contact threshold on a module's force norm, newtons (the paper's 0.8 N)
     extra_depth: float | None = 0.03  # setpoint travel past the first contact, metres
     total_force: float | None = 30.0  # or: stop once the sum of module forces reaches this, newtons
+    module_force_max: float | None = 4.0  # or once one module carries this much (a narrow contact), newtons
     force_limit: float = 38.0  # abort and retract above this measured force, newtons
     max_depth: float = 0.08  # give up looking for a contact this far below the approach height, metres
     descent_margin: float = 0.004  # fast guarded descent ends this far above the object's top, metres
@@ -133,6 +134,7 @@ class SessionConfig:
             (press.force_limit > press.beta, "press.force_limit must exceed press.beta"),
             (press.extra_depth is None or press.extra_depth >= 0, "press.extra_depth must be >= 0 m"),
             (press.total_force is None or press.total_force < press.force_limit, "press.total_force must be below force_limit"),
+            (press.module_force_max is None or press.module_force_max > press.beta, "press.module_force_max must exceed beta"),
             (press.n_frames >= 1, "press.n_frames must be >= 1"),
             (press.tare_frames >= 1, "press.tare_frames must be >= 1"),
             (min(press.press_speed, press.travel_speed, press.descent_speed) > 0, "speeds must be > 0 m/s"),

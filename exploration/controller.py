@@ -7,8 +7,8 @@ Per vertex:
 3. descend fast (guarded) to just above the object's top, then press slowly along base -z
    until the first module reaches beta (or the arm feels beta, ``contact_source="arm"``),
    capped by the force limit and the deepest planned height (a few mm under a known table);
-4. press on by ``extra_depth`` of setpoint travel or until the skin's total force reaches
-   ``total_force``;
+4. press on by ``extra_depth`` of setpoint travel, or until the skin's total force reaches
+   ``total_force``, or one module carries ``module_force_max``;
 5. settle on the final setpoint, average ``n_frames`` skin frames, take the modules
    at or above beta as contacts, their points from the measured pose;
 6. retract to the approach pose.
@@ -202,7 +202,7 @@ class Controller:
             return StopCondition(force_above=c.beta, skin_force_above=c.total_force, depth=depth, timeout=c.press_timeout)
         return StopCondition(
             force_above=c.force_limit,
-            module_force_above=c.beta if first_contact else None,
+            module_force_above=c.beta if first_contact else c.module_force_max,
             skin_force_above=c.total_force,
             depth=depth,
             timeout=c.press_timeout,

@@ -426,13 +426,17 @@ def run_session(
             writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": len(result.contacts.modules)}, flush=True)
             contacts[vertex] = result.contacts
             total_contacts += len(result.contacts.modules)
+            completed_vertex = vertex
+            vertex = vertex + 1 if vertex + 1 < len(plan) else None  # what an interruption from here on interrupts
             if progress:
-                progress(Progress(vertex + 1, len(plan), vertex, len(result.contacts.modules), total_contacts))
+                progress(
+                    Progress(completed_vertex + 1, len(plan), completed_vertex, len(result.contacts.modules), total_contacts)
+                )
         vertex = None
     except (DeviceError, ExplorationError, KeyboardInterrupt, Exception) as exc:
         reason = _abort_reason(exc)
         retracted = controller.retract()
-        where = f"vertex {vertex}" if vertex is not None else "start"
+        where = f"vertex {vertex}" if vertex is not None else ("the end" if len(contacts) == len(plan) else "start")
         if vertex is not None:
             x, y = plan.vertices[vertex]
             where += f" ({x:.3f}, {y:.3f}) m"

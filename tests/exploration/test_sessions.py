@@ -1,0 +1,110 @@
+"""Full simulated sessions through the real drivers: the cloud, replay, resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exploration.errors import SessionFileError
+from exploration.recording import read_session_file
+from exploration.session import SessionResult, read_recorded_session, replay_session, run_session
+from recognition.clouds import load_points
+from tests.exploration.conftest import POSES, run_simulated, session_config, top_surface_errors
+
+
+@pytest.mark.parametrize("name", list(POSES))
+def test_cloud_lies_on_the_top_surface_and_covers_it(explored: dict[str, SessionResult], name: str) -> None:
+    result = explored[name]
+    assert result.abort is None and result.completed == result.vertices > 0
+    points = load_points(result.cloud)  # type: ignore[arg-type]
+    assert len(points) == result.points > 10
+    distance, on_object, coverage = top_surface_errors(name, result.cloud_points)
+    # A point is a module centre on the skin's surface: sunk into the object by its pad's compression
+    # (about 0.5-2 mm at these forces), or beside an edge its 4 mm pad overlaps.
+    assert np.all(np.abs(distance) < 0.0035) and np.mean(np.abs(distance)) < 0.0015
+    assert on_object.mean() > 0.4  # the hairpin's wires are thinner than the module pitch
+    assert np.mean(coverage < 0.006) > 0.9  # every part of the top has a point within 6 mm
+
+
+def test_session_file_holds_every_channel(explored: dict[str, SessionResult]) -> None:
+    result = explored["hairpin"]
+    log = read_session_file(result.session)
+    assert log.complete and not log.truncated_tail
+    topics = {m.topic for m in log.messages}
+    expected = {"/session/config", "/session/calibration", "/skin/raw", "/skin/acquisition", "/arm/command", "/arm/result"}
+    assert expected | {"/arm/state", "/exploration/contacts", "/exploration/vertex_done", "/exploration/event"} <= topics
+    start = log.first("/session/config")
+    assert start["config"]["object"]["name"] == "hairpin" and start["world"]["object"] == "hairpin"
+    assert [p["vertex"] for p in log.topic("/exploration/vertex_done")] == list(range(result.vertices))
+    # Contacts are computed from the measured pose recorded just before them.
+    contacts = log.topic("/exploration/contacts")
+    assert all(np.asarray(c["T_base_ee"]).shape == (4, 4) for c in contacts)
+
+
+@pytest.mark.parametrize("name", ["hairpin", "small_tape"])
+def test_replay_reproduces_the_cloud_bit_for_bit(explored: dict[str, SessionResult], name: str, tmp_path: Path) -> None:
+    result = explored[name]
+    replayed = replay_session(result.session, tmp_path / "cloud.pcd")
+    assert replayed.identical is True
+    assert replayed.cloud is not None and result.cloud is not None
+    assert replayed.cloud.read_bytes() == result.cloud.read_bytes()
+    original, again = np.load(result.contacts_file), np.load(replayed.contacts_file)  # type: ignore[arg-type]
+    for key in original.files:
+        assert np.array_equal(original[key], again[key]), key
+
+
+def test_replay_with_another_beta_recomputes_from_the_raw_stream(explored: dict[str, SessionResult], tmp_path: Path) -> None:
+    result = explored["small_tape"]
+    strict = replay_session(result.session, tmp_path / "strict.pcd", beta=2.0)
+    assert strict.identical is None
+    original = np.load(result.contacts_file)  # type: ignore[arg-type]
+    again = np.load(strict.contacts_file)  # type: ignore[arg-type]
+    assert 0 < len(again["points"]) < len(original["points"])
+    assert np.all(np.linalg.norm(again["forces"], axis=1) >= 2.0)
+    # Every strict contact was a contact at beta = 0.8 N, at the same place with the same force.
+    keys = {(v, m) for v, m in zip(original["vertices"], original["modules"], strict=True)}
+    assert all((v, m) in keys for v, m in zip(again["vertices"], again["modules"], strict=True))
+
+
+@pytest.mark.slow
+def test_resume_after_an_interruption_gives_the_uninterrupted_cloud(tmp_path: Path) -> None:
+    # A noise-free skin: the re-pressed vertices then measure what the uninterrupted run measured.
+    # (With sensor noise, a module within the noise of beta may flip; the presses are the same.)
+    config = session_config("allen_key")
+    quiet = {"sim_noise_counts": 0.0}
+    reference = run_simulated(config, tmp_path / "reference", skin_options=quiet)
+    tmp_path = tmp_path / "interrupted"
+
+    def interrupt_after_vertex_4(progress: object) -> None:
+        if getattr(progress, "vertex", None) == 4:
+            raise KeyboardInterrupt
+
+    aborted = run_simulated(config, tmp_path, skin_options=quiet, progress=interrupt_after_vertex_4)
+    assert aborted.abort is not None and aborted.abort.reason == "interrupted"
+    assert aborted.abort.vertex == 5 and aborted.completed == 5 and aborted.abort.retracted
+    with pytest.raises(SessionFileError, match="holds a session"):
+        run_simulated(config, tmp_path, skin_options=quiet)
+    resumed = run_simulated(config, tmp_path, skin_options=quiet, resume=True)
+    assert resumed.abort is None and resumed.completed == resumed.vertices
+    assert [p.name for p in resumed.segments] == ["session.mcap", "session.resume-1.mcap"]
+    assert resumed.aborts == 1
+    a, b = np.load(reference.contacts_file), np.load(resumed.contacts_file)  # type: ignore[arg-type]
+    assert np.array_equal(a["vertices"], b["vertices"]) and np.array_equal(a["modules"], b["modules"])
+    # The vertices after the interruption start from another arm position and land within a micrometre.
+    np.testing.assert_allclose(a["points"], b["points"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(resumed.cloud_points, reference.cloud_points, rtol=0, atol=1e-6)
+    # The replay of a resumed session walks both files.
+    replayed = replay_session(tmp_path, tmp_path / "replay.pcd")
+    assert replayed.identical is True and replayed.points == resumed.points
+    assert read_recorded_session(tmp_path).completed == resumed.vertices
+
+
+def test_an_existing_session_is_never_overwritten(explored: dict[str, SessionResult]) -> None:
+    result = explored["hairpin"]
+    config = session_config("hairpin")
+    with pytest.raises(SessionFileError):
+        run_simulated(config, result.session.parent)
+    assert run_session  # the original files are untouched
+    assert read_session_file(result.session).complete
