@@ -13,12 +13,20 @@ from __future__ import annotations
 from typing import Any
 
 from recognition.descriptors.base import CloudDescriptor, DescriptorError
+from recognition.descriptors.clue import CLUE, Concat
 from recognition.descriptors.esf import ESF
+from recognition.descriptors.pfh import FPFH, PFH
 from recognition.descriptors.shot import SHOT
+from recognition.descriptors.spin import SpinImage
 
 DESCRIPTORS: dict[str, type[CloudDescriptor]] = {
     "esf": ESF,
     "shot": SHOT,
+    "clue": CLUE,
+    "concat": Concat,
+    "pfh": PFH,
+    "fpfh": FPFH,
+    "si": SpinImage,
 }
 
 
@@ -40,4 +48,16 @@ def make_descriptor(name: str, **params: Any) -> CloudDescriptor:
         raise DescriptorError(f"{name}: bad parameters {sorted(params)} ({exc})") from None
 
 
-__all__ = ["DESCRIPTORS", "CloudDescriptor", "DescriptorError", "ESF", "SHOT", "make_descriptor"]
+__all__ = [
+    "CLUE",
+    "DESCRIPTORS",
+    "ESF",
+    "FPFH",
+    "PFH",
+    "SHOT",
+    "CloudDescriptor",
+    "Concat",
+    "DescriptorError",
+    "SpinImage",
+    "make_descriptor",
+]

@@ -175,8 +175,10 @@ class SHOT(CloudDescriptor):
         Support radius in metres; ``None`` = the radius around the centroid that encloses the cloud.
     normal_radius : float
         Radius of the PCA normal estimation, metres (PCL's ``NormalEstimation``).
-    normal_orientation : {"viewpoint", "centroid", "up"}
-        Sign convention of the normals (see :mod:`recognition.normals`): ``"viewpoint"`` is PCL's.
+    normal_orientation : {"centroid", "viewpoint", "up"}
+        Sign convention of the normals (see :mod:`recognition.normals`). ``"viewpoint"`` is PCL's
+        (toward ``viewpoint``); the default ``"centroid"`` (away from the centroid) is the same for
+        visual and tactile clouds of an object, whatever frame each is expressed in.
     viewpoint : tuple of 3 floats
         Viewpoint of the ``"viewpoint"`` convention, metres.
     """
@@ -189,7 +191,7 @@ class SHOT(CloudDescriptor):
         self,
         shot_radius: float | None = None,
         normal_radius: float = 0.01,
-        normal_orientation: str = "viewpoint",
+        normal_orientation: str = "centroid",
         viewpoint: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         self.shot_radius = shot_radius
