@@ -1,0 +1,105 @@
+"""``vtac describe`` (point-cloud descriptors) and ``vtac equalize`` (MLS + voxel grid)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+DESCRIPTOR_NAMES = ("esf", "shot", "clue", "concat", "pfh", "fpfh", "si")
+ORIENTATIONS = ("centroid", "viewpoint", "up")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    describe = subparsers.add_parser(
+        "describe",
+        help="compute a global descriptor of point clouds",
+        description="Compute one global descriptor per cloud (equalized first unless --no-equalize), all in one process.",
+    )
+    describe.add_argument("clouds", nargs="+", metavar="CLOUD", help=".pcd, .ply, .xyz, .txt or .npy file (metres)")
+    describe.add_argument("--descriptor", "-d", choices=DESCRIPTOR_NAMES, default="clue", help="descriptor (default clue)")
+    describe.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
+    describe.add_argument("--shot-radius", type=float, help="SHOT support radius, m (default: encloses the cloud)")
+    describe.add_argument("--normal-radius", type=float, help="normal estimation radius, m (default 0.01)")
+    describe.add_argument("--normal-orientation", choices=ORIENTATIONS, help="normal sign convention (default centroid)")
+    describe.add_argument(
+        "--viewpoint", type=float, nargs=3, metavar=("X", "Y", "Z"), help="viewpoint of --normal-orientation viewpoint, m"
+    )
+    describe.add_argument("--seed", type=int, help="sampler seed of ESF, CLUE, PFH, FPFH (default 0)")
+    describe.add_argument("--json", action="store_true", help='one JSON object per line: {"path", "descriptor", "values"}')
+    describe.set_defaults(func=run_describe)
+
+    equalize = subparsers.add_parser(
+        "equalize",
+        help="MLS upsampling + voxel grid of a cloud",
+        description="Equalize a cloud as the recognizer does: MLS (order 2, local-plane upsampling), then a voxel grid.",
+    )
+    equalize.add_argument("input", metavar="IN", help="input cloud")
+    equalize.add_argument("output", metavar="OUT", help="output cloud (format from the suffix)")
+    equalize.add_argument("--search-radius", type=float, default=0.06, help="MLS radius, m (default 0.06)")
+    equalize.add_argument("--polynomial-order", type=int, default=2, choices=(0, 1, 2), help="MLS order (default 2)")
+    equalize.add_argument("--upsampling-step", type=float, default=0.0003, help="lattice step, m (default 0.0003)")
+    equalize.add_argument("--upsampling-radius", type=float, default=0.005, help="disc radius, m (default 0.005)")
+    equalize.add_argument("--leaf", type=float, default=0.005, help="voxel size, m (default 0.005)")
+    equalize.set_defaults(func=run_equalize)
+
+
+def _descriptor_params(args: argparse.Namespace) -> dict[str, object]:
+    from recognition.descriptors import DESCRIPTORS, DescriptorError
+
+    accepted = set(DESCRIPTORS[args.descriptor]().get_params())
+    given = {
+        "shot_radius": ("--shot-radius", args.shot_radius),
+        "normal_radius": ("--normal-radius", args.normal_radius),
+        "normal_orientation": ("--normal-orientation", args.normal_orientation),
+        "viewpoint": ("--viewpoint", tuple(args.viewpoint) if args.viewpoint else None),
+        "seed": ("--seed", args.seed),
+    }
+    params: dict[str, object] = {}
+    for key, (flag, value) in given.items():
+        if value is None:
+            continue
+        if key not in accepted:
+            raise DescriptorError(f"{flag} does not apply to the {args.descriptor} descriptor")
+        params[key] = value
+    return params
+
+
+def run_describe(args: argparse.Namespace) -> int:
+    from recognition.clouds import load_points
+    from recognition.descriptors import make_descriptor
+    from recognition.equalize import Equalizer
+
+    descriptor = make_descriptor(args.descriptor, **_descriptor_params(args))
+    equalizer = Equalizer(enabled=not args.no_equalize)
+    for path in args.clouds:
+        start = time.perf_counter()
+        points = equalizer.transform_one(load_points(path))
+        values = descriptor.compute(points)
+        if args.json:
+            print(json.dumps({"path": path, "descriptor": args.descriptor, "values": values.tolist()}), flush=True)
+        else:
+            head = " ".join(f"{v:.4g}" for v in values[:6])
+            elapsed = time.perf_counter() - start
+            print(f"{path}: {args.descriptor} ({len(values)}) from {len(points)} points in {elapsed:.3f} s: {head} ...")
+    return 0
+
+
+def run_equalize(args: argparse.Namespace) -> int:
+    from recognition.clouds import load_points, write_cloud
+    from recognition.equalize import equalize
+
+    points = load_points(args.input)
+    start = time.perf_counter()
+    out = equalize(
+        points,
+        search_radius=args.search_radius,
+        polynomial_order=args.polynomial_order,
+        upsampling_step=args.upsampling_step,
+        upsampling_radius=args.upsampling_radius,
+        leaf=args.leaf,
+    )
+    elapsed = time.perf_counter() - start
+    write_cloud(args.output, out)
+    print(f"{args.input}: {len(points)} points -> {len(out)} points in {args.output} ({elapsed:.3f} s)")
+    return 0
