@@ -92,6 +92,7 @@ class PressConfig:
     descent_speed: float = 0.05  # m/s, guarded descent from the approach height
     press_speed: float = 0.02  # m/s along -z once near the object
     travel_speed: float = 0.10  # m/s between vertices
+    retract_lift: float = 0.02  # an abort retracts at least this far up from where the arm is, metres
     stiffness_z: float = 1000.0  # Cartesian stiffness along z while pressing, N/m (compliant)
     stiffness_xy: float = 2000.0  # N/m
     n_frames: int = 5  # skin frames averaged per contact measurement

@@ -259,7 +259,10 @@ class Controller:
             )
 
     def retract(self) -> bool:
-        """Stop, recover a fault, and move straight up to the approach height; True if the arm got there."""
+        """Stop, recover a fault, and move straight up (``retract_lift``, at least to the approach height).
+
+        Returns True if the arm got there.
+        """
         try:
             self.arm.stop()
         except DeviceError:
@@ -278,8 +281,9 @@ class Controller:
             return False
         # Straight up from the measured position: no lateral motion while possibly in contact.
         target = np.array(state.T_base_ee, dtype=np.float64)
-        up = ee_pose_for_skin(np.array([0.0, 0.0, self.plan.approach_z]), self.T_ee_skin)[2, 3]
-        target[2, 3] = max(target[2, 3], up)
+        approach_ee_z = ee_pose_for_skin(np.array([0.0, 0.0, self.plan.approach_z]), self.T_ee_skin)[2, 3]
+        lifted = max(target[2, 3] + self.press_config.retract_lift, approach_ee_z)
+        target[2, 3] = min(lifted, self.arm.limits.workspace_max[2])
         target[:3, :3] = self.approach_pose(0)[:3, :3]
         try:
             self._check_target(target)

@@ -1,0 +1,52 @@
+"""``vtac explore`` and ``vtac replay`` end to end on the simulated devices."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recognition.clouds import load_points
+from vtac.cli import main
+
+
+def test_explore_then_replay_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "session"
+    argv = ["explore", "--object", "hairpin", "--pose", "0.55", "0.0", "0.2", "--step", "0.03", "--seed", "2", "--json"]
+    assert main([*argv, "-o", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert {"vertices", "points", "cloud", "session", "contacts", "aborts", "duration_s"} <= set(summary)
+    assert summary["vertices"] == summary["completed"] > 0 and summary["aborts"] == 0
+    assert Path(summary["session"]) == out / "session.mcap"
+    cloud = load_points(summary["cloud"])
+    assert len(cloud) == summary["points"] > 0
+    contacts = np.load(out / "contacts.npz")
+    assert len(contacts["points"]) == summary["contacts"]
+    assert set(contacts.files) >= {"points", "forces", "modules", "vertices", "table", "cloud"}
+
+    assert main(["replay", str(out), "-o", str(tmp_path / "again.pcd"), "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    assert replayed["identical"] is True and replayed["points"] == summary["points"]
+    assert (tmp_path / "again.pcd").read_bytes() == Path(summary["cloud"]).read_bytes()
+
+    # The same directory again is refused: sessions are never overwritten.
+    assert main([*argv, "-o", str(out)]) == 2
+    assert "holds a session" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["explore"], "-o DIR"),
+        (["explore", "-o", "x", "--skin", "usb"], "expected sim, serial:URL"),
+        (["explore", "-o", "x", "--arm", "fri:host"], "expected sim or fri:HOST:PORT"),
+        (["explore", "-o", "x", "--skin", "serial:/dev/null"], "simulated skin needs the simulated arm"),
+        (["replay", "/nonexistent/session"], "no session.mcap"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert fragment in err and len(err.splitlines()) == 1
