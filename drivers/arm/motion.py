@@ -200,6 +200,7 @@ class PressMonitor:
         self._module_above_sq = None if stop.module_force_above is None else stop.module_force_above**2
         self._skin_above = stop.skin_force_above
         self.needs_skin = self._module_above_sq is not None or self._skin_above is not None
+        self._start_along = float(self.start_position @ self.direction)
 
     def check_force(self, wrench: np.ndarray) -> PressReason | None:
         force = math.sqrt(float(wrench[0]) ** 2 + float(wrench[1]) ** 2 + float(wrench[2]) ** 2)
@@ -228,7 +229,7 @@ class PressMonitor:
         or the workspace boundary) while the arm came to rest short of it, held back
         by a contact: the compliant axis then carries stiffness x remaining travel.
         """
-        self.depth = float((position - self.start_position) @ self.direction)
+        self.depth = float(position @ self.direction) - self._start_along
         if self.stop.depth is not None and self.depth >= self.stop.depth:
             return "depth"
         if setpoint_done and at_rest:

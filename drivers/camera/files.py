@@ -29,7 +29,7 @@ def read_points(path: Path) -> np.ndarray:
     else:
         import open3d as o3d
 
-        points = np.asarray(o3d.io.read_point_cloud(str(path)).points)
+        points = np.asarray(o3d.io.read_point_cloud(path).points)
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return points[np.isfinite(points).all(axis=1)]
 

@@ -166,6 +166,9 @@ class SimArm:
     def _set_gains(self, params: ImpedanceParams) -> None:
         self._K = np.asarray(params.stiffness, dtype=np.float64)
         self._D = 2.0 * np.asarray(params.damping, dtype=np.float64) * np.sqrt(self._K * self._mass)
+        self._K_dt_M = self._K * self.cycle_s / self._mass
+        self._D_dt_M = self._D * self.cycle_s / self._mass
+        self._dt_M = self.cycle_s / self._mass
         # Semi-implicit Euler is stable for omega * dt < 2; keep a wide margin.
         omega = np.sqrt(self._K / self._mass)
         if float(omega.max()) * self.cycle_s > 0.5:
@@ -175,6 +178,8 @@ class SimArm:
         self._x = np.zeros(6)
         self._x[:3] = T[:3, 3]
         self._v = np.zeros(6)
+        self._velocity3 = self._v[:3]  # a view: the pads' damping reads the current linear velocity
+        self._buffer6 = np.zeros(6)
         self._xd = np.zeros(6)
         self._xd[:3] = T[:3, 3]
         self._R_d = T[:3, :3].copy()
@@ -192,15 +197,17 @@ class SimArm:
         self._rotation_key += 1
         self._T_ee = pose(self._x[:3], self._R)
         self._T_skin = self._T_ee @ self.T_ee_skin
+        self._skin_translation = self._T_skin[:3, 3]  # a view, updated in place every cycle
         self._skin_offset = self._T_skin[:3, 3] - self._T_ee[:3, 3]
 
     def _update_contact(self) -> None:
         """Pad forces at the current pose; publishes them for module_forces()."""
-        x = self._x
-        if float(np.abs(x[3:] - self._theta_built).max()) > 1e-6:
+        x, built = self._x, self._theta_built
+        # Rebuild the rotation only once the orientation error has changed noticeably (scalar compares are cheap).
+        if abs(x[3] - built[0]) > 1e-6 or abs(x[4] - built[1]) > 1e-6 or abs(x[5] - built[2]) > 1e-6:
             self._rebuild_rotation()
-        self._T_skin[:3, 3] = x[:3] + self._skin_offset
-        forces, wrench = self._pads.evaluate(self._T_skin, self._v[:3], self._rotation_key)
+        np.add(x[:3], self._skin_offset, out=self._skin_translation)
+        forces, wrench = self._pads.evaluate(self._T_skin, self._velocity3, self._rotation_key)
         self._wrench = wrench
         if self._rotation_key != self._published_key:
             self._published_rotation = self._T_skin[:3, :3].copy()
@@ -211,12 +218,15 @@ class SimArm:
     _published_rotation = np.eye(3)
 
     def _step(self) -> None:
-        """One control cycle: integrate the impedance dynamics, then update the contact."""
-        dt = self.cycle_s
-        a = (self._K * (self._xd - self._x) - self._D * self._v + self._wrench) / self._mass
-        self._v += a * dt
-        self._x += self._v * dt
-        self._t += dt
+        """One control cycle: integrate the impedance dynamics (semi-implicit Euler), then update the contact."""
+        # v += dt (K (x_d - x) - D v + w) / M, with K dt / M etc. precomputed; then x += v dt.
+        error = np.subtract(self._xd, self._x, out=self._buffer6)
+        error *= self._K_dt_M
+        error -= self._D_dt_M * self._v
+        error += self._wrench * self._dt_M
+        self._v += error
+        self._x += self._v * self.cycle_s
+        self._t += self.cycle_s
         self._update_contact()
 
     def _measured(self) -> np.ndarray:
@@ -360,6 +370,8 @@ class SimArm:
             trace_t: list[float] = []
             trace_depth: list[float] = []
             trace_force: list[float] = []
+            setpoint = self._xd[:3]  # a view: the setpoint is written in place every cycle
+            setpoint_step = np.zeros(3)
             reason = None
             n = 0
             n_max = int(math.ceil(stop.timeout / dt)) + 1
@@ -371,7 +383,8 @@ class SimArm:
                 done = s >= travel
                 if done:
                     s = travel
-                self._xd[:3] = setpoint_start + s * d
+                np.multiply(d, s, out=setpoint_step)
+                np.add(setpoint_start, setpoint_step, out=setpoint)
                 self._step()
                 if self._stop_event.is_set():
                     self._abort("stopped")
@@ -382,7 +395,8 @@ class SimArm:
                     reason = monitor.check_skin(np.asarray(forces))
                 if reason is None:
                     v = self._v
-                    reason = monitor.check_motion(self._x[:3], elapsed, done, v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < settle_sq)
+                    at_rest = done and v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < settle_sq
+                    reason = monitor.check_motion(self._x[:3], elapsed, done, at_rest)
                 trace_t.append(self._t)
                 trace_depth.append(monitor.depth)
                 trace_force.append(monitor.max_force if reason else math.sqrt(float(measured[:3] @ measured[:3])))

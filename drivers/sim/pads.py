@@ -127,18 +127,25 @@ def shear_step(
     shear_xy : (M, 2) tangential force on the pads (N), new_anchor_xy : (M, 2).
     """
     contact = force_normal > 0.0
-    fresh = contact & np.isnan(anchor_xy[:, 0])
-    anchor = np.where(fresh[:, None], point_xy, anchor_xy)
-    spring = params.shear_stiffness * (anchor - point_xy)
-    magnitude = np.sqrt(spring[:, 0] ** 2 + spring[:, 1] ** 2)
+    all_in_contact = bool(contact.all())
+    anchor = anchor_xy.copy()
+    fresh = np.isnan(anchor[:, 0])
+    if fresh.any():  # pads that just touched stick where they are
+        fresh &= contact
+        anchor[fresh] = point_xy[fresh]
+    spring = np.subtract(anchor, point_xy)
+    spring *= params.shear_stiffness
+    magnitude = np.hypot(spring[:, 0], spring[:, 1])
     limit = params.friction_coefficient * force_normal
     slipping = magnitude > limit
-    scale = np.where(slipping, limit / np.maximum(magnitude, 1e-300), 1.0)
-    shear = spring * scale[:, None]
-    anchor = np.where(slipping[:, None], point_xy + shear / params.shear_stiffness, anchor)
-    anchor[~contact] = np.nan
-    shear[~contact] = 0.0
-    return shear, anchor
+    if slipping.any():  # Coulomb: the spring force is capped and the anchor dragged along
+        scale = limit[slipping] / magnitude[slipping]
+        spring[slipping] *= scale[:, None]
+        anchor[slipping] = point_xy[slipping] + spring[slipping] / params.shear_stiffness
+    if not all_in_contact:
+        anchor[~contact] = np.nan
+        spring[~contact] = 0.0
+    return spring, anchor
 
 
 def skew_matrices(r: np.ndarray) -> np.ndarray:
@@ -208,11 +215,16 @@ class PadArray:
         self._rotation_key: int | None = None
         self._anchor = np.full((self.n_modules, 2), np.nan)
         self._zero = np.zeros((self.n_modules, 3))
+        self._zero.setflags(write=False)
+        self._zero_wrench = np.zeros(6)
+        self._zero_wrench.setflags(write=False)
+        self._anchor_set = False
 
     def reset(self) -> None:
         """Forget the surface cache and the shear anchors."""
         self._cache_key = None
         self._anchor = np.full((self.n_modules, 2), np.nan)
+        self._anchor_set = False
 
     def _refresh(self, T_base_skin: np.ndarray) -> None:
         R, t = T_base_skin[:3, :3], T_base_skin[:3, 3]
@@ -226,9 +238,17 @@ class PadArray:
         self._z0 = float(t[2])
         self._a = compression(height, nz, points[:, 2])  # at the cached pose
         self._nz = nz
-        self._normal_weighted = normal.reshape(self.n_modules, k, 3) / k
+        # Sample normal forces (M K,) -> stacked module force vectors (3 M,): each sample adds n / K to its module.
+        W = np.zeros((self.n_modules, 3, self.n_modules * k))
+        columns = np.arange(self.n_modules * k)
+        W[columns // k, :, columns] = normal / k
+        self._W = W.reshape(3 * self.n_modules, self.n_modules * k)
+        self._mean = np.zeros((self.n_modules, self.n_modules * k))
+        self._mean[columns // k, columns] = 1.0 / k
+        self._buffer_delta = np.empty(self.n_modules * k)
         self._centres_xy0 = (self.module_positions @ R.T + t)[:, :2]
         self._G = wrench_matrix((self.module_positions - self.moment_reference) @ R.T)
+        self._GW = self._G @ self._W
         self._R = R.copy()
         self._cache_key = (float(t[0]), float(t[1]), R.copy())
 
@@ -255,19 +275,39 @@ class PadArray:
         if not self._cache_valid(T_base_skin, rotation_key):
             self._refresh(T_base_skin)
             self._rotation_key = rotation_key
-        dz = T_base_skin[2, 3] - self._z0
-        delta = self._a - dz * self._nz
-        if not delta.max() > 0.0:
-            self._anchor[:] = np.nan
-            return self._zero, np.zeros(6)
-        rate = 0.0 if velocity is None else -float(velocity[2]) * self._nz
-        f = normal_force(delta, rate, self.params).reshape(self.n_modules, self._n_samples)
-        forces = np.einsum("ik,ikj->ij", f, self._normal_weighted)
-        if self.params.shear:
-            fn = f.mean(axis=1)
-            centres = self._centres_xy0 + (T_base_skin[0, 3] - self._cache_key[0], T_base_skin[1, 3] - self._cache_key[1])  # type: ignore[index]
-            shear, self._anchor = shear_step(self._anchor, centres, fn, self.params)
-            forces[:, :2] += shear
+        p = self.params
+        dz = float(T_base_skin[2, 3]) - self._z0
+        # Compression of every footprint sample: a - dz * n_z (the same law as compression()).
+        delta = np.multiply(self._nz, dz, out=self._buffer_delta)
+        np.subtract(self._a, delta, out=delta)
+        deepest = float(delta.max())
+        if not deepest > 0.0:
+            if self._anchor_set:
+                self._anchor[:] = np.nan
+                self._anchor_set = False
+            return self._zero, self._zero_wrench
+        # normal_force() with the fewest temporaries: this runs at every simulated cycle.
+        np.maximum(delta, 0.0, out=delta)
+        f = np.sqrt(delta)
+        f *= delta
+        vz = 0.0 if velocity is None else float(velocity[2])
+        if vz != 0.0 and p.damping != 0.0:
+            f *= 1.0 - (p.damping * vz) * self._nz  # Hunt-Crossley: d(delta)/dt = -v_z n_z
+        f *= p.hertz_stiffness
+        bottom = p.bottom_out_fraction * p.thickness
+        if deepest > bottom:
+            f += p.backing_stiffness * np.maximum(delta - bottom, 0.0)
+        np.clip(f, 0.0, p.max_force, out=f)
+        forces = (self._W @ f).reshape(self.n_modules, 3)
+        if not p.shear:
+            return forces, self._GW @ f
+        key = self._cache_key
+        assert key is not None
+        fn = self._mean @ f
+        centres = self._centres_xy0 + (float(T_base_skin[0, 3]) - key[0], float(T_base_skin[1, 3]) - key[1])
+        shear, self._anchor = shear_step(self._anchor, centres, fn, p)
+        self._anchor_set = True
+        forces[:, :2] += shear
         return forces, self._G @ forces.ravel()
 
     def state(self, T_base_skin: np.ndarray, velocity: np.ndarray | None = None) -> PadContactState:
