@@ -54,7 +54,10 @@ _OFFSETS = _bresenham_offsets()
 _STRIDES = np.array([GRID * GRID, GRID, 1], dtype=np.int32)
 # Flat-index steps per axis, rows ``[sign * 4096 + L * 64 + m]`` (sign 1 = negative delta): walking a
 # line is then three row gathers and adds.
-_STEPS_X, _STEPS_Y, _STEPS_Z = (np.concatenate([_OFFSETS * stride, -_OFFSETS * stride]).astype(np.int32) for stride in _STRIDES)
+_STEPS = [np.concatenate([_OFFSETS * stride, -_OFFSETS * stride]).astype(np.int32) for stride in _STRIDES]
+# Contiguous copies per line-length bucket (8, 16, ..., 64 steps).
+_BUCKET_STEPS = [tuple(np.ascontiguousarray(s[:, :width]) for s in _STEPS) for width in range(8, GRID + 1, 8)]
+_CHUNK_CELLS = 1 << 16  # cells per chunk: the temporaries stay in cache
 
 
 def grid_cells(scaled: np.ndarray) -> np.ndarray:
@@ -80,7 +83,8 @@ def walk_lines(lut: np.ndarray, start: np.ndarray, end: np.ndarray) -> tuple[np.
 
     PCL visits ``max(L, 1)`` cells (``L`` the largest axis delta): the start cell and the
     Bresenham steps up to, but excluding, the end cell. All lines are walked at once, in
-    buckets of similar length so that little padding is evaluated.
+    buckets of similar length (so that little padding is evaluated) and cache-sized chunks.
+    Padded steps repeat the last visited cell, whose count is then taken off again.
     """
     delta = end - start
     magnitude = np.abs(delta)
@@ -89,21 +93,21 @@ def walk_lines(lut: np.ndarray, start: np.ndarray, end: np.ndarray) -> tuple[np.
     rows = length[:, None] * GRID + magnitude + (delta < 0) * (GRID * GRID)
     start_flat = start @ _STRIDES
     occupied = np.zeros(len(start), dtype=np.int64)
-    bucket = (visited - 1) >> 3
-    columns = np.arange(GRID)
-    for b in range(GRID // 8):
-        idx = np.flatnonzero(bucket == b)
-        if len(idx) == 0:
-            continue
-        width = 8 * (b + 1)
-        r = rows[idx]
-        flat = _STEPS_X[r[:, 0], :width]
-        flat += _STEPS_Y[r[:, 1], :width]
-        flat += _STEPS_Z[r[:, 2], :width]
-        flat += start_flat[idx, None]
-        inside = lut[flat]
-        inside &= columns[:width] < visited[idx, None]
-        occupied[idx] = inside.sum(axis=1)
+    bucket = ((visited - 1) >> 3).astype(np.int8)
+    order = np.argsort(bucket, kind="stable")  # radix sort for int8
+    bounds = np.r_[0, np.cumsum(np.bincount(bucket, minlength=len(_BUCKET_STEPS)))]
+    for b, (steps_x, steps_y, steps_z) in enumerate(_BUCKET_STEPS):
+        width = steps_x.shape[1]
+        chunk = max(1, _CHUNK_CELLS // width)
+        for low in range(bounds[b], bounds[b + 1], chunk):
+            idx = order[low : min(low + chunk, bounds[b + 1])]
+            r = rows[idx]
+            flat = np.take(steps_x, r[:, 0], axis=0)
+            flat += np.take(steps_y, r[:, 1], axis=0)
+            flat += np.take(steps_z, r[:, 2], axis=0)
+            flat += start_flat[idx, None]
+            inside = np.take(lut, flat)
+            occupied[idx] = inside.sum(axis=1, dtype=np.int32) - (width - visited[idx]) * inside[:, -1]
     return occupied, visited.astype(np.int64)
 
 
@@ -136,7 +140,7 @@ def _draw_triples(points: np.ndarray, rng: np.random.Generator, n_triples: int) 
             )
         batch = max(4096, int((n_triples - have) * 1.25))
         drawn += batch
-        idx = rng.integers(0, n, size=(batch, 3))
+        idx = rng.integers(0, n, size=(batch, 3), dtype=np.int32)
         idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
         p1, p2, p3 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
         v21, v31, v23 = p2 - p1, p3 - p1, p2 - p3
@@ -172,7 +176,8 @@ def scale_to_grid(points: np.ndarray) -> np.ndarray:
     radius = np.linalg.norm(centred, axis=1).max()
     if not radius > 0:
         raise DescriptorError("esf: all points coincide")
-    return centred * (HALF / radius)
+    # float32 as PCL computes (its cell rule and the triangle tests run on float coordinates)
+    return (centred * (HALF / radius)).astype(np.float32)
 
 
 def esf_histogram(points: np.ndarray, rng: np.random.Generator, n_triples: int = N_TRIPLES) -> np.ndarray:
