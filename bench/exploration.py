@@ -1,0 +1,106 @@
+"""Benchmark: a full-grid simulated exploration session against real time.
+
+Runs one session of a built-in object on the default simulated devices (the
+simulated arm in process, the simulated skin on a pseudo-terminal read by the real
+serial driver, the session recorded to MCAP), real-time pacing off, and reports:
+
+- the session's real-time duration: the simulated arm's own clock over the session;
+- wall-clock time, and their ratio (target: >= 20x faster than real time);
+- a reference measured in the same run: the same arm commands (read back from the
+  session file) executed on a fresh simulated arm without skin or recording, so the
+  cost of the arm's physics and the cost of everything else are told apart;
+- the replay of the session (devices rebuilt from the file, cloud recomputed).
+
+Usage: ``python bench/exploration.py [--object cup_mat] [--step 0.01] [--seed 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# This file is named like the package it measures: keep its own folder off the import path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+
+def arm_only_reference(session: Path, world: object, arm_options: dict | None) -> tuple[float, float]:
+    """Replay the recorded arm commands on a fresh simulated arm: (simulated seconds, wall seconds)."""
+    from drivers.arm.base import ImpedanceParams, StopCondition
+    from drivers.arm.config import ArmConfig, make_arm
+    from exploration.recording import read_session_file
+
+    log = read_session_file(session)
+    arm = make_arm(ArmConfig(type="sim", **(arm_options or {})), world=world)
+    arm.connect()
+    start_t = arm.state().time_s
+    wall = time.perf_counter()
+    for command in log.topic("/arm/command"):
+        args = command["args"]
+        if command["call"] == "set_impedance":
+            arm.set_impedance(ImpedanceParams(stiffness=tuple(args["stiffness"]), damping=tuple(args["damping"])))
+        elif command["call"] == "move_to":
+            arm.move_to(np.asarray(args["T_base_ee"]), args["speed"], args["timeout"])
+        elif command["call"] == "press":
+            arm.press(StopCondition(**args["stop"]), args["speed"], tuple(args["direction"]))
+    wall = time.perf_counter() - wall
+    return arm.state().time_s - start_t, wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--object", default="cup_mat")
+    parser.add_argument("--step", type=float, default=0.01)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--pads",
+        choices=["default", "fast"],
+        default="default",
+        help="fast: one footprint sample per pad and no shear in the simulated arm's contact model (cheaper physics)",
+    )
+    args = parser.parse_args()
+
+    from exploration.config import SessionConfig
+    from exploration.devices import simulated_devices
+    from exploration.session import replay_session, run_session
+
+    config = SessionConfig(seed=args.seed).replace(object__name=args.object, object__pose=(0.55, 0.0, 0.3), grid__step=args.step)
+    with tempfile.TemporaryDirectory() as directory:
+        output = Path(directory) / "session"
+        arm_options = None
+        if args.pads == "fast":
+            from drivers.sim.pads import PadParams
+
+            arm_options = {"pads": PadParams(footprint_samples=1, shear=False)}
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+            world = devices.world
+            cpu = time.process_time()
+            result = run_session(config, devices, output)
+            cpu = time.process_time() - cpu
+        assert result.abort is None, result.abort
+        sim = result.sim_duration_s or 0.0
+        size = result.session.stat().st_size
+        ref_sim, ref_wall = arm_only_reference(result.session, world, arm_options)
+        replay_wall = time.perf_counter()
+        replayed = replay_session(output, Path(directory) / "replay.pcd")
+        replay_wall = time.perf_counter() - replay_wall
+
+    print(
+        f"exploration benchmark ({args.pads} pads): {args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
+    )
+    print(f"  session real-time duration (sim arm clock)  {sim:8.1f} s")
+    print(f"  session wall clock                          {result.duration_s:8.2f} s   (process CPU {cpu:.2f} s)")
+    print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")
+    print(f"  per vertex: {sim / result.vertices:.2f} s simulated, {result.duration_s / result.vertices * 1e3:.0f} ms wall")
+    print(f"  reference, same arm commands, arm alone     {ref_wall:8.2f} s wall for {ref_sim:.1f} s: {ref_sim / ref_wall:.1f} x")
+    print(f"  session wall / arm-alone wall               {result.duration_s / ref_wall:8.2f}")
+    print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
+    print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
+
+
+if __name__ == "__main__":
+    main()
