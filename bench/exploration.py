@@ -89,9 +89,8 @@ def main() -> None:
         replayed = replay_session(output, Path(directory) / "replay.pcd")
         replay_wall = time.perf_counter() - replay_wall
 
-    print(
-        f"exploration benchmark ({args.pads} pads): {args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
-    )
+    what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
+    print(f"exploration benchmark ({args.pads} pads): {what}")
     print(f"  session real-time duration (sim arm clock)  {sim:8.1f} s")
     print(f"  session wall clock                          {result.duration_s:8.2f} s   (process CPU {cpu:.2f} s)")
     print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")
