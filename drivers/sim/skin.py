@@ -16,6 +16,11 @@ opens like a real port. CAN: :meth:`SimulatedSkin.start_can` uses separate TX an
 python-can bus objects (the ``virtual`` interface by default, so the reader must live
 in the same process).
 
+The serial link buffers what a USB-serial stack would (the pty plus a queue, about
+68 KB in all, see ``_LINK_QUEUE_BYTES``); when a host does not read, the oldest queued
+frames are dropped (``counters.tx_overflows``), so a host that opens the port late
+starts on a contiguous stream, after one partial frame.
+
 Not modelled: the serial line's baud rate (a pty moves bytes as fast as the host reads
 them; rates are still checked against the configured link), CAN arbitration, bit
 timing and automatic bus-off recovery timing, USB latency, elastomer hysteresis.
@@ -34,6 +39,7 @@ import tempfile
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -77,7 +83,14 @@ log = logging.getLogger(__name__)
 
 ForceSource = Callable[[], np.ndarray]
 FIRMWARE_VERSION = (1, 0, 0)
-_MAX_CATCH_UP_S = 0.5  # wall-clock lag beyond which the firmware skips samples (and flags an overrun)
+# Wall-clock lag beyond which the firmware skips samples (and flags an overrun). A timer-driven MCU never lags;
+# the simulation can when its process is starved, and then sends the late samples in a burst, like a device
+# catching up from its own buffer, up to this bound (beyond it, e.g. after a suspended process, it skips).
+_MAX_CATCH_UP_S = 5.0
+# Host-side buffering of a USB-serial adapter's stream in the kernel (64 KiB tty flip buffers + 4 KiB line
+# discipline) minus what a pty itself holds (about 20 KiB): the simulated link queues this much more, so the
+# pty tolerates the same host stalls as the real link before bytes are lost.
+_LINK_QUEUE_BYTES = 48 * 1024
 
 
 class ScriptedLoad:
@@ -142,6 +155,10 @@ class _PtyLink:
         self.master: int | None = None
         self._slave: int | None = None
         self.decoder = SerialStreamDecoder()
+        self._queue: deque[bytes] = deque()
+        self._queued = 0
+        self._head_partial = False  # the first queued entry is the rest of a frame already partly sent
+        self.overflowed = 0  # frames dropped because the link's buffers were full
 
     def open(self) -> None:
         master, slave = os.openpty()
@@ -155,6 +172,9 @@ class _PtyLink:
         os.replace(temporary, self.path)
         self.master, self._slave = master, slave
         self.decoder.reset()
+        self._queue.clear()
+        self._queued = 0
+        self._head_partial = False
 
     def close(self) -> None:
         if os.path.lexists(self.path):
@@ -169,28 +189,70 @@ class _PtyLink:
         shutil.rmtree(self._dir, ignore_errors=True)
 
     def write(self, data: bytes) -> bool:
+        """Send ``data`` (one frame) to the host, queueing what the pty does not take yet.
+
+        When the queue is full the oldest queued whole frames are dropped (counted in
+        ``overflowed``): the queue always holds the most recent stretch of the stream, so
+        a host that opens the port late starts on a contiguous stream.
+        """
         if self.master is None:
             return False
-        try:
-            written = os.write(self.master, data)
-        except BlockingIOError:
-            return False
-        except OSError:
-            return False
-        return written == len(data)
+        self.flush()
+        if not self._queue:
+            try:
+                written = os.write(self.master, data)
+            except BlockingIOError:
+                written = 0
+            except OSError:
+                return False
+            if written == len(data):
+                return True
+            data = data[written:]
+            self._head_partial = written > 0
+        self._queue.append(data)
+        self._queued += len(data)
+        while self._queued > _LINK_QUEUE_BYTES and len(self._queue) > 1:
+            index = 1 if self._head_partial else 0
+            self._queued -= len(self._queue[index])
+            del self._queue[index]
+            self.overflowed += 1
+        return True
+
+    def flush(self) -> None:
+        """Move queued bytes into the pty as far as it takes them."""
+        while self._queue and self.master is not None:
+            head = self._queue[0]
+            try:
+                written = os.write(self.master, head)
+            except (BlockingIOError, OSError):
+                return
+            self._queued -= written
+            if written < len(head):
+                self._queue[0] = head[written:]
+                self._head_partial = self._head_partial or written > 0
+                return
+            self._queue.popleft()
+            self._head_partial = False
 
     def wait_input(self, timeout: float) -> bytes:
+        """Wait up to ``timeout`` s for host bytes, flushing queued output whenever the pty can take it."""
         if self.master is None:
             time.sleep(max(timeout, 0.0))
             return b""
-        readable, _, _ = select.select([self.master], [], [], max(timeout, 0.0))
-        if not readable:
-            return b""
-        try:
-            return os.read(self.master, 4096)
-        except (BlockingIOError, OSError):
-            # EIO: nobody has the slave open besides us; nothing to read.
-            return b""
+        deadline = time.monotonic() + max(timeout, 0.0)
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.0)
+            readable, writable, _ = select.select([self.master], [self.master] if self._queue else [], [], remaining)
+            if writable:
+                self.flush()
+            if readable:
+                try:
+                    return os.read(self.master, 4096)
+                except (BlockingIOError, OSError):
+                    # EIO: nobody has the slave open besides us; nothing to read.
+                    return b""
+            if remaining <= 0 or not (readable or writable):
+                return b""
 
 
 class _CanLink:
@@ -543,10 +605,12 @@ class SimulatedSkin:
             if corrupt:
                 frame = self._flip_bit(frame)
                 counters.corrupted += 1
+            overflowed = self._pty.overflowed
             if self._pty.write(frame):
                 counters.sent += 1
             else:
                 counters.tx_overflows += 1
+            counters.tx_overflows += self._pty.overflowed - overflowed
         elif self._can is not None:
             faults = self._dead_mask.tolist()
             frames = encode_can_cycle(sequence, device_time_us, status, counts, faults)

@@ -161,10 +161,10 @@ def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
         frames = skin.wait_frames(n, timeout=180.0)
         counters = skin.counters
         device = skin.device.counters
+    assert device.tx_overflows == 0 and device.overruns == 0, device  # the simulation kept its schedule
     assert np.all(np.diff([f.sequence for f in frames]) % 65536 == 1)
     assert set(np.diff([f.device_time_us for f in frames]).tolist()) == {10_000}
     assert counters.sequence_gaps == 0 and counters.extra["incomplete_cycles"] == 0
-    assert device.tx_overflows == 0 and device.overruns == 0
 
 
 def test_simulated_can_skin_asked_for_forces_uses_its_factory_calibration() -> None:

@@ -172,9 +172,9 @@ def test_socket_url_and_remote_close() -> None:
 def test_sixty_seconds_over_the_pty_lose_no_frame() -> None:
     """12 000 frames: 60 s at the default 200 Hz, in real time.
 
-    Not time-compressed on purpose: a pty buffers only about 20 KB (66 frames), so running the
-    device faster would shrink the host stalls the link tolerates below what the real 1 Mbaud
-    link tolerates (a real USB-serial stack buffers more than a pty, so this test is the stricter one).
+    Not time-compressed on purpose: the link buffers a fixed number of bytes (the pty plus the
+    simulated link's queue, about what a USB-serial stack holds in the kernel), so running the
+    device faster would shrink the host stalls the link survives below the real link's.
     """
     n = 12_000
     config = SkinConfig(type="sim", timeout=2.0)
@@ -183,11 +183,13 @@ def test_sixty_seconds_over_the_pty_lose_no_frame() -> None:
         frames = skin.wait_frames(n, timeout=120.0)
         counters = skin.counters
         device_counters = skin.device.counters
+    # The simulation itself kept its schedule and the link's buffers never overflowed ...
+    assert device_counters.overruns == 0 and device_counters.tx_overflows == 0, device_counters
+    # ... and the driver delivered every frame, in order, evenly spaced in device time.
     sequences = np.array([f.sequence for f in frames])
     assert np.all(np.diff(sequences) % 65536 == 1)
     assert set(np.diff([f.device_time_us for f in frames]).tolist()) == {5000}
     assert counters.sequence_gaps == 0 and counters.crc_errors == 0
-    assert device_counters.tx_overflows == 0 and device_counters.overruns == 0
 
 
 def test_reader_death_is_reported_to_every_later_call(monkeypatch: pytest.MonkeyPatch) -> None:
