@@ -192,15 +192,15 @@ class SimCamera:
         rays[:, :3] = origin
         rays[:, 3:] = (rays_cam @ R.T) * inverse_length[:, None]
         distance, normal, _ = self.world.cast_rays_f32(rays)
-        z = distance * inverse_length  # depth along the optical axis (ray z component is 1 / length)
+        z = (distance * inverse_length).astype(np.float64)  # depth along the optical axis (ray z component is 1 / length)
         with np.errstate(invalid="ignore"):
             valid = (z >= noise.min_range) & (z <= noise.max_range)
         if noise.enabled:
             cos_incidence = np.abs(np.einsum("ij,ij->i", normal, rays[:, 3:]))
             valid &= cos_incidence > math.cos(noise.max_incidence)
-            if noise.projector_shadows and valid.any():
-                valid &= self._lit_by_projector(T_base_camera, rays, distance, valid)
-        z = np.where(valid, z, np.nan).astype(np.float64)
+            if noise.projector_shadows:
+                valid &= ~self._projector_shadow(z.reshape(intr.height, intr.width)).reshape(-1)
+        z[~valid] = np.nan
         if noise.enabled:
             fb = intr.fx * noise.baseline
             disparity = fb / z[valid] + rng.normal(0.0, noise.disparity_sigma, int(valid.sum()))
@@ -208,23 +208,24 @@ class SimCamera:
             z[valid] = np.where(disparity > 0, fb / np.maximum(disparity, 1e-9), np.nan)
         return z.reshape(intr.height, intr.width).astype(np.float32)
 
-    def _lit_by_projector(
-        self, T_base_camera: np.ndarray, rays: np.ndarray, distance: np.ndarray, valid: np.ndarray
-    ) -> np.ndarray:
-        """Whether the projector (``baseline`` along camera +x) lights each valid hit point."""
-        projector = (T_base_camera[:3, :3] @ np.array([self.noise.baseline, 0.0, 0.0]) + T_base_camera[:3, 3]).astype(np.float32)
-        idx = np.flatnonzero(valid)
-        points = rays[idx, :3] + distance[idx, None] * rays[idx, 3:]
-        towards = projector - points
-        length = np.sqrt(np.einsum("ij,ij->i", towards, towards))
-        unit = towards / length[:, None]
-        shadow_rays = np.empty((len(idx), 6), dtype=np.float32)
-        shadow_rays[:, :3] = points + unit * np.float32(2e-4)  # leave the surface the ray starts on
-        shadow_rays[:, 3:] = unit
-        hit_distance, _, _ = self.world.cast_rays_f32(shadow_rays)
-        lit = np.ones(len(valid), dtype=bool)
-        lit[idx] = ~(hit_distance < length - 4e-4)
-        return lit
+    def _projector_shadow(self, z: np.ndarray) -> np.ndarray:
+        """Pixels the projector cannot light, from the true depth image ``(H, W)`` (NaN: nothing hit).
+
+        The projector sits ``baseline`` along camera +x with parallel axes, so camera
+        rows are epipolar lines. Along the segment from a surface point to the
+        projector the image column grows by one pixel per pixel of disparity, so
+        the point at column u is in shadow iff some column u + k (k >= 1) holds a
+        surface with disparity above d(u) + k: ``max_{j > u} (d(j) - j) > d(u) - u``,
+        one reverse cumulative maximum per row.
+        """
+        fb = self.intrinsics.fx * self.noise.baseline
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disparity = np.where(np.isfinite(z), fb / z, -np.inf)
+        columns = np.arange(z.shape[1], dtype=np.float64)
+        e = disparity - columns
+        ahead = np.full_like(e, -np.inf)
+        ahead[:, :-1] = np.maximum.accumulate(e[:, :0:-1], axis=1)[:, ::-1]  # max over j > u of d(j) - j
+        return ahead > e + 0.25  # a quarter-pixel tolerance keeps surfaces from shadowing themselves
 
 
 @dataclass(frozen=True)
@@ -262,7 +263,8 @@ def capture_object_views(
 
     Each view is rendered, the table plane removed and the object cluster kept
     (:func:`~drivers.camera.segmentation.segment_object`), in the camera frame or the
-    base frame (``frame``). Views whose segmentation fails are retaken from a new pose.
+    base frame (``frame``). A view whose segmentation fails (a thin object lost in the
+    depth noise far away) is retaken from closer and higher up, up to five times.
     """
     from drivers.camera.segmentation import SegmentationError
     from drivers.sim.objects import BUILTIN_OBJECTS, builtin_object
@@ -288,8 +290,9 @@ def capture_object_views(
             T = T_planned
             for attempt in range(6):
                 view_rng = np.random.default_rng([seed, object_number, index, attempt])
-                if attempt:  # retake from a nearby pose
-                    T = handheld_views(1, target, view_rng)[0]
+                if attempt:  # retake: step closer and look more from above, as a person would for a thin object
+                    closer = (0.5, max(0.55, 0.9 - 0.1 * attempt))
+                    T = handheld_views(1, target, view_rng, distance=closer, elevation_deg=(55.0, 80.0))[0]
                 try:
                     points, _ = segment_object(camera.render(T, view_rng).points, segmentation, view_rng)
                     break
