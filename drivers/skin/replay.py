@@ -110,6 +110,8 @@ class ReplaySkin(StreamingSkin):
 
     # --------------------------------------------------------------------------------- pulling
     def frames(self, timeout: float | None = None) -> Iterator[SkinFrame]:
+        """The recording's frames from where it stands; ends with the recording (``timeout`` is not needed: a
+        recording never waits for a device, only, when paced, for its own clock)."""
         self._require_connected()
         return self._pull_frames()
 

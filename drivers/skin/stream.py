@@ -142,6 +142,8 @@ class StreamingSkin:
 
     @property
     def counters(self) -> SkinCounters:
+        if self._hub.skipped:
+            self._counters.extra["consumer_skips"] = self._hub.skipped  # frames a slow consumer never saw
         return self._counters
 
     def frames(self, timeout: float | None = None) -> Iterator[SkinFrame]:
