@@ -159,7 +159,12 @@ def shot_descriptor(
 
     indices.append(volume + step)
     votes.append(weight)
-    histogram = np.bincount(np.concatenate(indices), weights=np.concatenate(votes), minlength=DIM)[:DIM]
+    flat_votes = np.concatenate(votes)
+    # Neighbours that get no vote may point outside the descriptor (e.g. below volume 0): park them at 0.
+    flat_indices = np.where(flat_votes != 0.0, np.concatenate(indices), 0)
+    histogram = np.bincount(flat_indices, weights=flat_votes, minlength=DIM)
+    if histogram.size != DIM:  # pragma: no cover - a vote outside the 32 volumes would be a bug
+        raise DescriptorError("shot: internal error, vote outside the descriptor")
     norm = np.sqrt((histogram**2).sum())
     if not norm > 0:
         raise DescriptorError("shot: empty histogram")

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -83,3 +85,11 @@ def test_no_finite_normal_is_an_error_not_a_nan_vector() -> None:
     sparse = np.random.default_rng(1).uniform(-1, 1, (30, 3))  # no neighbour within 1 cm
     with pytest.raises(DescriptorError, match="finite normal"):
         SHOT(normal_radius=0.001).compute(sparse)
+
+
+def test_neighbours_without_a_vote_outside_the_volumes_are_harmless() -> None:
+    # A camera view of a box whose LRF puts points in the lowest elevation bin of volume 0: their
+    # (zero) elevation vote points one volume below 0. It once made the histogram fail.
+    cloud = np.load(Path(__file__).resolve().parents[1] / "fixtures" / "pcl" / "shot_zero_vote_box_view.npy").astype(np.float64)
+    vector = SHOT().compute(cloud)
+    assert vector.shape == (352,) and np.isfinite(vector).all() and np.isclose(np.linalg.norm(vector), 1.0)
