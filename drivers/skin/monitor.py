@@ -113,11 +113,9 @@ class Heatmap:
                 cells.append(Text(f"{v:6.2f}" if unit == "N" else f"{v:6.0f}", style=f"black on rgb({shade},{shade // 3},40)"))
             table.add_row(*cells)
         c = self.skin.counters
-        footer = Text(
-            f"{len(self._times):4d} frames/s  seq {frame.sequence:5d}  status 0x{frame.status:04X}  "
-            f"crc {c.crc_errors}  gaps {c.sequence_gaps}  resyncs {c.resyncs}  reconnects {c.reconnects}  [{unit}]"
-        )
+        label = "force norm, N" if unit == "N" else "count drop from the first frame"
         grid = Table.grid()
         grid.add_row(table)
-        grid.add_row(footer)
+        grid.add_row(Text(f"{label}; {len(self._times)} frames/s, seq {frame.sequence}, status 0x{frame.status:04X}"))
+        grid.add_row(Text(f"crc errors {c.crc_errors}, gaps {c.sequence_gaps}, resyncs {c.resyncs}, reconnects {c.reconnects}"))
         return grid
