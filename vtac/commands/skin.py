@@ -106,7 +106,7 @@ def run_monitor(args: argparse.Namespace) -> int:
         heatmap = Heatmap(skin)
         with Live(heatmap, refresh_per_second=10, transient=False):
             summary = run_monitor(skin, args.seconds, on_frame=heatmap.update)
-        print(f"{summary.frames} frames, {summary.rate} frames/s, crc errors {summary.crc_errors}, "
+        print(f"\n{summary.frames} frames, {summary.rate} frames/s, crc errors {summary.crc_errors}, "
               f"gaps {summary.gaps}, resyncs {summary.resyncs}, reconnects {summary.reconnects}")
     return 0
 
