@@ -23,6 +23,7 @@ workspace before it is sent.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -122,15 +123,22 @@ class Controller:
         can_tare = calibration is not None and getattr(calibration, "has_force", False) and hasattr(calibration, "with_tare")
         self.tare = can_tare if tare is None else tare
         self.last_state: ArmState | None = None
+        self._measure_frame: SkinFrame | None = None
+        self._measure_forces = np.zeros((len(positions_ee), 3))
 
     # ----------------------------------------------------------------------------------- helpers
 
     def _latest_skin_forces(self) -> np.ndarray:
+        """The press's skin measure: the latest frame's forces, refused once the stream has gone quiet."""
         frame = self.skin.latest()
-        if frame is None:
-            raise DeviceTimeout("no skin frame yet")
-        forces = frame_forces([frame], self.calibration)[0]
-        return forces
+        if frame is None or time.monotonic_ns() - frame.host_time_ns > self.press_config.frame_timeout * 1e9:
+            error = DeviceTimeout(f"no skin frame for {self.press_config.frame_timeout} s during a press")
+            error._vtac_skin = True  # type: ignore[attr-defined]
+            raise error
+        if frame is not self._measure_frame:
+            self._measure_frame = frame
+            self._measure_forces = frame_forces([frame], self.calibration)[0]
+        return self._measure_forces
 
     def _check_target(self, T_base_ee: np.ndarray) -> None:
         low, high = np.asarray(self.arm.limits.workspace_min), np.asarray(self.arm.limits.workspace_max)

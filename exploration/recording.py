@@ -172,9 +172,9 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
         "vtac.SessionEvent",
         {
             "type": "object",
-            "description": "start, abort (reason, vertex, message), end of a segment.",
+            "description": "start, warning (e.g. a tare rejected for load), abort (reason, vertex, message), end of a segment.",
             "properties": {
-                "kind": {"type": "string", "enum": ["start", "abort", "end"]},
+                "kind": {"type": "string", "enum": ["start", "warning", "abort", "end"]},
                 "vertex": {"type": ["integer", "null"]},
                 "reason": {"type": ["string", "null"]},
                 "message": {"type": ["string", "null"]},

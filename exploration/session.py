@@ -394,7 +394,7 @@ def run_session(
     arm = RecordingArm(devices.arm, writer)
 
     def tare_rejected(vertex: int, message: str) -> None:
-        writer.write("/exploration/event", {"kind": "start", "vertex": vertex, "reason": "tare-rejected", "message": message})
+        writer.write("/exploration/event", {"kind": "warning", "vertex": vertex, "reason": "tare-rejected", "message": message})
 
     controller = Controller(
         arm,  # type: ignore[arg-type]

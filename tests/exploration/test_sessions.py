@@ -108,3 +108,38 @@ def test_an_existing_session_is_never_overwritten(explored: dict[str, SessionRes
         run_simulated(config, result.session.parent)
     assert run_session  # the original files are untouched
     assert read_session_file(result.session).complete
+
+
+def test_replay_arm_refuses_to_diverge_from_the_recording(explored: dict[str, SessionResult]) -> None:
+    from drivers.arm.base import ImpedanceParams, pose
+    from exploration.armlog import ReplayArm, limits_from_dict
+    from exploration.errors import ReplayMismatch
+
+    log = read_session_file(explored["hairpin"].session)
+    limits = limits_from_dict(log.first("/session/config")["arm"]["limits"])
+    arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits)
+    with pytest.raises(ReplayMismatch, match="move_to"):
+        arm.move_to(pose((0.5, 0.0, 0.1)), 0.1)  # the recording starts with set_impedance
+    arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits)
+    arm.set_impedance(ImpedanceParams())
+    with pytest.raises(ReplayMismatch, match="recording moved to"):
+        arm.move_to(pose((0.5, 0.0, 0.1)), 0.1)
+
+
+def test_live_view_marks_modules_at_or_above_beta() -> None:
+    from drivers.skin.base import SkinFrame
+    from exploration.view import LiveView
+
+    forces = np.zeros((36, 3))
+    forces[7, 2] = -1.0
+    forces[30, 2] = -0.5
+
+    class OneFrame:
+        def latest(self) -> SkinFrame:
+            return SkinFrame(12, 0, 0, np.zeros((36, 4), np.uint16), forces)
+
+    text = LiveView(OneFrame(), beta=0.8, enabled=False).heatmap()  # type: ignore[arg-type]
+    lines = text.splitlines()
+    assert lines[0].startswith("skin  frame 12") and len(lines) == 7
+    assert lines[2].count("[") == 1 and lines[2][2:].index("[") == 3 * 1  # row 1, column 1 (module 7)
+    assert "[" not in lines[6]  # module 30 at 0.5 N is shaded but not a contact
