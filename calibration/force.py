@@ -36,6 +36,7 @@ from calibration.model import (
     ModuleForceModel,
     ProcedureRecord,
     SkinCalibration,
+    model_exponents,
     monomial_exponents,
     nominal_calibration,
     polynomial_features,
@@ -169,7 +170,9 @@ class ForceRecording:
 class ForceFitConfig:
     """Parameters of the force fit (counts, newtons, fractions)."""
 
-    degrees: tuple[int, ...] = (1, 2, 3)  # 1 is the affine model
+    # Candidate models (kind, degree): affine; additive = per-channel powers (the optics maps each pair's
+    # compression to its own count, and force is linear in the compressions); polynomial = all monomials.
+    families: tuple[tuple[str, int], ...] = (("affine", 1), ("additive", 2), ("additive", 3), ("additive", 4), ("polynomial", 2))
     ridge_alphas: tuple[float, ...] = (1e-8, 1e-6, 1e-4, 1e-2)  # relative to the number of training samples
     heldout_fraction: float = 0.25  # of each module's load trials
     min_improvement: float = 0.02  # a more complex model must lower the held-out RMSE by this fraction
@@ -196,7 +199,7 @@ class ForceFitResult:
             rows.append(
                 {
                     "module": i,
-                    "kind": m.kind if m.kind != "polynomial" else f"polynomial{m.degree}",
+                    "kind": m.label,
                     "usable": m.usable,
                     "dead": m.dead,
                     "saturated": m.saturated,
@@ -260,7 +263,7 @@ def fit_force_calibration(
         "dead_modules": [i for i, m in enumerate(models) if m.dead],
         "saturated_modules": [i for i, m in enumerate(models) if m.saturated],
         "failed_modules": [i for i, m in enumerate(models) if m.kind == "none" and not m.dead and not m.saturated],
-        "model_kinds": sorted({m.kind if m.kind != "polynomial" else f"polynomial{m.degree}" for m in models}),
+        "model_kinds": sorted({m.label for m in models}),
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()},
     }
     if usable:
@@ -318,34 +321,33 @@ def _fit_module(
     n_rejected = int((~keep).sum())
     delta, forces, groups, z = delta[keep], forces[keep], groups[keep], z[keep]
 
-    heldout = _heldout_mask(groups, config.heldout_fraction, rng)
+    heldout = _heldout_mask(groups, forces, config.heldout_fraction, rng)
     if heldout.sum() < 5 or (~heldout).sum() < 10:
         raise InsufficientDataError(f"module {module}: too few load trials for a held-out split")
 
-    candidates: dict[str, tuple[float, int, float]] = {}  # name -> (mean held-out RMSE, degree, alpha)
-    for degree in config.degrees:
-        exponents = monomial_exponents(degree)
+    candidates: dict[str, tuple[float, int, float, str, int]] = {}  # name -> (held-out RMSE, n_features, alpha, kind, degree)
+    for kind, degree in config.families:
+        exponents = model_exponents(kind, degree)
         phi_train = polynomial_features(z[~heldout], exponents)
         phi_test = polynomial_features(z[heldout], exponents)
-        alphas = (0.0,) if degree == 1 else config.ridge_alphas
-        for alpha in alphas:
-            if phi_train.shape[0] <= exponents.shape[0]:
-                continue
+        if phi_train.shape[0] <= 2 * exponents.shape[0]:
+            continue
+        for alpha in (0.0,) if kind == "affine" else config.ridge_alphas:
             coef = _ridge(phi_train, forces[~heldout], alpha)
             rmse = float(np.sqrt(np.mean((phi_test @ coef.T - forces[heldout]) ** 2)))
-            name = "affine" if degree == 1 else f"polynomial{degree}(alpha={alpha:g})"
-            candidates[name] = (rmse, degree, alpha)
+            name = "affine" if kind == "affine" else f"{kind}{degree}(alpha={alpha:g})"
+            candidates[name] = (rmse, exponents.shape[0], alpha, kind, degree)
     if not candidates:
         raise InsufficientDataError(f"module {module}: too few samples for any force model")
 
     best_name = min(candidates, key=lambda k: candidates[k][0])
-    # Prefer the simplest model whose error is within min_improvement of the best.
+    # Prefer the simplest model (fewest features, strongest regularisation) within min_improvement of the best.
     for name in sorted(candidates, key=lambda k: (candidates[k][1], -candidates[k][2])):
         if candidates[name][0] <= candidates[best_name][0] * (1 + config.min_improvement):
             best_name = name
             break
-    _, degree, alpha = candidates[best_name]
-    exponents = monomial_exponents(degree)
+    _, _, alpha, kind, degree = candidates[best_name]
+    exponents = model_exponents(kind, degree)
 
     coef_split = _ridge(polynomial_features(z[~heldout], exponents), forces[~heldout], alpha)
     heldout_rmse = np.sqrt(np.mean((polynomial_features(z[heldout], exponents) @ coef_split.T - forces[heldout]) ** 2, axis=0))
@@ -367,7 +369,7 @@ def _fit_module(
         n_rejected=n_rejected,
     )
     model = ModuleForceModel(
-        kind="affine" if degree == 1 else "polynomial",
+        kind=kind,
         exponents=exponents,
         coefficients=coef,
         input_offset=np.zeros(N_CHANNELS),
@@ -390,15 +392,24 @@ def _inliers(z: np.ndarray, forces: np.ndarray, sigmas: float) -> np.ndarray:
     return np.asarray(residual <= np.median(residual) + sigmas * max(sigma, 1e-3))
 
 
-def _heldout_mask(groups: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
-    """Hold out whole groups (load trials, blocks of zero-force frames): about ``fraction`` of each kind."""
+def _heldout_mask(groups: np.ndarray, forces: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """Hold out whole groups (load trials, blocks of zero-force frames): about ``fraction`` of each kind.
+
+    The trial with the largest load always stays in training: the held-out error should measure how well a
+    model interpolates within the calibrated range, not how it extrapolates beyond the largest load.
+    """
     mask = np.zeros(groups.size, dtype=bool)
+    magnitude = np.linalg.norm(forces, axis=1)
     for kind in (groups >= 0, groups < 0):
         ids = np.unique(groups[kind])
         if ids.size < 2:
             continue
         n_out = max(1, int(round(fraction * ids.size)))
-        out = rng.choice(ids, size=n_out, replace=False)
+        candidates = ids
+        if kind is not None and ids.size > n_out + 1 and np.any(kind & (magnitude > 0)):
+            largest = groups[kind][int(np.argmax(magnitude[kind]))]
+            candidates = ids[ids != largest]
+        out = rng.choice(candidates, size=min(n_out, candidates.size), replace=False)
         mask |= kind & np.isin(groups, out)
     return mask
 

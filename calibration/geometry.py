@@ -88,40 +88,66 @@ def normal_force(forces_skin: np.ndarray) -> np.ndarray:
     return np.maximum(-np.asarray(forces_skin)[..., 2], 0.0)
 
 
-def _pose_for(point_ee: np.ndarray, target_base: np.ndarray) -> np.ndarray:
-    """Tool-down end-effector pose that puts the end-effector point ``point_ee`` at ``target_base``."""
-    return pose(np.asarray(target_base) - TOOL_DOWN @ np.asarray(point_ee), TOOL_DOWN)
+def _pose_for(point_ee: np.ndarray, target_base: np.ndarray, rotation: np.ndarray = TOOL_DOWN) -> np.ndarray:
+    """End-effector pose with ``rotation`` that puts the end-effector point ``point_ee`` at ``target_base``."""
+    return pose(np.asarray(target_base) - rotation @ np.asarray(point_ee), rotation)
+
+
+def levelling_rotation(normal_ee: np.ndarray) -> np.ndarray:
+    """Tool-down orientation turned so that a skin with outward normal ``normal_ee`` faces exactly base -z.
+
+    The smallest rotation (Rodrigues) taking ``normal_ee`` to the end effector's z axis, after TOOL_DOWN.
+    """
+    n = np.asarray(normal_ee, dtype=float) / np.linalg.norm(normal_ee)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(n, z)
+    sin, cos = float(np.linalg.norm(axis)), float(n @ z)
+    if sin < 1e-12:
+        return TOOL_DOWN.copy()
+    k = axis / sin
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    align = np.eye(3) + sin * K + (1.0 - cos) * K @ K
+    return TOOL_DOWN @ align
 
 
 def fit_plate_heights(
     poses: np.ndarray, forces: np.ndarray, plate: PlateReference, positions_ee: np.ndarray, config: GeometryConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Module z coordinates (end-effector frame) from a plate descent; returns (z (36,), residual rms (36,)).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Module z coordinates (end-effector frame) from plate descents; returns z (36,), fitted (36,) bool, residual rms (36,).
 
     For module ``i`` at step ``j`` the height of its estimated point above the plate is
     ``h_ij = (T_j p_i)_z - plate``; ``F_ij^(2/3) = a_i (c_i - h_ij)`` by least squares, and the zero
-    crossing ``h = c_i`` means the true point is ``c_i`` further along the pressing direction.
+    crossing ``h = c_i`` means the true point is ``c_i`` further along the pressing direction. Modules
+    with fewer than three usable steps (the last to touch a tilted skin) use the median slope of the others.
     """
     z = positions_ee[:, 2].copy()
     residual = np.full(N_MODULES, np.nan)
     lo, hi = config.plate_fit_force_n
+    heights = np.einsum("jk,ik->ij", poses[:, 2, :3], positions_ee) + poses[None, :, 2, 3] - plate.height_m  # (36, K)
+    response = normal_force(forces).T ** (2.0 / 3.0)  # (36, K)
+    usable = (response >= lo ** (2.0 / 3.0)) & (response <= hi ** (2.0 / 3.0))
+    slopes = np.full(N_MODULES, np.nan)
+    crossings = np.full(N_MODULES, np.nan)
     for i in range(N_MODULES):
-        h = np.einsum("jk,k->j", poses[:, 2, :3], positions_ee[i]) + poses[:, 2, 3] - plate.height_m
-        f = normal_force(forces[:, i])
-        use = (f >= lo) & (f <= hi)
+        use = usable[i]
         if use.sum() < 3:
             continue
-        y = f[use] ** (2.0 / 3.0)
-        A = np.column_stack([h[use], np.ones(int(use.sum()))])
-        (slope, intercept), *_ = np.linalg.lstsq(A, y, rcond=None)
-        if slope >= 0:
-            continue
-        crossing = -intercept / slope
-        residual[i] = float(np.sqrt(np.mean((A @ [slope, intercept] - y) ** 2)))
-        # (R p_true)_z = (R p_est)_z - crossing; R[2, 2] is the z-to-z term of the pose at the crossing.
-        R22 = float(np.mean(poses[use, 2, 2]))
-        z[i] = positions_ee[i, 2] - crossing / R22
-    return z, residual
+        A = np.column_stack([heights[i, use], np.ones(int(use.sum()))])
+        (slope, intercept), *_ = np.linalg.lstsq(A, response[i, use], rcond=None)
+        if slope < 0:
+            slopes[i] = slope
+            crossings[i] = -intercept / slope
+            residual[i] = float(np.sqrt(np.mean((A @ [slope, intercept] - response[i, use]) ** 2)))
+    if np.isfinite(slopes).any():
+        common = float(np.nanmedian(slopes))
+        for i in np.flatnonzero(~np.isfinite(crossings) & usable.any(axis=1)):
+            use = usable[i]
+            crossings[i] = float(np.mean(heights[i, use] - response[i, use] / common))
+    R22 = float(np.mean(poses[:, 2, 2]))
+    fitted = np.isfinite(crossings)
+    # (R p_true)_z = (R p_est)_z - crossing, with R[2, 2] the z-to-z term of the (tool-down) poses.
+    z[fitted] = positions_ee[fitted, 2] - crossings[fitted] / R22
+    return z, fitted, residual
 
 
 def fit_mounting(nominal_skin: np.ndarray, positions_ee: np.ndarray) -> np.ndarray:
@@ -172,20 +198,23 @@ class GeometryProcedure:
         self.plate = plate
         self.config = config or GeometryConfig()
         self.presses = 0
+        # Sphere presses level the skin (its plane perpendicular to the press): a tilted finite pad would
+        # make the force-versus-offset response lopsided and bias the balance by ~R * tilt.
+        self.press_rotation = TOOL_DOWN.copy()
 
     # -------------------------------------------------------------------------------------------------------
 
-    def plate_descent(self, positions_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def plate_descent(self, positions_ee: np.ndarray, rotation: np.ndarray = TOOL_DOWN) -> tuple[np.ndarray, np.ndarray]:
         """Step the skin onto the plate; returns measured poses ``(K, 4, 4)`` and forces ``(K, 36, 3)``."""
         c = self.config
         centre_ee = positions_ee.mean(axis=0)
         target = np.array([self.plate.centre_xy[0], self.plate.centre_xy[1], self.plate.height_m])
-        above = _pose_for(centre_ee, target + [0.0, 0.0, c.clearance_m + c.plate_start_m])
+        above = _pose_for(centre_ee, target + [0.0, 0.0, c.clearance_m + c.plate_start_m], rotation)
         self.arm.move_to(above, c.transit_speed)
         poses, forces = [], []
         offset = c.plate_start_m
         while offset > -20 * c.plate_start_m:
-            state = self.arm.move_to(_pose_for(centre_ee, target + [0.0, 0.0, offset]), c.speed)
+            state = self.arm.move_to(_pose_for(centre_ee, target + [0.0, 0.0, offset], rotation), c.speed)
             poses.append(state.T_base_ee)
             forces.append(self.read_forces())
             self.presses += 1
@@ -195,30 +224,41 @@ class GeometryProcedure:
         self.arm.move_to(above, c.speed)
         return np.stack(poses), np.stack(forces)
 
-    def _sphere_press(self, point_ee: np.ndarray) -> np.ndarray:
-        """Press the end-effector point ``point_ee`` onto the sphere top (``press_depth_m`` below it)."""
+    def _sphere_press(self, point_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Press the end-effector point ``point_ee`` onto the sphere (``press_depth_m`` beyond first contact).
+
+        Returns the module normal forces (36,) and where the contact point actually was in the end-effector
+        frame, from the measured pose (the arm may trail its setpoint a little).
+        """
         c = self.config
-        top = np.asarray(self.sphere.top_base, dtype=float)
-        self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m]), c.speed)
-        self.arm.move_to(_pose_for(point_ee, top - [0.0, 0.0, c.press_depth_m]), c.speed)
+        top, R = np.asarray(self.sphere.top_base, dtype=float), self.press_rotation
+        self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m], R), c.speed)
+        state = self.arm.move_to(_pose_for(point_ee, top - [0.0, 0.0, c.press_depth_m], R), c.speed)
         forces = self.read_forces()
-        self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m]), c.speed)
+        measured_ee = transform_points(np.linalg.inv(state.T_base_ee), top[None, :])[0]
+        self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m], R), c.speed)
         self.presses += 1
-        return normal_force(forces)
+        return normal_force(forces), measured_ee
 
     def balance_module(self, module: int, estimate_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mirror-balance one module's centre (x, y in the end-effector frame); returns (position, last imbalance)."""
+        """Mirror-balance one module's centre in the skin plane; returns (position in the EE frame, last imbalance).
+
+        The offsets run along base x and y, which lie in the levelled skin's plane (offsets along a tilted
+        axis would also change the press depth and break the symmetry). With the contact measured at
+        ``u+`` and ``u-`` along the axis (nominally ``+- d``), forces ``f+`` and ``f-``, the centre moves to
+        ``(u+ + u-)/2 + (f+ - f-)/(f+ + f-) * (u+ - u-)/2``.
+        """
         c = self.config
         estimate = np.asarray(estimate_ee, dtype=float).copy()
         imbalance = np.zeros(2)
-        top = np.asarray(self.sphere.top_base, dtype=float)
-        self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005]), c.transit_speed)
+        top, R = np.asarray(self.sphere.top_base, dtype=float), self.press_rotation
+        self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005], R), c.transit_speed)
         for _ in range(c.iterations):
             for axis in (0, 1):
-                step = np.zeros(3)
-                step[axis] = c.probe_offset_m
-                f_plus = self._sphere_press(estimate + step)[module]
-                f_minus = self._sphere_press(estimate - step)[module]
+                direction = R.T @ np.eye(3)[axis]  # base x or y, in the end-effector frame
+                forces_plus, q_plus = self._sphere_press(estimate + c.probe_offset_m * direction)
+                forces_minus, q_minus = self._sphere_press(estimate - c.probe_offset_m * direction)
+                f_plus, f_minus = forces_plus[module], forces_minus[module]
                 total = f_plus + f_minus
                 if total < c.min_balance_force_n:
                     raise InsufficientDataError(
@@ -226,8 +266,9 @@ class GeometryProcedure:
                         "check the sphere position and the module heights"
                     )
                 imbalance[axis] = (f_plus - f_minus) / total
-                estimate[axis] += imbalance[axis] * c.probe_offset_m
-        self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005]), c.transit_speed)
+                u_plus, u_minus = (q_plus - estimate) @ direction, (q_minus - estimate) @ direction
+                estimate = estimate + direction * (0.5 * (u_plus + u_minus) + imbalance[axis] * 0.5 * (u_plus - u_minus))
+        self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005], R), c.transit_speed)
         return estimate, imbalance
 
     # -------------------------------------------------------------------------------------------------------
@@ -239,12 +280,23 @@ class GeometryProcedure:
         self.arm.set_impedance(c.stiffness)
         try:
             positions = base.module_positions_ee.copy()
+            # Pass 1 tool-down; the modules of a tilted skin's high corner may barely touch before the force
+            # limit, so pass 2 repeats the descent with the skin levelled by the plane of pass 1's modules.
             poses, forces = self.plate_descent(positions)
-            positions[:, 2], _ = fit_plate_heights(poses, forces, self.plate, positions, c)
+            positions[:, 2], fitted, _ = fit_plate_heights(poses, forces, self.plate, positions, c)
+            if fitted.sum() < 3:
+                raise InsufficientDataError(f"only {int(fitted.sum())} modules felt the plate; check the plate height")
+            self.press_rotation = levelling_rotation(fit_plane_normal(positions[fitted], base.T_ee_skin[:3, 2]))
+            poses_2, forces_2 = self.plate_descent(positions, self.press_rotation)
+            poses, forces = np.concatenate([poses, poses_2]), np.concatenate([forces, forces_2])
+            positions[:, 2], fitted, _ = fit_plate_heights(poses, forces, self.plate, positions, c)
+            self.press_rotation = levelling_rotation(fit_plane_normal(positions[fitted], base.T_ee_skin[:3, 2]))
             imbalance = np.zeros((N_MODULES, 2))
             for module in modules if modules is not None else range(N_MODULES):
                 positions[module], imbalance[module] = self.balance_module(module, positions[module])
-            positions[:, 2], plate_residual = fit_plate_heights(poses, forces, self.plate, positions, c)
+            positions[:, 2], fitted, plate_residual = fit_plate_heights(poses, forces, self.plate, positions, c)
+            if not fitted.all():
+                raise InsufficientDataError(f"modules {np.flatnonzero(~fitted).tolist()} never felt the plate")
         finally:
             if previous_impedance is not None:
                 self.arm.set_impedance(previous_impedance)

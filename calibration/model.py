@@ -133,7 +133,7 @@ class ModuleForceModel:
     JSON as is.
     """
 
-    kind: str  # "affine" | "polynomial" | "none" (not calibrated: outputs zero)
+    kind: str  # "affine" | "additive" | "polynomial" | "none" (not calibrated: outputs zero)
     exponents: np.ndarray  # (n_features, 4) int
     coefficients: np.ndarray  # (3, n_features) newtons
     input_offset: np.ndarray  # (4,) counts
@@ -147,6 +147,11 @@ class ModuleForceModel:
     def usable(self) -> bool:
         """Whether the module's forces can be trusted (a dead or saturated module reports zero force)."""
         return self.kind != "none" and not self.dead and not self.saturated
+
+    @property
+    def label(self) -> str:
+        """Kind and degree, e.g. ``additive3``."""
+        return self.kind if self.kind in ("affine", "none") else f"{self.kind}{self.degree}"
 
     @property
     def degree(self) -> int:
@@ -185,6 +190,27 @@ def monomial_exponents(degree: int, n_inputs: int = N_CHANNELS) -> np.ndarray:
     for total in range(degree + 1):
         extend((), total, 0)
     return np.array(rows, dtype=int)
+
+
+MODEL_KINDS = ("affine", "additive", "polynomial", "none")
+
+
+def model_exponents(kind: str, degree: int, n_inputs: int = N_CHANNELS) -> np.ndarray:
+    """Monomials of a model family: ``affine`` (degree 1), ``additive`` (constant and pure powers of each
+    input up to ``degree``, no cross terms) or ``polynomial`` (every monomial up to ``degree``)."""
+    if kind == "affine":
+        return monomial_exponents(1, n_inputs)
+    if kind == "polynomial":
+        return monomial_exponents(degree, n_inputs)
+    if kind == "additive":
+        rows = [np.zeros(n_inputs, dtype=int)]
+        for power in range(1, degree + 1):
+            for j in range(n_inputs):
+                row = np.zeros(n_inputs, dtype=int)
+                row[j] = power
+                rows.append(row)
+        return np.array(rows)
+    raise ValueError(f"unknown model kind {kind!r}")
 
 
 def polynomial_features(z: np.ndarray, exponents: np.ndarray) -> np.ndarray:
@@ -575,7 +601,7 @@ def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
         saturated=bool(data.get("saturated", False)),
         stats=stats,
     )
-    if model.kind not in ("affine", "polynomial", "none"):
+    if model.kind not in MODEL_KINDS:
         raise CalibrationFormatError(f"unknown force model kind {model.kind!r}")
     if np.any(model.input_scale == 0):
         raise CalibrationFormatError("force model input_scale has zeros")

@@ -17,8 +17,8 @@ from calibration.geometry import PlateReference, SphereReference
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
 
 SPHERE_RADIUS_M = 0.020
-SPHERE_XY = (0.45, -0.15)
-PLATE_XY = (0.45, 0.15)
+SPHERE_XY = (0.45, -0.07)
+PLATE_XY = (0.45, 0.07)
 PLATE_THICKNESS_M = 0.010
 
 
@@ -67,12 +67,104 @@ def perturbed_skin(
 
 def calibration_world(table_height: float = 0.0):  # -> tuple[World, SphereReference, PlateReference]
     """A table with the two references: a 20 mm sphere and a 120 x 120 x 10 mm plate, at known positions."""
-    from drivers.sim.objects import plate_fixture, sphere_fixture
+    from drivers.sim.objects import ObjectModel, plate_fixture, sphere
     from drivers.sim.world import World
 
     world = World(table_height=table_height, raster_resolution=0.0002)
-    world.add(sphere_fixture(SPHERE_RADIUS_M), SPHERE_XY, name="reference-sphere")
+    # A finely tessellated ball (facet sag ~1 um): the mirror balance is only as symmetric as the mesh.
+    ball = ObjectModel("sphere", [sphere(SPHERE_RADIUS_M, (0.0, 0.0, SPHERE_RADIUS_M), resolution=160)], "ball", "fixture")
+    world.add(ball, SPHERE_XY, name="reference-sphere")
     world.add(plate_fixture(thickness=PLATE_THICKNESS_M), PLATE_XY, name="reference-plate")
     sphere = SphereReference((SPHERE_XY[0], SPHERE_XY[1], table_height + 2 * SPHERE_RADIUS_M), SPHERE_RADIUS_M)
     plate = PlateReference(table_height + PLATE_THICKNESS_M, PLATE_XY)
     return world, sphere, plate
+
+
+def simulated_skin_config(seed: int = 0, clock_scale: float = 5.0, dead_modules: tuple[int, ...] = (), noise_counts: float = 2.0):
+    """The configuration of the simulated skin of ``seed`` (its optics and serial number follow from the seed)."""
+    from drivers.skin.config import SkinConfig
+
+    return SkinConfig(
+        type="sim",
+        sim_seed=seed,
+        sim_clock_scale=clock_scale,
+        sim_dead_modules=tuple(dead_modules),
+        sim_noise_counts=noise_counts,
+    )
+
+
+def record_force_on_simulated_rig(
+    seed: int = 0,
+    trials_per_module: int = 8,
+    steps_per_trial: int = 10,
+    dead_modules: tuple[int, ...] = (),
+    clock_scale: float = 5.0,
+    plan_seed: int = 1,
+):  # -> ForceRecording
+    """Run the indenter procedure on the simulated skin of ``seed`` through the real skin driver."""
+    from calibration.rig import SimulatedIndenterRig, indentation_plan, record_force_calibration
+    from drivers.skin.config import make_skin
+
+    rig = SimulatedIndenterRig(seed=plan_seed)
+    plan = indentation_plan(trials_per_module=trials_per_module, steps_per_trial=steps_per_trial, seed=plan_seed)
+    with make_skin(simulated_skin_config(seed, clock_scale, dead_modules), force_source=rig) as skin:
+        return record_force_calibration(skin, rig, plan)
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedGeometryRun:
+    """A geometric calibration on the simulated bench, with the truth it can be judged against."""
+
+    result: object  # calibration.geometry.GeometryResult
+    truth: SimulatedSkinTruth
+    error_before_rms_m: float
+    error_after_rms_m: float
+    error_after_max_m: float
+    sim_time_s: float
+
+
+def calibrate_geometry_on_simulated_bench(
+    base,  # SkinCalibration with force models, for the simulated skin of ``skin_seed``
+    truth: SimulatedSkinTruth,
+    skin_seed: int = 0,
+    config=None,  # GeometryConfig
+    modules: list[int] | None = None,
+    clock_scale: float = 5.0,
+    frames_per_reading: int = 8,
+) -> SimulatedGeometryRun:
+    """Run :class:`~calibration.geometry.GeometryProcedure` with the simulated arm carrying the skin ``truth``.
+
+    The module forces the procedure reads come from the simulated skin (driven by the arm's pad forces)
+    through the real serial driver, converted by ``base``'s force models.
+    """
+    from calibration.geometry import GeometryProcedure
+    from calibration.sampling import SkinForceReader
+    from drivers.sim.arm import SimArm
+    from drivers.skin.config import make_skin
+
+    world, sphere, plate = calibration_world()
+    arm = SimArm(
+        world, true_module_positions=truth.module_positions_skin, T_ee_skin=truth.T_ee_skin, start_position=(0.45, 0.0, 0.15)
+    )
+    with arm, make_skin(simulated_skin_config(skin_seed, clock_scale), force_source=arm.module_forces) as skin:
+        identity = skin.identify()
+        if identity.serial_number != base.serial_number:
+            from calibration.errors import SerialMismatchError
+
+            raise SerialMismatchError(
+                f"calibration is for skin {base.serial_number!r}, the simulated skin is {identity.serial_number!r}"
+            )
+        skin.set_calibration(base)
+        reader = SkinForceReader(skin, n_frames=frames_per_reading)
+        result = GeometryProcedure(arm, reader, sphere, plate, config).run(base, modules)
+    true_ee = truth.module_positions_ee()
+    before = np.linalg.norm(base.module_positions_ee - true_ee, axis=1)
+    after = np.linalg.norm(result.module_positions_ee - true_ee, axis=1)
+    return SimulatedGeometryRun(
+        result=result,
+        truth=truth,
+        error_before_rms_m=float(np.sqrt(np.mean(before**2))),
+        error_after_rms_m=float(np.sqrt(np.mean(after**2))),
+        error_after_max_m=float(after.max()),
+        sim_time_s=arm.time_s,
+    )

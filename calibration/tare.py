@@ -110,6 +110,7 @@ def estimate_tare(
     shift_force = None
     if calibration is not None and calibration.tare_counts is not None:
         drift = np.abs(mean - calibration.tare_counts)
+        drift[~calibration.usable_modules] = 0.0  # a dead module's zero says nothing about load
         module, channel = np.unravel_index(int(np.argmax(drift)), drift.shape)
         if drift[module, channel] > config.max_drift_counts:
             raise TareRejectedError(

@@ -1,0 +1,175 @@
+"""``vtac calibrate``: skin force models, module positions and tare, written to a versioned calibration file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "calibrate", help="calibrate the skin (force, geometry, tare) and inspect calibrations", description=__doc__
+    )
+    sub = parser.add_subparsers(dest="calibrate_command", metavar="STEP", required=True)
+
+    record = sub.add_parser("record-force", help="record a force-calibration run on the simulated indenter rig")
+    record.add_argument("-o", "--output", required=True, metavar="FILE", help="recording (.npz)")
+    record.add_argument("--seed", type=int, default=0, help="simulated skin (optics and serial number)")
+    record.add_argument("--trials", type=int, default=8, help="load trials per module")
+    record.add_argument("--steps", type=int, default=10, help="load steps per trial")
+    record.add_argument("--dead-modules", type=int, nargs="*", default=[], metavar="M", help="modules with their emitters off")
+    record.set_defaults(func=run_record_force)
+
+    force = sub.add_parser("force", help="fit per-module force models from a recording")
+    force.add_argument("--recording", required=True, metavar="FILE", help="force recording (.npz from record-force)")
+    force.add_argument("--calibration", metavar="CAL", help="calibration to update (geometry kept); nominal if omitted")
+    force.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
+    force.add_argument("--table", action="store_true", help="print the per-module table")
+    force.set_defaults(func=run_force)
+
+    geometry = sub.add_parser("geometry", help="estimate module positions and mounting from plate and sphere presses")
+    geometry.add_argument("--arm", default="sim", choices=["sim"], help="arm (simulated: carries a perturbed skin)")
+    geometry.add_argument("--skin", default="sim", choices=["sim"], help="skin (simulated, read through the serial driver)")
+    geometry.add_argument("--calibration", metavar="CAL", help="calibration with force models; without it one is fitted first")
+    geometry.add_argument("--seed", type=int, default=0, help="simulated skin (optics and serial number)")
+    geometry.add_argument("--perturbation-seed", type=int, default=1, help="seed of the simulated skin's true geometry")
+    geometry.add_argument(
+        "--max-offset-mm", type=float, default=2.0, help="largest in-plane module displacement of the simulated skin"
+    )
+    geometry.add_argument("--iterations", type=int, default=4, help="mirror-balance iterations per module")
+    geometry.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
+    geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated and true module positions")
+    geometry.add_argument("--json", action="store_true", help="machine-readable summary")
+    geometry.set_defaults(func=run_geometry)
+
+    tare = sub.add_parser("tare", help="take a tare with the skin off contact")
+    tare.add_argument("--skin", default="sim", choices=["sim"], help="skin (simulated, unloaded)")
+    tare.add_argument("--seed", type=int, default=0, help="simulated skin")
+    tare.add_argument(
+        "--load-n", type=float, default=0.0, help="simulated skin: a steady normal load on module 14 (N), to see a rejection"
+    )
+    tare.add_argument("--calibration", metavar="CAL", help="calibration to update; nominal for the skin if omitted")
+    tare.add_argument("--frames", type=int, default=50)
+    tare.add_argument("-o", "--output", metavar="CAL", help="where to write (default: --calibration in place)")
+    tare.set_defaults(func=run_tare)
+
+    show = sub.add_parser("show", help="summarise a calibration file")
+    show.add_argument("calibration", metavar="CAL")
+    show.add_argument("--png", metavar="PATH", help="figure of module positions, nominal vs calibrated")
+    show.add_argument("--json", action="store_true", help="print the file's parts as JSON (force models summarised)")
+    show.set_defaults(func=run_show)
+
+
+def run_record_force(args: argparse.Namespace) -> int:
+    from calibration.sim import record_force_on_simulated_rig
+
+    recording = record_force_on_simulated_rig(args.seed, args.trials, args.steps, tuple(args.dead_modules))
+    path = recording.save(args.output)
+    print(f"{path}: {recording.n_frames} frames of skin {recording.serial_number}, {recording.procedure['trials']} load trials")
+    return 0
+
+
+def run_force(args: argparse.Namespace) -> int:
+    from calibration.force import ForceRecording, fit_force_calibration, summarize_fit
+    from calibration.model import SkinCalibration
+
+    recording = ForceRecording.load(args.recording)
+    base = SkinCalibration.load(args.calibration, expected_serial=recording.serial_number) if args.calibration else None
+    result = fit_force_calibration(recording, base)
+    path = result.calibration.save(args.output)
+    if args.table:
+        print(summarize_fit(result))
+    details = result.calibration.records["force"].details
+    heldout = details.get("mean_heldout_rmse_n", [float("nan")] * 3)
+    print(
+        f"{path}: skin {recording.serial_number}, {details['usable_modules']}/36 modules usable, "
+        f"mean held-out RMSE Fx {heldout[0]:.4f} Fy {heldout[1]:.4f} Fz {heldout[2]:.4f} N; "
+        f"dead {details['dead_modules']}, saturated {details['saturated_modules']}, failed {details['failed_modules']}"
+    )
+    return 0
+
+
+def run_geometry(args: argparse.Namespace) -> int:
+    from calibration.force import fit_force_calibration
+    from calibration.geometry import GeometryConfig
+    from calibration.model import SkinCalibration
+    from calibration.report import plot_module_positions
+    from calibration.sim import calibrate_geometry_on_simulated_bench, perturbed_skin, record_force_on_simulated_rig
+
+    if args.calibration:
+        base = SkinCalibration.load(args.calibration)
+    else:
+        base = fit_force_calibration(record_force_on_simulated_rig(args.seed, trials_per_module=6, steps_per_trial=8)).calibration
+    truth = perturbed_skin(args.perturbation_seed, max_offset_m=args.max_offset_mm * 1e-3)
+    run = calibrate_geometry_on_simulated_bench(
+        base, truth, skin_seed=args.seed, config=GeometryConfig(iterations=args.iterations)
+    )
+    calibration = run.result.calibration  # type: ignore[attr-defined]
+    path = calibration.save(args.output)
+    if args.png:
+        plot_module_positions(calibration, args.png, truth_ee=truth.module_positions_ee())
+    summary = {
+        "calibration": str(path),
+        "serial_number": calibration.serial_number,
+        "presses": run.result.presses,  # type: ignore[attr-defined]
+        "error_before_rms_mm": run.error_before_rms_m * 1e3,
+        "error_after_rms_mm": run.error_after_rms_m * 1e3,
+        "error_after_max_mm": run.error_after_max_m * 1e3,
+        "simulated_time_s": run.sim_time_s,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"{path}: {summary['presses']} presses ({run.sim_time_s:.0f} s simulated); module positions vs truth: "
+            f"rms {summary['error_before_rms_mm']:.3f} mm nominal -> {summary['error_after_rms_mm']:.3f} mm calibrated "
+            f"(max {summary['error_after_max_mm']:.3f} mm)"
+        )
+    return 0
+
+
+def run_tare(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from calibration.model import SkinCalibration, nominal_calibration
+    from calibration.sim import simulated_skin_config
+    from calibration.tare import TareConfig, tare_skin
+    from drivers.skin.config import make_skin
+
+    load = np.zeros((36, 3))
+    load[14, 2] = -abs(args.load_n)
+    with make_skin(simulated_skin_config(args.seed), force_source=lambda: load) as skin:
+        serial = skin.identify().serial_number
+        calibration = (
+            SkinCalibration.load(args.calibration, expected_serial=serial) if args.calibration else nominal_calibration(serial)
+        )
+        updated, result = tare_skin(skin, calibration, config=TareConfig(n_frames=args.frames))
+    output = args.output or args.calibration
+    where = ""
+    if output:
+        where = f"{updated.save(output)}: "
+    print(f"{where}tare of skin {serial} from {result.n_frames} frames, count noise max {result.std.max():.1f} rms")
+    return 0
+
+
+def run_show(args: argparse.Namespace) -> int:
+    from calibration.model import SkinCalibration
+    from calibration.report import plot_module_positions, summary_lines
+
+    calibration = SkinCalibration.load(args.calibration)
+    if args.json:
+        data = calibration.to_dict()
+        data["force_models"] = (
+            None
+            if calibration.force_models is None
+            else [
+                {"kind": m["kind"], "dead": m["dead"], "saturated": m["saturated"], "stats": m["stats"]}
+                for m in data["force_models"]
+            ]
+        )
+        print(json.dumps(data))
+    else:
+        print("\n".join(summary_lines(calibration)))
+    if args.png:
+        print(f"figure: {plot_module_positions(calibration, args.png)}")
+    return 0
