@@ -199,6 +199,7 @@ def clue_study(n_views: int = 6, n_touches: int = 3, seed: int = 0) -> None:
         "concat d_c": Concat().compute,
         "CLUE as published (none)": CLUE(scaling="none", shot_weight=1.0).compute,
         "CLUE unit, w=1.0": CLUE(scaling="unit", shot_weight=1.0).compute,
+        "CLUE unit, w=0.95": CLUE(scaling="unit", shot_weight=0.95).compute,
         "CLUE unit, w=0.85": CLUE(scaling="unit", shot_weight=0.85).compute,
         "CLUE unit, w=0.7 (default)": CLUE().compute,
         "CLUE unit, w=0.5": CLUE(scaling="unit", shot_weight=0.5).compute,
@@ -229,12 +230,15 @@ def main() -> None:
     parser.add_argument("--pclref", default="/tmp/pclref")
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--clue-study", action="store_true", help="cross-modal accuracy of the CLUE scalings instead")
+    parser.add_argument("--views", type=int, default=6, help="camera views per object in the study")
+    parser.add_argument("--touches", type=int, default=3, help="tactile clouds per object in the study")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the study's scenes")
     args = parser.parse_args()
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):
         if args.clue_study:
-            clue_study()
+            clue_study(args.views, args.touches, args.seed)
             return
         clouds = args.clouds or sorted((ROOT / "tests" / "fixtures" / "pcl").glob("*.xyz"))
         pclref = args.pclref if shutil.which(args.pclref) or Path(args.pclref).is_file() else None
