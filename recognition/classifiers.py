@@ -6,8 +6,8 @@ name     estimator                                               per-class score
 1nn      k-NN, k = 1, Euclidean                                  fraction of the k neighbours
 3nn      k-NN, k = 3                                             fraction of the k neighbours
 5nn      k-NN, k = 5                                             fraction of the k neighbours
-svm-lin  SVC(kernel="linear", C=1)                               one-vs-rest decision value
-svm-rbf  SVC(kernel="rbf", C=10, gamma="scale")                  one-vs-rest decision value
+svm-lin  SVC(kernel="linear", C=1)                               one-vs-rest score
+svm-rbf  SVC(kernel="rbf", C=10, gamma="scale")                  one-vs-rest score
 ======== ======================================================= ============================
 
 The classifiers see the output of the transfer step, which already holds the
@@ -46,8 +46,9 @@ CLASSIFIERS: dict[str, ClassifierEntry] = {
     "1nn": ClassifierEntry(KNeighborsClassifier, {"n_neighbors": 1}, "1-NN"),
     "3nn": ClassifierEntry(KNeighborsClassifier, {"n_neighbors": 3}, "3-NN"),
     "5nn": ClassifierEntry(KNeighborsClassifier, {"n_neighbors": 5}, "5-NN"),
-    "svm-lin": ClassifierEntry(SVC, {"kernel": "linear", "C": 1.0}, "SVM lin"),
-    "svm-rbf": ClassifierEntry(SVC, {"kernel": "rbf", "C": 10.0, "gamma": "scale"}, "SVM RBF"),
+    # "ovo": class_scores aggregates the one-vs-one values itself, vectorised (scikit-learn loops over class pairs).
+    "svm-lin": ClassifierEntry(SVC, {"kernel": "linear", "C": 1.0, "decision_function_shape": "ovo"}, "SVM lin"),
+    "svm-rbf": ClassifierEntry(SVC, {"kernel": "rbf", "C": 10.0, "gamma": "scale", "decision_function_shape": "ovo"}, "SVM RBF"),
 }
 
 _ALIASES = {
@@ -80,6 +81,18 @@ def make_classifier(name: str, **params: Any) -> Any:
         raise PipelineConfigError(f"classifier {name!r}: {exc}") from None
 
 
+def classify(classifier: ClassifierMixin, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Labels and per-class scores in one pass: the label is the class of the highest score.
+
+    For k-NN this is ``predict`` (the first class wins ties, as scikit-learn's
+    does). For the SVMs it breaks one-vs-one vote ties by the summed
+    confidences instead of by class order, and evaluates the kernel once
+    instead of twice (``predict`` + ``decision_function``).
+    """
+    scores = class_scores(classifier, X)
+    return np.asarray(classifier.classes_)[np.argmax(scores, axis=1)], scores
+
+
 def class_scores(classifier: ClassifierMixin, X: np.ndarray) -> np.ndarray:
     """Per-class scores, shape (n_samples, n_classes), columns in ``classifier.classes_`` order.
 
@@ -92,6 +105,29 @@ def class_scores(classifier: ClassifierMixin, X: np.ndarray) -> np.ndarray:
     if hasattr(classifier, "decision_function") and not hasattr(classifier, "kneighbors"):
         scores = np.asarray(classifier.decision_function(X), dtype=np.float64)
         if scores.ndim == 1:
-            scores = np.column_stack([-scores, scores])
+            return np.column_stack([-scores, scores])
+        n_classes = len(classifier.classes_)
+        if getattr(classifier, "decision_function_shape", "ovr") == "ovo" and n_classes > 2:
+            return ovo_to_ovr(scores, n_classes)
         return scores
     return np.asarray(classifier.predict_proba(X), dtype=np.float64)
+
+
+def ovo_to_ovr(decision: np.ndarray, n_classes: int) -> np.ndarray:
+    """One-vs-rest scores from one-vs-one decision values, as scikit-learn's ``decision_function_shape="ovr"``.
+
+    Columns of ``decision`` are the class pairs (i, j), i < j, in row-major
+    order; a value >= 0 is a vote for i, < 0 for j. Score = votes +
+    s / (3 (|s| + 1)) with s the summed confidences for the class, so the
+    confidence only breaks vote ties.
+    """
+    first, second = np.triu_indices(n_classes, k=1)
+    pairs = len(first)
+    to_first = np.zeros((pairs, n_classes))
+    to_first[np.arange(pairs), first] = 1.0
+    to_second = np.zeros((pairs, n_classes))
+    to_second[np.arange(pairs), second] = 1.0
+    wins = (decision >= 0).astype(np.float64)
+    votes = wins @ to_first + (1.0 - wins) @ to_second
+    confidence = decision @ to_first - decision @ to_second
+    return votes + confidence / (3.0 * (np.abs(confidence) + 1.0))

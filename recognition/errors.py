@@ -37,3 +37,7 @@ class ModelVersionError(ModelError):
 
 class CacheError(RecognitionError):
     """The descriptor cache directory cannot be used."""
+
+
+class WorkerError(RecognitionError):
+    """Descriptor worker processes died or could not be started."""

@@ -31,7 +31,7 @@ import numpy as np
 from sklearn.base import clone
 
 from recognition.cache import DescriptorCache
-from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+from recognition.classifiers import CLASSIFIERS, canonical_classifier_name, classify
 from recognition.errors import DatasetError, PipelineConfigError
 from recognition.features import compute_descriptors
 from recognition.pipeline import (
@@ -179,7 +179,7 @@ def _fit_predict_row_unlimited(
         out = []
         for config in configs:
             classifier = clone(build_transfer_classifier(config).classifier).fit(mapped_source, y_source)
-            out.append(classifier.predict(mapped_target))
+            out.append(classify(classifier, mapped_target)[0])
         return out
     predictions = []
     for config in configs:

@@ -15,18 +15,19 @@ import multiprocessing
 import os
 from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from recognition.cache import DescriptorCache, cloud_digest
-from recognition.errors import RecognitionError
+from recognition.errors import RecognitionError, WorkerError
 
 # Below this many clouds to compute, starting worker processes costs more than it saves.
 _MIN_PARALLEL_JOBS = 8
 
-_Job = tuple[int, np.ndarray, bool, tuple[str, ...]]
+_Job = tuple[int, np.ndarray, bool, tuple[str, ...], str]
 _Outcome = tuple[int, "np.ndarray | None", dict[str, np.ndarray], "tuple[str, str] | None"]
 
 
@@ -52,7 +53,7 @@ def _compute_chunk(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping
 
 def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping[str, Any]) -> list[_Outcome]:
     outcomes: list[_Outcome] = []
-    for index, points, is_equalized, wanted in jobs:
+    for index, points, is_equalized, wanted, where in jobs:
         equalized: np.ndarray | None = None
         try:
             if equalizer is not None and not is_equalized:
@@ -64,7 +65,7 @@ def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptor
             continue
         except Exception as exc:
             # Not an input problem but a defect: keep its type and traceback, say which cloud triggered it.
-            exc.add_note(f"while describing cloud #{index} ({', '.join(wanted)})")
+            exc.add_note(f"while computing {', '.join(wanted)} for {where}")
             raise
         outcomes.append((index, equalized, vectors, None))
     return outcomes
@@ -128,6 +129,9 @@ def compute_descriptors(
     )
     equalized_space = cache.equalized_namespace(equalizer) if cache is not None and equalizer is not None else None
 
+    def where(index: int) -> str:
+        return str(names[index]) if names is not None else f"cloud {index}"
+
     jobs: list[_Job] = []
     for index, points in enumerate(clouds):
         missing: list[str] = []
@@ -144,10 +148,7 @@ def compute_descriptors(
             stored = cache.load(equalized_space, digests[index])
             if stored is not None and stored.ndim == 2 and stored.shape[1] == 3:
                 source, is_equalized = stored, True
-        jobs.append((index, source, is_equalized, tuple(missing)))
-
-    def where(index: int) -> str:
-        return str(names[index]) if names is not None else f"cloud {index}"
+        jobs.append((index, source, is_equalized, tuple(missing), where(index)))
 
     def absorb(outcomes: list[_Outcome]) -> None:
         for index, equalized, vectors, error in outcomes:
@@ -185,6 +186,12 @@ def compute_descriptors(
                             size = pending.pop(future)
                             absorb(future.result())
                             advance(size)
+                except BrokenProcessPool as exc:
+                    raise WorkerError(
+                        "descriptor worker processes died or could not start (a script that computes descriptors with "
+                        "workers > 1 must guard its entry point with `if __name__ == \"__main__\":`; workers=1 computes "
+                        "in-process)"
+                    ) from exc
                 except BaseException:
                     for future in pending:
                         future.cancel()

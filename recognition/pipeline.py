@@ -35,7 +35,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 
 from recognition.cache import DescriptorCache
-from recognition.classifiers import canonical_classifier_name, class_scores, make_classifier
+from recognition.classifiers import canonical_classifier_name, class_scores, classify, make_classifier
 from recognition.errors import PipelineConfigError, UnknownNameError
 from recognition.features import compute_descriptors
 from recognition.transfer import canonical_transfer_name, make_transfer
@@ -125,11 +125,16 @@ class TransferClassifier(ClassifierMixin, BaseEstimator):
         return self
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        return self.classifier_.predict(self.transfer_.transform(X))
+        """Labels of target-domain samples (the class of the highest score, see :func:`recognition.classifiers.classify`)."""
+        return classify(self.classifier_, self.transfer_.transform(X))[0]
 
     def scores(self, X: np.ndarray) -> np.ndarray:
         """Per-class scores (see :func:`recognition.classifiers.class_scores`), columns in ``classes_`` order."""
         return class_scores(self.classifier_, self.transfer_.transform(X))
+
+    def predict_with_scores(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Labels and per-class scores, mapping ``X`` once."""
+        return classify(self.classifier_, self.transfer_.transform(X))
 
 
 def _transfer_params(config: PipelineConfig) -> dict[str, Any]:
@@ -313,8 +318,10 @@ class Recognizer:
         if X.ndim != 2 or X.shape[1] != self.X_source.shape[1]:
             raise PipelineConfigError(f"expected descriptors of shape (n, {self.X_source.shape[1]}), got {X.shape}")
         with single_threaded_blas():
-            labels = self.feature_model.predict(X)
-            scores = self.feature_model.scores(X)
+            if hasattr(self.feature_model, "predict_with_scores"):
+                labels, scores = self.feature_model.predict_with_scores(X)
+            else:
+                labels, scores = self.feature_model.predict(X), self.feature_model.scores(X)
         return Predictions(self.classes, tuple(str(v) for v in labels), scores)
 
     def predict(

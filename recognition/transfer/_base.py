@@ -20,6 +20,7 @@ scikit-learn transformers.
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -41,10 +42,25 @@ def single_threaded_blas() -> Iterator[None]:
     machine an SVD of a 675 x 120 matrix was measured 40x slower with two
     threads than with one. threadpoolctl ships with scikit-learn.
     """
-    from threadpoolctl import threadpool_limits
+    if getattr(_blas_state, "depth", 0):
+        yield  # already limited by an enclosing block
+        return
+    global _controller
+    if _controller is None:
+        # Inspecting the loaded libraries costs about a millisecond: do it once per process.
+        from threadpoolctl import ThreadpoolController
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
+        _controller = ThreadpoolController()
+    _blas_state.depth = 1
+    try:
+        with _controller.limit(limits=1, user_api="blas"):
+            yield
+    finally:
+        _blas_state.depth = 0
+
+
+_blas_state = threading.local()
+_controller: Any = None
 
 
 def _standard_stats(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -116,17 +132,30 @@ class DomainTransfer(TransformerMixin, BaseEstimator):
 
     def transform(self, X: Any) -> np.ndarray:
         """Map target-domain samples (the samples to recognise)."""
-        check_is_fitted(self)
-        Z = validate_data(self, X, dtype=np.float64, reset=False)
+        Z = self._validated(X)
         with single_threaded_blas():
             return self._map(self._scale(Z, "target"), "target")
 
     def transform_source(self, X: Any) -> np.ndarray:
         """Map source-domain samples."""
-        check_is_fitted(self)
-        Z = validate_data(self, X, dtype=np.float64, reset=False)
+        Z = self._validated(X)
         with single_threaded_blas():
             return self._map(self._scale(Z, "source"), "source")
+
+    def _validated(self, X: Any) -> np.ndarray:
+        check_is_fitted(self)
+        n_features = getattr(self, "n_features_in_", None)
+        # Fast path for what the pipelines pass (scikit-learn's full validation costs ~1 ms per call).
+        if (
+            type(X) is np.ndarray
+            and X.dtype == np.float64
+            and X.ndim == 2
+            and X.shape[0] > 0
+            and X.shape[1] == n_features
+            and np.isfinite(X).all()
+        ):
+            return X
+        return validate_data(self, X, dtype=np.float64, reset=False)
 
     # -- helpers ---------------------------------------------------------------------------------
 

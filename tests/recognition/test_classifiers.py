@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sklearn.svm import SVC
 
-from recognition.classifiers import CLASSIFIERS, canonical_classifier_name, class_scores, make_classifier
+from recognition.classifiers import CLASSIFIERS, canonical_classifier_name, class_scores, classify, make_classifier, ovo_to_ovr
 from recognition.errors import PipelineConfigError, UnknownNameError
 
 
@@ -57,3 +58,24 @@ def test_two_class_svm_scores_have_one_column_per_class() -> None:
     assert scores.shape == (len(X), 2)
     np.testing.assert_allclose(scores[:, 0], -scores[:, 1])
     np.testing.assert_array_equal(classifier.classes_[np.argmax(scores, axis=1)], classifier.predict(X))
+
+
+@pytest.mark.parametrize("kernel", ["linear", "rbf"])
+def test_ovr_scores_equal_scikit_learns_aggregation(kernel: str) -> None:
+    X, y = blobs(n_classes=6, per=15, seed=3)
+    probe = X + np.random.default_rng(4).normal(scale=2.0, size=X.shape)  # ambiguous samples: vote ties happen
+    ovr = SVC(kernel=kernel, decision_function_shape="ovr").fit(X, y)
+    ovo = SVC(kernel=kernel, decision_function_shape="ovo").fit(X, y)
+    np.testing.assert_allclose(ovo_to_ovr(ovo.decision_function(probe), 6), ovr.decision_function(probe), atol=1e-12)
+    np.testing.assert_allclose(class_scores(ovo, probe), ovr.decision_function(probe), atol=1e-12)
+
+
+def test_classify_returns_the_top_scoring_class() -> None:
+    X, y = blobs(n_classes=5, seed=5)
+    probe = X + np.random.default_rng(6).normal(scale=1.5, size=X.shape)
+    for name in CLASSIFIERS:
+        classifier = make_classifier(name).fit(X, y)
+        labels, scores = classify(classifier, probe)
+        np.testing.assert_array_equal(labels, classifier.classes_[np.argmax(scores, axis=1)])
+        agreement = np.mean(labels == classifier.predict(probe))
+        assert agreement > 0.97  # differs from predict only on one-vs-one vote ties
