@@ -286,6 +286,23 @@ class _SkinErrorTag:
         return self._skin.latest()
 
 
+def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float) -> None:
+    """Before any motion: the skin streams, and its frames give forces (the calibration's or the device's)."""
+    from exploration.controller import frame_forces
+
+    try:
+        frames = devices.skin.wait_frames(1, timeout=timeout)
+    except DeviceError as exc:
+        raise ExplorationError(f"the skin does not stream ({type(exc).__name__}: {exc})") from exc
+    try:
+        frame_forces(frames, calibration)
+    except ExplorationError:
+        raise ExplorationError(
+            f"the skin's frames carry no forces ({devices.skin_transport} stream of counts only): give a calibration "
+            "file with force models (vtac calibrate force)"
+        ) from None
+
+
 def run_session(
     config: SessionConfig,
     devices: Devices,
@@ -354,6 +371,7 @@ def run_session(
     if calibration is not None and getattr(calibration, "has_force", False):
         devices.skin.set_calibration(calibration)
 
+    _check_skin_forces(devices, calibration, config.press.frame_timeout)
     writer = SessionWriter(path)
     sim_start = devices.sim_time() if devices.sim_time else None
     segment = 0 if previous is None else len(previous.segments)

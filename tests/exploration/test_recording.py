@@ -116,3 +116,20 @@ def test_kill_9_mid_recording_loses_at_most_100_ms(tmp_path: Path) -> None:
     assert [int.from_bytes(__import__("base64").b64decode(r["data"]), "little") for r in raw] == list(range(len(raw)))
     lost_s = (killed_at - max(states[-1]["host_time_ns"], raw[-1]["host_time_ns"])) / 1e9
     assert lost_s <= 0.100, f"{lost_s * 1000:.1f} ms of data lost"
+
+
+def test_raw_chunks_of_both_transports_round_trip() -> None:
+    import can
+
+    from exploration.replay import decode_raw_chunk, encode_raw_chunk
+
+    transport, text = encode_raw_chunk(b"\x01\x02\x00")
+    assert transport == "serial" and decode_raw_chunk(transport, text, 5) == b"\x01\x02\x00"
+    message = can.Message(arbitration_id=0x123, data=bytes(range(8)), is_extended_id=False)
+    transport, text = encode_raw_chunk(message)
+    back = decode_raw_chunk(transport, text, 2_000_000_000)
+    assert transport == "can" and back.arbitration_id == 0x123 and bytes(back.data) == bytes(range(8))
+    assert not back.is_extended_id and not back.is_error_frame and back.timestamp == 2.0
+    error = can.Message(arbitration_id=0x1ABCDEF, is_extended_id=True, is_error_frame=True, data=b"")
+    back = decode_raw_chunk(*encode_raw_chunk(error), 0)
+    assert back.is_extended_id and back.is_error_frame and back.arbitration_id == 0x1ABCDEF

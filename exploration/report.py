@@ -1,0 +1,289 @@
+"""The demo's report: cloud renderings, confusion matrices and a Markdown/HTML summary beside the seed's figures."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from exploration.demo import DemoResult
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: no display on a robot PC or CI
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _principal_frame(points: np.ndarray) -> np.ndarray:
+    """Points centred and rotated onto their principal axes (largest first), for a viewpoint-free rendering."""
+    centred = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    if np.linalg.det(vt) < 0:
+        vt[2] *= -1
+    return centred @ vt.T
+
+
+def render_cloud(points: np.ndarray, path: Path, title: str, *, color: str = "tab:blue", principal: bool = False) -> Path:
+    """A 3-D scatter of a cloud (millimetres, equal axes) as PNG."""
+    plt = _pyplot()
+    pts = _principal_frame(points) if principal else points - points.mean(axis=0)
+    pts = pts * 1e3
+    fig = plt.figure(figsize=(4.8, 4.2), dpi=110)
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=4 if len(pts) > 500 else 14, c=pts[:, 2], cmap="viridis", depthshade=False)
+    span = max(float(np.ptp(pts, axis=0).max()), 1.0) / 2
+    for setter, centre in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), (pts.max(0) + pts.min(0)) / 2, strict=True):
+        setter(centre - span, centre + span)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.view_init(elev=35, azim=-60)
+    ax.set_title(f"{title}\n{len(points)} points", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def render_confusion(confusion: np.ndarray, labels: tuple[str, ...], path: Path, title: str) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.2, 6.4), dpi=110)
+    totals = confusion.sum(axis=1, keepdims=True)
+    rates = np.divide(confusion, totals, out=np.zeros(confusion.shape, dtype=float), where=totals > 0)
+    image = ax.imshow(rates, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(range(len(labels)), labels, fontsize=8)
+    for i in range(len(labels)):
+        for j in range(len(labels)):
+            if confusion[i, j]:
+                ax.text(
+                    j,
+                    i,
+                    str(int(confusion[i, j])),
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if rates[i, j] > 0.5 else "black",
+                )
+    ax.set_xlabel("recognised")
+    ax.set_ylabel("true object")
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04, label="fraction of the true object's clouds")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def render_overview(visual: np.ndarray, tactile: np.ndarray, path: Path, caption: str) -> Path:
+    """Seen vs touched side by side (the README's picture)."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(9.6, 4.4), dpi=110)
+    for k, (points, title, cmap) in enumerate(
+        ((visual, "seen: camera cloud (principal axes)", "viridis"), (tactile, "touched: tactile cloud (base frame)", "magma"))
+    ):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        pts = (_principal_frame(points) if k == 0 else points - points.mean(axis=0)) * 1e3
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=3 if len(pts) > 500 else 16, c=pts[:, 2], cmap=cmap, depthshade=False)
+        span = max(float(np.ptp(pts, axis=0).max()), 1.0) / 2
+        for setter, centre in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), (pts.max(0) + pts.min(0)) / 2, strict=True):
+            setter(centre - span, centre + span)
+        ax.view_init(elev=40, azim=-60)
+        ax.set_title(f"{title}, {len(points)} points", fontsize=9)
+        ax.set_xlabel("mm", fontsize=7)
+    fig.suptitle(caption, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _cell(table: Any, transfer: str, classifier: str) -> float | None:
+    for r in table.results:
+        if r.transfer == transfer and r.classifier == classifier:
+            return float(r.accuracy)
+    return None
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{100 * value:.1f} %"
+
+
+def comparison_rows(result: DemoResult) -> list[tuple[str, float | None, float | None]]:
+    """(what, this run, the seed) rows of the summary table."""
+    from exploration.demo import SEED_FIGURES
+
+    mono = max((r.accuracy for r in result.monomodal.results), default=None)
+    live = result.live_accuracy
+    return [
+        ("CMR: CLUE, 5-NN (tactile clouds, no transfer)", _cell(result.table, "none", "5nn"), SEED_FIGURES["cmr_5nn"]),
+        ("TL-CMR: CLUE + GFK, RBF SVM", _cell(result.table, "gfk", "svm-rbf"), SEED_FIGURES["tl_cmr_svm_rbf"]),
+        ("TL-CMR: CLUE + GFK, 3-NN", _cell(result.table, "gfk", "3nn"), SEED_FIGURES["tl_cmr_3nn"]),
+        (f"monomodal visual: CLUE, best classifier ({result.monomodal.folds}-fold)", mono, SEED_FIGURES["monomodal_visual"]),
+        ("live sessions: CMR", live["cmr"], None),
+        ("live sessions: TL-CMR", live["tl-cmr"], None),
+    ]
+
+
+def _mark(label: str, truth: str) -> str:
+    return f"{label} {'✓' if label == truth else '✗'}"
+
+
+def write_report(result: DemoResult) -> Path:
+    """Write ``summary.md``, ``summary.html``, ``summary.json`` and the PNGs into the demo's directory."""
+    out = result.settings.output
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    images: list[tuple[str, str]] = []
+    first = result.live[0] if result.live else None
+    if first is not None:
+        visual = result.visual[first.truth][0]
+        images.append(
+            (
+                f"Overview: {first.truth}",
+                render_overview(
+                    visual,
+                    first.cloud,
+                    figures / "overview.png",
+                    f"{first.truth}: recognised by touch as {first.predictions['tl-cmr']['label']} (TL-CMR)",
+                ).name,
+            )
+        )
+        images.append(
+            (
+                f"Visual cloud of {first.truth}",
+                render_cloud(
+                    visual, figures / f"visual-{first.truth}.png", f"{first.truth}: one camera view", principal=True
+                ).name,
+            )
+        )
+        images.append(
+            (
+                f"Tactile cloud of {first.truth}",
+                render_cloud(
+                    first.cloud, figures / f"tactile-{first.truth}.png", f"{first.truth}: live tactile exploration"
+                ).name,
+            )
+        )
+    for transfer, classifier, title in (("none", "5nn", "CMR (CLUE, 5-NN)"), ("gfk", "svm-rbf", "TL-CMR (CLUE + GFK, RBF SVM)")):
+        cell = next((r for r in result.table.results if r.transfer == transfer and r.classifier == classifier), None)
+        if cell is not None:
+            name = f"confusion-{'cmr' if transfer == 'none' else 'tl-cmr'}.png"
+            images.append(
+                (
+                    title,
+                    render_confusion(
+                        cell.confusion,
+                        cell.labels,
+                        figures / name,
+                        f"{title} on {cell.n_scored} tactile clouds: {100 * cell.accuracy:.1f} %",
+                    ).name,
+                )
+            )
+
+    rows = comparison_rows(result)
+    s = result.settings
+    n_visual = sum(len(v) for v in result.visual.values())
+    n_tactile = sum(len(v) for v in result.tactile.values())
+    md = [
+        "# vtac demo report",
+        "",
+        f"Visual dataset: {n_visual} camera clouds of {len(result.visual)} objects ({s.views} views over {s.poses} "
+        f"placements each). Unlabelled tactile clouds: {n_tactile} ({s.touches} per object, random poses, "
+        f"{s.training_step * 100:.1f} cm grid). Live sessions: {len(result.live)} ({s.step * 100:.1f} cm grid). Seed {s.seed}.",
+        "",
+        "## Accuracy beside the seed (Falco et al. 2019, 15 real objects)",
+        "",
+        "| pipeline | this run | seed |",
+        "|---|---:|---:|",
+        *[f"| {what} | {_pct(ours)} | {_pct(seed)} |" for what, ours, seed in rows],
+        "",
+        "The tactile clouds are the unlabelled target of the transfer and are recognised by the trained models "
+        "(transductive, as in the seed); their labels only score.",
+        "",
+        "## Every classifier (CLUE descriptor, tactile clouds)",
+        "",
+        "```",
+        result.table.table(),
+        "```",
+        "",
+        "## Live recognitions",
+        "",
+        "| object | CMR | TL-CMR | TL-CMR score | vertices | wall (s) | real time (s) |",
+        "|---|---|---|---:|---:|---:|---:|",
+    ]
+    for r in result.live:
+        c, t = r.predictions["cmr"], r.predictions["tl-cmr"]
+        md.append(
+            f"| {r.truth} | {_mark(c['label'], r.truth)} | {_mark(t['label'], r.truth)} | {t['score']:.3f} | "
+            f"{r.vertices} | "
+            f"{r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
+        )
+    md += [
+        "",
+        "## Timings",
+        "",
+        "| step | seconds |",
+        "|---|---:|",
+        *[f"| {k} | {v:.1f} |" for k, v in result.timings.items()],
+        "",
+        "## Figures",
+        "",
+    ]
+    md += [f"![{title}](figures/{name})" for title, name in images]
+    (out / "summary.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+
+    body = [
+        f"<h1>vtac demo report</h1><p>{html.escape(md[2])}</p>",
+        "<h2>Accuracy beside the seed (Falco et al. 2019)</h2><table><tr><th>pipeline</th><th>this run</th><th>seed</th></tr>",
+    ]
+    body += [f"<tr><td>{html.escape(w)}</td><td>{_pct(o)}</td><td>{_pct(sd)}</td></tr>" for w, o, sd in rows]
+    body.append(f"</table><h2>Every classifier</h2><pre>{html.escape(result.table.table())}</pre><h2>Live recognitions</h2><ul>")
+    for r in result.live:
+        t = r.predictions["tl-cmr"]
+        body.append(
+            f"<li>{html.escape(r.truth)}: TL-CMR {html.escape(t['label'])} (score {t['score']:.3f}), "
+            f"CMR {html.escape(r.predictions['cmr']['label'])}</li>"
+        )
+    body.append("</ul><h2>Figures</h2>")
+    body += [
+        f"<figure><img src='figures/{n}' alt='{html.escape(t)}'><figcaption>{html.escape(t)}</figcaption></figure>"
+        for t, n in images
+    ]
+    style = "body{font-family:sans-serif;max-width:60em;margin:2em auto}td,th{padding:.2em .8em;border-bottom:1px solid #ccc}"
+    (out / "summary.html").write_text(
+        f"<!doctype html><html><head><meta charset='utf-8'><title>vtac demo</title><style>{style}</style></head>"
+        f"<body>{''.join(body)}</body></html>\n",
+        encoding="utf-8",
+    )
+
+    summary = {
+        "objects": list(s.objects),
+        "seed": s.seed,
+        "n_visual": n_visual,
+        "n_tactile": n_tactile,
+        "table": result.table.to_json(),
+        "monomodal": result.monomodal.to_json(),
+        "comparison": [{"what": w, "ours": o, "seed": sd} for w, o, sd in rows],
+        "live": [
+            {
+                "truth": r.truth,
+                "pose": list(r.pose),
+                "session": str(r.session),
+                **{m: {"label": p["label"], "score": p["score"]} for m, p in r.predictions.items()},
+            }
+            for r in result.live
+        ],
+        "live_accuracy": result.live_accuracy,
+        "timings": result.timings,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return out / "summary.md"
