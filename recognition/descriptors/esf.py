@@ -189,9 +189,8 @@ def esf_histogram(points: np.ndarray, rng: np.random.Generator, n_triples: int =
     d3 = np.sqrt(np.sqrt(area_sq))
 
     # Lines in PCL's order per triple: p1->p2 (side a), p1->p3 (side b), p2->p3 (side c).
-    starts = np.concatenate([cells[triples[:, 0]], cells[triples[:, 0]], cells[triples[:, 1]]])
-    ends = np.concatenate([cells[triples[:, 1]], cells[triples[:, 2]], cells[triples[:, 2]]])
-    occupied, visited = walk_lines(lut, starts, ends)
+    c1, c2, c3 = cells[triples[:, 0]], cells[triples[:, 1]], cells[triples[:, 2]]
+    occupied, visited = walk_lines(lut, np.concatenate([c1, c1, c2]), np.concatenate([c2, c3, c3]))
     line_class = classify_lines(occupied, visited)
     n = len(triples)
     occupied3 = occupied.reshape(3, n)
@@ -200,25 +199,19 @@ def esf_histogram(points: np.ndarray, rng: np.random.Generator, n_triples: int =
     visited_sum = visited3.sum(axis=0)
     triangle_class = np.where(occupied_sum <= 21, LINE_OUT, np.where(visited_sum - occupied_sum < 4, LINE_IN, LINE_MIXED))
 
-    hist = np.zeros((10, BINS))
-    # A3: each angle weighted by the visited length of the opposite side / 32.
+    # Histogram rows: A3 in/out/mix 0-2, D3 in/out/mix 3-5, D2 in/out/mix 6-8, D2 ratio 9 (classes are 0/1/2).
+    # A3: each angle weighted by the visited length of the opposite side / 32;
     # th1 (at p1) faces side c, th2 (at p3) faces side a, th3 (at p2) faces side b.
-    opposite = np.stack([visited3[2], visited3[0], visited3[1]], axis=1) / 32.0
-    for label, row in ((LINE_IN, 0), (LINE_OUT, 1), (LINE_MIXED, 2)):
-        sel = triangle_class == label
-        hist[row] = np.bincount(angle_bins[sel].ravel(), weights=opposite[sel].ravel(), minlength=BINS)
-    # D3: sqrt(area), binned by its maximum over the samples.
-    d3_bins = _round(d3 / d3.max() * (BINS - 1))
-    for label, row in ((LINE_IN, 3), (LINE_OUT, 4), (LINE_MIXED, 5)):
-        hist[row] = np.bincount(d3_bins[triangle_class == label], minlength=BINS)
-    # D2: side lengths binned by the maximum over all samples, split by each line's class.
+    a3_index = (triangle_class[:, None] * BINS + angle_bins).ravel()
+    a3_weight = np.stack([visited3[2], visited3[0], visited3[1]], axis=1).ravel() / 32.0
+    # D3: sqrt(area) binned by its maximum; D2: side lengths binned by their maximum, by line class.
+    d3_index = (3 + triangle_class) * BINS + _round(d3 * ((BINS - 1) / d3.max()))
     d2 = np.concatenate([a, b, c])
-    d2_bins = _round(d2 / d2.max() * (BINS - 1))
-    for label, row in ((LINE_IN, 6), (LINE_OUT, 7), (LINE_MIXED, 8)):
-        hist[row] = np.bincount(d2_bins[line_class == label], minlength=BINS)
+    d2_index = (6 + line_class) * BINS + _round(d2 * ((BINS - 1) / d2.max()))
     mixed = line_class == LINE_MIXED
-    ratio = occupied[mixed] / visited[mixed]
-    hist[9] = np.bincount(_round(ratio * (BINS - 1)), minlength=BINS)
+    ratio_index = 9 * BINS + _round(occupied[mixed] / visited[mixed] * (BINS - 1))
+    counts = np.bincount(np.concatenate([d3_index, d2_index, ratio_index]), minlength=10 * BINS)
+    hist = (counts + np.bincount(a3_index, weights=a3_weight, minlength=10 * BINS)).reshape(10, BINS)
 
     vector = (hist * HISTOGRAM_WEIGHTS[:, None]).reshape(-1)
     total = vector.sum()
