@@ -96,7 +96,7 @@ class PressConfig:
     stiffness_z: float = 1000.0  # Cartesian stiffness along z while pressing, N/m (compliant)
     stiffness_xy: float = 2000.0  # N/m
     n_frames: int = 5  # skin frames averaged per contact measurement
-    tare_frames: int = 5  # off-contact frames above every vertex when the calibration can tare
+    tare_frames: int = 10  # off-contact frames above every vertex when the calibration can tare (>= 10)
     frame_timeout: float = 2.0  # seconds without skin frames before the stream counts as lost
     press_timeout: float = 20.0  # seconds (arm clock) per press phase
     contact_source: str = "skin"  # what detects the first contact: skin (module force) or arm (measured wrench)
@@ -137,7 +137,7 @@ class SessionConfig:
             (press.total_force is None or press.total_force < press.force_limit, "press.total_force must be below force_limit"),
             (press.module_force_max is None or press.module_force_max > press.beta, "press.module_force_max must exceed beta"),
             (press.n_frames >= 1, "press.n_frames must be >= 1"),
-            (press.tare_frames >= 1, "press.tare_frames must be >= 1"),
+            (press.tare_frames >= 10, "press.tare_frames must be >= 10 (a tare needs ten frames)"),
             (min(press.press_speed, press.travel_speed, press.descent_speed) > 0, "speeds must be > 0 m/s"),
             (press.descent_margin >= 0, "press.descent_margin must be >= 0 m"),
             (press.max_depth > 0, "press.max_depth must be > 0 m"),

@@ -188,7 +188,9 @@ def simulated_devices(
         devices._closers.append(arm.close)
         # Counts and the device's own forces: points need forces without a calibration file, a later
         # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
-        options = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, **(skin_options or {})}
+        # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
+        # must not read as a silent device during the connection handshake.
+        options = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0, **(skin_options or {})}
         skin = make_skin(SkinConfig(type="sim", sim_transport=skin_transport, **options), force_source=arm.module_forces)  # type: ignore[arg-type]
         skin.connect()
         devices._closers.insert(0, skin.close)
