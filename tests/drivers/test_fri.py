@@ -150,6 +150,12 @@ def test_monitor_command_stop_exchange(fri_pair: tuple[FriArm, KrcSim, SimArm]) 
     assert fri.fri_state == FriState.MON and fri.counters.commands == 0
     fri.request_command_mode()
     assert krc.state == FriState.CMD and krc.quality == FriQuality.PERFECT
+    held = sim.state().T_base_ee_commanded
+    with pytest.raises(SafetyLimitExceeded):
+        fri.move_to(pose((1.5, 0.0, 0.2)), 0.1)  # outside the workspace: refused before any setpoint is sent
+    with pytest.raises(SafetyLimitExceeded):
+        fri.move_to(pose((0.55, 0.0, 0.2)), 0.5)  # above max_speed
+    assert sim.state().T_base_ee_commanded == pytest.approx(held, abs=1e-6)
     state = fri.move_to(pose((0.55, 0.0, 0.10)), 0.1)
     assert state.T_base_ee[:3, 3] == pytest.approx([0.55, 0.0, 0.10], abs=5e-4)
     assert sim.state().T_base_ee_commanded[:3, 3] == pytest.approx([0.55, 0.0, 0.10], abs=1e-6)
