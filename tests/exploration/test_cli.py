@@ -50,3 +50,23 @@ def test_bad_input_is_one_line_and_exit_2(argv: list[str], fragment: str, capsys
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert fragment in err and len(err.splitlines()) == 1
+
+
+def test_explore_with_a_model_prints_the_recognised_object(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from recognition.model_io import save_model
+    from recognition.pipeline import make_config, train
+
+    argv = ["explore", "--object", "hairpin", "--pose", "0.55", "0.0", "0.2", "--step", "0.03", "--seed", "2", "--json"]
+    assert main([*argv, "-o", str(tmp_path / "first")]) == 0
+    first = json.loads(capsys.readouterr().out)
+    # A 1-NN model that has seen this very tactile cloud as "hairpin" and two flat plates as "plate".
+    rng = np.random.default_rng(0)
+    plates = [np.column_stack([rng.uniform(0, 0.1, 300), rng.uniform(0, 0.1, 300), np.zeros(300)]) for _ in range(2)]
+    clouds = [load_points(first["cloud"]), *plates]
+    config = make_config("cmr", classifier="1nn", equalize=False)
+    model = save_model(train(clouds, ["hairpin", "plate", "plate"], config=config), tmp_path / "model.npz")
+    assert main([*argv, "--model", str(model), "-o", str(tmp_path / "second")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    recognition = summary["recognition"]
+    assert set(recognition["scores"]) == {"hairpin", "plate"}
+    assert recognition["label"] == "hairpin" and recognition["score"] == max(recognition["scores"].values())
