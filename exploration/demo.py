@@ -56,6 +56,14 @@ class DemoSettings:
     training_step: float = 0.01  # grid step of the unlabelled explorations, metres
     workers: int = 1
     cv_folds: int = 10
+    catalog: tuple[str, ...] | None = None  # objects learnt (seen and touched); None: the 15 built-ins
+    dimension: int = 27  # subspace dimension of the transfer (the seed's d)
+
+    def catalog_names(self) -> list[str]:
+        from drivers.sim.objects import builtin_object_names
+
+        names = builtin_object_names()
+        return list(self.catalog) if self.catalog is not None else names
 
     @classmethod
     def defaults(
@@ -215,10 +223,8 @@ class Demo:
 
     # -- 1. visual dataset
     def capture(self) -> dict[str, list[np.ndarray]]:
-        from drivers.sim.objects import builtin_object_names
-
         s = self.settings
-        names = builtin_object_names()
+        names = s.catalog_names()
         done = [0]
 
         def tick() -> None:
@@ -236,7 +242,9 @@ class Demo:
 
         s = self.settings
         jobs = []
-        for number, name in enumerate(builtin_object_names()):
+        numbers = {n: i for i, n in enumerate(builtin_object_names())}
+        for name in s.catalog_names():
+            number = numbers[name]
             for touch in range(s.touches):
                 seed = s.seed * 1000 + number * 10 + touch
                 directory = s.output / "sessions" / "training" / f"{name}-{touch}"
@@ -266,7 +274,8 @@ class Demo:
         from recognition.pipeline import fit_recognizer, make_config, make_config_descriptor, make_equalizer
 
         s = self.settings
-        cmr_config, tl_config = make_config("cmr"), make_config("tl-cmr")
+        cmr_config = make_config("cmr")
+        tl_config = make_config("tl-cmr", transfer_params={"n_components": s.dimension})
         if (cmr_config.descriptor, cmr_config.descriptor_params, cmr_config.equalize) != (
             tl_config.descriptor,
             tl_config.descriptor_params,

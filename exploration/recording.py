@@ -3,8 +3,9 @@
 The file is an *unchunked* MCAP (every record written as it comes, no chunk held in
 memory) with JSON messages, each channel carrying a JSON Schema, so Foxglove and the
 ``mcap`` CLI can open it. Records are collected in memory and appended to the file
-with one ``write`` at least every ``flush_interval`` (50 ms) by a flusher thread,
-and immediately after every vertex-completed marker; a process killed at any moment
+with one ``write`` at least every ``flush_interval`` (50 ms) by a flusher thread (and
+by any writer that finds the buffer overdue), and immediately after every
+vertex-completed marker; a process killed at any moment
 therefore loses at most the last 100 ms, and what is on disk always ends at a record
 boundary (or inside the last record, which readers drop). The summary and footer
 are written by :meth:`SessionWriter.close`; a file without them (a crash) is read
@@ -248,10 +249,11 @@ class SessionWriter:
         self._closed = False
         self._flush_error: BaseException | None = None
         self.messages_written = 0
+        self._flush_interval = flush_interval
+        self._last_drain = time.monotonic()
         with self._lock:
             self._writer.start(profile=PROFILE, library="vtac")
-            self._buffer.drain()
-        self._flush_interval = flush_interval
+            self._drain_locked()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="session-flusher", daemon=True)
         self._flusher.start()
@@ -283,20 +285,25 @@ class SessionWriter:
                 raise SessionFileError(f"{self.path}: session file is closed")
             self._writer.add_message(self._channel(topic), log_time=now, data=data, publish_time=now)
             self.messages_written += 1
-            if flush:
-                self._buffer.drain()
+            # The flusher thread may be starved on a busy host: writers drain an overdue buffer themselves.
+            if flush or time.monotonic() - self._last_drain >= self._flush_interval:
+                self._drain_locked()
 
     def write_raw_skin(self, data: bytes, host_time_ns: int, transport: str) -> None:
         """Record a chunk of the skin's raw stream as read from its transport."""
         payload = {"host_time_ns": host_time_ns, "transport": transport, "data": base64.b64encode(data).decode()}
         self.write("/skin/raw", payload, log_time_ns=host_time_ns)
 
+    def _drain_locked(self) -> None:
+        self._buffer.drain()
+        self._last_drain = time.monotonic()
+
     def flush(self, fsync: bool = False) -> None:
         """Append everything written so far to the file (optionally fsync for power loss)."""
         with self._lock:
             if self._closed:
                 return
-            self._buffer.drain()
+            self._drain_locked()
             if fsync:
                 os.fsync(self._fd)
 
