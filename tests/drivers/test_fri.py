@@ -168,6 +168,7 @@ def test_monitor_command_stop_exchange(fri_pair: tuple[FriArm, KrcSim, SimArm]) 
     sent = krc.counters.sent
     assert krc.wait_for(lambda k: k.counters.sent > sent + 20, 10.0)
     assert fri.counters.commands == commands  # monitor mode: no more commanded setpoints
+    assert fri.state().fault is None  # a requested stop of command mode is not a fault
     # Sequence echo: every answer the KRC received matched the measurement it answered.
     assert krc.counters.stale == 0 and krc.counters.malformed == 0
     assert krc.counters.answered >= krc.counters.sent - 2

@@ -401,6 +401,7 @@ class FriArm:
         self._job = None
         if fault is not None:
             self._fault = fault
+            self._mode_request = 0  # stay in monitor mode until recover() and a new motion ask again
         if job is not None and not job.done.is_set():
             job.finish(error=error)
 
@@ -524,7 +525,11 @@ class FriArm:
         if not commanding:
             # Bumpless start: follow what the KRC itself commands while not commanding.
             self._setpoint = cart_to_pose(msr.data.cmd_cart_pos) if np.any(msr.data.cmd_cart_pos) else T_meas.copy()
-            if self._was_commanding or (self._job is not None and msr.interface.quality < FriQuality.OK):
+            job = self._job
+            running = job is not None and not job.done.is_set()
+            # Leaving command mode unasked (the KRC's verdict on the link) faults the arm; a requested stop does not.
+            unasked = self._was_commanding and self._mode_request == 1
+            if unasked or (running and msr.interface.quality < FriQuality.OK):
                 self._fail_job(
                     ArmFault(
                         f"FRI left command mode (state {FriState(msr.interface.state).name}, "
