@@ -350,6 +350,8 @@ def run_session(
             raise SessionFileError(
                 f"session was recorded with skin {calibration.serial_number}, this skin is {identity.serial_number}"
             )
+        if previous.completed == len(plan):
+            raise SessionFileError(f"{output_dir}: the session is complete ({len(plan)} vertices); nothing to resume")
         path = next_segment_path(output_dir)
         first_vertex = previous.completed
     else:

@@ -70,3 +70,22 @@ def test_explore_with_a_model_prints_the_recognised_object(tmp_path: Path, capsy
     recognition = summary["recognition"]
     assert set(recognition["scores"]) == {"hairpin", "plate"}
     assert recognition["label"] == "hairpin" and recognition["score"] == max(recognition["scores"].values())
+
+
+def test_resume_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.exploration.conftest import run_simulated, session_config
+
+    def interrupt(progress: object) -> None:
+        if getattr(progress, "vertex", None) == 0:
+            raise KeyboardInterrupt
+
+    aborted = run_simulated(session_config("hairpin", grid__step=0.03), tmp_path, progress=interrupt)
+    assert aborted.abort is not None and aborted.completed == 1
+    assert main(["explore", "--resume", str(tmp_path), "--beta", "1.0"]) == 2
+    assert "keeps its recorded settings" in capsys.readouterr().err
+    assert main(["explore", "--resume", str(tmp_path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["completed"] == summary["vertices"] > 1 and summary["aborts"] == 1
+    assert len(summary["segments"]) == 2
+    assert main(["explore", "--resume", str(tmp_path)]) == 2
+    assert "nothing to resume" in capsys.readouterr().err

@@ -96,8 +96,16 @@ def run_explore(args: argparse.Namespace) -> int:
     if args.resume:
         if args.output and args.output != args.resume:
             raise ConfigError("--resume continues the session in its own directory; leave out -o")
+        fixed = [
+            f"--{n}" for n in ("config", "object", "pose", "step", "beta", "calibration", "seed") if getattr(args, n) is not None
+        ]
+        if fixed or args.pacing:
+            raise ConfigError(f"a resumed session keeps its recorded settings; leave out {' '.join(fixed) or '--pacing'}")
         output = args.resume
         config = read_recorded_session(args.resume).config
+        # Only where the devices are may change (a skin re-plugged on another port).
+        changes = {k: getattr(args, k) for k in ("skin", "arm") if getattr(args, k) is not None}
+        config = config.replace(**changes) if changes else config
     else:
         if not args.output:
             raise ConfigError("give -o DIR (the session directory)")

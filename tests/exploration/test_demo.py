@@ -1,0 +1,101 @@
+"""The demo end to end on a small catalogue, and its command-line checks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exploration.demo import Demo, DemoSettings, random_pose, resolve_objects
+from exploration.errors import ConfigError
+from recognition.clouds import list_dataset
+
+
+def test_resolve_objects() -> None:
+    assert resolve_objects("mouse", 0) == ("mouse",)
+    assert len(resolve_objects("all", 0)) == 15
+    assert resolve_objects("random", 3) == resolve_objects("random", 3)
+    assert {resolve_objects("random", s)[0] for s in range(20)} != {resolve_objects("random", 0)[0]}
+    with pytest.raises(ConfigError, match="unknown object"):
+        resolve_objects("teapot", 0)
+
+
+def test_random_pose_is_on_the_table_in_reach() -> None:
+    poses = np.array([random_pose((0, k)) for k in range(50)])
+    assert poses[:, 0].min() >= 0.5 and poses[:, 0].max() <= 0.6
+    assert np.abs(poses[:, 1]).max() <= 0.05
+    assert len({tuple(p) for p in poses}) == 50
+
+
+@pytest.mark.slow
+def test_demo_on_three_objects(tmp_path: Path) -> None:
+    catalog = ("allen_key", "small_tape", "ruler")
+    settings = DemoSettings(
+        objects=("small_tape",),
+        output=tmp_path / "demo",
+        seed=1,
+        views=4,
+        poses=2,
+        touches=2,
+        step=0.03,
+        training_step=0.03,
+        workers=1,
+        cv_folds=2,
+        catalog=catalog,
+        dimension=4,
+    )
+    steps: list[tuple[str, int, int]] = []
+    result = Demo(settings, step=lambda d, done, total: steps.append((d, done, total))).run()
+
+    visual = list_dataset(tmp_path / "demo" / "visual")
+    assert sorted({label for label, _ in visual}) == sorted(catalog) and len(visual) == 12
+    tactile = list_dataset(tmp_path / "demo" / "tactile")
+    assert len(tactile) == 6
+    assert {d for d, _, _ in steps} >= {"camera: visual dataset", "arm + skin: unlabelled touches", "descriptors", "training"}
+    assert all(done <= total for _, done, total in steps)
+
+    [live] = result.live
+    assert live.truth == "small_tape" and len(live.cloud) > 0
+    for model in ("cmr", "tl-cmr"):
+        prediction = live.predictions[model]
+        assert prediction["label"] in catalog
+        assert prediction["score"] == max(prediction["scores"].values())
+    # the live cloud lies on the object's top (12 mm roll) above the table, in the base frame
+    assert 0.0 < live.cloud[:, 2].min() and live.cloud[:, 2].max() < 0.02
+
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert summary["n_visual"] == 12 and summary["n_tactile"] == 6
+    cells = summary["table"]["results"]
+    assert {(c["transfer"], c["classifier"]) for c in cells} >= {("none", "5nn"), ("gfk", "svm-rbf"), ("gfk", "3nn")}
+    assert all(0.0 <= c["accuracy"] <= 1.0 for c in cells)
+    seed_rows = [row for row in summary["comparison"] if row["seed"] is not None]
+    assert [row["seed"] for row in seed_rows] == [0.773, 0.947, 0.893, 0.987]
+    md = (tmp_path / "demo" / "summary.md").read_text()
+    assert "77.3 %" in md and "small_tape" in md
+    for png in ("overview.png", "visual-small_tape.png", "tactile-small_tape.png", "confusion-cmr.png", "confusion-tl-cmr.png"):
+        data = (tmp_path / "demo" / "figures" / png).read_bytes()
+        assert data.startswith(b"\x89PNG") and len(data) > 5000
+    assert (tmp_path / "demo" / "models" / "tl-cmr.npz").is_file()
+    assert (tmp_path / "demo" / "sessions" / "live" / "small_tape" / "session.mcap").is_file()
+
+
+def _vtac(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "vtac", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_demo_refuses_a_non_empty_directory(tmp_path: Path) -> None:
+    (tmp_path / "keep.txt").write_text("precious")
+    result = _vtac("demo", "-o", str(tmp_path))
+    assert result.returncode == 2 and "not empty" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert (tmp_path / "keep.txt").read_text() == "precious"
+
+
+def test_demo_unknown_object(tmp_path: Path) -> None:
+    result = _vtac("demo", "--object", "teapot", "-o", str(tmp_path / "d"))
+    assert result.returncode == 2 and "unknown object" in result.stderr
+    assert not (tmp_path / "d").exists()
