@@ -113,3 +113,43 @@ def test_kill_9_mid_session_keeps_a_readable_resumable_file(tmp_path: Path) -> N
         resumed = run_session(config, devices, tmp_path, resume=True)
     assert resumed.abort is None and resumed.completed == resumed.vertices
     assert [p["vertex"] for p in read_session_file(resumed.segments[-1]).topic("/exploration/vertex_done")][0] == len(done)
+
+
+CTRL_C_CHILD = textwrap.dedent(
+    """
+    import json, sys
+    from exploration.devices import simulated_devices
+    from tests.exploration.conftest import session_config
+    from exploration.session import run_session
+    config = session_config("small_tape")
+    with simulated_devices(config.object.name, config.object.pose, seed=config.seed) as devices:
+        result = run_session(config, devices, sys.argv[1], progress=lambda p: print("done", p.done, flush=True))
+        z = float(devices.arm.state().T_base_ee[2, 3])
+    abort = result.abort
+    print(json.dumps({"reason": abort.reason, "vertex": abort.vertex, "retracted": abort.retracted, "z": z,
+                      "message": str(abort)}), flush=True)
+    """
+)
+
+
+def test_ctrl_c_anywhere_retracts_and_closes_the_file(tmp_path: Path) -> None:
+    import json
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    child = subprocess.Popen([sys.executable, "-c", CTRL_C_CHILD, str(tmp_path)], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert child.stdout is not None
+        for line in child.stdout:
+            if line.split() == ["done", "2"]:
+                break
+        child.send_signal(signal.SIGINT)  # lands wherever the controller is: a press, a move, a frame wait
+        report = json.loads(child.stdout.readline())
+    finally:
+        child.wait(timeout=30)
+    assert child.returncode == 0
+    assert report["reason"] == "interrupted" and report["retracted"] and report["vertex"] in (2, 3)
+    assert "interrupted (Ctrl-C)" in report["message"]
+    plan = read_recorded_session(tmp_path).plan
+    assert report["z"] >= plan.approach_z + 0.035 - 1e-3
+    log = read_session_file(tmp_path / "session.mcap")
+    assert log.complete and _events(tmp_path / "session.mcap")[-1]["reason"] == "interrupted"
