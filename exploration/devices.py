@@ -123,14 +123,17 @@ def parse_skin(spec: str) -> dict[str, Any]:
 
 
 def parse_arm(spec: str) -> dict[str, Any]:
-    """``sim`` or ``fri:HOST:PORT`` as ArmConfig keyword arguments."""
+    """``sim`` or ``fri:HOST:PORT`` as ArmConfig keyword arguments.
+
+    For FRI, HOST:PORT is the local address the remote computer listens on for the KRC's packets.
+    """
     kind, _, rest = spec.partition(":")
     if kind == "sim" and not rest:
         return {"type": "sim"}
     if kind == "fri":
         host, _, port = rest.rpartition(":")
         if host and port.isdigit():
-            return {"type": "fri", "host": host, "port": int(port)}
+            return {"type": "fri", "fri_host": host, "fri_port": int(port)}
     raise ConfigError(f"arm {spec!r}: expected sim or fri:HOST:PORT")
 
 

@@ -1,0 +1,34 @@
+from __future__ import annotations
+
+import pytest
+
+from drivers.arm.config import ArmConfig
+from drivers.skin.config import SkinConfig
+from exploration.config import SessionConfig
+from exploration.devices import parse_arm, parse_skin, resolve_object
+from exploration.errors import ConfigError
+
+
+def test_device_specs_become_driver_configs() -> None:
+    assert SkinConfig(**parse_skin("serial:/dev/ttyACM0")).url == "/dev/ttyACM0"
+    assert SkinConfig(**parse_skin("serial:socket://10.0.0.2:7000")).url == "socket://10.0.0.2:7000"
+    can = SkinConfig(**parse_skin("can:socketcan:can0"))
+    assert (can.type, can.interface, can.channel) == ("can", "socketcan", "can0")
+    fri = ArmConfig(**parse_arm("fri:192.168.0.10:49938"))
+    assert (fri.type, fri.fri_host, fri.fri_port) == ("fri", "192.168.0.10", 49938)
+    assert parse_skin("sim") == {"type": "sim"} and parse_arm("sim") == {"type": "sim"}
+    for bad in ("serial", "can:socketcan", "usb:1"):
+        with pytest.raises(ConfigError):
+            parse_skin(bad)
+    for bad in ("fri:host", "fri:host:port", "kuka"):
+        with pytest.raises(ConfigError):
+            parse_arm(bad)
+
+
+def test_object_and_pose_are_random_for_the_seed_and_reproducible() -> None:
+    first = resolve_object(SessionConfig(seed=4))
+    assert first == resolve_object(SessionConfig(seed=4))
+    assert first.name is not None and first.pose is not None and 0.5 <= first.pose[0] <= 0.6
+    assert {resolve_object(SessionConfig(seed=s)).name for s in range(12)} != {first.name}  # the seed picks
+    given = resolve_object(SessionConfig(seed=4).replace(object__name="ruler", object__pose=(0.5, 0.0, 0.0)))
+    assert (given.name, given.pose) == ("ruler", (0.5, 0.0, 0.0))
