@@ -330,12 +330,15 @@ def run_session(
     Returns
     -------
     SessionResult
-        With ``abort`` set if the session was aborted (the arm retracted, the file closed).
+        With ``abort`` (an :class:`~exploration.errors.ExplorationAborted`) set if the session was
+        aborted: the arm retracted, the file closed, the completed vertices' outputs written.
 
     Raises
     ------
-    ExplorationAborted
-        Never: an abort is reported in the result. Planning and file errors raise before any motion.
+    ExplorationError
+        Before any motion: an invalid plan (:class:`~exploration.errors.PlanError`), an existing or
+        unreadable session (:class:`~exploration.errors.SessionFileError`), a skin that does not stream
+        forces. :class:`~calibration.errors.CalibrationError` for a calibration file of another skin.
     """
     started = time.monotonic()
     output_dir = Path(output_dir)
