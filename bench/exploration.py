@@ -17,6 +17,7 @@ Usage: ``python bench/exploration.py [--object cup_mat] [--step 0.01] [--seed 0]
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -28,8 +29,8 @@ import numpy as np
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 
-def arm_only_reference(session: Path, world: object, arm_options: dict | None) -> tuple[float, float]:
-    """Replay the recorded arm commands on a fresh simulated arm: (simulated seconds, wall seconds)."""
+def arm_only_reference(session: Path, world: object, arm_options: dict | None) -> tuple[float, float, float]:
+    """Replay the recorded arm commands on a fresh simulated arm: (simulated seconds, wall seconds, CPU seconds)."""
     from drivers.arm.base import ImpedanceParams, StopCondition
     from drivers.arm.config import ArmConfig, make_arm
     from exploration.recording import read_session_file
@@ -39,6 +40,7 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
     arm.connect()
     start_t = arm.state().time_s
     wall = time.perf_counter()
+    cpu = time.process_time()
     for command in log.topic("/arm/command"):
         args = command["args"]
         if command["call"] == "set_impedance":
@@ -48,7 +50,8 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
         elif command["call"] == "press":
             arm.press(StopCondition(**args["stop"]), args["speed"], tuple(args["direction"]))
     wall = time.perf_counter() - wall
-    return arm.state().time_s - start_t, wall
+    cpu = time.process_time() - cpu
+    return arm.state().time_s - start_t, wall, cpu
 
 
 def main() -> None:
@@ -84,7 +87,7 @@ def main() -> None:
         assert result.abort is None, result.abort
         sim = result.sim_duration_s or 0.0
         size = result.session.stat().st_size
-        ref_sim, ref_wall = arm_only_reference(result.session, world, arm_options)
+        ref_sim, ref_wall, ref_cpu = arm_only_reference(result.session, world, arm_options)
         replay_wall = time.perf_counter()
         replayed = replay_session(output, Path(directory) / "replay.pcd")
         replay_wall = time.perf_counter() - replay_wall
@@ -96,7 +99,9 @@ def main() -> None:
     print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")
     print(f"  per vertex: {sim / result.vertices:.2f} s simulated, {result.duration_s / result.vertices * 1e3:.0f} ms wall")
     print(f"  reference, same arm commands, arm alone     {ref_wall:8.2f} s wall for {ref_sim:.1f} s: {ref_sim / ref_wall:.1f} x")
+    print(f"  on CPU time (less sensitive to a busy host) session {sim / cpu:.1f} x, arm alone {ref_sim / ref_cpu:.1f} x")
     print(f"  session wall / arm-alone wall               {result.duration_s / ref_wall:8.2f}")
+    print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
     print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
 
