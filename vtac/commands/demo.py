@@ -1,0 +1,105 @@
+"""``vtac demo``: see 15 objects with the simulated camera, then recognise one by touch alone."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo",
+        help="end-to-end demonstration on the simulated devices",
+        description="Capture the visual dataset of the 15 built-in objects with the simulated camera, explore each "
+        "a few times with the simulated arm and skin, train the CMR and TL-CMR models, explore the chosen object "
+        "once more live and recognise it, and write a report. Runs on the simulated devices through the real "
+        "drivers and protocols.",
+    )
+    parser.add_argument("--object", default="random", metavar="NAME",
+                        help="object to recognise live: a built-in name, 'random' (default) or 'all'")
+    parser.add_argument("--quick", action="store_true", help="fewer views and touches, coarser grids (under a minute)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="processes (default: all cores)")
+    parser.add_argument("-o", "--output", default="vtac-demo", metavar="DIR", help="report directory (default ./vtac-demo)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    parser.set_defaults(func=run)
+
+
+class _Steps:
+    """One progress bar per demo step on stderr; stopped while a live session shows its own view."""
+
+    def __init__(self, enabled: bool) -> None:
+        from rich.console import Console
+
+        self.console = Console(stderr=True)
+        self.enabled = enabled
+        self._progress: Any = None
+        self._task: Any = None
+        self._description = ""
+
+    def __call__(self, description: str, done: int, total: int) -> None:
+        if description.startswith("live:"):
+            self.stop()
+            if done < total:
+                self.console.print(f"[bold]{description}[/bold] ({done + 1} of {total})")
+            return
+        if not self.enabled:
+            if done == 0:
+                self.console.print(description)
+            return
+        if description != self._description:
+            self.stop()
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(TextColumn("{task.description:<32}"), BarColumn(), MofNCompleteColumn(),
+                                      TimeElapsedColumn(), console=self.console)
+            self._progress.start()
+            self._task = self._progress.add_task(description, total=total)
+            self._description = description
+        self._progress.update(self._task, completed=done, total=total)
+
+    def stop(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+        self._progress, self._description = None, ""
+
+
+def run(args: argparse.Namespace) -> int:
+
+    from pathlib import Path
+
+    from exploration.demo import Demo, DemoSettings, resolve_objects
+    from exploration.report import comparison_rows
+    from exploration.view import LiveView
+    from vtac.cli import UsageError
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError("--workers must be >= 1")
+    output = Path(args.output)
+    if output.exists() and any(output.iterdir()):
+        raise UsageError(f"{output}: directory is not empty; choose another -o DIR or remove it")
+    objects = resolve_objects(args.object, args.seed)
+    settings = DemoSettings.defaults(objects, output, quick=args.quick, seed=args.seed, workers=args.workers)
+    steps = _Steps(enabled=sys.stderr.isatty() and not args.json)
+    live_view = None if args.json else (lambda skin, beta: LiveView(skin, beta))
+    try:
+        result = Demo(settings, step=steps, live_view=live_view).run()
+    finally:
+        steps.stop()
+    if args.json:
+        print((output / "summary.json").read_text(encoding="utf-8").strip())
+        return 0
+    out = sys.stdout
+    for r in result.live:
+        t, c = r.predictions["tl-cmr"], r.predictions["cmr"]
+        verdict = "correct" if t["label"] == r.truth else "wrong"
+        print(f"touched {r.truth:<14} TL-CMR: {t['label']:<14} (score {t['score']:.3f}, {verdict})   CMR: {c['label']}", file=out)
+    print("", file=out)
+    for what, ours, seed in comparison_rows(result):
+        ours_text = "-" if ours is None else f"{100 * ours:5.1f} %"
+        seed_text = "" if seed is None else f"   (seed {100 * seed:.1f} %)"
+        print(f"{what:<62} {ours_text}{seed_text}", file=out)
+    print(f"\nreport: {result.report} and {output / 'summary.html'}  ({result.timings['total']:.0f} s)", file=out)
+
+    return 0
