@@ -149,3 +149,23 @@ def test_live_view_marks_modules_at_or_above_beta() -> None:
     assert lines[0].startswith("skin  frame 12") and len(lines) == 7
     assert lines[2].count("[") == 1 and lines[2][2:].index("[") == 3 * 1  # row 1, column 1 (module 7)
     assert "[" not in lines[6]  # module 30 at 0.5 N is shaded but not a contact
+
+
+def test_table_contacts_are_filtered_by_ransac_and_by_a_known_height(tmp_path: Path) -> None:
+    from exploration.config import TableConfig
+    from exploration.session import assemble_cloud
+
+    # A light beta and a grid reaching past the tape: presses beside it end on the table with contacts.
+    config = session_config("small_tape", grid__step=0.03, grid__margin=0.02, press__beta=0.12)
+    result = run_simulated(config, tmp_path)
+    assert result.abort is None and result.table_method == "ransac" and result.table_points > 20
+    arrays = np.load(result.contacts_file)  # type: ignore[arg-type]
+    table, points = arrays["table"], arrays["points"]
+    assert np.all(np.abs(points[table, 2]) < 0.0015)  # the table top at z = 0, pads pressed in
+    assert np.all(result.cloud_points[:, 2] > 0.005)  # only the tape (12 mm tall) is left
+    recorded = read_recorded_session(tmp_path)
+    known = recorded.config.replace(table=TableConfig(height=0.0))
+    contacts = list(recorded.contacts.values())
+    cloud, fit, _ = assemble_cloud(contacts, known)
+    assert fit.method == "height"
+    np.testing.assert_array_equal(cloud, result.cloud_points)
