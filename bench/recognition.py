@@ -188,6 +188,25 @@ def timed_evaluate(argv: list[str]) -> float:
     return elapsed
 
 
+def serial_reference(data: Path, descriptor: str, sample: int = 24) -> float:
+    """Seconds per cloud (equalize + descriptor, one process, one BLAS thread) over a sample of both datasets."""
+    from recognition.clouds import list_dataset, load_points
+    from recognition.descriptors import make_descriptor
+    from recognition.equalize import Equalizer
+    from recognition.transfer._base import single_threaded_blas
+
+    visual, tactile = list_dataset(data / "visual"), list_dataset(data / "tactile")
+    n_visual = round(sample * len(visual) / (len(visual) + len(tactile)))
+    picks = visual[:: max(1, len(visual) // n_visual)][:n_visual] + tactile[:: max(1, len(tactile) // (sample - n_visual))]
+    clouds = [load_points(path) for _, path in picks]
+    equalizer, describe = Equalizer(), make_descriptor(descriptor)
+    with single_threaded_blas():
+        started = time.perf_counter()
+        for cloud in clouds:
+            describe.compute(equalizer.transform([cloud])[0])
+        return (time.perf_counter() - started) / len(clouds)
+
+
 def classification_speed(data: Path, descriptor: str, workers: int | None, cache_root: Path) -> None:
     from sklearn.svm import SVC
 
@@ -230,8 +249,18 @@ def accuracy_tables(data: Path, workers: int | None, cache_root: Path) -> None:
     descriptors = [d for d in SEED_DESCRIPTORS if d in DESCRIPTORS]
     cache = DescriptorCache(cache_root)
     for equalize in (False, True):
-        source, ys = describe_dataset(data / "visual", descriptors, equalize=equalize, workers=workers, cache=cache)
-        target, yt = describe_dataset(data / "tactile", descriptors, equalize=equalize, workers=workers, cache=cache)
+        source: dict[str, np.ndarray] = {}
+        target: dict[str, np.ndarray] = {}
+        for name in descriptors:
+            try:
+                s, ys = describe_dataset(data / "visual", [name], equalize=equalize, workers=workers, cache=cache)
+                t, yt = describe_dataset(data / "tactile", [name], equalize=equalize, workers=workers, cache=cache)
+            except Exception as exc:  # a descriptor that fails on some cloud is reported, the others still run
+                print(f"  {name} (equalization {'on' if equalize else 'off'}) failed: {type(exc).__name__}: {exc}")
+                continue
+            source[name], target[name] = s[name], t[name]
+        if not source:
+            continue
         evaluation = evaluate_features(source, ys, target, yt, equalize=equalize)
         print(f"\n  cross-modal, equalization {'on' if equalize else 'off'}:")
         print("    " + "\n    ".join(evaluation.table().splitlines()))
@@ -272,8 +301,14 @@ def main() -> int:
         cache_root = Path(scratch) / "cache"
         with cache_home(cache_root):
             print("\n1. vtac evaluate, one pipeline, cold cache:")
+            load_before = os.getloadavg()[0]
             cold = timed_evaluate(argv)
-            print(f"  cold: {cold:.1f} s  (target < 60 s)")
+            load_after = os.getloadavg()[0]
+            print(f"  cold: {cold:.1f} s  (target < 60 s); 1-min load average {load_before:.1f} before, {load_after:.1f} after")
+            per_cloud = serial_reference(data, descriptor)
+            ideal = per_cloud * (n_visual + n_tactile) / workers
+            print(f"  reference, same run: equalize + {descriptor} = {1e3 * per_cloud:.0f} ms per cloud in one process "
+                  f"-> {ideal:.1f} s for {n_visual + n_tactile} clouds on {workers} idle cores; cold / that = {cold / ideal:.2f}")
             print("   warm cache:")
             warm = timed_evaluate(argv)
             print(f"  warm: {warm:.2f} s  (cold / warm = {cold / warm:.1f})")
