@@ -28,8 +28,8 @@ class SegmentationError(DeviceError):
 @dataclass(frozen=True)
 class SegmentationParams:
     plane_threshold: float = 0.005  # m, RANSAC inlier distance (depth noise at 1 m is ~1.7 mm)
-    plane_hypotheses: int = 256
-    plane_sample: int = 4000  # points used to score hypotheses
+    plane_hypotheses: int = 200
+    plane_sample: int = 3000  # points used to score hypotheses and refine the best
     plane_normal_hint: tuple[float, float, float] | None = None  # expected table normal, camera frame (reject walls)
     above_margin: float = 0.0015  # m: points closer to the plane than this are table ...
     # ... or closer than this times depth^2 (m^-1): the sensor's depth noise grows with z^2 (about 2.5 sigma).
@@ -42,7 +42,11 @@ class SegmentationParams:
 
 
 def fit_plane_ransac(points: np.ndarray, params: SegmentationParams, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """Dominant plane ``n . p + d = 0`` (unit n) of a cloud by vectorised RANSAC and least-squares refinement."""
+    """Dominant plane ``n . p + d = 0`` (unit n) of a cloud by vectorised RANSAC and least-squares refinement.
+
+    All hypotheses are scored at once on a random subsample; the best is refined on
+    that subsample's inliers.
+    """
     if len(points) < 3:
         raise SegmentationError("too few points to fit a plane")
     sample = points[rng.integers(0, len(points), size=min(params.plane_sample, len(points)))]
@@ -62,11 +66,8 @@ def fit_plane_ransac(points: np.ndarray, params: SegmentationParams, rng: np.ran
     inliers = np.abs(sample @ normals.T + offsets) < params.plane_threshold  # (S, H)
     best = int(np.argmax(inliers.sum(axis=0)))
     n, d = normals[best], offsets[best]
-    # Refine on all inliers of the whole cloud (total least squares).
-    mask = np.abs(points @ n + d) < params.plane_threshold
-    inlier_points = points[mask]
-    if len(inlier_points) > 20000:  # the fit is as good on a random subset and far cheaper
-        inlier_points = inlier_points[rng.integers(0, len(inlier_points), 20000)]
+    # Refine by total least squares on the sample's inliers (thousands of points: as good as all of them).
+    inlier_points = sample[inliers[:, best]]
     if len(inlier_points) >= 3:
         centroid = inlier_points.mean(axis=0)
         _, _, vt = np.linalg.svd(inlier_points - centroid, full_matrices=False)
@@ -77,29 +78,53 @@ def fit_plane_ransac(points: np.ndarray, params: SegmentationParams, rng: np.ran
     return n, float(d)
 
 
-def euclidean_clusters(points: np.ndarray, tolerance: float, voxel: float) -> np.ndarray:
-    """Cluster label per point (connected components of voxels within ``tolerance``), ``(N,)`` int, largest first."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
-    if len(points) == 0:
-        return np.zeros(0, dtype=np.int64)
+def _voxelize(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Occupied voxels: point -> voxel index ``(N,)``, voxel centroids ``(V, 3)``, points per voxel ``(V,)``."""
     keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    # One integer per voxel (coordinates offset to be non-negative, 21 bits each) sorts faster than unique rows.
+    keys -= keys.min(axis=0)
+    packed = (keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]
+    _, inverse, counts = np.unique(packed, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     centroids = np.zeros((len(counts), 3))
     np.add.at(centroids, inverse, points)
     centroids /= counts[:, None]
-    pairs = cKDTree(centroids).query_pairs(tolerance, output_type="ndarray")
-    n = len(centroids)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else coo_matrix((n, n))
-    _, voxel_labels = connected_components(graph, directed=False)
-    sizes = np.bincount(voxel_labels, weights=counts)
+    return inverse, centroids, counts
+
+
+def _voxel_pairs(centroids: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs of voxel centroids within ``radius`` (each unordered pair once) and their distances."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(centroids)
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+    i, j = pairs[:, 0], pairs[:, 1]
+    return i, j, np.linalg.norm(centroids[i] - centroids[j], axis=1)
+
+
+def _components(n: int, i: np.ndarray, j: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Connected-component label per node, relabelled so that 0 is the heaviest component."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    sizes = np.bincount(labels, weights=weights)
     order = np.argsort(-sizes, kind="stable")
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    return rank[voxel_labels][inverse]
+    return rank[labels]
+
+
+def euclidean_clusters(points: np.ndarray, tolerance: float, voxel: float) -> np.ndarray:
+    """Cluster label per point (connected components of voxels within ``tolerance``), ``(N,)`` int, largest first."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    inverse, centroids, counts = _voxelize(points, voxel)
+    i, j, _ = _voxel_pairs(centroids, tolerance)
+    return _components(len(centroids), i, j, counts)[inverse]
 
 
 def segment_object(
@@ -111,7 +136,8 @@ def segment_object(
     plane's normal is oriented towards the camera, so "above the table" is the
     camera's side, and the table margin grows with depth like the sensor's noise.
     Sparse points that survive the margin (noise) are removed by a radius outlier
-    filter before clustering.
+    filter before clustering; both work on the ``cluster_voxel`` grid (densities and
+    links between voxel centroids), exact up to one voxel.
 
     Returns
     -------
@@ -126,15 +152,23 @@ def segment_object(
     height = points @ n + d
     margin = np.maximum(params.above_margin, params.above_margin_per_depth2 * points[:, 2] ** 2)
     above = points[height > margin]
-    if len(above) and params.outlier_min_neighbours > 0:
-        from scipy.spatial import cKDTree
-
-        neighbours = cKDTree(above).query_ball_point(above, params.outlier_radius, return_length=True)
-        above = above[neighbours > params.outlier_min_neighbours]  # the count includes the point itself
     if len(above) < params.min_cluster_points:
         raise SegmentationError("nothing above the table plane")
-    labels = euclidean_clusters(above, params.cluster_tolerance, params.cluster_voxel)
-    cluster = above[labels == 0]
+    # One voxel grid and one neighbour search serve both the outlier filter and the clustering.
+    inverse, centroids, counts = _voxelize(above, params.cluster_voxel)
+    i, j, distance = _voxel_pairs(centroids, max(params.cluster_tolerance, params.outlier_radius))
+    if params.outlier_min_neighbours > 0:
+        # Radius outlier removal at voxel level: points within outlier_radius of a voxel, its own included.
+        close = distance <= params.outlier_radius
+        density = counts + np.bincount(i[close], weights=counts[j[close]], minlength=len(counts))
+        density += np.bincount(j[close], weights=counts[i[close]], minlength=len(counts))
+        dense = density > params.outlier_min_neighbours
+    else:
+        dense = np.ones(len(counts), dtype=bool)
+    linked = (distance <= params.cluster_tolerance) & dense[i] & dense[j]
+    labels = _components(len(counts), i[linked], j[linked], np.where(dense, counts, 0))
+    keep = dense & (labels == 0)
+    cluster = above[keep[inverse]]
     if len(cluster) < params.min_cluster_points:
         raise SegmentationError(f"largest cluster has only {len(cluster)} points")
     return cluster, (n, d)
