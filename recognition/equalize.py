@@ -61,6 +61,7 @@ CLASS_RATIO = np.sqrt(2.0)  # lattice refinement between sample classes
 MAX_SAMPLES = 300_000  # below this, every disc uses PCL's own lattice
 SAMPLE_SPACING = 0.25  # coarse lattice spacing on the lifted surface, in leaves
 RIM_WEIGHT = 1e-6  # rim samples mark occupancy; their area weight is negligible
+RIM_SPACING = 0.4  # largest spacing of rim samples, in disc radii (sagitta < 2 % of the radius)
 
 
 class EqualizationError(RecognitionError):
@@ -101,9 +102,21 @@ def _group(keys: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def weighted_voxel_means(points: np.ndarray, weights: np.ndarray | None, leaf: float) -> np.ndarray:
-    """Mean of the points of every occupied voxel (``floor(p / leaf)``, anchored at the origin)."""
-    inverse, n = _group(_voxel_keys(points, leaf))
+    """Weighted mean of the points of every occupied voxel (``floor(p / leaf)``, anchored at the origin)."""
+    keys = np.floor(points * (1.0 / leaf)).astype(np.int64)
+    low = keys.min(axis=0)
+    span = keys.max(axis=0) - low + 1
     w = np.ones(len(points)) if weights is None else weights
+    if float(np.prod(span.astype(np.float64))) <= 4e6:
+        # Small bounding box: voxel sums straight into a dense grid.
+        keys -= low
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        size = int(np.prod(span))
+        total = np.bincount(flat, weights=w, minlength=size)
+        occupied = np.flatnonzero(total)
+        sums = [np.bincount(flat, weights=w * points[:, k], minlength=size)[occupied] for k in range(3)]
+        return np.stack(sums, axis=1) / total[occupied, None]
+    inverse, n = _group(keys)
     total = np.bincount(inverse, weights=w, minlength=n)
     means = np.stack([np.bincount(inverse, weights=w * points[:, k], minlength=n) for k in range(3)], axis=1)
     return means / total[:, None]
@@ -180,7 +193,27 @@ class _Fits:
 # Quadratic monomials of a point: g = (1, x, y, z, xx, xy, xz, yy, yz, zz).
 _N_MONOMIALS = 10
 _QUADRATIC_PAIRS = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
-_UPPER = np.triu_indices(_N_MONOMIALS)
+_EXPONENTS = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2)]
+
+
+def _product_layout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 35 distinct monomials of degree <= 4 among the products g_a g_b, as one (a, b) pair each,
+    and for every (a, b) the index of its monomial."""
+    index: dict[tuple[int, ...], int] = {}
+    first_a, first_b = [], []
+    where = np.empty((_N_MONOMIALS, _N_MONOMIALS), dtype=np.int64)
+    for a in range(_N_MONOMIALS):
+        for b in range(_N_MONOMIALS):
+            exponent = tuple(x + y for x, y in zip(_EXPONENTS[a], _EXPONENTS[b], strict=True))
+            if exponent not in index:
+                index[exponent] = len(index)
+                first_a.append(a)
+                first_b.append(b)
+            where[a, b] = index[exponent]
+    return np.array(first_a), np.array(first_b), where
+
+
+_PRODUCT_A, _PRODUCT_B, _PRODUCT_INDEX = _product_layout()  # 35 quartic monomials
 
 
 def _monomials(points: np.ndarray) -> np.ndarray:
@@ -210,7 +243,7 @@ def summarise_monomials(rel: np.ndarray, radius: float, cell: float) -> tuple[np
     exact sums of the quadratic monomials ``g`` and of their pairwise products, in units of ``radius``."""
     p = rel / radius
     g = _monomials(p)
-    products = g[:, _UPPER[0]] * g[:, _UPPER[1]]
+    products = g[:, _PRODUCT_A] * g[:, _PRODUCT_B]
     if cell <= 0:
         return p, g, products
     inverse, m = _group(np.floor(rel / cell).astype(np.int64))
@@ -220,24 +253,15 @@ def summarise_monomials(rel: np.ndarray, radius: float, cell: float) -> tuple[np
     return g_sum[:, 1:4] / g_sum[:, :1], g_sum, products_sum
 
 
-def _fit_surfaces(
-    queries: np.ndarray, atoms: tuple[np.ndarray, np.ndarray, np.ndarray], radius: float, order: int
-) -> _Fits:
-    """PCL's per-point plane and weighted polynomial fit for every query, over every input point.
+def _plane_moments(q: np.ndarray, p: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ball membership (neighbour x query), neighbour count, centroid and plane normal of every query.
 
-    Coordinates are relative to the cloud centroid and scaled by ``radius``. Both fits only need
-    weighted sums of the quadratic monomials ``g`` of the neighbours and of their pairwise products
-    (degree 4): ``B @ g`` and ``W @ (g g^T)`` are two matrix products over all query-point pairs,
-    and each query's local height-field system follows by expressing its local monomials
-    (1, u, v, u^2, uv, v^2) and height f as linear maps of ``g``.
+    ``q`` and the atoms ``p`` are in units of the search radius; ``g`` are the atoms' monomial sums.
     """
-    q = queries / radius
-    p, g, pair_products = atoms
     # Pair matrices are laid out (neighbour, query): the products below then run as wide, fast GEMMs.
     in_ball = cdist(p, q, "sqeuclidean") <= 1.0
     moments = (g.T @ in_ball).T
     count = moments[:, 0]
-    valid = count >= MIN_PLANE_NEIGHBOURS
     safe = np.maximum(count, 1.0)
     centroid = moments[:, 1:4] / safe[:, None]
     second = np.empty((len(q), 3, 3))
@@ -245,7 +269,25 @@ def _fit_surfaces(
         second[:, a, b] = second[:, b, a] = moments[:, 4 + k] / safe
     covariance = second - centroid[:, :, None] * centroid[:, None, :]
     _, vectors = np.linalg.eigh(covariance)
-    normal = vectors[:, :, 0]
+    return in_ball, count, centroid, vectors[:, :, 0]
+
+
+def _fit_surfaces(
+    queries: np.ndarray, atoms: tuple[np.ndarray, np.ndarray, np.ndarray], radius: float, order: int
+) -> _Fits:
+    """PCL's per-point plane and weighted polynomial fit for every query, over every input point.
+
+    Coordinates are relative to the cloud centroid and scaled by ``radius``. Both fits only need
+    weighted sums of the quadratic monomials ``g`` of the neighbours and of their pairwise products
+    (the 35 monomials of degree <= 4): ``B @ g`` and ``W @ (g g^T)`` are two matrix products over all
+    query-point pairs,
+    and each query's local height-field system follows by expressing its local monomials
+    (1, u, v, u^2, uv, v^2) and height f as linear maps of ``g``.
+    """
+    q = queries / radius
+    p, g, pair_products = atoms
+    in_ball, count, centroid, normal = _plane_moments(q, p, g)
+    valid = count >= MIN_PLANE_NEIGHBOURS
     mean = q - np.einsum("ij,ij->i", q - centroid, normal)[:, None] * normal
     v_axis = _unit_orthogonal(normal)
     u_axis = np.cross(normal, v_axis)
@@ -256,10 +298,8 @@ def _fit_surfaces(
         m = mean[idx]
         weights = np.exp(-cdist(p, m, "sqeuclidean"))
         weights *= in_ball[:, idx]
-        upper = (pair_products.T @ weights).T
-        gram = np.empty((len(idx), _N_MONOMIALS, _N_MONOMIALS))
-        gram[:, _UPPER[0], _UPPER[1]] = upper
-        gram[:, _UPPER[1], _UPPER[0]] = upper
+        quartic = (pair_products.T @ weights).T
+        gram = quartic[:, _PRODUCT_INDEX]
         ua, va, nn = u_axis[idx], v_axis[idx], normal[idx]
         u0 = -np.einsum("ij,ij->i", ua, m)
         v0 = -np.einsum("ij,ij->i", va, m)
@@ -308,7 +348,7 @@ def _disc_offsets(radius: float, step: float) -> np.ndarray:
 
 
 def _rim(radius: float, spacing: float) -> np.ndarray:
-    count = max(8, int(np.ceil(2 * np.pi * radius / spacing)))
+    count = max(12, int(np.ceil(2 * np.pi * radius / spacing)))
     angles = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
     return (radius * (1 - 1e-6)) * np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
@@ -322,7 +362,7 @@ def _sample_classes(radius: float, step: float, spacing: float) -> list[tuple[np
     current = spacing
     while current > step * (1 + 1e-9):
         interior = _disc_offsets(radius, current)
-        rim = _rim(radius, current)
+        rim = _rim(radius, min(current, RIM_SPACING * radius))
         weights = np.r_[np.full(len(interior), (current / step) ** 2), np.full(len(rim), RIM_WEIGHT)]
         classes.append((np.vstack([interior, rim]), weights))
         current /= CLASS_RATIO
@@ -331,13 +371,73 @@ def _sample_classes(radius: float, step: float, spacing: float) -> list[tuple[np
     return classes
 
 
-def _stretch(coefficients: np.ndarray, us: np.ndarray, vs: np.ndarray, disc: float) -> np.ndarray:
-    """Upper bound of the surface/plane length ratio of a lifted disc (``disc`` = R / r, scaled units)."""
-    k = coefficients
-    gu = k[:, 1] + 2 * k[:, 3] * us + k[:, 4] * vs
-    gv = k[:, 2] + k[:, 4] * us + 2 * k[:, 5] * vs
-    hessian = np.sqrt(4 * k[:, 3] ** 2 + 2 * k[:, 4] ** 2 + 4 * k[:, 5] ** 2)
-    slope = np.hypot(gu, gv) + hessian * disc
+def _disc_lift(
+    fits: _Fits, owner: np.ndarray, centre: np.ndarray, u_axis: np.ndarray, v_axis: np.ndarray, normal: np.ndarray, radius: float
+) -> np.ndarray:
+    """Per-disc coefficients ``(discs, xyz, 6)`` of the lifted sample position over (1, du, dv, du^2, du dv, dv^2).
+
+    A disc sample ``s = centre + du u + dv v`` (the point's own plane) is moved along the disc's
+    normal onto its query's polynomial surface with one Newton step, in the query's frame: with
+    ``(x, y, f)`` the sample's local coordinates there, ``t = (h(x, y) - f) / (n . n_query)``.
+    ``x``, ``y``, ``f`` are affine and ``h`` quadratic in ``(du, dv)``, so ``t`` and the lifted
+    position are quadratics in ``(du, dv)``; when the disc is the query's own (same plane),
+    this is exactly PCL's lift ``centre + du u + dv v + h(du, dv) n``.
+    """
+    frame = np.stack([fits.u_axis[owner], fits.v_axis[owner], fits.normal[owner]], axis=1)  # rows u, v, n
+    c = fits.coefficients[owner]
+    w0 = np.einsum("dij,dj->di", frame, centre - fits.mean[owner])
+    w1 = np.einsum("dij,dj->di", frame, u_axis)
+    w2 = np.einsum("dij,dj->di", frame, v_axis)
+    tilt = np.einsum("dj,dj->d", fits.normal[owner], normal)
+    # A disc nearly perpendicular to its query's plane (a rare sign of a degenerate fit) keeps the
+    # query's frame: it is then the query's own disc, shifted to the point's projection.
+    steep = np.abs(tilt) < 0.3
+    if steep.any():
+        q_frame = frame[steep]
+        shift = w0[steep].copy()
+        shift[:, 2] = 0.0
+        centre = centre.copy()
+        u_axis, v_axis, normal = u_axis.copy(), v_axis.copy(), normal.copy()
+        centre[steep] = fits.mean[owner][steep] + np.einsum("dij,di->dj", q_frame, shift)
+        u_axis[steep], v_axis[steep], normal[steep] = q_frame[:, 0], q_frame[:, 1], q_frame[:, 2]
+        w0[steep], w1[steep], w2[steep] = shift, (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)
+        tilt[steep] = 1.0
+    x0, x1, x2 = w0[:, 0] / radius, w1[:, 0] / radius, w2[:, 0] / radius
+    y0, y1, y2 = w0[:, 1] / radius, w1[:, 1] / radius, w2[:, 1] / radius
+    p0 = c[:, 0] + c[:, 1] * x0 + c[:, 2] * y0 + c[:, 3] * x0 * x0 + c[:, 4] * x0 * y0 + c[:, 5] * y0 * y0
+    px = c[:, 1] + 2 * c[:, 3] * x0 + c[:, 4] * y0
+    py = c[:, 2] + c[:, 4] * x0 + 2 * c[:, 5] * y0
+    height = radius * np.stack(
+        [
+            p0,
+            px * x1 + py * y1,
+            px * x2 + py * y2,
+            c[:, 3] * x1 * x1 + c[:, 4] * x1 * y1 + c[:, 5] * y1 * y1,
+            2 * c[:, 3] * x1 * x2 + c[:, 4] * (x1 * y2 + x2 * y1) + 2 * c[:, 5] * y1 * y2,
+            c[:, 3] * x2 * x2 + c[:, 4] * x2 * y2 + c[:, 5] * y2 * y2,
+        ],
+        axis=1,
+    )
+    offset = np.zeros_like(height)
+    offset[:, 0], offset[:, 1], offset[:, 2] = w0[:, 2], w1[:, 2], w2[:, 2]
+    t = (height - offset) / tilt[:, None]
+    lift = t[:, None, :] * normal[:, :, None]
+    lift[:, :, 0] += centre
+    lift[:, :, 1] += u_axis
+    lift[:, :, 2] += v_axis
+    return lift
+
+
+def _stretch(lift: np.ndarray, disc: float) -> np.ndarray:
+    """Upper bound of the surface/plane length ratio over each lifted disc of radius ``disc`` (metres)."""
+    # The quadratic part of the lift is along the disc normal only: |grad| at the centre + |Hessian| R.
+    normal_part = lift[:, :, 3:]
+    t3, t4, t5 = (np.linalg.norm(normal_part[:, :, k], axis=1) for k in range(3))
+    u_axis, v_axis = lift[:, :, 1], lift[:, :, 2]
+    # Slope of the lifted surface: how far the du/dv directions have been tilted out of the plane.
+    gu = np.sqrt(np.maximum((u_axis**2).sum(1) - 1.0, 0.0))
+    gv = np.sqrt(np.maximum((v_axis**2).sum(1) - 1.0, 0.0))
+    slope = np.hypot(gu, gv) + np.sqrt(4 * t3**2 + 2 * t4**2 + 4 * t5**2) * disc
     return np.sqrt(1.0 + slope * slope)
 
 
@@ -403,15 +503,22 @@ def equalize(
     fits = _fit_surfaces(queries.centroid, atoms, search_radius, polynomial_order)
 
     owner = queries.inverse
+    r = search_radius
+    # Each point's disc lies on its query's plane, centred on the point's projection, and is lifted
+    # by its query's polynomial (with every point its own query, exactly PCL's disc).
     keep = fits.valid[owner]
+    frame = np.stack([fits.u_axis, fits.v_axis], axis=1)[owner]
+    along = np.einsum("dij,dj->di", frame, rel - fits.mean[owner])
+    disc_mean = fits.mean[owner] + np.einsum("dij,di->dj", frame, along)
+    disc_u, disc_v, disc_n = fits.u_axis[owner], fits.v_axis[owner], fits.normal[owner]
     if not keep.any():
         raise EqualizationError(
             f"equalize: no point has {MIN_PLANE_NEIGHBOURS} neighbours within {search_radius:g} m; nothing to resample"
         )
+    points_kept = np.flatnonzero(keep)
     owner = owner[keep]
-    offset_to_mean = rel[keep] - fits.mean[owner]
-    u0 = np.einsum("ij,ij->i", offset_to_mean, fits.u_axis[owner])
-    v0 = np.einsum("ij,ij->i", offset_to_mean, fits.v_axis[owner])
+    lift = _disc_lift(fits, owner, disc_mean[points_kept], disc_u[points_kept], disc_v[points_kept], disc_n[points_kept], r)
+    lift[:, :, 0] += origin
 
     exact = _disc_offsets(upsampling_radius, upsampling_step)
     if len(owner) * len(exact) <= max_samples:
@@ -420,26 +527,10 @@ def equalize(
     else:
         spacing = max(upsampling_step, SAMPLE_SPACING * leaf)
         classes = _sample_classes(upsampling_radius, upsampling_step, spacing)
-        stretch = _stretch(fits.coefficients[owner], u0 / search_radius, v0 / search_radius, upsampling_radius / search_radius)
+        stretch = _stretch(lift, upsampling_radius)
         refine = np.log(np.maximum(stretch / STRETCH_TOLERANCE, 1.0)) / np.log(CLASS_RATIO)
         disc_class = np.clip(np.ceil(refine).astype(np.int64), 0, len(classes) - 1)
 
-    # Height over the point's disc, h(u0 + du, v0 + dv), is a quadratic in (du, dv) per disc, and so is
-    # each coordinate of the lifted sample: positions are one matrix product of per-disc coefficients
-    # with the monomials (1, du, dv, du^2, du dv, dv^2) of the class's lattice.
-    r = search_radius
-    c = fits.coefficients[owner]
-    x0, y0 = u0 / r, v0 / r
-    h0 = r * (c[:, 0] + c[:, 1] * x0 + c[:, 2] * y0 + c[:, 3] * x0 * x0 + c[:, 4] * x0 * y0 + c[:, 5] * y0 * y0)
-    h_u = c[:, 1] + 2 * c[:, 3] * x0 + c[:, 4] * y0
-    h_v = c[:, 2] + c[:, 4] * x0 + 2 * c[:, 5] * y0
-    ua, va, nn = fits.u_axis[owner], fits.v_axis[owner], fits.normal[owner]
-    centre = fits.mean[owner] + origin + u0[:, None] * ua + v0[:, None] * va
-    lift = np.stack(
-        [centre + h0[:, None] * nn, ua + h_u[:, None] * nn, va + h_v[:, None] * nn,
-         (c[:, 3, None] / r) * nn, (c[:, 4, None] / r) * nn, (c[:, 5, None] / r) * nn],
-        axis=2,
-    )  # fmt: skip  (discs, xyz, monomial)
     positions: list[np.ndarray] = []
     sample_weights: list[np.ndarray] = []
     for k, (offsets, weights) in enumerate(classes):
