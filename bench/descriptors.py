@@ -9,7 +9,8 @@ as the pipelines run them) and, where the reference tool exists, PCL's MLS + Vox
 SHOT on the same files (``pclref time``: median of 7 runs). ``pclref`` parses its text input on
 every run: the ``load`` column (PCL's VoxelGrid of the same file, dominated by parsing) estimates
 that overhead and the ``net`` columns subtract it. Our code runs with BLAS limited to one thread,
-like PCL.
+like PCL. On a machine shared with other work, ``--cpu`` compares CPU times (ours from
+``time.process_time``, PCL's from its child-process usage over its 7 runs) instead of wall times.
 
 ``--clue-study`` measures, on synthetic objects, the cross-modal 1-NN accuracy (train on camera
 views, test on tactile clouds) of ESF, SHOT, the concatenation and CLUE with several column
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import resource
 import shutil
 import subprocess
 import sys
@@ -40,17 +42,28 @@ from recognition.equalize import equalize  # noqa: E402
 
 
 def _median_time(fn: Callable[[], object], repeat: int) -> float:
+    """Median time of ``fn`` in seconds: CPU time of this process if ``CPU_CLOCK`` else wall time."""
+    clock = time.process_time if CPU_CLOCK else time.perf_counter
     times = []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start = clock()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return float(np.median(times))
 
 
 def _pcl_ms(pclref: str, *args: object) -> float:
+    """PCL's time per run in ms: its own median wall time over 7 runs, or (``CPU_CLOCK``) its mean CPU time."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     result = subprocess.run([pclref, "time", *map(str, args)], capture_output=True, text=True, timeout=900, check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if CPU_CLOCK:
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return 1e3 * cpu / 7.0
     return float(result.stdout.split()[0])
+
+
+CPU_CLOCK = False
 
 
 def _ours(points: np.ndarray, repeat: int) -> tuple[np.ndarray, float, dict[str, float]]:
@@ -104,7 +117,8 @@ def benchmark(clouds: list[Path], pclref: str | None, repeat: int) -> None:
                 line += f" {pcl['eq']:7.1f} {pcl['esf']:5.1f} {pcl['shot']:5.1f} {pcl['load']:5.1f} |"
                 line += f" {speedup:7.1f}x {speedup_net:4.1f}x | {esf_ratio:7.2f} {esf_ratio_net:5.2f}"
             print(line, flush=True)
-    print("ms per cloud (medians); speed-up = (PCL equalize + ESF + SHOT) / (our equalize + CLUE)")
+    clock = "CPU" if CPU_CLOCK else "wall"
+    print(f"{clock} ms per cloud (medians); speed-up = (PCL equalize + ESF + SHOT) / (our equalize + CLUE)")
     if rows:
         camera = [r for r in rows if r[0].startswith("cam") and 3000 <= r[1] <= 6000]
         print(f"speed-up, all clouds: median {np.median([r[2] for r in rows]):.1f}x")
@@ -155,16 +169,34 @@ def _yaw(points: np.ndarray, angle: float) -> np.ndarray:
     return points @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T
 
 
-def _camera_view(m, surface: np.ndarray, rng: np.random.Generator) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _camera_view(m, surface: np.ndarray, rng: np.random.Generator, stride: int = 2, distance: float | None = None):  # type: ignore[no-untyped-def]
     """The object on a table seen by a camera 0.6-0.8 m away, 25-55 degrees above the table, camera frame."""
     obj = _yaw(surface, rng.uniform(0, 2 * np.pi))
-    elevation, distance = np.radians(rng.uniform(25, 55)), rng.uniform(0.6, 0.8)
+    elevation = np.radians(rng.uniform(25, 55))
+    distance = rng.uniform(0.6, 0.8) if distance is None else distance
     # Camera frame: z forward (toward the object), y down. Rotate the world so that the camera looks along +z.
     ce, se = np.cos(elevation), np.sin(elevation)
     world_to_cam = np.array([[1.0, 0, 0], [0, -se, -ce], [0, ce, -se]])
     centre = np.array([0.0, 0.0, 0.04])
     cam = (obj - centre) @ world_to_cam.T + np.array([0.0, 0.0, distance])
-    return m._render(cam, rng, 2)
+    return m._render(cam, rng, stride)
+
+
+def camera_clouds(directory: Path, seed: int = 7) -> list[Path]:
+    """Full-resolution camera views of the study objects with 3000-5000 points, written as .xyz."""
+    m = _fixture_module()
+    rng = np.random.default_rng(seed)
+    paths = []
+    for label, surface in _objects(m, rng).items():
+        view = _camera_view(m, surface, rng, stride=1, distance=0.8)
+        if len(view) > 5000:
+            view = view[rng.choice(len(view), 4500, replace=False)]
+        if len(view) < 3000:
+            continue
+        path = directory / f"cam3-5k_{label}.xyz"
+        np.savetxt(path, view, fmt="%.6f")
+        paths.append(path)
+    return paths
 
 
 def _tactile(surface: np.ndarray, rng: np.random.Generator, pitch: float = 0.00833) -> np.ndarray:
@@ -229,6 +261,10 @@ def main() -> None:
     parser.add_argument("clouds", nargs="*", type=Path)
     parser.add_argument("--pclref", default="/tmp/pclref")
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--camera", action="store_true", help="add full-resolution 3-5k-point camera views of 8 objects")
+    parser.add_argument(
+        "--cpu", action="store_true", help="compare CPU times (ours: this process, PCL: its runs) instead of wall times"
+    )
     parser.add_argument("--clue-study", action="store_true", help="cross-modal accuracy of the CLUE scalings instead")
     parser.add_argument("--views", type=int, default=6, help="camera views per object in the study")
     parser.add_argument("--touches", type=int, default=3, help="tactile clouds per object in the study")
@@ -236,13 +272,18 @@ def main() -> None:
     args = parser.parse_args()
     from threadpoolctl import threadpool_limits
 
+    global CPU_CLOCK
+    CPU_CLOCK = args.cpu
     with threadpool_limits(limits=1):
         if args.clue_study:
             clue_study(args.views, args.touches, args.seed)
             return
         clouds = args.clouds or sorted((ROOT / "tests" / "fixtures" / "pcl").glob("*.xyz"))
         pclref = args.pclref if shutil.which(args.pclref) or Path(args.pclref).is_file() else None
-        benchmark(clouds, pclref, args.repeat)
+        with tempfile.TemporaryDirectory() as tmp:
+            if args.camera:
+                clouds = [*clouds, *camera_clouds(Path(tmp))]
+            benchmark(clouds, pclref, args.repeat)
 
 
 if __name__ == "__main__":

@@ -15,22 +15,28 @@ re-confirms a voxel that other samples already fill, and with a 6 cm search
 radius PCL's fits are quadratic in the number of points. This module computes
 the same result with far less work:
 
-1. **Fits where they differ.** The fit changes slowly with the query (its
-   Gaussian weights span 6 cm), so neighbourhoods are summarised per cell of a
-   fine grid (count, first and second moments: the plane is exact up to cell
-   membership at the ball's boundary) and fits are computed once per cell of
-   a query grid (every point itself when the cloud is small enough; otherwise
-   cells of ``leaf / 4`` to ``leaf``) by matrix products over all
-   query-cell pairs at once.
+1. **Fits as matrix products, where they differ.** Both fits need only weighted
+   sums of the quadratic monomials ``g`` of the neighbours and of their pairwise
+   products (35 monomials of degree <= 4): with ``B`` the ball indicator and
+   ``W`` the Gaussian weights over all query-neighbour pairs, ``B g`` gives
+   the planes and ``W (g g^T)`` every query's height-field system. Up to
+   ``EXACT_POINTS`` points every point is a query against every point (PCL's
+   computation). Larger clouds summarise neighbours per 5 mm cell (exact
+   monomial sums; ball membership and weight per cell) and fit once per cell
+   of a query grid (``leaf / 4`` to ``2 leaf``, the finest within the pair
+   budget): the fit changes slowly with the query, its weights spanning 6 cm.
 2. **Every point keeps its own disc.** Each input point is projected onto its
-   cell's plane and its disc is lifted onto its cell's polynomial, so the
-   extent of the union of discs (what decides the border voxels) is the
-   same as PCL's.
+   query's plane and its disc is lifted onto its query's polynomial, so the
+   extent of the union of discs (what decides the border voxels) follows the
+   input points as PCL's does.
 3. **Samples where they matter for occupancy.** Discs are sampled on PCL's own
-   lattice when the total stays within a budget; otherwise on a coarser
-   lattice plus the disc's rim (so that no voxel the disc reaches is lost),
+   lattice when the total stays within ``MAX_SAMPLES``; otherwise on a lattice
+   of about ``leaf / 4``, refined by sqrt(2) steps where the lifted surface
+   stretches, plus the disc's rim (so that no voxel the disc reaches is lost),
    with area weights so that voxel means stay area-weighted as PCL's are.
    Overlapping discs of a dense cloud fill each voxel many times anyway.
+   Lifted positions are one matrix product of per-disc quadratic coefficients
+   with the lattice's monomials.
 
 Equivalence is checked against pclref on the golden fixtures by voxel IoU
 (``tests/recognition/test_equalize_parity.py``).
