@@ -65,17 +65,19 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         names = builtin_object_names() if args.full else ["mouse", "hairpin"]
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         n = 0
         for name in names:
             for view in capture_object_views(name, 40, 2, seed=0):
                 write_pcd(Path(tmp) / name / f"{view.index:03d}.pcd", view.points)
                 n += 1
-        elapsed = time.perf_counter() - t0
+        elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     per_view = elapsed / n
     label = "full capture " if args.full else "capture (extrapolated to 600 views)"
     total = elapsed if args.full else per_view * 600
     print(f"{label} {total:6.1f} s (target < 120 s), {per_view * 1e3:.0f} ms per written view")
+    # CPU time (all threads) shows the cost when other work shares the cores and inflates the wall time.
+    print(f"cpu time per written view {cpu / n * 1e3:.0f} ms (all threads), {cpu / n * 600:.1f} s for 600 views")
 
 
 if __name__ == "__main__":
