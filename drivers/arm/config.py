@@ -41,6 +41,7 @@ class ArmConfig:
     fri_host: str = "0.0.0.0"  # local address the FRI socket binds to
     fri_port: int = 49938
     connect_timeout: float = 5.0  # s to wait for the first measurement packet
+    link_timeout: float = 0.5  # s without a measurement while a motion runs: the link is lost
     max_step: float = 0.0005  # m: command guard, largest setpoint change in one cycle
     max_rotation_step: float = 0.002  # rad per cycle
 

@@ -66,7 +66,6 @@ from drivers.errors import (
     SafetyLimitExceeded,
 )
 
-LINK_TIMEOUT = 0.5  # s without a measurement while a motion runs: the link is lost (the KRC stops long before)
 BACKOFF_DISTANCE = 0.005  # m
 MAX_SETTLE_TIME = 2.0  # s
 SETTLE_TOLERANCE = 0.0002  # m
@@ -187,8 +186,11 @@ class FriArm:
         max_rotation_step: float = 0.002,
         acceleration: float = 0.5,
         settle_speed: float = 0.002,
+        link_timeout: float = 0.5,
     ) -> None:
         self.limits = limits or SafetyLimits()
+        # Silence while a motion runs that counts as a lost link (the KRC itself stops much sooner).
+        self.link_timeout = link_timeout
         self._impedance = impedance or ImpedanceParams()
         validate_impedance(self._impedance)
         self.host, self.port = host, port
@@ -228,6 +230,7 @@ class FriArm:
             config.max_rotation_step,
             config.acceleration,
             config.settle_speed,
+            config.link_timeout,
         )
 
     # ------------------------------------------------------------------------------------------ lifecycle
@@ -479,7 +482,7 @@ class FriArm:
                     data, address = sock.recvfrom(4096)
                 except TimeoutError:
                     self.counters.timeouts += 1
-                    if self._job is not None and time.monotonic() - self._last_packet_wall > LINK_TIMEOUT:
+                    if self._job is not None and time.monotonic() - self._last_packet_wall > self.link_timeout:
                         self._fail_job(ArmFault("FRI link silent while commanding"), fault="link lost")
                     continue
                 except OSError:

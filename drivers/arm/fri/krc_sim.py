@@ -82,7 +82,7 @@ class KrcSim:
         remote: tuple[str, int],
         cycle_s: float = 0.001,
         lockstep: bool = True,
-        answer_timeout: float = 0.25,
+        answer_timeout: float = 1.0,
         quality_window: int = 100,
         bind: tuple[str, int] = ("127.0.0.1", 0),
     ) -> None:
