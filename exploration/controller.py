@@ -40,6 +40,37 @@ from exploration.grid import GridPlan, ee_pose_for_skin
 from exploration.recording import SessionWriter
 
 
+class DeviceClock:
+    """Maps the skin's device clock to host time, to tell when a frame was *sampled*.
+
+    A frame is decoded some time after the device sampled it (transport, host scheduling): on a
+    busy host, frames decoded after the arm settled may have been sampled while it still moved.
+    The offset ``host_time_ns - device_time`` of the frame with the least latency bounds the
+    sampling time of every frame from above; it is tracked as a running minimum that creeps up by
+    ``creep_ns`` per frame, so it follows a device clock running slower than the host (150 ppm at
+    150 Hz). The 32-bit microsecond device clock is unwrapped.
+    """
+
+    def __init__(self, creep_ns: int = 1000) -> None:
+        self.creep_ns = creep_ns
+        self._offset: int | None = None
+        self._last_raw: int | None = None
+        self._wraps = 0
+
+    def _device_ns(self, device_time_us: int) -> int:
+        if self._last_raw is not None and device_time_us < self._last_raw - (1 << 31):
+            self._wraps += 1
+        self._last_raw = device_time_us
+        return (device_time_us + self._wraps * (1 << 32)) * 1000
+
+    def update(self, frame: SkinFrame) -> int:
+        """Feed a frame (in decoding order); returns its estimated sampling time, host ns."""
+        device_ns = self._device_ns(int(frame.device_time_us))
+        offset = int(frame.host_time_ns) - device_ns
+        self._offset = offset if self._offset is None else min(self._offset + self.creep_ns, offset)
+        return device_ns + self._offset
+
+
 class SafetyAbort(ExplorationError):
     """A safety condition the controller detected itself (force, fault); carries the abort reason."""
 
@@ -94,6 +125,11 @@ class Controller:
         Session file (None: nothing recorded, e.g. replay).
     press_measure
         Module forces for the stop condition; default the skin's latest frame.
+    tare
+        Take tare frames above every vertex (default: when the calibration can tare).
+    clock
+        Live sessions: keep only frames sampled after an acquisition starts (see :class:`DeviceClock`);
+        None (replay): the frames the skin hands out.
     """
 
     def __init__(
@@ -109,6 +145,7 @@ class Controller:
         press_measure: Callable[[], np.ndarray] | None = None,
         on_tare_rejected: Callable[[int, str], None] | None = None,
         tare: bool | None = None,
+        clock: DeviceClock | None = None,
     ) -> None:
         self.arm = arm
         self.skin = skin
@@ -120,6 +157,7 @@ class Controller:
         self.writer = writer
         self.press_measure = press_measure or self._latest_skin_forces
         self.on_tare_rejected = on_tare_rejected
+        self.clock = clock
         can_tare = calibration is not None and getattr(calibration, "has_force", False) and hasattr(calibration, "with_tare")
         self.tare = can_tare if tare is None else tare
         self.last_state: ArmState | None = None
@@ -162,7 +200,17 @@ class Controller:
         return self._check_state(self.arm.move_to(T_base_ee, speed), vertex)
 
     def _acquire(self, vertex: int, purpose: str, n: int) -> list[SkinFrame]:
-        frames = self.skin.wait_frames(n, timeout=self.press_config.frame_timeout + n * 0.05)
+        """``n`` frames sampled after the call (live), or the recorded acquisition's frames (replay)."""
+        timeout = self.press_config.frame_timeout + n * 0.05
+        if self.clock is None:
+            frames = self.skin.wait_frames(n, timeout=timeout)
+        else:
+            called = time.monotonic_ns()
+            deadline = time.monotonic() + timeout
+            frames = []
+            while len(frames) < n:
+                batch = self.skin.wait_frames(n - len(frames), timeout=max(deadline - time.monotonic(), 0.01))
+                frames.extend(f for f in batch if self.clock.update(f) >= called)
         if self.writer is not None:
             self.writer.write(
                 "/skin/acquisition",

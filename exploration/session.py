@@ -29,7 +29,7 @@ from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
 from exploration.armlog import RecordingArm, ReplayArm, limits_from_dict, limits_to_dict
 from exploration.config import ObjectConfig, SessionConfig, config_from_dict
 from exploration.contacts import Contacts, module_positions_ee
-from exploration.controller import Controller, SafetyAbort
+from exploration.controller import Controller, DeviceClock, SafetyAbort
 from exploration.devices import Devices
 from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError
 from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
@@ -286,12 +286,12 @@ class _SkinErrorTag:
         return self._skin.latest()
 
 
-def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float) -> None:
-    """Before any motion: the skin streams, and its frames give forces (the calibration's or the device's)."""
+def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float) -> DeviceClock:
+    """Before any motion: the skin streams, its frames give forces; returns the device clock primed on them."""
     from exploration.controller import frame_forces
 
     try:
-        frames = devices.skin.wait_frames(1, timeout=timeout)
+        frames = devices.skin.wait_frames(20, timeout=timeout + 1.0)
     except DeviceError as exc:
         raise ExplorationError(f"the skin does not stream ({type(exc).__name__}: {exc})") from exc
     try:
@@ -301,6 +301,10 @@ def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float
             f"the skin's frames carry no forces ({devices.skin_transport} stream of counts only): give a calibration "
             "file with force models (vtac calibrate force)"
         ) from None
+    clock = DeviceClock()
+    for frame in frames:
+        clock.update(frame)
+    return clock
 
 
 def run_session(
@@ -376,7 +380,7 @@ def run_session(
     if calibration is not None and getattr(calibration, "has_force", False):
         devices.skin.set_calibration(calibration)
 
-    _check_skin_forces(devices, calibration, config.press.frame_timeout)
+    clock = _check_skin_forces(devices, calibration, config.press.frame_timeout)
     writer = SessionWriter(path)
     sim_start = devices.sim_time() if devices.sim_time else None
     segment = 0 if previous is None else len(previous.segments)
@@ -430,6 +434,7 @@ def run_session(
         writer=writer,
         press_measure=devices.press_measure,
         on_tare_rejected=tare_rejected,
+        clock=clock,
     )
     contacts: dict[int, Contacts] = dict(previous.contacts) if previous else {}
     total_contacts = sum(len(c.modules) for c in contacts.values())

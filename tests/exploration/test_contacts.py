@@ -86,3 +86,23 @@ def test_ransac_keeps_a_cloud_that_is_only_the_object_top() -> None:
     top = np.column_stack([rng.uniform(0.5, 0.6, 300), rng.uniform(-0.03, 0.03, 300), np.full(300, 0.025)])
     fit = remove_table(top, TableConfig(height=None))
     assert fit.keep.all()
+
+
+def test_device_clock_bounds_sampling_times_by_the_least_latency() -> None:
+    from exploration.controller import DeviceClock
+
+    clock = DeviceClock(creep_ns=0)
+    base = 10_000_000_000
+    latencies_ms = [3.0, 0.5, 2.0, 40.0]  # the 0.5 ms frame shows the real offset; 40 ms is a busy host
+    estimates = []
+    start_us = (1 << 32) - 100_000  # 0.1 s before the 32-bit device clock wraps
+    for k, latency in enumerate(latencies_ms):
+        device_us = start_us + k * 6667
+        frame = SkinFrame(k, device_us, base + device_us * 1000 + int(latency * 1e6), np.zeros((36, 4), np.uint16), None)
+        estimates.append(clock.update(frame))
+    sampled = [base + (start_us + k * 6667) * 1000 for k in range(4)]
+    # From the least-latency frame on, the estimate is the sampling time within that latency.
+    assert all(0 <= e - t <= 0.5e6 for e, t in zip(estimates[1:], sampled[1:], strict=True))
+    # The device clock wraps after 2^32 us: unwrapped, time keeps increasing.
+    wrapped = SkinFrame(9, 5, base + ((1 << 32) + 5) * 1000 + 500_000, np.zeros((36, 4), np.uint16), None)
+    assert 0 <= clock.update(wrapped) - (base + ((1 << 32) + 5) * 1000) <= 0.5e6
