@@ -180,7 +180,7 @@ def test_monitor_command_stop_exchange(fri_pair: tuple[FriArm, KrcSim, SimArm]) 
 def test_late_and_malformed_packets_are_survived(fri_pair: tuple[FriArm, KrcSim, SimArm]) -> None:
     fri, krc, _ = fri_pair
     old = MsrPacket()
-    old.header.send_seq = (fri._last_seq or 1) - 5  # a stale measurement, five cycles old
+    old.header.send_seq = (krc.counters.sent - 5) & 0xFFFF  # a stale measurement, five cycles old
     krc.send_raw(encode_msr(old))
     krc.send_raw(b"\x01\x02garbage")
     krc.send_raw(encode_cmd(CmdPacket()))  # a datagram of the wrong kind
@@ -205,7 +205,7 @@ def test_quality_drop_stops_commanding(fri_pair: tuple[FriArm, KrcSim, SimArm]) 
     worker = threading.Thread(target=press)
     worker.start()
     applied = krc.counters.commands_applied
-    assert krc.wait_for(lambda k: k.counters.commands_applied > applied + 50, 10.0)
+    assert krc.wait_for(lambda k: fri.moving and k.counters.commands_applied > applied + 50, 10.0)
     krc.force_quality(FriQuality.UNACCEPTABLE)
     worker.join(10.0)
     assert not worker.is_alive() and len(errors) == 1 and isinstance(errors[0], ArmFault)

@@ -136,18 +136,21 @@ def test_stop_aborts_and_recover_clears() -> None:
     arm = connected_arm(pacing=True)
     arm.move_to(pose((0.55, 0.0, 0.2)), 0.1)
     errors: list[BaseException] = []
-    started = threading.Event()
+    running = threading.Event()
+
+    def skin_measure() -> np.ndarray:  # called every cycle of a paced press: proves the press is under way
+        running.set()
+        return np.zeros((36, 3))
 
     def press() -> None:
-        started.set()
         try:
-            arm.press(StopCondition(depth=0.1, timeout=30.0), speed=0.01)
+            arm.press(StopCondition(module_force_above=50.0, depth=0.1, timeout=30.0), speed=0.01, skin=skin_measure)
         except BaseException as exc:
             errors.append(exc)
 
     worker = threading.Thread(target=press)
     worker.start()
-    started.wait(5.0)
+    assert running.wait(10.0)
     arm.stop()
     worker.join(10.0)
     assert not worker.is_alive() and len(errors) == 1 and isinstance(errors[0], MotionAborted)

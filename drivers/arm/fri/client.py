@@ -301,6 +301,12 @@ class FriArm:
     def quality(self) -> FriQuality:
         return FriQuality(self._msr.interface.quality) if self._msr else FriQuality.UNACCEPTABLE
 
+    @property
+    def moving(self) -> bool:
+        """Whether a motion (move, press or back-off) is being executed."""
+        job = self._job
+        return job is not None and not job.done.is_set()
+
     def commanding(self) -> bool:
         msr = self._msr
         return bool(
