@@ -46,14 +46,20 @@ def state_from_dict(data: dict[str, Any]) -> ArmState:
     )
 
 
+TRACE_DECIMATION = 10  # a press's per-cycle trace is recorded at a tenth of the arm's rate (100 Hz at 1 kHz)
+
+
 def press_to_dict(result: PressResult) -> dict[str, Any]:
-    return {
+    out: dict[str, Any] = {
         "reason": result.reason,
         "depth": result.depth,
         "max_force": result.max_force,
         "duration": result.duration,
         "state": state_to_dict(result.state),
     }
+    if result.trace:
+        out["trace"] = {name: np.asarray(values)[::TRACE_DECIMATION].tolist() for name, values in result.trace.items()}
+    return out
 
 
 def press_from_dict(data: dict[str, Any]) -> PressResult:
