@@ -17,7 +17,11 @@ module forces that :meth:`SimArm.module_forces` hands to the simulated skin.
 Simulated time advances only while a command runs (``move_to``, ``press``,
 ``settle``, ``step``); between commands the arm holds its state. Without
 ``pacing`` it runs as fast as it can (well above real time); with it, every
-command is paced to the wall clock.
+command is paced to the wall clock. A simulated skin that streams in wall-clock
+time samples :meth:`SimArm.module_forces` while commands run: a frame sampled a few
+wall milliseconds before a command returned shows the arm up to a few hundred
+simulated milliseconds earlier, so a reader that wants the state after a command
+must skip the frames that were already in flight when it returned.
 
 Skin stop conditions: running faster than real time, the simulated arm cannot
 wait for skin frames, so ``module_force_above`` / ``skin_force_above`` are evaluated
