@@ -151,6 +151,7 @@ def test_live_view_marks_modules_at_or_above_beta() -> None:
     assert "[" not in lines[6]  # module 30 at 0.5 N is shaded but not a contact
 
 
+@pytest.mark.slow
 def test_table_contacts_are_filtered_by_ransac_and_by_a_known_height(tmp_path: Path) -> None:
     from exploration.config import TableConfig
     from exploration.session import assemble_cloud
