@@ -62,6 +62,7 @@ ATOM_CELL = 1.0  # neighbour summary cell, in leaves
 QUERY_CELLS = (0.25, 0.5, 1.0, 2.0)  # query cells tried in turn, in leaves
 MAX_PAIRS = 2_000_000  # query x neighbour-cell pairs of the fits
 MAX_QUERIES_FLOOR = 200
+MAX_QUERIES = 2000  # cap on query cells: beyond it, per-query work outweighs the accuracy gained
 STRETCH_TOLERANCE = 1.5  # a lifted disc may stretch this much before its lattice is refined
 CLASS_RATIO = np.sqrt(2.0)  # lattice refinement between sample classes
 MAX_SAMPLES = 300_000  # below this, every disc uses PCL's own lattice
@@ -109,22 +110,28 @@ def _group(keys: np.ndarray) -> tuple[np.ndarray, int]:
 
 def weighted_voxel_means(points: np.ndarray, weights: np.ndarray | None, leaf: float) -> np.ndarray:
     """Weighted mean of the points of every occupied voxel (``floor(p / leaf)``, anchored at the origin)."""
-    keys = np.floor(points * (1.0 / leaf)).astype(np.int64)
-    low = keys.min(axis=0)
-    span = keys.max(axis=0) - low + 1
-    w = np.ones(len(points)) if weights is None else weights
-    if float(np.prod(span.astype(np.float64))) <= 4e6:
+    points = np.asarray(points, dtype=np.float64)
+    return _voxel_means_xyz([np.ascontiguousarray(points[:, k]) for k in range(3)], weights, leaf)
+
+
+def _voxel_means_xyz(coords: list[np.ndarray], weights: np.ndarray | None, leaf: float) -> np.ndarray:
+    """:func:`weighted_voxel_means` of points given as three coordinate arrays (fast contiguous passes)."""
+    cells = [np.floor(x * (1.0 / leaf)) for x in coords]
+    low = [float(c.min()) for c in cells]
+    span = [int(c.max() - lo) + 1 for c, lo in zip(cells, low, strict=True)]
+    w = np.ones(len(coords[0])) if weights is None else weights
+    if float(np.prod(np.array(span, dtype=np.float64))) <= 4e6:
         # Small bounding box: voxel sums straight into a dense grid.
-        keys -= low
-        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-        size = int(np.prod(span))
+        ix, iy, iz = ((c - lo).astype(np.int64) for c, lo in zip(cells, low, strict=True))
+        flat = (ix * span[1] + iy) * span[2] + iz
+        size = span[0] * span[1] * span[2]
         total = np.bincount(flat, weights=w, minlength=size)
         occupied = np.flatnonzero(total)
-        sums = [np.bincount(flat, weights=w * points[:, k], minlength=size)[occupied] for k in range(3)]
+        sums = [np.bincount(flat, weights=w * x, minlength=size)[occupied] for x in coords]
         return np.stack(sums, axis=1) / total[occupied, None]
-    inverse, n = _group(keys)
+    inverse, n = _group(np.stack(cells, axis=1).astype(np.int64))
     total = np.bincount(inverse, weights=w, minlength=n)
-    means = np.stack([np.bincount(inverse, weights=w * points[:, k], minlength=n) for k in range(3)], axis=1)
+    means = np.stack([np.bincount(inverse, weights=w * x, minlength=n) for x in coords], axis=1)
     return means / total[:, None]
 
 
@@ -504,7 +511,7 @@ def equalize(
         atoms = summarise_monomials(rel, search_radius, 0.0)
     else:
         atoms = summarise_monomials(rel, search_radius, ATOM_CELL * leaf)
-        limit = max(MAX_QUERIES_FLOOR, MAX_PAIRS // len(atoms[0]))
+        limit = min(MAX_QUERIES, max(MAX_QUERIES_FLOOR, MAX_PAIRS // len(atoms[0])))
         queries = _choose_cell(rel, [cell * leaf for cell in QUERY_CELLS], limit)
     fits = _fit_surfaces(queries.centroid, atoms, search_radius, polynomial_order)
 
@@ -537,7 +544,7 @@ def equalize(
         refine = np.log(np.maximum(stretch / STRETCH_TOLERANCE, 1.0)) / np.log(CLASS_RATIO)
         disc_class = np.clip(np.ceil(refine).astype(np.int64), 0, len(classes) - 1)
 
-    positions: list[np.ndarray] = []
+    coords: list[list[np.ndarray]] = [[], [], []]
     sample_weights: list[np.ndarray] = []
     for k, (offsets, weights) in enumerate(classes):
         members = np.flatnonzero(disc_class == k)
@@ -545,10 +552,10 @@ def equalize(
             continue
         du, dv = offsets[:, 0], offsets[:, 1]
         monomials = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv])
-        lifted = lift[members].reshape(-1, 6) @ monomials  # (discs * 3, samples)
-        positions.append(lifted.reshape(len(members), 3, -1).transpose(0, 2, 1).reshape(-1, 3))
+        for axis in range(3):
+            coords[axis].append((lift[members, axis, :] @ monomials).reshape(-1))  # (discs * samples,)
         sample_weights.append(np.tile(weights, len(members)))
-    return weighted_voxel_means(np.concatenate(positions), np.concatenate(sample_weights), leaf)
+    return _voxel_means_xyz([np.concatenate(c) for c in coords], np.concatenate(sample_weights), leaf)
 
 
 class Equalizer(TransformerMixin, BaseEstimator):

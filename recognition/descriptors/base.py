@@ -39,10 +39,11 @@ def as_cloud(points: Any, *, min_points: int = 1, what: str = "descriptor") -> n
     return np.ascontiguousarray(cloud)
 
 
-def spread_rank(cloud: np.ndarray, tolerance: float = 1e-9) -> int:
+def spread_rank(cloud: np.ndarray, tolerance: float = 1e-5) -> int:
     """Number of directions in which the cloud has extent (0 coincident, 1 collinear, 2 planar, 3 solid).
 
-    ``tolerance`` is relative to the largest singular value of the centred cloud.
+    ``tolerance`` is relative to the largest singular value of the centred cloud: thinner than
+    that, float32 grid coordinates (ESF) or covariances (SHOT, normals) resolve only rounding noise.
     """
     centred = cloud - cloud.mean(axis=0)
     singular = np.linalg.svd(centred, compute_uv=False)

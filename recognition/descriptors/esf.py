@@ -58,6 +58,7 @@ _STEPS = [np.concatenate([_OFFSETS * stride, -_OFFSETS * stride]).astype(np.int3
 # Contiguous copies per line-length bucket (8, 16, ..., 64 steps).
 _BUCKET_STEPS = [tuple(np.ascontiguousarray(s[:, :width]) for s in _STEPS) for width in range(8, GRID + 1, 8)]
 _CHUNK_CELLS = 1 << 16  # cells per chunk: the temporaries stay in cache
+_BYTE_SUM = np.uint64(0x0101010101010101)  # (word * this) >> 56 = sum of the word's 8 bytes (each <= 1)
 
 
 def grid_cells(scaled: np.ndarray) -> np.ndarray:
@@ -82,32 +83,38 @@ def walk_lines(lut: np.ndarray, start: np.ndarray, end: np.ndarray) -> tuple[np.
     """Occupied and visited cell counts of every line, walked as PCL's ``lci`` walks them.
 
     PCL visits ``max(L, 1)`` cells (``L`` the largest axis delta): the start cell and the
-    Bresenham steps up to, but excluding, the end cell. All lines are walked at once, in
-    buckets of similar length (so that little padding is evaluated) and cache-sized chunks.
-    Padded steps repeat the last visited cell, whose count is then taken off again.
+    Bresenham steps up to, but excluding, the end cell. All lines are walked at once, sorted into
+    buckets of similar length (so that little padding is evaluated) and cut into cache-sized
+    chunks. Padded steps repeat the last visited cell, whose count is then taken off again.
     """
     delta = end - start
     magnitude = np.abs(delta)
     length = magnitude.max(axis=1)
     visited = np.maximum(length, 1)
-    rows = length[:, None] * GRID + magnitude + (delta < 0) * (GRID * GRID)
-    start_flat = start @ _STRIDES
-    occupied = np.zeros(len(start), dtype=np.int64)
     bucket = ((visited - 1) >> 3).astype(np.int8)
     order = np.argsort(bucket, kind="stable")  # radix sort for int8
+    rows = (length[:, None] * GRID + magnitude + (delta < 0) * (GRID * GRID))[order]
+    start_flat = (start[:, 0] * (GRID * GRID) + start[:, 1] * GRID + start[:, 2])[order]
+    visited_sorted = visited[order]
+    occupied_sorted = np.empty(len(start), dtype=np.int64)
     bounds = np.r_[0, np.cumsum(np.bincount(bucket, minlength=len(_BUCKET_STEPS)))]
     for b, (steps_x, steps_y, steps_z) in enumerate(_BUCKET_STEPS):
         width = steps_x.shape[1]
         chunk = max(1, _CHUNK_CELLS // width)
         for low in range(bounds[b], bounds[b + 1], chunk):
-            idx = order[low : min(low + chunk, bounds[b + 1])]
-            r = rows[idx]
+            sel = slice(low, min(low + chunk, bounds[b + 1]))
+            r = rows[sel]
             flat = np.take(steps_x, r[:, 0], axis=0)
             flat += np.take(steps_y, r[:, 1], axis=0)
             flat += np.take(steps_z, r[:, 2], axis=0)
-            flat += start_flat[idx, None]
+            flat += start_flat[sel, None]
             inside = np.take(lut, flat)
-            occupied[idx] = inside.sum(axis=1, dtype=np.int32) - (width - visited[idx]) * inside[:, -1]
+            # Rows are multiples of 8 cells of 0/1 bytes: sum 8 at a time as the bytes of a uint64.
+            words = inside.view(np.uint64)
+            counts = ((words * _BYTE_SUM) >> np.uint64(56)).sum(axis=1)
+            occupied_sorted[sel] = counts - (width - visited_sorted[sel]) * inside[:, -1]
+    occupied = np.empty_like(occupied_sorted)
+    occupied[order] = occupied_sorted
     return occupied, visited.astype(np.int64)
 
 
@@ -126,9 +133,10 @@ def _draw_triples(points: np.ndarray, rng: np.random.Generator, n_triples: int) 
 
     Returns the index triples ``(n, 3)``, their angle bins ``(n, 3)`` (angles at p1, p3, p2,
     folded to [0, pi/2]), the side lengths ``a = |p1p2|``, ``b = |p1p3|``, ``c = |p2p3|`` and
-    Heron's area^2, all in grid units.
+    the area^2, all in grid units.
     """
     n = len(points)
+    coords = [np.ascontiguousarray(points[:, k]) for k in range(3)]
     chunks: list[tuple[np.ndarray, ...]] = []
     have = 0
     drawn = 0
@@ -142,30 +150,40 @@ def _draw_triples(points: np.ndarray, rng: np.random.Generator, n_triples: int) 
         drawn += batch
         idx = rng.integers(0, n, size=(batch, 3), dtype=np.int32)
         idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
-        p1, p2, p3 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
-        v21, v31, v23 = p2 - p1, p3 - p1, p2 - p3
-        a = np.sqrt(np.einsum("ij,ij->i", v21, v21))
-        b = np.sqrt(np.einsum("ij,ij->i", v31, v31))
-        c = np.sqrt(np.einsum("ij,ij->i", v23, v23))
-        s = 0.5 * (a + b + c)
-        area_sq = s * (s - a) * (s - b) * (s - c)
+        i1, i2, i3 = idx[:, 0], idx[:, 1], idx[:, 2]
+        # Component arrays: v21 = p2 - p1, v31 = p3 - p1, v23 = p2 - p3.
+        p1 = [x[i1] for x in coords]
+        p2 = [x[i2] for x in coords]
+        p3 = [x[i3] for x in coords]
+        v21 = [q - p for p, q in zip(p1, p2, strict=True)]
+        v31 = [q - p for p, q in zip(p1, p3, strict=True)]
+        v23 = [p - q for p, q in zip(p2, p3, strict=True)]
+        # Heron's area^2 as PCL thresholds it, evaluated as |v21 x v31|^2 / 4: the same value without
+        # Heron's float cancellation, which lets rounding noise pass for a triangle on collinear points.
+        cx = v21[1] * v31[2] - v21[2] * v31[1]
+        cy = v21[2] * v31[0] - v21[0] * v31[2]
+        cz = v21[0] * v31[1] - v21[1] * v31[0]
+        area_sq = 0.25 * (cx * cx + cy * cy + cz * cz)
         good = np.flatnonzero(area_sq > MIN_AREA_SQUARED)
-        a, b, c, area_sq = a[good], b[good], c[good], area_sq[good]
-        v21, v31, v23 = v21[good], v31[good], v23[good]
+        idx, area_sq = idx[good], area_sq[good]
+        v21, v31, v23 = ([u[good] for u in v] for v in (v21, v31, v23))
+        a = np.sqrt(v21[0] * v21[0] + v21[1] * v21[1] + v21[2] * v21[2])
+        b = np.sqrt(v31[0] * v31[0] + v31[1] * v31[1] + v31[2] * v31[2])
+        c = np.sqrt(v23[0] * v23[0] + v23[1] * v23[1] + v23[2] * v23[2])
         cosines = np.abs(
             np.stack(
                 [
-                    np.einsum("ij,ij->i", v21, v31) / (a * b),
-                    np.einsum("ij,ij->i", v23, v31) / (c * b),
-                    np.einsum("ij,ij->i", v23, v21) / (c * a),
+                    (v21[0] * v31[0] + v21[1] * v31[1] + v21[2] * v31[2]) / (a * b),
+                    (v23[0] * v31[0] + v23[1] * v31[1] + v23[2] * v31[2]) / (c * b),
+                    (v23[0] * v21[0] + v23[1] * v21[1] + v23[2] * v21[2]) / (c * a),
                 ],
                 axis=1,
             )
         )
         # PCL redraws when rounding pushes |cos| past 1 (acos gives NaN): the same triples are dropped here.
         ok = (cosines <= 1.0).all(axis=1)
-        bins = _round(np.arccos(cosines[ok]) * ((BINS - 1) / (np.pi / 2)))
-        chunks.append((idx[good][ok], bins, a[ok], b[ok], c[ok], area_sq[ok]))
+        bins = _round(np.arccos(cosines[ok]) * np.float32((BINS - 1) / (np.pi / 2)))
+        chunks.append((idx[ok], bins, a[ok], b[ok], c[ok], area_sq[ok]))
         have += int(ok.sum())
     return tuple(np.concatenate(parts)[:n_triples] for parts in zip(*chunks, strict=True))
 

@@ -115,3 +115,38 @@ def test_bad_clouds_raise_typed_errors(cloud: np.ndarray, message: str) -> None:
     with pytest.raises(DescriptorError, match=message) as info:
         ESF().compute(cloud)
     assert isinstance(info.value, RecognitionError)
+
+
+def test_nearly_collinear_cloud_is_rejected() -> None:
+    # Thinner than float32 grid coordinates can resolve: PCL would bin rounding noise.
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 0.1, 200)
+    cloud = np.c_[t, 2 * t, np.zeros_like(t)] + rng.normal(0, 1e-9, (200, 3))
+    with pytest.raises(DescriptorError, match="collinear"):
+        ESF().compute(cloud)
+
+
+def test_rarely_valid_triangles_end_the_sampling_instead_of_looping() -> None:
+    # 600 points on a line and one beside it: under 0.5 % of random triples are triangles, so 20000
+    # of them need more draws than the sampler allows (PCL's redraw loop would just keep going).
+    line = np.outer(np.linspace(0, 0.1, 600), [1.0, 0.0, 0.0])
+    cloud = np.vstack([line, [[0.05, 0.03, 0.0]]])
+    with pytest.raises(DescriptorError, match="non-degenerate triangles"):
+        ESF().compute(cloud)
+
+
+def test_few_distinct_positions_still_work() -> None:
+    # Many points on three distinct positions: only triples with one point from each are valid.
+    cloud = np.repeat(np.array([[0.0, 0.0, 0.5], [0.05, 0.0, 0.5], [0.0, 0.05, 0.5]]), 20, axis=0)
+    vector = ESF().compute(cloud)
+    assert np.isfinite(vector).all() and np.isclose(vector.sum(), 1.0)
+
+
+def test_descriptors_clone_like_scikit_learn_estimators() -> None:
+    from sklearn.base import clone
+
+    for name, cls in DESCRIPTORS.items():
+        original = cls()
+        copy = clone(original)
+        assert copy.get_params() == original.get_params(), name
+        assert copy is not original
