@@ -533,7 +533,12 @@ def replay_session(
     """
     started = time.monotonic()
     recorded = read_recorded_session(session)
-    config = recorded.config if beta is None else recorded.config.replace(press__beta=beta)
+    config = recorded.config
+    if beta is not None:
+        # The motions are the recorded ones: only the contact threshold matters, so a beta above the
+        # recorded per-module press cap is fine here.
+        cap = config.press.module_force_max
+        config = config.replace(press__beta=beta, press__module_force_max=cap if cap is None or cap > beta else None)
     contacts: dict[int, Contacts] = {}
     total = len(recorded.plan)
     total_contacts = 0

@@ -63,6 +63,9 @@ def test_replay_with_another_beta_recomputes_from_the_raw_stream(explored: dict[
     again = np.load(strict.contacts_file)  # type: ignore[arg-type]
     assert 0 < len(again["points"]) < len(original["points"])
     assert np.all(np.linalg.norm(again["forces"], axis=1) >= 2.0)
+    # A beta above the recorded per-module press cap is fine: the motions are the recorded ones.
+    stricter = replay_session(result.session, tmp_path / "stricter.pcd", beta=4.5)
+    assert stricter.contacts < strict.contacts
     # Every strict contact was a contact at beta = 0.8 N, at the same place with the same force.
     keys = {(v, m) for v, m in zip(original["vertices"], original["modules"], strict=True)}
     assert all((v, m) in keys for v, m in zip(again["vertices"], again["modules"], strict=True))
