@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -34,6 +35,7 @@ import numpy as np
 from drivers.camera.base import CameraFrame, Intrinsics, depth_to_points
 from drivers.camera.segmentation import SegmentationParams, segment_object
 from drivers.errors import ConfigError, DeviceNotConnected
+from drivers.sim.objects import ObjectModel
 from drivers.sim.world import World
 
 
@@ -258,8 +260,12 @@ def capture_object_views(
     noise: PrimeSenseNoise | None = None,
     segmentation: SegmentationParams | None = None,
     table_height: float = 0.0,
+    model: ObjectModel | None = None,
 ) -> Iterator[CapturedView]:
-    """Views of one built-in object as the seed captured them: ``n_views`` over ``n_poses`` placements.
+    """Views of one object as the seed captured them: ``n_views`` over ``n_poses`` placements.
+
+    ``label`` names a built-in object, or labels ``model`` (e.g. a user's mesh from
+    :func:`~drivers.sim.objects.load_object`) when one is given.
 
     Each view is rendered, the table plane removed and the object cluster kept
     (:func:`~drivers.camera.segmentation.segment_object`), in the camera frame or the
@@ -273,8 +279,10 @@ def capture_object_views(
         raise ConfigError("frame must be 'camera' or 'base'")
     if n_poses <= 0 or n_views < n_poses:
         raise ConfigError("need at least one pose and one view per pose")
-    model = builtin_object(label)
-    object_number = list(BUILTIN_OBJECTS).index(label)
+    if model is None:
+        model = builtin_object(label)
+    # Seeds per object: built-ins by their number, other objects by a stable hash of their label.
+    object_number = list(BUILTIN_OBJECTS).index(label) if label in BUILTIN_OBJECTS else 1000 + zlib.crc32(label.encode()) % 100000
     rng = np.random.default_rng([seed, object_number])
     placements = object_placements(n_poses, rng)
     per_pose = [n_views // n_poses + (1 if k < n_views % n_poses else 0) for k in range(n_poses)]

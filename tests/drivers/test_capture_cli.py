@@ -52,3 +52,20 @@ def test_bad_input_is_one_line_exit_2(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and "teapot" in result.stderr
     assert main(["capture", "--views", "1", "--poses", "2", "-o", str(tmp_path)]) == 2
+
+
+def test_capture_a_user_mesh(tmp_path: Path) -> None:
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh.create_box(80.0, 40.0, 15.0)  # millimetres
+    mesh.compute_triangle_normals()
+    path = tmp_path / "brick.stl"
+    assert o3d.io.write_triangle_mesh(str(path), mesh)
+    out = tmp_path / "visual"
+    assert (
+        main(["capture", "--object", str(path), "--mesh-scale", "0.001", "--views", "2", "--frame", "base", "-o", str(out)]) == 0
+    )
+    cloud = load_points(out / "brick" / "000.pcd")
+    top = cloud[cloud[:, 2] > 0.01]
+    assert len(top) > 200 and np.median(top[:, 2]) == pytest.approx(0.015, abs=0.0015)  # the brick's top, in metres
+    assert cloud[:, 2].max() < 0.022

@@ -14,7 +14,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Render views of built-in objects with the simulated Xtion-like camera, remove the table plane, "
         "keep the object cluster and write DIR/<label>/NNN.pcd (like a person walking around the table with a camera).",
     )
-    capture.add_argument("--object", default="all", metavar="NAME", help="built-in object name, or 'all' (default)")
+    capture.add_argument(
+        "--object", default="all", metavar="NAME", help="built-in object name, 'all' (default), or a mesh file (STL, OBJ, PLY)"
+    )
+    capture.add_argument("--mesh-scale", type=float, default=1.0, metavar="S", help="mesh units to metres (0.001 for mm)")
     capture.add_argument("--views", type=int, default=40, metavar="N", help="views per object (default 40)")
     capture.add_argument("--poses", type=int, default=2, metavar="P", help="placements of each object on the table (default 2)")
     capture.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -38,14 +41,21 @@ def run_capture(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from drivers.sim.camera import capture_object_views
-    from drivers.sim.objects import builtin_object_names
+    from drivers.sim.objects import MESH_SUFFIXES, ObjectModel, builtin_object_names, load_object
     from recognition.clouds import write_cloud
     from vtac.cli import UsageError
 
-    names = builtin_object_names() if args.object == "all" else [args.object]
-    unknown = [n for n in names if n not in builtin_object_names()]
-    if unknown:
-        raise UsageError(f"unknown object {unknown[0]!r}; see 'vtac objects'")
+    models: dict[str, ObjectModel | None]
+    if args.object == "all":
+        models = dict.fromkeys(builtin_object_names())
+    elif Path(args.object).suffix.lower() in MESH_SUFFIXES:
+        user = load_object(args.object, scale=args.mesh_scale)
+        models = {user.name: user}
+    elif args.object in builtin_object_names():
+        models = {args.object: None}
+    else:
+        raise UsageError(f"unknown object {args.object!r}; see 'vtac objects', or give a mesh file")
+    names = list(models)
     if args.views <= 0 or args.poses <= 0 or args.views < args.poses:
         raise UsageError("--views and --poses must be positive, with at least one view per pose")
     output = Path(args.output)
@@ -57,7 +67,7 @@ def run_capture(args: argparse.Namespace) -> int:
         task = progress.add_task("capture", total=len(names) * args.views)
         for name in names:
             progress.update(task, description=name)
-            for view in capture_object_views(name, args.views, args.poses, args.seed, args.frame):
+            for view in capture_object_views(name, args.views, args.poses, args.seed, args.frame, model=models[name]):
                 write_cloud(output / name / f"{view.index:03d}.pcd", view.points)
                 progress.advance(task)
     print(f"wrote {len(names) * args.views} clouds of {len(names)} objects to {output}", file=sys.stderr)
