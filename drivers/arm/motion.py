@@ -194,6 +194,7 @@ class PressMonitor:
         self.direction = np.asarray(direction, dtype=np.float64)
         self.travel = travel
         self.max_force = 0.0
+        self.last_force = 0.0  # N, the force of the latest check_force()
         self.depth = 0.0
         self._force_limit = limits.max_force
         self._force_above = stop.force_above
@@ -204,6 +205,7 @@ class PressMonitor:
 
     def check_force(self, wrench: np.ndarray) -> PressReason | None:
         force = math.sqrt(float(wrench[0]) ** 2 + float(wrench[1]) ** 2 + float(wrench[2]) ** 2)
+        self.last_force = force
         if force > self.max_force:
             self.max_force = force
         if force > self._force_limit:

@@ -403,7 +403,7 @@ class SimArm:
                     reason = monitor.check_motion(self._x[:3], elapsed, done, at_rest)
                 trace_t.append(self._t)
                 trace_depth.append(monitor.depth)
-                trace_force.append(monitor.max_force if reason else math.sqrt(float(measured[:3] @ measured[:3])))
+                trace_force.append(monitor.last_force)
                 if reason is not None:
                     break
                 pacer(self._t - t0)
