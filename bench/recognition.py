@@ -20,9 +20,10 @@ shapes, rings); visual = a dense noisy view of the top and the walls facing
 the camera (~3000 points), tactile = skin-module positions (8.3 mm pitch) on
 the top surface. ``--sim``: the simulated world's 15 built-in objects; visual
 = segmented views of the simulated PrimeSense camera (40 per object), tactile
-= module positions over the object where the top surface stands above the
-table (a height-raster stand-in for a full exploration session: no pad
-compliance, no force threshold).
+= the union over presses at the vertices of a 1 cm grid of the skin-module
+positions whose surface lies within 4 mm (pad travel) of the highest point
+under the skin (a height-raster stand-in for a full exploration session: no
+force model, no 0.8 N threshold).
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 PITCH = 0.05 / 6  # skin module pitch (m)
+GRID_STEP = 0.01  # exploration grid step (m), the seed's 1 cm
+COMPLIANCE = 0.004  # pad travel (m): modules this far below the first contact still touch
 
 
 # -- synthetic objects -----------------------------------------------------------------------------------------
@@ -143,16 +146,23 @@ def write_sim(root: Path, n_visual: int, n_tactile: int, seed: int = 0) -> None:
         for view in capture_object_views(name, n_views=n_visual, n_poses=2, seed=seed, frame="base"):
             write_cloud(root / "visual" / name / f"{view.index:03d}.pcd", view.points)
         rng = np.random.default_rng([seed, number, 1])
+        modules = (np.stack(np.meshgrid(np.arange(6), np.arange(6)), axis=-1).reshape(-1, 2) - 2.5) * PITCH
         for i, (x, y, yaw) in enumerate(object_placements(n_tactile, rng)):
             world = World()
             world.add(builtin_object(name), (x, y), yaw)
             low, high = world.objects[0].world_bounds()
-            xs = np.arange(low[0] - PITCH, high[0] + PITCH, PITCH) + rng.uniform(0, PITCH)
-            ys = np.arange(low[1] - PITCH, high[1] + PITCH, PITCH) + rng.uniform(0, PITCH)
-            xy = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-            z = world.height_at(xy)
-            touched = z > world.table_height + 0.001
-            write_cloud(root / "tactile" / name / f"{i:03d}.pcd", np.column_stack([xy[touched], z[touched]]))
+            # presses at the vertices of a 1 cm grid over the object (the seed's step); each press touches the
+            # modules whose surface lies within the pad compliance of the highest point under the skin
+            xs = np.arange(low[0], high[0] + GRID_STEP, GRID_STEP) + rng.uniform(-GRID_STEP / 2, GRID_STEP / 2)
+            ys = np.arange(low[1], high[1] + GRID_STEP, GRID_STEP) + rng.uniform(-GRID_STEP / 2, GRID_STEP / 2)
+            points = []
+            for vertex in np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2):
+                xy = vertex + modules
+                z = world.height_at(xy)
+                touched = (z > world.table_height + 0.001) & (z >= z.max() - COMPLIANCE)
+                points.append(np.column_stack([xy[touched], z[touched]]))
+            cloud = np.unique(np.round(np.vstack(points), 5), axis=0)
+            write_cloud(root / "tactile" / name / f"{i:03d}.pcd", cloud)
         print(f"  {name}: {time.perf_counter() - started:.1f} s", file=sys.stderr)
 
 
