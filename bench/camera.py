@@ -51,7 +51,9 @@ def main() -> None:
     camera = SimCamera(world, seed=0)
     T = look_at(np.array([0.25, -0.55, 0.6]), np.array([0.55, 0.0, 0.01]))
     camera.render(T)  # build the scene once
+    cpu0 = time.process_time()
     render = best_of(lambda: camera.render(T), 7)
+    render_cpu = (time.process_time() - cpu0) / 7
     frame = camera.render(T)
     segment = best_of(lambda: segment_object(frame.points, seed=0), 5)
     rays = np.zeros((camera.intrinsics.width * camera.intrinsics.height, 6), dtype=np.float32)
@@ -59,7 +61,10 @@ def main() -> None:
     rays[:, :3] = T[:3, 3]
     rays[:, 3:] = directions / np.linalg.norm(directions, axis=1, keepdims=True)
     bare = best_of(lambda: world.cast_rays_f32(rays), 7)
-    print(f"one view      {render * 1e3:6.1f} ms (target < 100 ms), {len(frame.points)} points")
+    print(
+        f"one view      {render * 1e3:6.1f} ms (target < 100 ms), {len(frame.points)} points, "
+        f"{render_cpu * 1e3:.1f} ms cpu (all threads)"
+    )
     print(f"segmentation  {segment * 1e3:6.1f} ms (table plane RANSAC + Euclidean clusters)")
     print(f"reference     {bare * 1e3:6.1f} ms bare ray cast of 640 x 480 rays   view / ray cast = {render / bare:.1f}")
 
