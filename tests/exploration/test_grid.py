@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -71,3 +73,25 @@ def test_workspace_check_names_the_vertex_outside() -> None:
     with pytest.raises(PlanError, match="vertex 0"):  # the deepest press would go below the workspace
         deep = plan_grid(Box((0.5, 0.0), (0.6, 0.02), 0.02), step=0.01, max_depth=0.2)
         check_workspace(deep, SafetyLimits(), DEFAULT_T_EE_SKIN)
+
+
+def test_box_from_a_simulated_camera_view_of_the_object(tmp_path: Path) -> None:
+    from drivers.camera.segmentation import segment_object
+    from drivers.sim.camera import SimCamera, look_at
+    from drivers.sim.objects import builtin_object
+    from drivers.sim.world import World
+    from exploration.config import SessionConfig
+    from exploration.session import resolve_box
+    from recognition.clouds import write_cloud
+
+    world = World()
+    placed = world.add(builtin_object("small_tape"), (0.6, 0.05), 0.0)
+    T = look_at(np.array([0.45, 0.05, 0.55]), np.array([0.6, 0.05, 0.0]))
+    rng = np.random.default_rng(0)
+    points, _ = segment_object(SimCamera(world).render(T, rng).points, None, rng)
+    path = write_cloud(tmp_path / "visual.pcd", points @ T[:3, :3].T + T[:3, 3])  # the object in the base frame
+    box = resolve_box(SessionConfig().replace(grid__visual_cloud=str(path), table__height=0.0), None)
+    low, high = placed.world_bounds()
+    np.testing.assert_allclose(box.xy_min, low[:2], atol=0.004)
+    np.testing.assert_allclose(box.xy_max, high[:2], atol=0.004)
+    assert box.top_z == pytest.approx(high[2], abs=0.003)
