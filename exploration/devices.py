@@ -11,6 +11,7 @@ protocol over a pseudo-terminal, read by the real serial driver.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from exploration.errors import ConfigError, ExplorationError
 from exploration.grid import Box
 
 RawListener = Callable[[int, Any], None]
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -80,8 +82,8 @@ class Devices:
         for close in closers:
             try:
                 close()
-            except Exception:  # closing the rest matters more than one failing close
-                pass
+            except Exception:  # closing the rest matters more than one failing close; say which failed
+                log.exception("closing %s failed", getattr(close, "__qualname__", close))
 
     def __enter__(self) -> Devices:
         return self
