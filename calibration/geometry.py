@@ -22,6 +22,7 @@ the plate-fitted skin plane's.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,7 +31,7 @@ import numpy as np
 
 from calibration.errors import InsufficientDataError
 from calibration.model import ProcedureRecord, SkinCalibration, transform_points, utc_now
-from drivers.arm.base import TOOL_DOWN, Arm, ImpedanceParams, pose
+from drivers.arm.base import TOOL_DOWN, Arm, ArmState, ImpedanceParams, pose
 from drivers.skin.base import N_MODULES
 
 ForceReader = Callable[[], np.ndarray]  # () -> (36, 3) module forces, N, skin frame
@@ -58,9 +59,11 @@ class GeometryConfig:
 
     probe_offset_m: float = 2.5e-3  # mirror-balance half-distance d
     press_depth_m: float = 0.3e-3  # set-point below the sphere top
-    iterations: int = 4
-    clearance_m: float = 3e-3  # approach height above the reference
-    speed: float = 0.02  # m/s for the short moves
+    iterations: int = 3
+    settle_s: float = 0.15  # rest at each press pose before measuring (impedance settling time ~4 / (zeta omega))
+    depth_corrections: int = 2  # setpoint corrections per sphere press so the measured depth is the target
+    clearance_m: float = 1.5e-3  # approach height above the reference
+    speed: float = 0.03  # m/s for the short moves
     transit_speed: float = 0.1  # m/s between modules
     plate_start_m: float = 1.5e-3  # first plate step, skin plane above the plate (nominal)
     plate_step_m: float = 0.05e-3
@@ -113,7 +116,10 @@ def levelling_rotation(normal_ee: np.ndarray) -> np.ndarray:
 def fit_plate_heights(
     poses: np.ndarray, forces: np.ndarray, plate: PlateReference, positions_ee: np.ndarray, config: GeometryConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Module z coordinates (end-effector frame) from plate descents; returns z (36,), fitted (36,) bool, residual rms (36,).
+    """Module z coordinates (end-effector frame) from plate descents.
+
+    Returns z (36,), fully fitted (36,) bool (own line; the others used the median slope or kept their
+    previous z) and the line fit's residual rms (36,, NaN where not fully fitted).
 
     For module ``i`` at step ``j`` the height of its estimated point above the plate is
     ``h_ij = (T_j p_i)_z - plate``; ``F_ij^(2/3) = a_i (c_i - h_ij)`` by least squares, and the zero
@@ -129,7 +135,15 @@ def fit_plate_heights(
     slopes = np.full(N_MODULES, np.nan)
     crossings = np.full(N_MODULES, np.nan)
     for i in range(N_MODULES):
-        use = usable[i]
+        use = usable[i].copy()
+        for _ in range(2):  # fit, drop readings far off the line (a disturbed frame), refit
+            if use.sum() < 3:
+                break
+            A = np.column_stack([heights[i, use], np.ones(int(use.sum()))])
+            (slope, intercept), *_ = np.linalg.lstsq(A, response[i, use], rcond=None)
+            error = np.abs(heights[i] * slope + intercept - response[i])
+            spread = 1.4826 * float(np.median(error[use])) + 1e-3
+            use &= error <= 4.0 * spread
         if use.sum() < 3:
             continue
         A = np.column_stack([heights[i, use], np.ones(int(use.sum()))])
@@ -140,14 +154,15 @@ def fit_plate_heights(
             residual[i] = float(np.sqrt(np.mean((A @ [slope, intercept] - response[i, use]) ** 2)))
     if np.isfinite(slopes).any():
         common = float(np.nanmedian(slopes))
-        for i in np.flatnonzero(~np.isfinite(crossings) & usable.any(axis=1)):
-            use = usable[i]
-            crossings[i] = float(np.mean(heights[i, use] - response[i, use] / common))
+        for k in np.flatnonzero(~np.isfinite(crossings) & usable.any(axis=1)):
+            use = usable[k]
+            crossings[k] = float(np.mean(heights[k, use] - response[k, use] / common))
     R22 = float(np.mean(poses[:, 2, 2]))
     fitted = np.isfinite(crossings)
+    fully_fitted = np.isfinite(residual)
     # (R p_true)_z = (R p_est)_z - crossing, with R[2, 2] the z-to-z term of the (tool-down) poses.
     z[fitted] = positions_ee[fitted, 2] - crossings[fitted] / R22
-    return z, fitted, residual
+    return z, fully_fitted, residual
 
 
 def fit_mounting(nominal_skin: np.ndarray, positions_ee: np.ndarray) -> np.ndarray:
@@ -214,7 +229,8 @@ class GeometryProcedure:
         poses, forces = [], []
         offset = c.plate_start_m
         while offset > -20 * c.plate_start_m:
-            state = self.arm.move_to(_pose_for(centre_ee, target + [0.0, 0.0, offset], rotation), c.speed)
+            self.arm.move_to(_pose_for(centre_ee, target + [0.0, 0.0, offset], rotation), c.speed)
+            state = self._settle()
             poses.append(state.T_base_ee)
             forces.append(self.read_forces())
             self.presses += 1
@@ -223,6 +239,16 @@ class GeometryProcedure:
             offset -= c.plate_step_m
         self.arm.move_to(above, c.speed)
         return np.stack(poses), np.stack(forces)
+
+    def _settle(self) -> ArmState:
+        """Let the arm come to rest at its setpoint (the arm's own settling tolerance is coarser than a
+        calibration needs, and a pad's damping makes a still-moving contact read high)."""
+        settle = getattr(self.arm, "settle", None)
+        if callable(settle):  # a simulated arm advances its clock only while commanded
+            state = settle(self.config.settle_s)
+            return state if isinstance(state, ArmState) else self.arm.state()
+        time.sleep(self.config.settle_s)
+        return self.arm.state()
 
     def _sphere_press(self, point_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Press the end-effector point ``point_ee`` onto the sphere (``press_depth_m`` beyond first contact).
@@ -233,7 +259,16 @@ class GeometryProcedure:
         c = self.config
         top, R = np.asarray(self.sphere.top_base, dtype=float), self.press_rotation
         self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m], R), c.speed)
-        state = self.arm.move_to(_pose_for(point_ee, top - [0.0, 0.0, c.press_depth_m], R), c.speed)
+        target = _pose_for(point_ee, top - [0.0, 0.0, c.press_depth_m], R)
+        setpoint = target.copy()
+        self.arm.move_to(setpoint, c.speed)
+        state = self._settle()
+        for _ in range(c.depth_corrections):
+            # Hold the measured depth, not the setpoint's: a neighbour touching the sphere too would
+            # otherwise lift the compliant arm more on one side of the balance than on the other.
+            setpoint[2, 3] -= state.T_base_ee[2, 3] - target[2, 3]
+            self.arm.move_to(setpoint, c.speed)
+            state = self._settle()
         forces = self.read_forces()
         measured_ee = transform_points(np.linalg.inv(state.T_base_ee), top[None, :])[0]
         self.arm.move_to(_pose_for(point_ee, top + [0.0, 0.0, c.clearance_m], R), c.speed)
@@ -267,7 +302,9 @@ class GeometryProcedure:
                     )
                 imbalance[axis] = (f_plus - f_minus) / total
                 u_plus, u_minus = (q_plus - estimate) @ direction, (q_minus - estimate) @ direction
-                estimate = estimate + direction * (0.5 * (u_plus + u_minus) + imbalance[axis] * 0.5 * (u_plus - u_minus))
+                middle = 0.5 * (u_plus + u_minus)
+                step = middle + imbalance[axis] * 0.5 * (u_plus - u_minus)
+                estimate = estimate + direction * step
         self.arm.move_to(_pose_for(estimate, top + [0.0, 0.0, c.clearance_m + 0.005], R), c.transit_speed)
         return estimate, imbalance
 
@@ -296,7 +333,7 @@ class GeometryProcedure:
                 positions[module], imbalance[module] = self.balance_module(module, positions[module])
             positions[:, 2], fitted, plate_residual = fit_plate_heights(poses, forces, self.plate, positions, c)
             if not fitted.all():
-                raise InsufficientDataError(f"modules {np.flatnonzero(~fitted).tolist()} never felt the plate")
+                raise InsufficientDataError(f"modules {np.flatnonzero(~fitted).tolist()} did not feel the plate enough for a fit")
         finally:
             if previous_impedance is not None:
                 self.arm.set_impedance(previous_impedance)

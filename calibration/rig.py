@@ -150,7 +150,7 @@ def record_force_calibration(
     frames_per_step: int = 1,
     timeout_s: float = 2.0,
     warmup_frames: int = 100,
-    margin_s: float = 0.0005,
+    margin_s: float = 0.002,
     procedure_name: str = "indenter",
 ) -> ForceRecording:
     """Run a plan on a connected skin and rig; returns the synchronised recording.

@@ -24,7 +24,7 @@ class FrameClock:
     scheduling delays. The estimate is late by the link's minimum latency, so callers keep a margin.
     """
 
-    def __init__(self, window: int = 200) -> None:
+    def __init__(self, window: int = 2000) -> None:
         self.window = window
         self._device_us: list[int] = []
         self._host_ns: list[int] = []
@@ -47,9 +47,21 @@ class FrameClock:
         if self._offset is None:
             dev = np.asarray(self._device_us, dtype=np.float64)
             host = np.asarray(self._host_ns, dtype=np.float64)
-            if dev.size >= 2 and dev[-1] > dev[0]:
-                self.scale = float((host[-1] - host[0]) / (dev[-1] - dev[0]))
-                self.period_ns = float(np.median(np.diff(dev))) * self.scale
+            if dev.size >= 10 and dev[-1] > dev[0]:
+                # Lower envelope: a line under the fastest-delivered frames. Start from the end-to-end slope,
+                # then refit on the band of least latency until the slope settles; an error in the slope
+                # would grow with the span of the window, an error in the band only with latency jitter.
+                scale = float((host[-1] - host[0]) / (dev[-1] - dev[0]))
+                dev0 = dev[0]
+                for _ in range(6):
+                    residual = host - scale * (dev - dev0)
+                    band = residual <= np.quantile(residual, 0.1)
+                    if band.sum() < 2 or np.ptp(dev[band]) == 0:
+                        break
+                    scale = float(np.polyfit(dev[band] - dev0, host[band], 1)[0])
+                self.scale = scale
+                steps = np.diff(dev)
+                self.period_ns = float(steps[steps > 0].min()) * self.scale  # consecutive frames: one sample period
             self._offset = float(np.min(host - self.scale * dev)) if dev.size else 0.0
         return self._offset
 
@@ -59,7 +71,7 @@ class FrameClock:
 
 
 def frames_after(
-    skin: Skin, clock: FrameClock, after_ns: int, n: int, timeout_s: float = 2.0, margin_s: float = 0.0005
+    skin: Skin, clock: FrameClock, after_ns: int, n: int, timeout_s: float = 2.0, margin_s: float = 0.002
 ) -> list[SkinFrame]:
     """The next ``n`` frames sampled after host time ``after_ns`` (plus two sample periods and ``margin_s``)."""
     kept: list[SkinFrame] = []

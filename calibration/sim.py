@@ -67,12 +67,13 @@ def perturbed_skin(
 
 def calibration_world(table_height: float = 0.0):  # -> tuple[World, SphereReference, PlateReference]
     """A table with the two references: a 20 mm sphere and a 120 x 120 x 10 mm plate, at known positions."""
-    from drivers.sim.objects import ObjectModel, plate_fixture, sphere
+    from drivers.sim.objects import ObjectModel, plate_fixture
+    from drivers.sim.objects import sphere as sphere_mesh
     from drivers.sim.world import World
 
     world = World(table_height=table_height, raster_resolution=0.0002)
     # A finely tessellated ball (facet sag ~1 um): the mirror balance is only as symmetric as the mesh.
-    ball = ObjectModel("sphere", [sphere(SPHERE_RADIUS_M, (0.0, 0.0, SPHERE_RADIUS_M), resolution=160)], "ball", "fixture")
+    ball = ObjectModel("sphere", [sphere_mesh(SPHERE_RADIUS_M, (0.0, 0.0, SPHERE_RADIUS_M), resolution=160)], "ball", "fixture")
     world.add(ball, SPHERE_XY, name="reference-sphere")
     world.add(plate_fixture(thickness=PLATE_THICKNESS_M), PLATE_XY, name="reference-plate")
     sphere = SphereReference((SPHERE_XY[0], SPHERE_XY[1], table_height + 2 * SPHERE_RADIUS_M), SPHERE_RADIUS_M)

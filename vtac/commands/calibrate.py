@@ -36,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     geometry.add_argument(
         "--max-offset-mm", type=float, default=2.0, help="largest in-plane module displacement of the simulated skin"
     )
-    geometry.add_argument("--iterations", type=int, default=4, help="mirror-balance iterations per module")
+    geometry.add_argument("--iterations", type=int, default=3, help="mirror-balance iterations per module")
     geometry.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
     geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated and true module positions")
     geometry.add_argument("--json", action="store_true", help="machine-readable summary")
