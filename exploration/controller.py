@@ -289,8 +289,13 @@ class Controller:
             self._check_press(first, vertex, contact_phase=True)
         last = first
         if first.reason in ("module_force", "force") and (c.extra_depth is None or c.extra_depth > 0):
-            last = self.arm.press(self._stop(c.extra_depth, False), speed=c.press_speed, skin=self.press_measure)
-            self._check_press(last, vertex, contact_phase=False)
+            # Never command below the workspace: the setpoint may travel at most down to its floor.
+            floor = self.arm.limits.workspace_min[2] + 0.001
+            room = max(float(first.state.T_base_ee_commanded[2, 3]) - floor, 0.0)
+            extra = room if c.extra_depth is None else min(c.extra_depth, room)
+            if extra > 0:
+                last = self.arm.press(self._stop(extra, False), speed=c.press_speed, skin=self.press_measure)
+                self._check_press(last, vertex, contact_phase=False)
         # Settle on the final setpoint before measuring: the skin frames must see a static press.
         self._move(last.state.T_base_ee_commanded, c.press_speed, vertex)
         frames = self._acquire(vertex, "contact", c.n_frames)
