@@ -24,11 +24,13 @@ lens distortion, rolling exposure, the RGB image, and temporal noise correlation
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -320,3 +322,59 @@ def make_sim_camera(config, world: World | None = None) -> SimCamera:  # config:
     if world is None:
         raise ConfigError("a simulated camera needs a world")
     return SimCamera(world, config.intrinsics, config.noise, config.seed)
+
+
+def _capture_label(
+    label: str, model: ObjectModel | None, n_views: int, n_poses: int, seed: int, frame: str, output: Path, write: Callable
+) -> int:
+    for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model):
+        write(output / label / f"{view.index:03d}.pcd", view.points)
+    return n_views
+
+
+def capture_dataset(
+    objects: dict[str, ObjectModel | None],
+    output: str | os.PathLike[str],
+    write: Callable[[Path, np.ndarray], object],
+    n_views: int = 40,
+    n_poses: int = 2,
+    seed: int = 0,
+    frame: str = "camera",
+    jobs: int = 1,
+    on_progress: Callable[[str, int], None] | None = None,
+) -> int:
+    """Capture ``objects`` (label -> model, None for a built-in) into ``output/<label>/NNN.pcd``.
+
+    ``write(path, points)`` writes one cloud (a module-level function when
+    ``jobs > 1``: it runs in worker processes). The views of an object depend only
+    on the seed and its label, so the dataset is the same for any ``jobs``.
+    ``on_progress(label, n)`` is told of ``n`` more views written (per view with
+    one job, per object with several).
+
+    Returns the number of clouds written.
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    if jobs < 1:
+        raise ConfigError("jobs must be at least 1")
+    output = Path(output)
+    total = 0
+    if jobs == 1:
+        for label, model in objects.items():
+            for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model):
+                write(output / label / f"{view.index:03d}.pcd", view.points)
+                total += 1
+                if on_progress is not None:
+                    on_progress(label, 1)
+        return total
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {
+            pool.submit(_capture_label, label, model, n_views, n_poses, seed, frame, output, write): label
+            for label, model in objects.items()
+        }
+        for future in as_completed(futures):
+            count = future.result()
+            total += count
+            if on_progress is not None:
+                on_progress(futures[future], count)
+    return total

@@ -69,3 +69,18 @@ def test_capture_a_user_mesh(tmp_path: Path) -> None:
     top = cloud[cloud[:, 2] > 0.01]
     assert len(top) > 200 and np.median(top[:, 2]) == pytest.approx(0.015, abs=0.0015)  # the brick's top, in metres
     assert cloud[:, 2].max() < 0.022
+
+
+def test_parallel_capture_writes_the_same_dataset(tmp_path: Path) -> None:
+    from drivers.sim.camera import capture_dataset
+    from recognition.clouds import write_cloud
+
+    objects = {"spanner": None, "small_tape": None}
+    serial = capture_dataset(objects, tmp_path / "serial", write_cloud, n_views=2, n_poses=1, seed=4)
+    parallel = capture_dataset(objects, tmp_path / "parallel", write_cloud, n_views=2, n_poses=1, seed=4, jobs=2)
+    assert serial == parallel == 4
+    for label in objects:
+        for name in ("000.pcd", "001.pcd"):
+            assert np.array_equal(
+                load_points(tmp_path / "serial" / label / name), load_points(tmp_path / "parallel" / label / name)
+            )

@@ -27,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="camera",
         help="frame of the written clouds: the camera's own (default) or the robot base",
     )
+    capture.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes, one object each (default 1)")
     capture.add_argument("-o", "--output", required=True, metavar="DIR", help="dataset directory")
     capture.set_defaults(func=run_capture)
 
@@ -40,7 +41,7 @@ def run_capture(args: argparse.Namespace) -> int:
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from drivers.sim.camera import capture_object_views
+    from drivers.sim.camera import capture_dataset
     from drivers.sim.objects import MESH_SUFFIXES, ObjectModel, builtin_object_names, load_object
     from recognition.clouds import write_cloud
     from vtac.cli import UsageError
@@ -58,6 +59,8 @@ def run_capture(args: argparse.Namespace) -> int:
     names = list(models)
     if args.views <= 0 or args.poses <= 0 or args.views < args.poses:
         raise UsageError("--views and --poses must be positive, with at least one view per pose")
+    if args.jobs < 1:
+        raise UsageError("--jobs must be at least 1")
     output = Path(args.output)
     from rich.console import Console
 
@@ -65,12 +68,12 @@ def run_capture(args: argparse.Namespace) -> int:
     columns = (TextColumn("{task.description:<14}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=console, transient=False) as progress:
         task = progress.add_task("capture", total=len(names) * args.views)
-        for name in names:
-            progress.update(task, description=name)
-            for view in capture_object_views(name, args.views, args.poses, args.seed, args.frame, model=models[name]):
-                write_cloud(output / name / f"{view.index:03d}.pcd", view.points)
-                progress.advance(task)
-    print(f"wrote {len(names) * args.views} clouds of {len(names)} objects to {output}", file=sys.stderr)
+
+        def advance(label: str, n: int) -> None:
+            progress.update(task, description=label, advance=n)
+
+        written = capture_dataset(models, output, write_cloud, args.views, args.poses, args.seed, args.frame, args.jobs, advance)
+    print(f"wrote {written} clouds of {len(names)} objects to {output}", file=sys.stderr)
     return 0
 
 
