@@ -40,9 +40,9 @@ class Devices:
     skin_transport : str
         ``"serial"`` or ``"can"``: how raw chunks are recorded.
     press_measure : callable or None
-        Module forces ``(36, 3)`` N for the press's stop condition; ``None``: the skin's latest frame.
-        The simulated devices pass the simulated arm's pad model here, because a simulated arm
-        running faster than real time outruns the skin stream's wall-clock rate.
+        Module forces ``(36, 3)`` N for the press's skin stop conditions; ``None``: the skin's latest
+        frame (refused once older than the frame timeout). The simulated arm without pacing ignores it
+        and evaluates its own pad model, since it outruns the skin stream's wall-clock rate.
     object_box : Box or None
         The object's region when the devices know it (simulated world), for planning without a box.
     table_height : float or None
@@ -61,7 +61,7 @@ class Devices:
     table_height: float | None = None
     description: dict[str, Any] = field(default_factory=dict)
     sim_time: Callable[[], float] | None = None
-    world: Any = None
+    world: Any = None  # the simulated world, when simulated
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def add_raw_listener(self, callback: RawListener) -> None:
