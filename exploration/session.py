@@ -461,7 +461,7 @@ def run_session(
                     Progress(completed_vertex + 1, len(plan), completed_vertex, len(result.contacts.modules), total_contacts)
                 )
         vertex = None
-    except (DeviceError, ExplorationError, KeyboardInterrupt, Exception) as exc:
+    except (Exception, KeyboardInterrupt) as exc:  # every failure, expected or not, retracts the arm
         reason = _abort_reason(exc)
         retracted = controller.retract()
         where = f"vertex {vertex}" if vertex is not None else ("the end" if len(contacts) == len(plan) else "start")
