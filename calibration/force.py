@@ -303,10 +303,13 @@ def _fit_module(
         return ModuleForceModel.uncalibrated(dead=True)
 
     railed_rows = np.any((raw <= 0) | (raw >= COUNTS_MAX), axis=1)
-    saturated = bool(raw.shape[0] and railed_rows.mean() > config.saturation_fraction)
     response = np.percentile(own_loaded_delta, 99, axis=0) - np.percentile(own_loaded_delta, 1, axis=0)
-    dead = bool(np.max(np.abs(response)) < config.dead_response_counts) or bool(np.all(raw <= 0))
-    saturated = saturated and not dead  # a dead module's emitters are off: its counts sit at zero
+    # Dead: emitters off (all counts zero) or channels that do not move under load. Saturated: channels on a
+    # rail for much of the recording (a detector stuck at full scale counts as saturated, not dead).
+    dead = bool(np.all(raw <= 0)) or (
+        bool(np.max(np.abs(response)) < config.dead_response_counts) and not bool(np.all(raw >= COUNTS_MAX))
+    )
+    saturated = bool(raw.shape[0] and railed_rows.mean() > config.saturation_fraction) and not dead
     if dead or saturated:
         return ModuleForceModel.uncalibrated(dead=dead, saturated=saturated)
 

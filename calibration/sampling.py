@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from drivers.errors import DeviceTimeout
 from drivers.skin.base import Skin, SkinFrame
 
 
@@ -75,8 +76,16 @@ def frames_after(
 ) -> list[SkinFrame]:
     """The next ``n`` frames sampled after host time ``after_ns`` (plus two sample periods and ``margin_s``)."""
     kept: list[SkinFrame] = []
+    silences = 0
     while len(kept) < n:
-        frame = skin.wait_frames(1, timeout=timeout_s)[0]
+        try:
+            frame = skin.wait_frames(1, timeout=timeout_s)[0]
+        except DeviceTimeout:
+            # One silence is survivable (the driver reconnects); frames from before it are not fresh anyway.
+            silences += 1
+            if silences > 1:
+                raise
+            continue
         clock.observe(frame.device_time_us, frame.host_time_ns)
         if clock.sampled_ns(frame.device_time_us) > after_ns + 2 * clock.period_ns + margin_s * 1e9:
             kept.append(frame)

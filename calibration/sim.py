@@ -91,6 +91,7 @@ def simulated_skin_config(seed: int = 0, clock_scale: float = 5.0, dead_modules:
         sim_clock_scale=clock_scale,
         sim_dead_modules=tuple(dead_modules),
         sim_noise_counts=noise_counts,
+        timeout=2.0,  # link supervision: generous, the simulation shares a possibly loaded host
     )
 
 

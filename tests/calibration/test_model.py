@@ -1,0 +1,111 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calibration.errors import CalibrationFormatError, NotCalibratedError, SerialMismatchError, UnsupportedVersionError
+from calibration.model import (
+    FORMAT_VERSION,
+    GridSpec,
+    SkinCalibration,
+    calibration_path,
+    model_exponents,
+    monomial_exponents,
+    nominal_calibration,
+    polynomial_features,
+)
+from drivers.skin.base import DEFAULT_T_EE_SKIN, ForceCalibration, nominal_module_positions
+
+
+def test_nominal_geometry_matches_the_skin_frame_contract() -> None:
+    cal = nominal_calibration("SK-1")
+    expected = nominal_module_positions() @ DEFAULT_T_EE_SKIN[:3, :3].T + DEFAULT_T_EE_SKIN[:3, 3]
+    np.testing.assert_allclose(cal.module_positions_ee, expected)
+    np.testing.assert_allclose(cal.module_normals_ee, np.tile([0.0, 0.0, 1.0], (36, 1)))
+    np.testing.assert_allclose(cal.module_positions_skin(), nominal_module_positions(), atol=1e-15)
+    assert cal.records["geometry"].procedure == "nominal"
+    with pytest.raises(NotCalibratedError):
+        cal.counts_to_force(np.zeros((36, 4)))
+
+
+def test_exponent_families() -> None:
+    assert monomial_exponents(1).shape == (5, 4)
+    assert monomial_exponents(2).shape == (15, 4)
+    assert monomial_exponents(3).shape == (35, 4)
+    additive = model_exponents("additive", 3)
+    assert additive.shape == (13, 4) and np.all((additive > 0).sum(axis=1) <= 1)
+    z = np.array([[2.0, -1.0, 0.5, 3.0]])
+    phi = polynomial_features(z, monomial_exponents(2))
+    np.testing.assert_allclose(phi[0], np.prod(z[0] ** monomial_exponents(2), axis=1))
+
+
+def test_round_trip_preserves_forces_and_geometry(tmp_path: Path, fitted: SkinCalibration) -> None:
+    path = fitted.save(tmp_path / "cal.json")
+    loaded = SkinCalibration.load(path, expected_serial=fitted.serial_number)
+    counts = np.random.default_rng(0).integers(1500, 3200, (20, 36, 4))
+    np.testing.assert_allclose(loaded.counts_to_force(counts), fitted.counts_to_force(counts), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(loaded.module_positions_ee, fitted.module_positions_ee)
+    assert [m.label for m in loaded.force_models or ()] == [m.label for m in fitted.force_models or ()]
+    assert loaded.records["force"].details["usable_modules"] == 36
+    data = json.loads(path.read_text())
+    assert data["version"] == FORMAT_VERSION and data["serial_number"] == fitted.serial_number
+    as_driver_sees_it: ForceCalibration = loaded  # the drivers' protocol, as plain data (checked by mypy)
+    assert as_driver_sees_it.serial_number == fitted.serial_number
+    assert [p.name for p in tmp_path.iterdir()] == ["cal.json"]  # atomic write leaves no temporary file
+
+
+def test_file_for_another_skin_is_refused(tmp_path: Path) -> None:
+    path = nominal_calibration("SK-A").save(tmp_path / "a.json")
+    with pytest.raises(SerialMismatchError, match="SK-A"):
+        SkinCalibration.load(path, expected_serial="SK-B")
+
+
+@pytest.mark.parametrize("version", [0, 2, "1", None])
+def test_unknown_version_is_refused(tmp_path: Path, version: object) -> None:
+    data = nominal_calibration("SK-A").to_dict()
+    data["version"] = version
+    path = tmp_path / "v.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(UnsupportedVersionError):
+        SkinCalibration.load(path)
+
+
+def test_malformed_files_are_typed_errors(tmp_path: Path) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text("{not json")
+    with pytest.raises(CalibrationFormatError):
+        SkinCalibration.load(path)
+    path.write_text(json.dumps({"format": "something-else", "version": 1}))
+    with pytest.raises(CalibrationFormatError, match="not a vtac skin calibration"):
+        SkinCalibration.load(path)
+    data = nominal_calibration("SK-A").to_dict()
+    data["module_positions_ee"] = data["module_positions_ee"][:35]
+    path.write_text(json.dumps(data))
+    with pytest.raises(CalibrationFormatError, match="module_positions_ee"):
+        SkinCalibration.load(path)
+
+
+def test_dead_module_reports_zero_and_is_not_usable(fitted: SkinCalibration) -> None:
+    models = list(fitted.force_models or ())
+    from calibration.model import ModuleForceModel
+
+    models[4] = ModuleForceModel.uncalibrated(dead=True)
+    cal = fitted.with_force(models, fitted.tare_counts, fitted.records["force"])  # type: ignore[arg-type]
+    counts = np.full((36, 4), 2000)
+    forces = cal.counts_to_force(counts)
+    assert np.all(forces[4] == 0.0) and np.all(np.abs(forces[5]) > 0)
+    assert not cal.usable_modules[4] and cal.usable_modules.sum() == 35
+
+
+def test_calibration_path_is_keyed_by_serial(tmp_path: Path) -> None:
+    assert calibration_path("SK-5C000001", tmp_path) == tmp_path / "SK-5C000001.json"
+    assert calibration_path("a/b", tmp_path).parent == tmp_path
+
+
+def test_grid_spec_positions() -> None:
+    grid = GridSpec(rows=2, cols=3, pitch_m=0.01, origin_m=(0.0, 0.0, 0.001))
+    np.testing.assert_allclose(grid.module_positions()[0], [-0.01, -0.005, 0.001])
+    np.testing.assert_allclose(grid.module_positions()[5], [0.01, 0.005, 0.001])
