@@ -28,7 +28,9 @@ the same result with far less work:
 2. **Every point keeps its own disc.** Each input point is projected onto its
    query's plane and its disc is lifted onto its query's polynomial, so the
    extent of the union of discs (what decides the border voxels) follows the
-   input points as PCL's does.
+   input points as PCL's does. Points whose disc stretches over a steep
+   surface (``REFIT_STRETCH``), where the footprint is most sensitive to the
+   fit, get their own fit.
 3. **Samples where they matter for occupancy.** Discs are sampled on PCL's own
    lattice when the total stays within ``MAX_SAMPLES``; otherwise on a lattice
    of about ``leaf / 4``, refined by sqrt(2) steps where the lifted surface
@@ -64,6 +66,8 @@ MAX_PAIRS = 2_000_000  # query x neighbour-cell pairs of the fits
 MAX_QUERIES_FLOOR = 200
 MAX_QUERIES = 2000  # cap on query cells: beyond it, per-query work outweighs the accuracy gained
 STRETCH_TOLERANCE = 1.5  # a lifted disc may stretch this much before its lattice is refined
+REFIT_STRETCH = 1.5  # discs stretching more than this get their point's own fit
+MAX_REFITS = 1500
 CLASS_RATIO = np.sqrt(2.0)  # lattice refinement between sample classes
 MAX_SAMPLES = 300_000  # below this, every disc uses PCL's own lattice
 SAMPLE_SPACING = 0.25  # coarse lattice spacing on the lifted surface, in leaves
@@ -454,6 +458,20 @@ def _stretch(lift: np.ndarray, disc: float) -> np.ndarray:
     return np.sqrt(1.0 + slope * slope)
 
 
+def _lifts(fits: _Fits, owner: np.ndarray, rel: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Disc lifts of every point (see :func:`_disc_lift`) and whether its query has a plane.
+
+    Each point's disc lies on its query's plane, centred on the point's projection, and is lifted by
+    its query's polynomial; with every point its own query, this is exactly PCL's disc.
+    """
+    keep = fits.valid[owner]
+    frame = np.stack([fits.u_axis, fits.v_axis], axis=1)[owner]
+    along = np.einsum("dij,dj->di", frame, rel - fits.mean[owner])
+    centre = fits.mean[owner] + np.einsum("dij,di->dj", frame, along)
+    lift = _disc_lift(fits, owner, centre, fits.u_axis[owner], fits.v_axis[owner], fits.normal[owner], radius)
+    return lift, keep
+
+
 def equalize(
     points: np.ndarray,
     search_radius: float = 0.06,
@@ -517,20 +535,23 @@ def equalize(
 
     owner = queries.inverse
     r = search_radius
-    # Each point's disc lies on its query's plane, centred on the point's projection, and is lifted
-    # by its query's polynomial (with every point its own query, exactly PCL's disc).
-    keep = fits.valid[owner]
-    frame = np.stack([fits.u_axis, fits.v_axis], axis=1)[owner]
-    along = np.einsum("dij,dj->di", frame, rel - fits.mean[owner])
-    disc_mean = fits.mean[owner] + np.einsum("dij,di->dj", frame, along)
-    disc_u, disc_v, disc_n = fits.u_axis[owner], fits.v_axis[owner], fits.normal[owner]
+    lift, keep = _lifts(fits, owner, rel, r)
+    if n > EXACT_POINTS:
+        # Where a disc stretches over a steep surface its footprint is sensitive to the fit: those
+        # points get their own fit (PCL's), as queries against the same neighbour summary.
+        steep = np.flatnonzero(keep & (_stretch(lift, upsampling_radius) > REFIT_STRETCH))[:MAX_REFITS]
+        if len(steep):
+            own = _fit_surfaces(rel[steep], atoms, r, polynomial_order)
+            fits = _Fits(*(np.concatenate([getattr(fits, f), getattr(own, f)]) for f in _Fits.__dataclass_fields__))
+            owner = owner.copy()
+            owner[steep] = len(queries.count) + np.arange(len(steep))
+            lift, keep = _lifts(fits, owner, rel, r)
     if not keep.any():
         raise EqualizationError(
             f"equalize: no point has {MIN_PLANE_NEIGHBOURS} neighbours within {search_radius:g} m; nothing to resample"
         )
-    points_kept = np.flatnonzero(keep)
     owner = owner[keep]
-    lift = _disc_lift(fits, owner, disc_mean[points_kept], disc_u[points_kept], disc_v[points_kept], disc_n[points_kept], r)
+    lift = lift[keep]
     lift[:, :, 0] += origin
 
     exact = _disc_offsets(upsampling_radius, upsampling_step)
