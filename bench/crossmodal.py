@@ -1,0 +1,313 @@
+"""Cross-modal benchmarks: build them with the real commands, then print the tables.
+
+Two benchmarks of the 15 built-in objects, each made of
+
+- ``DIR/visual/<label>/NNN.pcd``: ``vtac capture --object all --views 40 --poses 2 --seed S``
+  (camera frame, table removed);
+- ``DIR/tactile/<label>/<K>.pcd``: the ``cloud.pcd`` of ``vtac explore --object <label> --seed K --json``
+  (robot base frame, +z up, object pose random for the seed, default 1 cm grid), the session
+  directory kept under ``DIR/sessions/<label>-<K>``.
+
+``T`` is the tuning benchmark, ``U`` the untuned one (different seeds, hence different object
+placements for the camera and the arm)::
+
+    python bench/crossmodal.py build --bench T --root /work/bench-data --jobs 2
+    python bench/crossmodal.py build --bench U --root /work/bench-data --jobs 2
+    python bench/crossmodal.py evaluate --root /work/bench-data
+
+``build`` is resumable: a tactile cloud already copied is not explored again, and a finished
+visual set is not re-captured. Every command runs niced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+OBJECTS = (
+    "cup_mat", "mat", "tweezers", "spanner", "socket_wrench", "wrench", "allen_key", "ruler",
+    "shaver", "hairpin", "pincers", "holder", "small_tape", "tape", "mouse",
+)
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """Seeds of one benchmark: the camera's dataset seed and the tactile exploration seeds."""
+
+    name: str
+    visual_seed: int
+    tactile_seeds: tuple[int, ...]
+
+
+BENCHES = {
+    "T": BenchSpec("T", visual_seed=1000, tactile_seeds=(1, 2, 3, 4, 5)),
+    "U": BenchSpec("U", visual_seed=2000, tactile_seeds=(101, 102, 103, 104, 105)),
+}
+
+
+def _vtac() -> str:
+    exe = Path(sys.executable).with_name("vtac")
+    return str(exe) if exe.exists() else "vtac"
+
+
+def _run(cmd: list[str], log: Path) -> tuple[int, float, str]:
+    start = time.monotonic()
+    with open(log, "w") as err:
+        proc = subprocess.run(["nice", "-n", "10", *cmd], stdout=subprocess.PIPE, stderr=err, text=True)
+    return proc.returncode, time.monotonic() - start, proc.stdout
+
+
+def build_visual(root: Path, spec: BenchSpec, views: int, poses: int) -> None:
+    out = root / spec.name / "visual"
+    done = out / ".done"
+    if done.exists():
+        print(f"[{spec.name}] visual: already built", flush=True)
+        return
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [_vtac(), "capture", "--object", "all", "--views", str(views), "--poses", str(poses),
+           "--seed", str(spec.visual_seed), "-o", str(out)]
+    rc, wall, _ = _run(cmd, root / spec.name / "capture.log")
+    if rc != 0:
+        raise SystemExit(f"[{spec.name}] vtac capture failed (exit {rc}); see {root / spec.name / 'capture.log'}")
+    done.write_text(json.dumps({"seed": spec.visual_seed, "views": views, "poses": poses, "wall_s": wall}))
+    n = sum(1 for _ in out.glob("*/*.pcd"))
+    print(f"[{spec.name}] visual: {n} clouds in {wall:.0f} s", flush=True)
+
+
+def explore_one(root: Path, spec: BenchSpec, name: str, seed: int) -> dict:
+    bench = root / spec.name
+    target = bench / "tactile" / name / f"{seed}.pcd"
+    summary_path = bench / "sessions" / f"{name}-{seed}.json"
+    if target.exists() and summary_path.exists():
+        return json.loads(summary_path.read_text())
+    session = bench / "sessions" / f"{name}-{seed}"
+    if session.exists():
+        shutil.rmtree(session)
+    session.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [_vtac(), "explore", "--object", name, "--seed", str(seed), "--json", "-o", str(session)]
+    rc, wall, stdout = _run(cmd, bench / "sessions" / f"{name}-{seed}.log")
+    summary: dict = {"object": name, "seed": seed, "exit": rc, "wall_s": round(wall, 1)}
+    if rc == 0:
+        try:
+            summary.update(json.loads(stdout.strip().splitlines()[-1]))
+        except (json.JSONDecodeError, IndexError):
+            summary["stdout"] = stdout[-500:]
+        cloud = session / "cloud.pcd"
+        if cloud.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(cloud, target)
+    summary_path.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def build(args: argparse.Namespace) -> int:
+    root = Path(args.root)
+    specs = [BENCHES[b] for b in args.bench]
+    objects = OBJECTS if args.objects == "all" else tuple(args.objects.split(","))
+    # Seed by seed, alternating benchmarks, so that a partial build has every object in every benchmark.
+    jobs = [
+        (spec, name, spec.tactile_seeds[i]) for i in range(args.tactile) for spec in specs for name in objects
+        if i < len(spec.tactile_seeds)
+    ]
+    with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(build_visual, root, spec, args.views, args.poses) for spec in specs if not args.no_visual]
+        tactile = {pool.submit(explore_one, root, *job): job for job in jobs}
+        for fut in cf.as_completed(tactile):
+            s = fut.result()
+            print(f"[{tactile[fut][0].name}] {s['object']}-{s['seed']}: exit {s['exit']}, {s.get('points', '?')} points, "
+                  f"{s.get('vertices', '?')} vertices, {s['wall_s']} s", flush=True)
+        for f in futures:
+            f.result()
+    return 0
+
+
+# -- evaluation ---------------------------------------------------------------------------------
+
+CLASSIFIER_NAMES = ("1nn", "3nn", "5nn", "svm-lin", "svm-rbf")
+
+
+def seed_tables(root: Path, bench: str, workers: int) -> dict:
+    """The seed's pipelines through ``vtac evaluate`` (cross-modal table and monomodal visual 10-fold CV)."""
+    out: dict = {}
+    base = root / bench
+    runs = {
+        "cross": ["--source", str(base / "visual"), "--target", str(base / "tactile"), "--descriptor", "esf,shot,clue",
+                  "--transfer", "none,gfk,sa,tca,pca", "--classifier", "all"],
+        "cv_visual": ["--source", str(base / "visual"), "--cv", "10", "--descriptor", "esf,shot,clue", "--transfer", "none",
+                      "--classifier", "all"],
+        "cv_tactile": ["--source", str(base / "tactile"), "--cv", "5", "--descriptor", "esf,shot,clue", "--transfer", "none",
+                       "--classifier", "all"],
+    }
+    for key, extra in runs.items():
+        cmd = [_vtac(), "evaluate", *extra, "--workers", str(workers), "--json", "--quiet"]
+        proc = subprocess.run(["nice", "-n", "10", *cmd], capture_output=True, text=True)
+        if proc.returncode != 0:
+            out[key] = {"error": proc.stderr.strip()[-400:]}
+            continue
+        out[key] = json.loads(proc.stdout)
+    return out
+
+
+def load_bench(root: Path, bench: str) -> tuple[list, list[str], list, list[str]]:
+    from recognition.evaluate import load_dataset_clouds
+
+    vis, yv, _ = load_dataset_clouds(root / bench / "visual")
+    tac, yt, _ = load_dataset_clouds(root / bench / "tactile")
+    return vis, yv, tac, yt
+
+
+#: descriptor variants of the study: name -> (class name, parameters, per-role sensor?)
+def descriptor_variants() -> dict[str, tuple[str, dict, bool]]:
+    return {
+        "seed-viewpoint": ("concat", {"normal_orientation": "viewpoint"}, False),  # PCL's normals, as published
+        "seed-centroid": ("concat", {"normal_orientation": "centroid"}, False),  # the project's default
+        "modal-noalign": ("modal-concat", {"align": False}, True),  # toward the sensor, each in its own frame
+        "modal-align": ("modal-concat", {"align": True}, True),  # up frame, normals toward +z
+        "modal-touch3": ("modal-concat", {"align": True, "touch": True, "depth": 0.003}, True),
+        "modal-touch6": ("modal-concat", {"align": True, "touch": True, "depth": 0.006}, True),
+    }
+
+
+def concat_features(variant: str, vis: list, tac: list, workers: int, cache_root: Path) -> tuple[np.ndarray, np.ndarray]:
+    from recognition.cache import DescriptorCache
+    from recognition.descriptors import make_descriptor
+    from recognition.equalize import Equalizer
+    from recognition.features import compute_descriptors
+
+    name, params, per_role = descriptor_variants()[variant]
+    cache = DescriptorCache(cache_root)
+    out = []
+    for clouds, sensor in ((vis, "camera"), (tac, "skin")):
+        desc = make_descriptor(name, **({**params, "sensor": sensor} if per_role else params))
+        out.append(compute_descriptors(clouds, {name: desc}, Equalizer(), workers=workers, cache=cache)[name])
+    return out[0], out[1]
+
+
+def fuse(concat: np.ndarray, fusion: str) -> np.ndarray:
+    from recognition.descriptors.clue import clue_from
+
+    esf, shot = concat[:, :640], concat[:, 640:]
+    if fusion == "esf":
+        return esf
+    if fusion == "shot":
+        return shot
+    if fusion == "concat":
+        return concat
+    if fusion == "clue-none":
+        return np.vstack([clue_from(e, s, "none", 1.0) for e, s in zip(esf, shot, strict=True)])
+    if fusion == "clue-unit":
+        return np.vstack([clue_from(e, s, "unit", 0.7) for e, s in zip(esf, shot, strict=True)])
+    raise ValueError(fusion)
+
+
+FUSIONS = ("esf", "shot", "clue-none", "clue-unit", "concat")
+#: transfer rows of the study: name -> (transfer, parameters)
+TRANSFER_ROWS: dict[str, tuple[str, dict]] = {
+    "none": ("none", {}),
+    "gfk27": ("gfk", {"n_components": 27}),
+    "gfk27-raw": ("gfk", {"n_components": 27, "scaling": "none"}),
+    "gfk-sdm": ("gfk", {"n_components": "sdm"}),
+    "sa27": ("sa", {"n_components": 27}),
+    "tca27": ("tca", {"n_components": 27}),
+    "pca27": ("pca", {"n_components": 27}),
+}
+
+
+def cell_predictions(Xs: np.ndarray, ys: list[str], Xt: np.ndarray, transfer_row: str,
+                     classifiers: tuple[str, ...] = CLASSIFIER_NAMES) -> dict[str, tuple[np.ndarray, int | None]]:
+    from recognition.improved import PlusTransferClassifier
+    from recognition.transfer._base import single_threaded_blas
+
+    transfer, params = TRANSFER_ROWS[transfer_row]
+    out: dict[str, tuple[np.ndarray, int | None]] = {}
+    with single_threaded_blas():
+        for clf in classifiers:
+            model = PlusTransferClassifier(transfer, params, classifier=clf)
+            try:
+                model.fit(Xs, np.asarray(ys), Xt)
+            except Exception as exc:  # a transfer that cannot be fitted on these sizes is a blank cell
+                print(f"  {transfer_row}/{clf}: {exc}", file=sys.stderr)
+                continue
+            out[clf] = (np.asarray(model.predict(Xt)), model.n_components_)
+    return out
+
+
+def bootstrap_ci(correct: np.ndarray, n_boot: int = 10000, seed: int = 0) -> tuple[float, float]:
+    rng = np.random.default_rng(seed)
+    means = correct[rng.integers(0, len(correct), size=(n_boot, len(correct)))].mean(axis=1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def run_study(root: Path, benches: list[str], workers: int, out: Path, variants: list[str] | None = None,
+              fusions: tuple[str, ...] = FUSIONS, rows: tuple[str, ...] = tuple(TRANSFER_ROWS)) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict = {}
+    for bench in benches:
+        vis, yv, tac, yt = load_bench(root, bench)
+        print(f"== benchmark {bench}: {len(vis)} visual, {len(tac)} tactile, {len(set(yt))} tactile classes", flush=True)
+        yt_arr = np.asarray(yt)
+        for variant in variants or list(descriptor_variants()):
+            t0 = time.monotonic()
+            Cs, Ct = concat_features(variant, vis, tac, workers, root / "cache")
+            print(f"-- {variant} ({time.monotonic() - t0:.0f} s)", flush=True)
+            for fusion in fusions:
+                Xs, Xt = fuse(Cs, fusion), fuse(Ct, fusion)
+                for row in rows:
+                    cells = cell_predictions(Xs, yv, Xt, row)
+                    accs = {clf: float(np.mean(pred == yt_arr)) for clf, (pred, _) in cells.items()}
+                    d = next((dd for _, dd in cells.values()), None)
+                    results[f"{bench}|{variant}|{fusion}|{row}"] = {"acc": accs, "d": d}
+                    print(f"{bench} {variant:15s} {fusion:9s} {row:9s} d={str(d):4s} "
+                          + " ".join(f"{clf}={100 * a:5.1f}" for clf, a in accs.items()), flush=True)
+        (out / "study.json").write_text(json.dumps(results, indent=1))
+    return results
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    run_study(Path(args.root), args.bench, workers=args.workers, out=Path(args.out),
+              variants=args.variants.split(",") if args.variants else None,
+              fusions=tuple(args.fusions.split(",")), rows=tuple(args.rows.split(",")))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build", help="capture the visual set and explore the tactile set")
+    b.add_argument("--root", default="/work/bench-data")
+    b.add_argument("--bench", nargs="+", default=["T"], choices=sorted(BENCHES))
+    b.add_argument("--objects", default="all")
+    b.add_argument("--tactile", type=int, default=5, help="tactile explorations per object")
+    b.add_argument("--views", type=int, default=40)
+    b.add_argument("--poses", type=int, default=2)
+    b.add_argument("--jobs", type=int, default=2)
+    b.add_argument("--no-visual", action="store_true")
+    b.set_defaults(func=build)
+    e = sub.add_parser("evaluate", help="print the seed's and the improved pipelines' tables")
+    e.add_argument("--root", default="/work/bench-data")
+    e.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
+    e.add_argument("--workers", type=int, default=2)
+    e.add_argument("--out", default="/work/bench-data/results", help="JSON results and figures")
+    e.add_argument("--variants", default="", help="descriptor variants (default all)")
+    e.add_argument("--fusions", default=",".join(FUSIONS))
+    e.add_argument("--rows", default=",".join(TRANSFER_ROWS))
+    e.set_defaults(func=evaluate)
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    raise SystemExit(main())
