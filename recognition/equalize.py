@@ -93,10 +93,6 @@ def _check_points(points: Any, what: str) -> np.ndarray:
     return cloud
 
 
-def _voxel_keys(points: np.ndarray, leaf: float) -> np.ndarray:
-    return np.floor(points / leaf).astype(np.int64)
-
-
 def _group(keys: np.ndarray) -> tuple[np.ndarray, int]:
     """Group integer 3-D keys: (inverse index per row, number of groups)."""
     low = keys.min(axis=0)
@@ -154,37 +150,32 @@ def voxel_grid(points: np.ndarray, leaf: float = 0.005) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Atoms:
-    """Points summarised per cell: count, centroid, second moment (relative to a common origin)."""
+class _Cells:
+    """Points grouped per cell of a grid: count and centroid per cell, and the cell of every point."""
 
     count: np.ndarray  # (M,)
-    centroid: np.ndarray  # (M, 3)
-    second: np.ndarray  # (M, 3, 3) sum of p p^T
-    inverse: np.ndarray  # (N,) cell of every point
+    centroid: np.ndarray  # (M, 3), relative to the cloud centroid
+    inverse: np.ndarray  # (N,)
 
 
-def _summarise(rel: np.ndarray, cell: float) -> _Atoms:
+def _summarise(rel: np.ndarray, cell: float) -> _Cells:
     if cell <= 0:
         n = len(rel)
-        return _Atoms(np.ones(n), rel, rel[:, :, None] * rel[:, None, :], np.arange(n))
+        return _Cells(np.ones(n), rel, np.arange(n))
     inverse, m = _group(np.floor(rel / cell).astype(np.int64))
     count = np.bincount(inverse, minlength=m).astype(np.float64)
     centroid = np.stack([np.bincount(inverse, weights=rel[:, k], minlength=m) for k in range(3)], axis=1) / count[:, None]
-    second = np.empty((m, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            second[:, i, j] = second[:, j, i] = np.bincount(inverse, weights=rel[:, i] * rel[:, j], minlength=m)
-    return _Atoms(count, centroid, second, inverse)
+    return _Cells(count, centroid, inverse)
 
 
-def _choose_cell(rel: np.ndarray, candidates: Sequence[float], limit: int) -> _Atoms:
-    """The finest summary (first candidate; 0 = every point) with at most ``limit`` cells."""
-    atoms = _summarise(rel, candidates[0])
-    for cell in candidates[1:]:
-        if len(atoms.count) <= limit:
+def _choose_cell(rel: np.ndarray, candidates: Sequence[float], limit: int) -> _Cells:
+    """The finest grouping (candidate cell sizes in turn; 0 = every point) with at most ``limit`` cells."""
+    cells = _summarise(rel, candidates[0])
+    for size in candidates[1:]:
+        if len(cells.count) <= limit:
             break
-        atoms = _summarise(rel, cell)
-    return atoms
+        cells = _summarise(rel, size)
+    return cells
 
 
 def _unit_orthogonal(normal: np.ndarray) -> np.ndarray:
