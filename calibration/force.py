@@ -300,7 +300,7 @@ def _fit_module(
     loaded = np.linalg.norm(forces, axis=1) > config.loaded_threshold_n
     own_loaded_delta = delta[loaded & (groups >= 0)]
     if own_loaded_delta.shape[0] < 10:
-        return ModuleForceModel.uncalibrated(dead=True)
+        return ModuleForceModel.uncalibrated()  # not loaded enough to say anything: not calibrated, not dead
 
     railed_rows = np.any((raw <= 0) | (raw >= COUNTS_MAX), axis=1)
     response = np.percentile(own_loaded_delta, 99, axis=0) - np.percentile(own_loaded_delta, 1, axis=0)
