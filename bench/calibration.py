@@ -1,0 +1,134 @@
+"""Calibration end to end on the simulated devices: how much a geometric calibration improves a tactile cloud.
+
+1. A skin whose modules are off nominal by up to 2 mm and whose mounting is off by 1 mm / 0.5 deg.
+2. Force calibration on the simulated indenter rig (through the serial driver) -> calibration A
+   (force models, nominal geometry).
+3. Geometric calibration on the simulated arm (plate + sphere) -> calibration B (force + geometry).
+4. Explorations of built-in objects with the same miscalibrated skin, once with A and once with B, and a
+   reference run with a perfectly built skin and A: the mean distance of each cloud to the true object
+   surface.
+
+Run by hand (minutes): ``.venv/bin/python bench/calibration.py [--objects mouse,spanner] [--out DIR]``.
+Prints measured numbers; nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def surface_distance(world, points: np.ndarray) -> np.ndarray:  # world: drivers.sim.world.World
+    """Unsigned distance (m) of points to the objects' surfaces (the table excluded)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    for placed in world.objects:
+        for v, t in placed.world_parts():
+            scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
+
+
+def explore(object_name: str, pose: tuple[float, float, float], calibration: Path, truth, out: Path, seed: int) -> dict:
+    from exploration.config import ObjectConfig, SessionConfig
+    from exploration.devices import simulated_devices
+    from exploration.session import run_session
+
+    config = SessionConfig(calibration=str(calibration), seed=seed, object=ObjectConfig(object_name, pose))
+    arm_options = {"true_module_positions": truth.module_positions_skin, "T_ee_skin": truth.T_ee_skin}
+    t0 = time.perf_counter()
+    with simulated_devices(object_name, pose, seed=seed, arm_options=arm_options) as devices:
+        result = run_session(config, devices, out)
+        distance = surface_distance(devices.world, result.cloud_points)
+    return {
+        "points": int(result.points),
+        "mean_distance_mm": float(distance.mean() * 1e3),
+        "median_distance_mm": float(np.median(distance) * 1e3),
+        "p95_distance_mm": float(np.percentile(distance, 95) * 1e3),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--objects", default="mouse,spanner")
+    parser.add_argument("--seed", type=int, default=0, help="simulated skin (and session) seed")
+    parser.add_argument("--perturbation-seed", type=int, default=1)
+    parser.add_argument("--out", default=None, help="keep calibrations and sessions here")
+    args = parser.parse_args()
+
+    from calibration.force import fit_force_calibration
+    from calibration.sim import (
+        SimulatedSkinTruth,
+        calibrate_geometry_on_simulated_bench,
+        perturbed_skin,
+        record_force_on_simulated_rig,
+    )
+    from drivers.skin.base import DEFAULT_T_EE_SKIN, nominal_module_positions
+
+    out = Path(args.out or tempfile.mkdtemp(prefix="vtac-calibration-bench-"))
+    out.mkdir(parents=True, exist_ok=True)
+    truth = perturbed_skin(args.perturbation_seed)
+    perfect = SimulatedSkinTruth(nominal_module_positions(), DEFAULT_T_EE_SKIN.copy())
+
+    t0 = time.perf_counter()
+    recording = record_force_on_simulated_rig(args.seed)
+    force_fit = fit_force_calibration(recording)
+    force_cal = force_fit.calibration
+    path_a = force_cal.save(out / "force-only.json")
+    t_force = time.perf_counter() - t0
+    heldout = force_cal.records["force"].details["mean_heldout_rmse_n"]
+    print(
+        f"force calibration: {recording.n_frames} frames, {t_force:.1f} s wall; mean held-out RMSE "
+        f"Fx {heldout[0]:.4f} Fy {heldout[1]:.4f} Fz {heldout[2]:.4f} N",
+        flush=True,
+    )
+
+    t0 = time.perf_counter()
+    run = calibrate_geometry_on_simulated_bench(force_cal, truth, skin_seed=args.seed)
+    geometry_cal = run.result.calibration  # type: ignore[attr-defined]
+    path_b = geometry_cal.save(out / "force-and-geometry.json")
+    t_geometry = time.perf_counter() - t0
+    print(
+        f"geometric calibration: {run.result.presses} presses, {run.sim_time_s:.0f} s simulated, {t_geometry:.0f} s wall; "  # type: ignore[attr-defined]
+        f"module positions rms error {run.error_before_rms_m * 1e3:.3f} mm nominal -> {run.error_after_rms_m * 1e3:.3f} mm "
+        f"(max {run.error_after_max_m * 1e3:.3f} mm)",
+        flush=True,
+    )
+
+    results: dict[str, dict] = {
+        "force_s": t_force,
+        "geometry": {
+            "presses": run.result.presses,  # type: ignore[attr-defined]
+            "sim_s": run.sim_time_s,
+            "wall_s": t_geometry,
+            "rms_before_mm": run.error_before_rms_m * 1e3,
+            "rms_after_mm": run.error_after_rms_m * 1e3,
+            "max_after_mm": run.error_after_max_m * 1e3,
+        },
+    }
+    for name in args.objects.split(","):
+        pose = (0.55, 0.0, 0.3)
+        rows = {
+            "perfect skin, nominal geometry": explore(name, pose, path_a, perfect, out / f"{name}-perfect", args.seed),
+            "miscalibrated skin, nominal geometry": explore(name, pose, path_a, truth, out / f"{name}-nominal", args.seed),
+            "miscalibrated skin, calibrated geometry": explore(name, pose, path_b, truth, out / f"{name}-calibrated", args.seed),
+        }
+        results[name] = rows
+        for label, row in rows.items():
+            print(
+                f"{name:<10} {label:<42} {row['points']:>4} points, mean distance to surface {row['mean_distance_mm']:.3f} mm "
+                f"(median {row['median_distance_mm']:.3f}, p95 {row['p95_distance_mm']:.3f}), {row['wall_s']:.0f} s wall",
+                flush=True,
+            )
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    print(f"results: {out / 'results.json'}")
+
+
+if __name__ == "__main__":
+    main()
