@@ -24,6 +24,7 @@ import datetime
 import json
 import math
 import os
+import re
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -458,7 +459,7 @@ class SkinCalibration:
         """Write the calibration atomically (temporary file in the same directory, fsync, rename)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
+        text = _compact_number_lists(json.dumps(self.to_dict(), indent=1, allow_nan=False))
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as handle:
@@ -518,6 +519,14 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------------------------
 # JSON helpers
+
+
+_NUMBER_LIST = re.compile(r"\[\s*((?:-?[0-9][0-9.eE+-]*|null)(?:,\s*(?:-?[0-9][0-9.eE+-]*|null))*)\s*\]")
+
+
+def _compact_number_lists(text: str) -> str:
+    """Put every innermost list of numbers on one line (a 36 x 3 array reads as 36 rows, not 108 lines)."""
+    return _NUMBER_LIST.sub(lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
 
 
 def _check_shape(name: str, array: np.ndarray, shape: tuple[int, ...]) -> None:

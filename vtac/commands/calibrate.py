@@ -99,7 +99,7 @@ def run_geometry(args: argparse.Namespace) -> int:
     if args.calibration:
         base = SkinCalibration.load(args.calibration)
     else:
-        base = fit_force_calibration(record_force_on_simulated_rig(args.seed, trials_per_module=6, steps_per_trial=8)).calibration
+        base = fit_force_calibration(record_force_on_simulated_rig(args.seed)).calibration
     truth = perturbed_skin(args.perturbation_seed, max_offset_m=args.max_offset_mm * 1e-3)
     run = calibrate_geometry_on_simulated_bench(
         base, truth, skin_seed=args.seed, config=GeometryConfig(iterations=args.iterations)
