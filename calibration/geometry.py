@@ -25,14 +25,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from calibration.errors import InsufficientDataError
 from calibration.model import ProcedureRecord, SkinCalibration, transform_points, utc_now
 from drivers.arm.base import TOOL_DOWN, Arm, ArmState, ImpedanceParams, pose
-from drivers.skin.base import N_MODULES
+from drivers.skin.base import N_MODULES, ForceCalibration, Skin
 
 ForceReader = Callable[[], np.ndarray]  # () -> (36, 3) module forces, N, skin frame
 
@@ -356,3 +356,38 @@ class GeometryProcedure:
         normals = np.tile(normal, (N_MODULES, 1))
         calibration = base.with_geometry(T_ee_skin, positions, normals, record)
         return GeometryResult(calibration, positions, T_ee_skin, normal, imbalance, self.presses, details)
+
+
+def calibrate_geometry(
+    arm: Arm,
+    skin: Skin,
+    base: SkinCalibration,
+    sphere: SphereReference,
+    plate: PlateReference,
+    config: GeometryConfig | None = None,
+    modules: list[int] | None = None,
+    frames_per_reading: int = 8,
+) -> GeometryResult:
+    """Run the geometric calibration with a connected arm and skin; ``base`` must have force models.
+
+    Raises
+    ------
+    SerialMismatchError
+        ``base`` is for another skin than the connected one.
+    NotCalibratedError
+        ``base`` has no force models (the procedure measures module forces).
+    """
+    from calibration.errors import NotCalibratedError, SerialMismatchError
+    from calibration.sampling import SkinForceReader
+
+    serial = skin.identify().serial_number
+    if serial != base.serial_number:
+        raise SerialMismatchError(f"calibration is for skin {base.serial_number!r}, the connected skin is {serial!r}")
+    if not base.has_force:
+        raise NotCalibratedError(
+            f"skin {serial}: the geometric calibration needs force models (run `vtac calibrate force` first)"
+        )
+    # ForceCalibration declares serial_number as a plain (settable) attribute; the calibration is frozen data.
+    skin.set_calibration(cast("ForceCalibration", base))
+    reader = SkinForceReader(skin, n_frames=frames_per_reading)
+    return GeometryProcedure(arm, reader, sphere, plate, config).run(base, modules)

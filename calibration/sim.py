@@ -139,8 +139,7 @@ def calibrate_geometry_on_simulated_bench(
     The module forces the procedure reads come from the simulated skin (driven by the arm's pad forces)
     through the real serial driver, converted by ``base``'s force models.
     """
-    from calibration.geometry import GeometryProcedure
-    from calibration.sampling import SkinForceReader
+    from calibration.geometry import calibrate_geometry
     from drivers.sim.arm import SimArm
     from drivers.skin.config import make_skin
 
@@ -149,16 +148,7 @@ def calibrate_geometry_on_simulated_bench(
         world, true_module_positions=truth.module_positions_skin, T_ee_skin=truth.T_ee_skin, start_position=(0.45, 0.0, 0.15)
     )
     with arm, make_skin(simulated_skin_config(skin_seed, clock_scale), force_source=arm.module_forces) as skin:
-        identity = skin.identify()
-        if identity.serial_number != base.serial_number:
-            from calibration.errors import SerialMismatchError
-
-            raise SerialMismatchError(
-                f"calibration is for skin {base.serial_number!r}, the simulated skin is {identity.serial_number!r}"
-            )
-        skin.set_calibration(base)
-        reader = SkinForceReader(skin, n_frames=frames_per_reading)
-        result = GeometryProcedure(arm, reader, sphere, plate, config).run(base, modules)
+        result = calibrate_geometry(arm, skin, base, sphere, plate, config, modules, frames_per_reading)
     true_ee = truth.module_positions_ee()
     before = np.linalg.norm(base.module_positions_ee - true_ee, axis=1)
     after = np.linalg.norm(result.module_positions_ee - true_ee, axis=1)

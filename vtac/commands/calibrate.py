@@ -28,9 +28,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     force.set_defaults(func=run_force)
 
     geometry = sub.add_parser("geometry", help="estimate module positions and mounting from plate and sphere presses")
-    geometry.add_argument("--arm", default="sim", choices=["sim"], help="arm (simulated: carries a perturbed skin)")
-    geometry.add_argument("--skin", default="sim", choices=["sim"], help="skin (simulated, read through the serial driver)")
-    geometry.add_argument("--calibration", metavar="CAL", help="calibration with force models; without it one is fitted first")
+    geometry.add_argument("--arm", default="sim", metavar="ARM", help="sim (default: carries a perturbed skin) or fri:HOST:PORT")
+    geometry.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
+    geometry.add_argument(
+        "--calibration", metavar="CAL", help="calibration with force models (simulated: fitted first if omitted)"
+    )
+    geometry.add_argument("--sphere", metavar="X,Y,Z,R", help="real devices: the sphere's top (base frame, m) and radius (m)")
+    geometry.add_argument("--plate", metavar="H,X,Y", help="real devices: the plate's top height and a point over its middle (m)")
     geometry.add_argument("--seed", type=int, default=0, help="simulated skin (optics and serial number)")
     geometry.add_argument("--perturbation-seed", type=int, default=1, help="seed of the simulated skin's true geometry")
     geometry.add_argument(
@@ -38,12 +42,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     geometry.add_argument("--iterations", type=int, default=3, help="mirror-balance iterations per module")
     geometry.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
-    geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated and true module positions")
+    geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated (and simulated true) module positions")
     geometry.add_argument("--json", action="store_true", help="machine-readable summary")
     geometry.set_defaults(func=run_geometry)
 
     tare = sub.add_parser("tare", help="take a tare with the skin off contact")
-    tare.add_argument("--skin", default="sim", choices=["sim"], help="skin (simulated, unloaded)")
+    tare.add_argument(
+        "--skin", default="sim", metavar="SKIN", help="sim (default, unloaded), serial:URL or can:INTERFACE:CHANNEL"
+    )
+    tare.add_argument("--arm", metavar="ARM", help="fri:HOST:PORT: also check the arm's measured wrench")
     tare.add_argument("--seed", type=int, default=0, help="simulated skin")
     tare.add_argument(
         "--load-n", type=float, default=0.0, help="simulated skin: a steady normal load on module 14 (N), to see a rejection"
@@ -89,21 +96,84 @@ def run_force(args: argparse.Namespace) -> int:
     return 0
 
 
+def _floats(text: str | None, n: int, flag: str) -> tuple[float, ...]:
+    from vtac.cli import UsageError
+
+    try:
+        values = tuple(float(v) for v in (text or "").split(","))
+    except ValueError:
+        values = ()
+    if len(values) != n:
+        raise UsageError(f"{flag} expects {n} comma-separated numbers (metres)")
+    return values
+
+
+def _real_devices(skin_spec: str, arm_spec: str | None):  # -> (skin, arm or None), not connected
+    from drivers.arm.config import ArmConfig, make_arm
+    from drivers.skin.config import SkinConfig, make_skin
+    from exploration.devices import parse_arm, parse_skin
+    from vtac.cli import UsageError
+
+    skin_options, arm_options = parse_skin(skin_spec), parse_arm(arm_spec) if arm_spec else None
+    if skin_options["type"] == "sim" or (arm_options is not None and arm_options["type"] == "sim"):
+        raise UsageError("a simulated skin goes with the simulated arm (their physics is shared) and vice versa")
+    return make_skin(SkinConfig(**skin_options)), (make_arm(ArmConfig(**arm_options)) if arm_options else None)
+
+
+def _print_geometry(args: argparse.Namespace, summary: dict) -> None:
+    if args.json:
+        print(json.dumps(summary))
+        return
+    line = f"{summary['calibration']}: {summary['presses']} presses"
+    if "error_after_rms_mm" in summary:
+        line += (
+            f" ({summary['simulated_time_s']:.0f} s simulated); module positions vs truth: "
+            f"rms {summary['error_before_rms_mm']:.3f} mm nominal -> {summary['error_after_rms_mm']:.3f} mm calibrated "
+            f"(max {summary['error_after_max_mm']:.3f} mm)"
+        )
+    else:
+        line += f"; modules moved {summary['shift_rms_mm']:.3f} mm rms from the previous calibration"
+    print(line)
+
+
 def run_geometry(args: argparse.Namespace) -> int:
     from calibration.force import fit_force_calibration
-    from calibration.geometry import GeometryConfig
+    from calibration.geometry import GeometryConfig, PlateReference, SphereReference, calibrate_geometry
     from calibration.model import SkinCalibration
     from calibration.report import plot_module_positions
     from calibration.sim import calibrate_geometry_on_simulated_bench, perturbed_skin, record_force_on_simulated_rig
+
+    config = GeometryConfig(iterations=args.iterations)
+    if args.skin != "sim" or args.arm != "sim":
+        if not args.calibration:
+            from vtac.cli import UsageError
+
+            raise UsageError("real devices need --calibration with force models")
+        x, y, z, radius = _floats(args.sphere, 4, "--sphere")
+        height, px, py = _floats(args.plate, 3, "--plate")
+        base = SkinCalibration.load(args.calibration)
+        skin, arm = _real_devices(args.skin, args.arm)
+        assert arm is not None
+        with arm, skin:
+            result = calibrate_geometry(
+                arm, skin, base, SphereReference((x, y, z), radius), PlateReference(height, (px, py)), config
+            )
+        path = result.calibration.save(args.output)
+        if args.png:
+            plot_module_positions(result.calibration, args.png)
+        shift = result.details["shift_from_previous_rms_m"] * 1e3
+        _print_geometry(
+            args,
+            {"calibration": str(path), "serial_number": base.serial_number, "presses": result.presses, "shift_rms_mm": shift},
+        )
+        return 0
 
     if args.calibration:
         base = SkinCalibration.load(args.calibration)
     else:
         base = fit_force_calibration(record_force_on_simulated_rig(args.seed)).calibration
     truth = perturbed_skin(args.perturbation_seed, max_offset_m=args.max_offset_mm * 1e-3)
-    run = calibrate_geometry_on_simulated_bench(
-        base, truth, skin_seed=args.seed, config=GeometryConfig(iterations=args.iterations)
-    )
+    run = calibrate_geometry_on_simulated_bench(base, truth, skin_seed=args.seed, config=config)
     calibration = run.result.calibration  # type: ignore[attr-defined]
     path = calibration.save(args.output)
     if args.png:
@@ -117,18 +187,13 @@ def run_geometry(args: argparse.Namespace) -> int:
         "error_after_max_mm": run.error_after_max_m * 1e3,
         "simulated_time_s": run.sim_time_s,
     }
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print(
-            f"{path}: {summary['presses']} presses ({run.sim_time_s:.0f} s simulated); module positions vs truth: "
-            f"rms {summary['error_before_rms_mm']:.3f} mm nominal -> {summary['error_after_rms_mm']:.3f} mm calibrated "
-            f"(max {summary['error_after_max_mm']:.3f} mm)"
-        )
+    _print_geometry(args, summary)
     return 0
 
 
 def run_tare(args: argparse.Namespace) -> int:
+    import contextlib
+
     import numpy as np
 
     from calibration.model import SkinCalibration, nominal_calibration
@@ -136,18 +201,27 @@ def run_tare(args: argparse.Namespace) -> int:
     from calibration.tare import TareConfig, tare_skin
     from drivers.skin.config import make_skin
 
-    load = np.zeros((36, 3))
-    load[14, 2] = -abs(args.load_n)
-    with make_skin(simulated_skin_config(args.seed), force_source=lambda: load) as skin:
+    if args.skin == "sim":
+        if args.arm:
+            from vtac.cli import UsageError
+
+            raise UsageError("the simulated skin is tared on its own (no arm): drop --arm")
+        load = np.zeros((36, 3))
+        load[14, 2] = -abs(args.load_n)
+        skin, arm = make_skin(simulated_skin_config(args.seed), force_source=lambda: load), None
+    else:
+        skin, arm = _real_devices(args.skin, args.arm)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(skin)
+        if arm is not None:
+            stack.enter_context(arm)
         serial = skin.identify().serial_number
         calibration = (
             SkinCalibration.load(args.calibration, expected_serial=serial) if args.calibration else nominal_calibration(serial)
         )
-        updated, result = tare_skin(skin, calibration, config=TareConfig(n_frames=args.frames))
+        updated, result = tare_skin(skin, calibration, arm=arm, config=TareConfig(n_frames=args.frames))
     output = args.output or args.calibration
-    where = ""
-    if output:
-        where = f"{updated.save(output)}: "
+    where = f"{updated.save(output)}: " if output else ""
     print(f"{where}tare of skin {serial} from {result.n_frames} frames, count noise max {result.std.max():.1f} rms")
     return 0
 
