@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from calibration.errors import CalibrationFormatError, InsufficientDataError, UnsupportedVersionError
+from calibration.errors import CalibrationFormatError, InsufficientDataError, SerialMismatchError, UnsupportedVersionError
 from calibration.model import (
     FORCE_AXES,
     FitStatistics,
@@ -144,8 +144,6 @@ class ForceRecording:
             )
         serial = str(fields["serial_number"])
         if expected_serial is not None and serial != expected_serial:
-            from calibration.errors import SerialMismatchError
-
             raise SerialMismatchError(f"{path} is a recording of skin {serial!r}, not of skin {expected_serial!r}")
         try:
             return cls(
@@ -247,8 +245,6 @@ def fit_force_calibration(
     if base is None:
         base = nominal_calibration(recording.serial_number)
     elif base.serial_number != recording.serial_number:
-        from calibration.errors import SerialMismatchError
-
         raise SerialMismatchError(f"recording is of skin {recording.serial_number!r}, calibration is for {base.serial_number!r}")
     tare = tare_from_recording(recording)
     rng = np.random.default_rng(config.seed)

@@ -29,7 +29,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from calibration.errors import InsufficientDataError
+from calibration.errors import InsufficientDataError, NotCalibratedError, SerialMismatchError
 from calibration.model import ProcedureRecord, SkinCalibration, transform_points, utc_now
 from drivers.arm.base import TOOL_DOWN, Arm, ArmState, ImpedanceParams, pose
 from drivers.skin.base import N_MODULES, ForceCalibration, Skin
@@ -377,7 +377,6 @@ def calibrate_geometry(
     NotCalibratedError
         ``base`` has no force models (the procedure measures module forces).
     """
-    from calibration.errors import NotCalibratedError, SerialMismatchError
     from calibration.sampling import SkinForceReader
 
     serial = skin.identify().serial_number

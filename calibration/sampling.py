@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from calibration.errors import NotCalibratedError
 from drivers.errors import DeviceTimeout
 from drivers.skin.base import Skin, SkinFrame
 
@@ -115,7 +116,5 @@ class SkinForceReader:
         frames = frames_after(self.skin, self.clock, time.monotonic_ns(), self.n_frames, self.timeout_s)
         forces = [f.forces for f in frames]
         if any(f is None for f in forces):
-            from calibration.errors import NotCalibratedError
-
             raise NotCalibratedError("skin frames carry no forces: set a force calibration on the skin first")
         return np.mean(np.stack(forces), axis=0)  # type: ignore[arg-type]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.errors import InsufficientDataError, TareRejectedError
+from calibration.errors import InsufficientDataError, SerialMismatchError, TareRejectedError
 from calibration.model import ProcedureRecord, SkinCalibration, utc_now
 from drivers.arm.base import Arm
 from drivers.skin.base import N_CHANNELS, N_MODULES, Skin
@@ -145,8 +145,6 @@ def tare_skin(
     config = config or TareConfig()
     identity = skin.identify()
     if identity.serial_number != calibration.serial_number:
-        from calibration.errors import SerialMismatchError
-
         raise SerialMismatchError(
             f"calibration is for skin {calibration.serial_number!r}, the connected skin is {identity.serial_number!r}"
         )
