@@ -234,6 +234,9 @@ def make_config(
     (descriptors computed elsewhere, e.g. in an evaluation of given arrays).
     """
     entry = pipeline_entry(pipeline)
+    allowed = {"equalizer_params", "descriptor_params", "transfer_params", "classifier_params"}
+    if set(params) - allowed:
+        raise PipelineConfigError(f"unknown pipeline parameters: {', '.join(sorted(set(params) - allowed))}")
     config = PipelineConfig(
         type=entry.name,
         descriptor=(canonical_descriptor_name if check_descriptor else str)(descriptor or entry.defaults["descriptor"]),
