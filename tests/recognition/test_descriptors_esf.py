@@ -145,8 +145,8 @@ def test_few_distinct_positions_still_work() -> None:
 def test_descriptors_clone_like_scikit_learn_estimators() -> None:
     from sklearn.base import clone
 
-    for name, cls in DESCRIPTORS.items():
-        original = cls()
+    for name in ("esf", "shot", "clue", "concat", "pfh", "fpfh", "si"):
+        original = DESCRIPTORS[name]()
         copy = clone(original)
         assert copy.get_params() == original.get_params(), name
         assert copy is not original

@@ -27,12 +27,15 @@ def _rotation(seed: int) -> np.ndarray:
     return q if np.linalg.det(q) > 0 else -q
 
 
+SEED_SET = {"esf": 640, "shot": 352, "clue": 640, "concat": 992, "pfh": 125, "fpfh": 33, "si": 153}
+
+
 def test_registry_has_the_seed_comparison_set() -> None:
-    assert set(DESCRIPTORS) == {"esf", "shot", "clue", "concat", "pfh", "fpfh", "si"}
-    dims = {name: cls.dim for name, cls in DESCRIPTORS.items()}
-    assert dims == {"esf": 640, "shot": 352, "clue": 640, "concat": 992, "pfh": 125, "fpfh": 33, "si": 153}
+    # Other modules may register more descriptors; the seed's seven are always there.
+    assert set(SEED_SET) <= set(DESCRIPTORS)
+    assert {name: DESCRIPTORS[name].dim for name in SEED_SET} == SEED_SET
     cloud = _box_view()
-    for name in DESCRIPTORS:
+    for name in SEED_SET:
         vector = make_descriptor(name).compute(cloud)
         assert vector.shape == (DESCRIPTORS[name].dim,) and np.isfinite(vector).all(), name
 
