@@ -305,7 +305,12 @@ class Demo:
         # The paper-style table: CLUE without transfer (CMR) and with GFK (TL-CMR), every classifier,
         # scored on the unlabelled tactile clouds (their labels only score).
         table = evaluate_features(
-            {name: X_source}, y_source, {name: X_target}, y_target, transfers=("none", "gfk"), equalize=tl_config.equalize,
+            {name: X_source},
+            y_source,
+            {name: X_target},
+            y_target,
+            transfers=("none", "gfk"),
+            equalize=tl_config.equalize,
             transfer_params={"gfk": {"n_components": s.dimension}},
         )
         folds = min(s.cv_folds, min(len(v) for v in visual.values()))
