@@ -63,6 +63,9 @@ def main() -> None:
     parser.add_argument("--objects", default="mouse,spanner")
     parser.add_argument("--seed", type=int, default=0, help="simulated skin (and session) seed")
     parser.add_argument("--perturbation-seed", type=int, default=1)
+    parser.add_argument("--max-offset-mm", type=float, default=2.0, help="largest in-plane module displacement")
+    parser.add_argument("--mounting-mm", type=float, default=1.0, help="mounting translation error")
+    parser.add_argument("--tilt-deg", type=float, default=0.5, help="mounting tilt error")
     parser.add_argument("--out", default=None, help="keep calibrations and sessions here")
     args = parser.parse_args()
 
@@ -77,7 +80,12 @@ def main() -> None:
 
     out = Path(args.out or tempfile.mkdtemp(prefix="vtac-calibration-bench-"))
     out.mkdir(parents=True, exist_ok=True)
-    truth = perturbed_skin(args.perturbation_seed)
+    truth = perturbed_skin(
+        args.perturbation_seed,
+        max_offset_m=args.max_offset_mm * 1e-3,
+        mounting_translation_m=args.mounting_mm * 1e-3,
+        mounting_tilt_rad=np.radians(args.tilt_deg),
+    )
     perfect = SimulatedSkinTruth(nominal_module_positions(), DEFAULT_T_EE_SKIN.copy())
 
     t0 = time.perf_counter()
