@@ -164,27 +164,25 @@ def _draw_triples(points: np.ndarray, rng: np.random.Generator, n_triples: int) 
         cy = v21[2] * v31[0] - v21[0] * v31[2]
         cz = v21[0] * v31[1] - v21[1] * v31[0]
         area_sq = 0.25 * (cx * cx + cy * cy + cz * cz)
-        good = np.flatnonzero(area_sq > MIN_AREA_SQUARED)
-        idx, area_sq = idx[good], area_sq[good]
-        v21, v31, v23 = ([u[good] for u in v] for v in (v21, v31, v23))
         a = np.sqrt(v21[0] * v21[0] + v21[1] * v21[1] + v21[2] * v21[2])
         b = np.sqrt(v31[0] * v31[0] + v31[1] * v31[1] + v31[2] * v31[2])
         c = np.sqrt(v23[0] * v23[0] + v23[1] * v23[1] + v23[2] * v23[2])
-        cosines = np.abs(
-            np.stack(
-                [
-                    (v21[0] * v31[0] + v21[1] * v31[1] + v21[2] * v31[2]) / (a * b),
-                    (v23[0] * v31[0] + v23[1] * v31[1] + v23[2] * v31[2]) / (c * b),
-                    (v23[0] * v21[0] + v23[1] * v21[1] + v23[2] * v21[2]) / (c * a),
-                ],
-                axis=1,
+        with np.errstate(divide="ignore", invalid="ignore"):  # degenerate rows are dropped below
+            cosines = np.abs(
+                np.stack(
+                    [
+                        (v21[0] * v31[0] + v21[1] * v31[1] + v21[2] * v31[2]) / (a * b),
+                        (v23[0] * v31[0] + v23[1] * v31[1] + v23[2] * v31[2]) / (c * b),
+                        (v23[0] * v21[0] + v23[1] * v21[1] + v23[2] * v21[2]) / (c * a),
+                    ],
+                    axis=1,
+                )
             )
-        )
         # PCL redraws when rounding pushes |cos| past 1 (acos gives NaN): the same triples are dropped here.
-        ok = (cosines <= 1.0).all(axis=1)
+        ok = np.flatnonzero((area_sq > MIN_AREA_SQUARED) & (cosines <= 1.0).all(axis=1))
         bins = _round(np.arccos(cosines[ok]) * np.float32((BINS - 1) / (np.pi / 2)))
         chunks.append((idx[ok], bins, a[ok], b[ok], c[ok], area_sq[ok]))
-        have += int(ok.sum())
+        have += len(ok)
     return tuple(np.concatenate(parts)[:n_triples] for parts in zip(*chunks, strict=True))
 
 
