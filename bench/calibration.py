@@ -39,11 +39,14 @@ def surface_distance(world, points: np.ndarray) -> np.ndarray:  # world: drivers
 
 
 def explore(object_name: str, pose: tuple[float, float, float], calibration: Path, truth, out: Path, seed: int) -> dict:
-    from exploration.config import ObjectConfig, SessionConfig
+    from exploration.config import ObjectConfig, SessionConfig, TableConfig
     from exploration.devices import simulated_devices
     from exploration.session import run_session
 
-    config = SessionConfig(calibration=str(calibration), seed=seed, object=ObjectConfig(object_name, pose))
+    # The simulated table's height is known: a RANSAC table filter can take a flat object's top for the table.
+    config = SessionConfig(
+        calibration=str(calibration), seed=seed, object=ObjectConfig(object_name, pose), table=TableConfig(height=0.0)
+    )
     arm_options = {"true_module_positions": truth.module_positions_skin, "T_ee_skin": truth.T_ee_skin}
     t0 = time.perf_counter()
     with simulated_devices(object_name, pose, seed=seed, arm_options=arm_options) as devices:
@@ -67,6 +70,7 @@ def main() -> None:
     parser.add_argument("--mounting-mm", type=float, default=1.0, help="mounting translation error")
     parser.add_argument("--tilt-deg", type=float, default=0.5, help="mounting tilt error")
     parser.add_argument("--out", default=None, help="keep calibrations and sessions here")
+    parser.add_argument("--reuse", action="store_true", help="reuse the calibrations already in --out")
     args = parser.parse_args()
 
     from calibration.force import fit_force_calibration
@@ -88,42 +92,54 @@ def main() -> None:
     )
     perfect = SimulatedSkinTruth(nominal_module_positions(), DEFAULT_T_EE_SKIN.copy())
 
-    t0 = time.perf_counter()
-    recording = record_force_on_simulated_rig(args.seed)
-    force_fit = fit_force_calibration(recording)
-    force_cal = force_fit.calibration
-    path_a = force_cal.save(out / "force-only.json")
-    t_force = time.perf_counter() - t0
-    heldout = force_cal.records["force"].details["mean_heldout_rmse_n"]
-    print(
-        f"force calibration: {recording.n_frames} frames, {t_force:.1f} s wall; mean held-out RMSE "
-        f"Fx {heldout[0]:.4f} Fy {heldout[1]:.4f} Fz {heldout[2]:.4f} N",
-        flush=True,
-    )
+    from calibration.model import SkinCalibration
 
-    t0 = time.perf_counter()
-    run = calibrate_geometry_on_simulated_bench(force_cal, truth, skin_seed=args.seed)
-    geometry_cal = run.result.calibration  # type: ignore[attr-defined]
-    path_b = geometry_cal.save(out / "force-and-geometry.json")
-    t_geometry = time.perf_counter() - t0
-    print(
-        f"geometric calibration: {run.result.presses} presses, {run.sim_time_s:.0f} s simulated, {t_geometry:.0f} s wall; "  # type: ignore[attr-defined]
-        f"module positions rms error {run.error_before_rms_m * 1e3:.3f} mm nominal -> {run.error_after_rms_m * 1e3:.3f} mm "
-        f"(max {run.error_after_max_m * 1e3:.3f} mm)",
-        flush=True,
-    )
-
-    results: dict[str, dict] = {
-        "force_s": t_force,
-        "geometry": {
-            "presses": run.result.presses,  # type: ignore[attr-defined]
-            "sim_s": run.sim_time_s,
-            "wall_s": t_geometry,
-            "rms_before_mm": run.error_before_rms_m * 1e3,
-            "rms_after_mm": run.error_after_rms_m * 1e3,
-            "max_after_mm": run.error_after_max_m * 1e3,
-        },
-    }
+    path_a, path_b = out / "force-only.json", out / "force-and-geometry.json"
+    results: dict[str, dict] = {}
+    if args.reuse and path_a.exists() and path_b.exists():
+        force_cal, geometry_cal = SkinCalibration.load(path_a), SkinCalibration.load(path_b)
+        true_ee = truth.module_positions_ee()
+        before = np.linalg.norm(force_cal.module_positions_ee - true_ee, axis=1)
+        after = np.linalg.norm(geometry_cal.module_positions_ee - true_ee, axis=1)
+        print(
+            f"reused {path_a} and {path_b}: module positions rms error {np.sqrt(np.mean(before**2)) * 1e3:.3f} mm nominal -> "
+            f"{np.sqrt(np.mean(after**2)) * 1e3:.3f} mm (max {after.max() * 1e3:.3f} mm)",
+            flush=True,
+        )
+    else:
+        t0 = time.perf_counter()
+        recording = record_force_on_simulated_rig(args.seed)
+        force_cal = fit_force_calibration(recording).calibration
+        force_cal.save(path_a)
+        t_force = time.perf_counter() - t0
+        heldout = force_cal.records["force"].details["mean_heldout_rmse_n"]
+        print(
+            f"force calibration: {recording.n_frames} frames, {t_force:.1f} s wall; mean held-out RMSE "
+            f"Fx {heldout[0]:.4f} Fy {heldout[1]:.4f} Fz {heldout[2]:.4f} N",
+            flush=True,
+        )
+        t0 = time.perf_counter()
+        run = calibrate_geometry_on_simulated_bench(force_cal, truth, skin_seed=args.seed)
+        geometry_cal = run.result.calibration  # type: ignore[attr-defined]
+        geometry_cal.save(path_b)
+        t_geometry = time.perf_counter() - t0
+        print(
+            f"geometric calibration: {run.result.presses} presses, {run.sim_time_s:.0f} s simulated, {t_geometry:.0f} s wall; "  # type: ignore[attr-defined]
+            f"module positions rms error {run.error_before_rms_m * 1e3:.3f} mm nominal -> {run.error_after_rms_m * 1e3:.3f} mm "
+            f"(max {run.error_after_max_m * 1e3:.3f} mm)",
+            flush=True,
+        )
+        results = {
+            "force_s": {"wall_s": t_force},
+            "geometry": {
+                "presses": run.result.presses,  # type: ignore[attr-defined]
+                "sim_s": run.sim_time_s,
+                "wall_s": t_geometry,
+                "rms_before_mm": run.error_before_rms_m * 1e3,
+                "rms_after_mm": run.error_after_rms_m * 1e3,
+                "max_after_mm": run.error_after_max_m * 1e3,
+            },
+        }
     for name in args.objects.split(","):
         pose = (0.55, 0.0, 0.3)
         rows = {
