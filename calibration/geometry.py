@@ -8,12 +8,15 @@ follows Hertz's law ``F ~ delta^1.5`` (drivers/sim/pads.py; a rounded silicone p
 in the module's height above the plate: each module's line crosses zero where its sensing surface meets
 the plate, which gives the module's coordinate along the end-effector z axis (least squares per module).
 
-**Sphere (module centres).** A sphere of known top position is pressed by one module at a time. Because
-the module's pad and the sphere are both symmetric, the module's normal force for the sphere at
-``c + o`` equals the force at ``c - o`` exactly when ``c`` is the module's centre, whatever the contact law.
-Per axis the procedure presses at ``estimate +- d`` and moves the estimate towards the stronger side by
-``d (f+ - f-) / (f+ + f-)`` (mirror balance); a few iterations converge to the centre. It measures with the
-arm's measured pose, so the press depth and the arm's compliance do not bias it.
+**Sphere (module centres).** A sphere of known top position is pressed by one module at a time, with the
+skin levelled (its plane perpendicular to the press, from the plate fit). The module's pad and the sphere
+are both symmetric, so the module's normal force with the sphere at ``c + o`` equals the force at
+``c - o`` exactly when ``c`` is the module's centre, whatever the contact law. Per axis (base x, then y:
+in the levelled skin's plane) the procedure presses at ``estimate +- d`` and moves the estimate towards the
+stronger side by ``d (f+ - f-) / (f+ + f-)`` (mirror balance); three iterations converge. The contact
+points come from the arm's measured poses, and each press corrects its setpoint until the measured depth
+is the target, so the arm's compliance (a neighbour touching the sphere lifts it on one side only) does
+not bias the balance.
 
 The module positions are the result (the point cloud is built from them); the mounting ``T_ee_skin`` is the
 rigid transform that best maps the nominal grid onto them (least squares, Kabsch), and the normals are
