@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import time
 
+from _figures import figure
+
 from drivers.arm.base import ImpedanceParams, StopCondition, pose
 from drivers.sim.arm import SimArm
 from drivers.sim.objects import builtin_object
@@ -48,6 +50,9 @@ def main() -> None:
     print(f"reference {reference * 1e3:.1f} ms without the surface cache   speed-up {reference / wall:.1f}x")
     # The simulation is single-threaded: its CPU time is what the wall time would be on an idle core.
     print(f"cpu       {cpu * 1e3:.1f} ms of process time (the wall time on an idle core)")
+    figure("arm", "1 s of simulated pressing at 1 kHz", wall * 1e3, "ms wall", target="<= 50 ms",
+           reference=reference * 1e3, reference_name="without the surface cache")
+    figure("arm", "real-time factor of the simulated arm", simulated / wall, "x", target=">= 20x")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _figures import figure
 
 from drivers.camera.segmentation import segment_object
 from drivers.sim.camera import SimCamera, capture_object_views, look_at
@@ -83,6 +84,9 @@ def main() -> None:
     print(f"{label} {total:6.1f} s (target < 120 s), {per_view * 1e3:.0f} ms per written view")
     # CPU time (all threads) shows the cost when other work shares the cores and inflates the wall time.
     print(f"cpu time per written view {cpu / n * 1e3:.0f} ms (all threads), {cpu / n * 600:.1f} s for 600 views")
+    figure("camera", "one 640x480 view", render * 1e3, "ms", target="< 100 ms", reference=bare * 1e3,
+           reference_name="bare ray cast")
+    figure("camera", "600-view capture" + ("" if args.full else " (extrapolated)"), total, "s", target="< 120 s")
 
 
 if __name__ == "__main__":

@@ -35,6 +35,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _figures import figure  # noqa: E402
+
 from recognition.clouds import load_points  # noqa: E402
 from recognition.descriptors import CLUE, ESF, SHOT, Concat, make_descriptor  # noqa: E402
 from recognition.descriptors.shot import enclosing_radius  # noqa: E402
@@ -131,6 +133,11 @@ def benchmark(clouds: list[Path], pclref: str | None, repeat: int) -> None:
             f"ESF time / PCL's: median {np.median([r[4] for r in rows]):.2f}, max {max(r[4] for r in rows):.2f} "
             f"(net of parsing: median {np.median([r[5] for r in rows]):.2f})"
         )
+        if camera:
+            figure("descriptors", "equalize + CLUE speed-up over PCL's equalize + ESF + SHOT, 3-6k-point camera clouds",
+                   float(np.median([r[2] for r in camera])), "x (median)", target=">= 10x")
+        figure("descriptors", "ESF time / PCL's ESF time", float(np.median([r[4] for r in rows])), "(median)",
+               target="<= 2")
 
 
 # ---------------------------------------------------------------- CLUE column-scaling study

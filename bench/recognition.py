@@ -39,6 +39,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
+from _figures import figure
 
 # This script is named like the package it measures: keep its own folder off the import path.
 _HERE = Path(__file__).resolve().parent
@@ -248,6 +249,8 @@ def classification_speed(data: Path, descriptor: str, workers: int | None, cache
     print(f"  fit tl-cmr {descriptor}+gfk+svm-rbf on {len(Xs)} + {len(Xt)} descriptors: {1e3 * fit_time:.0f} ms")
     print(f"  classify {len(Xt)} tactile descriptors (labels + per-class scores): {1e3 * ours:.2f} ms  (target < 20 ms)")
     print(f"  reference: scikit-learn RBF SVC predict on raw descriptors: {1e3 * plain:.2f} ms  (ratio {ours / plain:.2f})")
+    figure("recognition", f"classify {len(Xt)} tactile descriptors", 1e3 * ours, "ms", target="< 20 ms",
+           reference=1e3 * plain, reference_name="scikit-learn SVC predict")
 
 
 def accuracy_tables(data: Path, workers: int | None, cache_root: Path) -> None:
@@ -315,6 +318,7 @@ def main() -> int:
             cold = timed_evaluate(argv)
             load_after = os.getloadavg()[0]
             print(f"  cold: {cold:.1f} s  (target < 60 s); 1-min load average {load_before:.1f} before, {load_after:.1f} after")
+            figure("recognition", f"vtac evaluate, {n_visual} + {n_tactile} clouds, cold cache", cold, "s", target="< 60 s")
             per_cloud = serial_reference(data, descriptor)
             ideal = per_cloud * (n_visual + n_tactile) / workers
             print(f"  reference, same run: equalize + {descriptor} = {1e3 * per_cloud:.0f} ms per cloud in one process "

@@ -15,6 +15,7 @@ import time
 
 import can
 import numpy as np
+from _figures import figure
 
 from drivers.skin.codec import (
     CAN_FRAME_BITS_NOMINAL,
@@ -166,6 +167,11 @@ def main() -> None:
           f"(decoder is {module_frames / t_can / can_link_nominal:,.1f}x the bus)")
     print(f"targets: serial >= 50 000 frames/s: {'met' if n / t_serial >= 50_000 else 'NOT met'}; "
           f"CAN >= 20 000 module frames/s: {'met' if module_frames / t_can >= 20_000 else 'NOT met'}")
+    figure("skin_decode", "serial decoding", n / t_serial, "frames/s", target=">= 50 000",
+           reference=n / t_reference, reference_name="byte-at-a-time decoder")
+    figure("skin_decode", "serial decoding / 1 Mbaud link maximum", n / t_serial / serial_link, "x")
+    figure("skin_decode", "CAN decoding", module_frames / t_can, "module frames/s", target=">= 20 000",
+           reference=can_link_nominal, reference_name="1 Mbit/s bus maximum")
 
 
 if __name__ == "__main__":
