@@ -21,7 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer views and touches, coarser grids (under a minute)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--workers", type=int, default=None, metavar="N", help="processes (default: all cores)")
-    parser.add_argument("-o", "--output", default="vtac-demo", metavar="DIR", help="report directory (default ./vtac-demo)")
+    parser.add_argument("-o", "--output", default=None, metavar="DIR",
+                        help="report directory, new or empty (default ./vtac-demo/YYYYmmdd-HHMMSS)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.set_defaults(func=run)
 
@@ -76,7 +77,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise UsageError("--workers must be >= 1")
-    output = Path(args.output)
+    if args.output is None:
+        import time
+
+        output = Path("vtac-demo") / time.strftime("%Y%m%d-%H%M%S")
+    else:
+        output = Path(args.output)
     if output.exists() and any(output.iterdir()):
         raise UsageError(f"{output}: directory is not empty; choose another -o DIR or remove it")
     objects = resolve_objects(args.object, args.seed)
