@@ -83,7 +83,7 @@ class DemoSettings:
                 seed,
                 views=8,
                 poses=2,
-                touches=1,
+                touches=2,
                 step=0.015,
                 training_step=0.02,
                 workers=workers,
