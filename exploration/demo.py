@@ -81,15 +81,18 @@ class DemoSettings:
                 tuple(objects),
                 Path(output),
                 seed,
-                views=8,
+                views=6,
                 poses=2,
                 touches=2,
-                step=0.015,
-                training_step=0.02,
+                step=0.02,
+                training_step=0.03,
                 workers=workers,
                 cv_folds=4,
             )
-        return cls(tuple(objects), Path(output), seed, workers=workers)
+        # The unlabelled touches use a 2 cm grid (a quarter of the presses of the seed's 1 cm); the live
+        # session, the one recognised, uses the seed's 1 cm.
+        return cls(tuple(objects), Path(output), seed, views=40, poses=2, touches=2, step=0.01, training_step=0.02,
+                   workers=workers)
 
 
 def resolve_objects(choice: str, seed: int) -> tuple[str, ...]:
