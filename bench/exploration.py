@@ -24,8 +24,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _figures import figure  # bench/ is on the import path while this script starts
 
-# This file is named like the package it measures: keep its own folder off the import path.
+# This file is named like the package it measures: keep its own folder off the import path from here on.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 
@@ -104,6 +105,32 @@ def main() -> None:
     print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
     print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
+    name = f"session of {args.object} ({result.vertices} vertices, {args.pads} pads)"
+    figure(
+        "exploration",
+        f"{name}: faster than real time, wall",
+        sim / result.duration_s,
+        "x",
+        target=">= 20x",
+        reference=ref_sim / ref_wall,
+        reference_name="arm alone on the same commands",
+    )
+    figure(
+        "exploration",
+        f"{name}: faster than real time, CPU",
+        sim / cpu,
+        "x",
+        target=">= 20x",
+        reference=ref_sim / ref_cpu,
+        reference_name="arm alone on the same commands",
+    )
+    figure(
+        "exploration",
+        f"{name}: replay",
+        replay_wall,
+        "s wall",
+        target="identical cloud" if replayed.identical else "NOT identical",
+    )
 
 
 if __name__ == "__main__":
