@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.model import FORCE_AXES, SkinCalibration
+from calibration.model import FORCE_AXES, SkinCalibration, transform_points
+from drivers.skin.base import DEFAULT_T_EE_SKIN
 
 
 def summary_lines(calibration: SkinCalibration) -> list[str]:
@@ -18,9 +19,14 @@ def summary_lines(calibration: SkinCalibration) -> list[str]:
     t = c.T_ee_skin[:3, 3] * 1e3
     tilt = np.degrees(np.arccos(np.clip(c.T_ee_skin[2, 2], -1.0, 1.0)))
     lines.append(f"  T_ee_skin   translation [{t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}] mm, tilt {tilt:.3f} deg")
-    shift = np.linalg.norm(c.module_positions_ee - c.nominal_positions_ee(), axis=1) * 1e3
+    default = np.linalg.norm(c.module_positions_ee - _default_nominal(c), axis=1) * 1e3
+    rigid = np.linalg.norm(c.module_positions_ee - c.nominal_positions_ee(), axis=1) * 1e3
     lines.append(
-        f"  modules     offset from the rigid nominal grid: rms {np.sqrt(np.mean(shift**2)):.3f} mm, max {shift.max():.3f} mm"
+        f"  modules     off the nominal grid on the default mounting: rms {np.sqrt(np.mean(default**2)):.3f} mm, "
+        f"max {default.max():.3f} mm"
+    )
+    lines.append(
+        f"              off the nominal grid on this T_ee_skin: rms {np.sqrt(np.mean(rigid**2)):.3f} mm, max {rigid.max():.3f} mm"
     )
     for name, record in sorted(c.records.items()):
         lines.append(f"  {name:<11} {record.procedure} on {record.date}")
@@ -61,6 +67,11 @@ def summary_lines(calibration: SkinCalibration) -> list[str]:
     return lines
 
 
+def _default_nominal(calibration: SkinCalibration) -> np.ndarray:
+    """Where an uncalibrated skin's modules are assumed to be: the nominal grid on the default mounting."""
+    return transform_points(DEFAULT_T_EE_SKIN, calibration.grid.module_positions())
+
+
 def plot_module_positions(calibration: SkinCalibration, path: str | os.PathLike[str], truth_ee: np.ndarray | None = None) -> Path:
     """PNG of module positions in the end-effector xy plane: nominal grid vs calibrated (offsets magnified)."""
     import matplotlib
@@ -68,10 +79,10 @@ def plot_module_positions(calibration: SkinCalibration, path: str | os.PathLike[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    nominal = calibration.nominal_positions_ee() * 1e3
+    nominal = _default_nominal(calibration) * 1e3
     calibrated = calibration.module_positions_ee * 1e3
-    fig, ax = plt.subplots(figsize=(6.4, 6.0), dpi=110)
-    ax.scatter(nominal[:, 0], nominal[:, 1], marker="+", s=80, color="0.5", label="nominal grid")
+    fig, ax = plt.subplots(figsize=(6.4, 6.6), dpi=110)
+    ax.scatter(nominal[:, 0], nominal[:, 1], marker="+", s=80, color="0.5", label="nominal (grid on the default mounting)")
     ax.scatter(calibrated[:, 0], calibrated[:, 1], marker="o", s=22, color="tab:blue", label="calibrated")
     for a, b in zip(nominal, calibrated, strict=True):
         ax.plot([a[0], b[0]], [a[1], b[1]], color="tab:blue", lw=0.8)
@@ -84,7 +95,7 @@ def plot_module_positions(calibration: SkinCalibration, path: str | os.PathLike[
     ax.set_xlabel("end-effector x (mm)")
     ax.set_ylabel("end-effector y (mm)")
     ax.set_title(f"skin {calibration.serial_number}: module positions")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=8, frameon=False)
     ax.grid(True, lw=0.3)
     fig.tight_layout()
     path = Path(path)
