@@ -105,10 +105,10 @@ def main() -> None:
     print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
     print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
-    name = f"session of {args.object} ({result.vertices} vertices, {args.pads} pads)"
+    name = f"{args.object} session, {result.vertices} vertices, {args.pads} pads"
     figure(
         "exploration",
-        f"{name}: faster than real time, wall",
+        f"{name}: x real time (wall)",
         sim / result.duration_s,
         "x",
         target=">= 20x",
@@ -117,7 +117,7 @@ def main() -> None:
     )
     figure(
         "exploration",
-        f"{name}: faster than real time, CPU",
+        f"{name}: x real time (CPU)",
         sim / cpu,
         "x",
         target=">= 20x",
