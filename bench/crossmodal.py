@@ -34,6 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
+# Run as a script, this directory comes first on sys.path, and bench/recognition.py would shadow the package.
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    sys.path.pop(0)
+
 OBJECTS = (
     "cup_mat", "mat", "tweezers", "spanner", "socket_wrench", "wrench", "allen_key", "ruler",
     "shaver", "hairpin", "pincers", "holder", "small_tape", "tape", "mouse",
@@ -112,6 +116,34 @@ def explore_one(root: Path, spec: BenchSpec, name: str, seed: int) -> dict:
     return summary
 
 
+#: the simulated table's height in the base frame (drivers.sim.world default) and a tolerance below the thinnest object
+KNOWN_TABLE_HEIGHT, KNOWN_TABLE_TOLERANCE = 0.0, 0.0005
+
+
+def derive_known_table(root: Path, bench: str) -> int:
+    """``DIR/tactile-known/<label>/<K>.pcd``: each session's recorded contacts with the table removed at its known height.
+
+    The cloud ``vtac explore`` writes with ``[table] height = 0.0, tolerance = 0.0005`` in its
+    session.toml (the table filter runs on the recorded contacts after the presses, which it
+    does not influence), recomputed from ``contacts.npz`` with the same function.
+    """
+    from exploration.config import TableConfig
+    from exploration.table import remove_table
+    from recognition.clouds import write_cloud
+
+    count = 0
+    for contacts in sorted((root / bench / "sessions").glob("*/contacts.npz")):
+        name, seed = contacts.parent.name.rsplit("-", 1)
+        if not (root / bench / "tactile" / name / f"{seed}.pcd").exists():
+            continue
+        with np.load(contacts) as data:
+            points = data["points"]
+        fit = remove_table(points, TableConfig(height=KNOWN_TABLE_HEIGHT, tolerance=KNOWN_TABLE_TOLERANCE))
+        write_cloud(root / bench / "tactile-known" / name / f"{seed}.pcd", points[fit.keep])
+        count += 1
+    return count
+
+
 def build(args: argparse.Namespace) -> int:
     root = Path(args.root)
     specs = [BENCHES[b] for b in args.bench]
@@ -130,6 +162,8 @@ def build(args: argparse.Namespace) -> int:
                   f"{s.get('vertices', '?')} vertices, {s['wall_s']} s", flush=True)
         for f in futures:
             f.result()
+    for spec in specs:
+        print(f"[{spec.name}] tactile-known: {derive_known_table(root, spec.name)} clouds", flush=True)
     return 0
 
 
@@ -160,23 +194,32 @@ def seed_tables(root: Path, bench: str, workers: int) -> dict:
     return out
 
 
-def load_bench(root: Path, bench: str) -> tuple[list, list[str], list, list[str]]:
+def load_bench(root: Path, bench: str, tactile: str = "tactile") -> tuple[list, list[str], list, list[str]]:
     from recognition.evaluate import load_dataset_clouds
 
+    if tactile == "tactile-known":
+        derive_known_table(root, bench)  # same sessions as the recorded set
     vis, yv, _ = load_dataset_clouds(root / bench / "visual")
-    tac, yt, _ = load_dataset_clouds(root / bench / "tactile")
+    tac, yt, _ = load_dataset_clouds(root / bench / tactile)
     return vis, yv, tac, yt
 
 
 #: descriptor variants of the study: name -> (class name, parameters, per-role sensor?)
 def descriptor_variants() -> dict[str, tuple[str, dict, bool]]:
+    fine = {"align": True, "leaf": 0.0025}
     return {
+        "seed-leaf2.5": ("concat", {"normal_orientation": "centroid", "leaf": 0.0025}, False),
+        "modal-align-leaf2.5": ("modal-concat", fine, True),
+        "modal-touch3-leaf2.5": ("modal-concat", {**fine, "touch": True, "depth": 0.003}, True),
+        "modal-touch3-dil3-leaf2.5": ("modal-concat", {**fine, "touch": True, "depth": 0.003, "dilation": 0.003}, True),
         "seed-viewpoint": ("concat", {"normal_orientation": "viewpoint"}, False),  # PCL's normals, as published
         "seed-centroid": ("concat", {"normal_orientation": "centroid"}, False),  # the project's default
         "modal-noalign": ("modal-concat", {"align": False}, True),  # toward the sensor, each in its own frame
         "modal-align": ("modal-concat", {"align": True}, True),  # up frame, normals toward +z
         "modal-touch3": ("modal-concat", {"align": True, "touch": True, "depth": 0.003}, True),
         "modal-touch6": ("modal-concat", {"align": True, "touch": True, "depth": 0.006}, True),
+        "modal-touch3-dil3": ("modal-concat", {"align": True, "touch": True, "depth": 0.003, "dilation": 0.003}, True),
+        "modal-touch3-dil5": ("modal-concat", {"align": True, "touch": True, "depth": 0.003, "dilation": 0.005}, True),
     }
 
 
@@ -187,24 +230,31 @@ def concat_features(variant: str, vis: list, tac: list, workers: int, cache_root
     from recognition.features import compute_descriptors
 
     name, params, per_role = descriptor_variants()[variant]
+    params = dict(params)
+    equalizer = Equalizer(leaf=params.pop("leaf", 0.005))
     cache = DescriptorCache(cache_root)
     out = []
     for clouds, sensor in ((vis, "camera"), (tac, "skin")):
         desc = make_descriptor(name, **({**params, "sensor": sensor} if per_role else params))
-        out.append(compute_descriptors(clouds, {name: desc}, Equalizer(), workers=workers, cache=cache)[name])
+        out.append(compute_descriptors(clouds, {name: desc}, equalizer, workers=workers, cache=cache)[name])
     return out[0], out[1]
 
 
 def fuse(concat: np.ndarray, fusion: str) -> np.ndarray:
     from recognition.descriptors.clue import clue_from
 
-    esf, shot = concat[:, :640], concat[:, 640:]
+    esf, shot = concat[:, :640], concat[:, 640:992]
+    extents = concat[:, 992:994] if concat.shape[1] == 994 else None
+    if fusion.endswith("+ext"):
+        if extents is None:
+            raise ValueError(f"{fusion}: these descriptors carry no extents")
+        return np.hstack([fuse(concat, fusion[:-4]), extents])
     if fusion == "esf":
         return esf
     if fusion == "shot":
         return shot
     if fusion == "concat":
-        return concat
+        return concat[:, :992]
     if fusion == "clue-none":
         return np.vstack([clue_from(e, s, "none", 1.0) for e, s in zip(esf, shot, strict=True)])
     if fusion == "clue-unit":
@@ -212,7 +262,7 @@ def fuse(concat: np.ndarray, fusion: str) -> np.ndarray:
     raise ValueError(fusion)
 
 
-FUSIONS = ("esf", "shot", "clue-none", "clue-unit", "concat")
+FUSIONS = ("esf", "shot", "clue-none", "clue-unit", "concat", "esf+ext", "clue-unit+ext")
 #: transfer rows of the study: name -> (transfer, parameters)
 TRANSFER_ROWS: dict[str, tuple[str, dict]] = {
     "none": ("none", {}),
@@ -226,7 +276,8 @@ TRANSFER_ROWS: dict[str, tuple[str, dict]] = {
 
 
 def cell_predictions(Xs: np.ndarray, ys: list[str], Xt: np.ndarray, transfer_row: str,
-                     classifiers: tuple[str, ...] = CLASSIFIER_NAMES) -> dict[str, tuple[np.ndarray, int | None]]:
+                     classifiers: tuple[str, ...] = CLASSIFIER_NAMES, extents: bool = False,
+                     extent_weight: float = 1.0) -> dict[str, tuple[np.ndarray, int | None]]:
     from recognition.improved import PlusTransferClassifier
     from recognition.transfer._base import single_threaded_blas
 
@@ -234,7 +285,8 @@ def cell_predictions(Xs: np.ndarray, ys: list[str], Xt: np.ndarray, transfer_row
     out: dict[str, tuple[np.ndarray, int | None]] = {}
     with single_threaded_blas():
         for clf in classifiers:
-            model = PlusTransferClassifier(transfer, params, classifier=clf)
+            model = PlusTransferClassifier(transfer, params, classifier=clf, extent_dims=2 if extents else 0,
+                                           extent_weight=extent_weight)
             try:
                 model.fit(Xs, np.asarray(ys), Xt)
             except Exception as exc:  # a transfer that cannot be fitted on these sizes is a blank cell
@@ -244,6 +296,20 @@ def cell_predictions(Xs: np.ndarray, ys: list[str], Xt: np.ndarray, transfer_row
     return out
 
 
+def true_class_rank(Xs: np.ndarray, ys: list[str], Xt: np.ndarray, yt: list[str]) -> float:
+    """Mean rank (1 = nearest) of the true class by nearest source cloud, source z-scored: a less noisy signal than accuracy."""
+    mean, std = Xs.mean(axis=0), Xs.std(axis=0)
+    std[std < 1e-12] = 1.0
+    A, B = (Xs - mean) / std, (Xt - mean) / std
+    D = np.sqrt(np.maximum((B**2).sum(1)[:, None] + (A**2).sum(1)[None, :] - 2 * B @ A.T, 0))
+    classes = sorted(set(ys))
+    ys_arr = np.asarray(ys)
+    per_class = np.column_stack([D[:, ys_arr == c].min(axis=1) for c in classes])
+    truth = np.array([classes.index(v) for v in yt])
+    ranks = (per_class < per_class[np.arange(len(truth)), truth][:, None]).sum(axis=1) + 1
+    return float(ranks.mean())
+
+
 def bootstrap_ci(correct: np.ndarray, n_boot: int = 10000, seed: int = 0) -> tuple[float, float]:
     rng = np.random.default_rng(seed)
     means = correct[rng.integers(0, len(correct), size=(n_boot, len(correct)))].mean(axis=1)
@@ -251,34 +317,107 @@ def bootstrap_ci(correct: np.ndarray, n_boot: int = 10000, seed: int = 0) -> tup
 
 
 def run_study(root: Path, benches: list[str], workers: int, out: Path, variants: list[str] | None = None,
-              fusions: tuple[str, ...] = FUSIONS, rows: tuple[str, ...] = tuple(TRANSFER_ROWS)) -> dict:
+              fusions: tuple[str, ...] = FUSIONS, rows: tuple[str, ...] = tuple(TRANSFER_ROWS),
+              tactile_sets: tuple[str, ...] = ("tactile",)) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     results: dict = {}
-    for bench in benches:
-        vis, yv, tac, yt = load_bench(root, bench)
-        print(f"== benchmark {bench}: {len(vis)} visual, {len(tac)} tactile, {len(set(yt))} tactile classes", flush=True)
+    for bench, tactile in [(b, t) for b in benches for t in tactile_sets]:
+        vis, yv, tac, yt = load_bench(root, bench, tactile)
+        print(f"== benchmark {bench}/{tactile}: {len(vis)} visual, {len(tac)} tactile, {len(set(yt))} classes", flush=True)
         yt_arr = np.asarray(yt)
         for variant in variants or list(descriptor_variants()):
             t0 = time.monotonic()
             Cs, Ct = concat_features(variant, vis, tac, workers, root / "cache")
             print(f"-- {variant} ({time.monotonic() - t0:.0f} s)", flush=True)
             for fusion in fusions:
+                if fusion.endswith("+ext") and Cs.shape[1] != 994:
+                    continue
                 Xs, Xt = fuse(Cs, fusion), fuse(Ct, fusion)
+                rank = true_class_rank(Xs, yv, Xt, yt) if not fusion.endswith("+ext") else float("nan")
+                results[f"{bench}|{tactile}|{variant}|{fusion}|rank"] = rank
+                print(f"{bench}/{tactile} {variant:15s} {fusion:9s} mean rank of the true class {rank:.2f}", flush=True)
                 for row in rows:
-                    cells = cell_predictions(Xs, yv, Xt, row)
+                    cells = cell_predictions(Xs, yv, Xt, row, extents=fusion.endswith("+ext"))
                     accs = {clf: float(np.mean(pred == yt_arr)) for clf, (pred, _) in cells.items()}
                     d = next((dd for _, dd in cells.values()), None)
-                    results[f"{bench}|{variant}|{fusion}|{row}"] = {"acc": accs, "d": d}
-                    print(f"{bench} {variant:15s} {fusion:9s} {row:9s} d={str(d):4s} "
+                    results[f"{bench}|{tactile}|{variant}|{fusion}|{row}"] = {"acc": accs, "d": d}
+                    print(f"{bench}/{tactile} {variant:15s} {fusion:9s} {row:9s} d={str(d):4s} "
                           + " ".join(f"{clf}={100 * a:5.1f}" for clf, a in accs.items()), flush=True)
         (out / "study.json").write_text(json.dumps(results, indent=1))
     return results
 
 
+def plot_confusion(confusion: np.ndarray, classes: list[str], title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    ax.imshow(confusion, cmap="Blues")
+    ax.set_xticks(range(len(classes)), classes, rotation=90)
+    ax.set_yticks(range(len(classes)), classes)
+    for i, j in zip(*np.nonzero(confusion), strict=True):
+        ax.text(j, i, str(confusion[i, j]), ha="center", va="center", fontsize=8,
+                color="white" if confusion[i, j] > confusion.max() / 2 else "black")
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], workers: int, out: Path,
+                 figures: Path | None) -> dict:
+    """The improved pipeline through its public API (train, save, reload, recognise): accuracy, 95 % CI, per class, confusion."""
+    import tempfile
+
+    from recognition import improved
+    from recognition.cache import DescriptorCache
+    from recognition.model_io import load_model, save_model
+
+    report: dict = {}
+    cache = DescriptorCache(root / "cache")
+    for bench, tactile in [(b, t) for b in benches for t in tactile_sets]:
+        vis, yv, tac, yt = load_bench(root, bench, tactile)
+        config = improved.plus_config()
+        t0 = time.monotonic()
+        recognizer = improved.train(vis, yv, tac, config=config, workers=workers, cache=cache)
+        with tempfile.TemporaryDirectory() as tmp:
+            loaded = improved.as_modal(load_model(save_model(recognizer, Path(tmp) / "plus.npz")))
+        predictions = loaded.predict(tac, workers=workers, cache=cache)
+        same = predictions.labels == recognizer.predict(tac, workers=workers, cache=cache).labels
+        labels = np.asarray(predictions.labels)
+        truth = np.asarray(yt)
+        correct = (labels == truth).astype(float)
+        low, high = bootstrap_ci(correct)
+        classes = sorted(set(yv))
+        confusion = np.zeros((len(classes), len(classes)), dtype=int)
+        for a, b in zip(truth, labels, strict=True):
+            confusion[classes.index(a), classes.index(b)] += 1
+        per_class = {c: float(correct[truth == c].mean()) for c in classes if (truth == c).any()}
+        key = f"{bench}|{tactile}"
+        report[key] = {"accuracy": float(correct.mean()), "ci95": [low, high], "n": len(truth), "per_class": per_class,
+                       "confusion": confusion.tolist(), "classes": classes, "reloaded_identical": bool(same),
+                       "d": recognizer.feature_model.n_components_, "seconds": time.monotonic() - t0}
+        print(f"{key}: tl-cmr-plus {100 * correct.mean():.1f} % (95 % CI {100 * low:.1f}-{100 * high:.1f}, n = {len(truth)}, "
+              f"d = {recognizer.feature_model.n_components_}), reloaded model identical: {same}", flush=True)
+        print("  per class: " + ", ".join(f"{c} {100 * a:.0f}" for c, a in per_class.items()), flush=True)
+        if figures is not None:
+            plot_confusion(confusion, classes, f"tl-cmr-plus, benchmark {bench} ({tactile}): {100 * correct.mean():.1f} %",
+                           figures / f"crossmodal-confusion-{bench}-{tactile}.png")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "final.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
 def evaluate(args: argparse.Namespace) -> int:
     run_study(Path(args.root), args.bench, workers=args.workers, out=Path(args.out),
               variants=args.variants.split(",") if args.variants else None,
-              fusions=tuple(args.fusions.split(",")), rows=tuple(args.rows.split(",")))
+              fusions=tuple(args.fusions.split(",")), rows=tuple(args.rows.split(",")),
+              tactile_sets=tuple(args.tactile.split(",")))
     return 0
 
 
@@ -303,6 +442,20 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--variants", default="", help="descriptor variants (default all)")
     e.add_argument("--fusions", default=",".join(FUSIONS))
     e.add_argument("--rows", default=",".join(TRANSFER_ROWS))
+    e.add_argument("--tactile", default="tactile,tactile-known", help="tactile sets: as recorded, known table height")
+    f = sub.add_parser("final", help="tl-cmr-plus through its API: accuracy, bootstrap CI, per class, confusion PNG")
+    f.add_argument("--root", default="/work/bench-data")
+    f.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
+    f.add_argument("--tactile", default="tactile,tactile-known")
+    f.add_argument("--workers", type=int, default=1)
+    f.add_argument("--out", default="/work/bench-data/results")
+    f.add_argument("--figures", default="docs/figures")
+    f.set_defaults(func=lambda a: final_report(Path(a.root), a.bench, tuple(a.tactile.split(",")), a.workers, Path(a.out),
+                                               Path(a.figures)) and 0)
+    k = sub.add_parser("derive", help="tactile-known clouds from the recorded contacts")
+    k.add_argument("--root", default="/work/bench-data")
+    k.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
+    k.set_defaults(func=lambda a: [print(b, derive_known_table(Path(a.root), b)) for b in a.bench] and 0)
     e.set_defaults(func=evaluate)
     args = parser.parse_args(argv)
     return int(args.func(args))

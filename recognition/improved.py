@@ -38,9 +38,10 @@ from recognition.descriptors.base import CloudDescriptor, DescriptorError, as_cl
 from recognition.descriptors.clue import clue_from
 from recognition.descriptors.esf import ESF
 from recognition.descriptors.shot import SHOT
+from recognition.equalize import voxel_grid
 from recognition.errors import PipelineConfigError
 from recognition.features import compute_descriptors
-from recognition.modality import SENSORS, estimate_up, rotation_to_z, touchable_mask
+from recognition.modality import SENSORS, dilate_by_modules, estimate_up, rotation_to_z, touchable_mask
 from recognition.pipeline import (
     NamedPipeline,
     PipelineConfig,
@@ -60,7 +61,7 @@ ROLES = {"source": "camera", "target": "skin"}
 
 def modal_points(
     points: np.ndarray, sensor: str, *, align: bool = True, touch: bool = False, footprint: float = 0.05,
-    depth: float = 0.003, touch_cell: float = 0.005,
+    depth: float = 0.003, touch_cell: float = 0.005, dilation: float = 0.0, leaf: float = 0.005,
 ) -> np.ndarray:
     """A cloud in its up frame (``align``), reduced to its touchable part (``touch``); see :mod:`recognition.modality`.
 
@@ -76,19 +77,40 @@ def modal_points(
         keep = touchable_mask(cloud, footprint=footprint, depth=depth, cell=touch_cell)
         if keep.sum() >= 10:
             cloud = cloud[keep]
+    if dilation > 0 and sensor == "camera":
+        if not align:
+            raise DescriptorError("modal: module dilation needs the up frame (align=True)")
+        # back to the equalized density: the added cells are finer than the equalization's voxels
+        cloud = voxel_grid(dilate_by_modules(cloud, radius=dilation, cell=min(0.0025, dilation)), leaf)
     return cloud
 
 
+def footprint_extents(points_up: np.ndarray) -> np.ndarray:
+    """Length and width (m) of an up-frame cloud's footprint: its extents along its principal axes in the x-y plane.
+
+    Unlike ESF (scaled to the farthest point) these are metric, and they are what both
+    sensors measure alike of a flat object: the size of its top.
+    """
+    xy = points_up[:, :2] - points_up[:, :2].mean(axis=0)
+    _, _, vt = np.linalg.svd(xy, full_matrices=False)
+    projected = xy @ vt.T
+    return np.ptp(projected, axis=0)
+
+
 class ModalDescriptor(CloudDescriptor):
-    """ESF and SHOT of a cloud in its up frame, with normals toward the sensor, fused to 640 values.
+    """ESF and SHOT of a cloud in its up frame, normals toward the sensor, fused to 640 values, then its footprint (2, m).
+
+    Output (642): the fusion (640) followed by :func:`footprint_extents` (length, width in
+    metres), which :class:`PlusTransferClassifier` keeps out of the transfer (``extent_dims``).
 
     Parameters
     ----------
     sensor : {"camera", "skin"} or None
         Frame convention of the clouds this object describes: ``"camera"`` (sensor at the
         origin) or ``"skin"`` (robot base frame, +z up). ``None`` refuses to describe.
-    align, touch, footprint, depth, touch_cell
-        See :func:`modal_points` (metres).
+    align, touch, footprint, depth, touch_cell, dilation
+        See :func:`modal_points` (metres); ``dilation`` (camera clouds only) is the half-width of
+        the skin modules' reach beyond the outline (:func:`recognition.modality.dilate_by_modules`).
     fusion : {"clue", "esf"}
         ``"clue"``: :func:`recognition.descriptors.clue.clue_from` with ``scaling`` and
         ``shot_weight``; ``"esf"``: ESF alone.
@@ -97,7 +119,7 @@ class ModalDescriptor(CloudDescriptor):
     """
 
     name = "modal-clue"
-    dim = 640
+    dim = 642
 
     def __init__(
         self,
@@ -107,6 +129,7 @@ class ModalDescriptor(CloudDescriptor):
         footprint: float = 0.05,
         depth: float = 0.003,
         touch_cell: float = 0.005,
+        dilation: float = 0.0,
         fusion: str = "clue",
         scaling: str = "unit",
         shot_weight: float = 0.7,
@@ -120,6 +143,7 @@ class ModalDescriptor(CloudDescriptor):
         self.footprint = footprint
         self.depth = depth
         self.touch_cell = touch_cell
+        self.dilation = dilation
         self.fusion = fusion
         self.scaling = scaling
         self.shot_weight = shot_weight
@@ -132,36 +156,36 @@ class ModalDescriptor(CloudDescriptor):
             return {"normal_orientation": "up"}
         return {"normal_orientation": "viewpoint", "viewpoint": (0.0, 0.0, 0.0)}
 
-    def parts(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """ESF (640) and SHOT (352) of the modality-processed cloud."""
+    def parts(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ESF (640), SHOT (352) and footprint extents (2, m) of the modality-processed cloud."""
         if self.sensor not in SENSORS:
             raise DescriptorError(
                 f"{self.name}: sensor must be one of {', '.join(SENSORS)} (source clouds 'camera', target clouds 'skin'), "
                 f"got {self.sensor!r}; describe clouds through recognition.improved (ModalNamedPipeline.make_descriptor)"
             )
         cloud = modal_points(points, self.sensor, align=self.align, touch=self.touch, footprint=self.footprint,
-                             depth=self.depth, touch_cell=self.touch_cell)
+                             depth=self.depth, touch_cell=self.touch_cell, dilation=self.dilation)
         esf = ESF(seed=self.seed).compute(cloud)
         shot = SHOT(shot_radius=self.shot_radius, normal_radius=self.normal_radius, **self._normal_convention()).compute(cloud)
-        return esf, shot
+        return esf, shot, footprint_extents(cloud)
 
     def compute(self, points: np.ndarray) -> np.ndarray:
         if self.fusion not in FUSIONS:
             raise DescriptorError(f"{self.name}: unknown fusion {self.fusion!r}; expected one of {', '.join(FUSIONS)}")
-        esf, shot = self.parts(points)
+        esf, shot, extents = self.parts(points)
         vector = esf if self.fusion == "esf" else clue_from(esf, shot, self.scaling, self.shot_weight)
-        return finite_or_raise(vector, self.name)
+        return finite_or_raise(np.concatenate([vector, extents]), self.name)
 
 
 class ModalConcat(ModalDescriptor):
-    """ESF (640) followed by SHOT (352) of the modality-processed cloud (for studies of fusions)."""
+    """ESF (640), SHOT (352) and the footprint extents (2, m) of the modality-processed cloud (for studies of fusions)."""
 
     name = "modal-concat"
-    dim = 992
+    dim = 994
 
     def compute(self, points: np.ndarray) -> np.ndarray:
-        esf, shot = self.parts(points)
-        return finite_or_raise(np.concatenate([esf, shot]), self.name)
+        esf, shot, extents = self.parts(points)
+        return finite_or_raise(np.concatenate([esf, shot, extents]), self.name)
 
 
 DESCRIPTORS["modal-clue"] = ModalDescriptor
@@ -231,6 +255,7 @@ class PlusTransferClassifier(ClassifierMixin, BaseEstimator):
     def __init__(
         self, transfer: str = "gfk", transfer_params: dict[str, Any] | None = None, sdm_threshold: float = 0.99,
         sdm_max_d: int | None = 60, classifier: str = "svm-rbf", classifier_params: dict[str, Any] | None = None,
+        extent_dims: int = 0, extent_weight: float = 1.0,
     ) -> None:
         self.transfer = transfer
         self.transfer_params = transfer_params
@@ -238,11 +263,31 @@ class PlusTransferClassifier(ClassifierMixin, BaseEstimator):
         self.sdm_max_d = sdm_max_d
         self.classifier = classifier
         self.classifier_params = classifier_params
+        self.extent_dims = extent_dims
+        self.extent_weight = extent_weight
+
+    def _split(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = self.extent_dims
+        return (X[:, : X.shape[1] - k], X[:, X.shape[1] - k :]) if k else (X, X[:, :0])
+
+    def _features(self, Z: np.ndarray, E: np.ndarray) -> np.ndarray:
+        if not self.extent_dims:
+            return Z
+        # Metric sizes mean the same in both domains: one z-score (the source's) for both, then a weight
+        # relative to the typical norm of the mapped descriptors so that it does not depend on their dimension.
+        return np.hstack([Z, (self.extent_weight * self.mapped_norm_) * (E - self.extent_mean_) / self.extent_scale_])
+
+    def _map_target(self, X: np.ndarray) -> np.ndarray:
+        D, E = self._split(np.asarray(X, dtype=np.float64))
+        return self._features(self.transfer_.transform(D), E)
 
     def fit(self, X: np.ndarray, y: np.ndarray, X_target: np.ndarray | None = None) -> PlusTransferClassifier:
         y = np.asarray(y)
         if len(np.unique(y)) < 2:
             raise PipelineConfigError(f"training needs at least two classes, got {sorted(set(y.tolist()))}")
+        X, extents = self._split(np.asarray(X, dtype=np.float64))
+        if X_target is not None:
+            X_target = self._split(np.asarray(X_target, dtype=np.float64))[0]
         params = dict(self.transfer_params or {})
         Xt = X if X_target is None else X_target
         if params.get("n_components") == "sdm":
@@ -254,28 +299,34 @@ class PlusTransferClassifier(ClassifierMixin, BaseEstimator):
         self.n_components_ = params.get("n_components")
         self.transfer_ = make_transfer(self.transfer, **params)
         mapped = self.transfer_.fit_transform(X, y, X_target=X_target)
-        self.classifier_ = clone(make_classifier(self.classifier, **(self.classifier_params or {}))).fit(mapped, y)
+        self.mapped_norm_ = float(np.sqrt((mapped**2).sum(axis=1).mean()))
+        self.extent_mean_ = extents.mean(axis=0)
+        scale = extents.std(axis=0)
+        self.extent_scale_ = np.where(scale > 0, scale, 1.0)
+        features = self._features(mapped, extents)
+        self.classifier_ = clone(make_classifier(self.classifier, **(self.classifier_params or {}))).fit(features, y)
         self.classes_ = self.classifier_.classes_
         return self
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        return classify(self.classifier_, self.transfer_.transform(X))[0]
+        return classify(self.classifier_, self._map_target(X))[0]
 
     def scores(self, X: np.ndarray) -> np.ndarray:
-        return class_scores(self.classifier_, self.transfer_.transform(X))
+        return class_scores(self.classifier_, self._map_target(X))
 
     def predict_with_scores(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return classify(self.classifier_, self.transfer_.transform(X))
+        return classify(self.classifier_, self._map_target(X))
 
 
 def build_plus_model(config: PipelineConfig) -> PlusTransferClassifier:
     """Feature model of ``tl-cmr-plus`` from its configuration (what model files rebuild)."""
     params = dict(config.transfer_params)
-    sdm = {key: params.pop(key) for key in ("sdm_threshold", "sdm_max_d") if key in params}
+    own = {key: params.pop(key) for key in ("sdm_threshold", "sdm_max_d", "extent_weight") if key in params}
     if config.transfer != "none":
         params.setdefault("n_components", "sdm")
+    extent_dims = 2 if issubclass(DESCRIPTORS.get(config.descriptor, object), ModalDescriptor) else 0
     return PlusTransferClassifier(config.transfer, params, classifier=config.classifier,
-                                  classifier_params=dict(config.classifier_params), **sdm)
+                                  classifier_params=dict(config.classifier_params), extent_dims=extent_dims, **own)
 
 
 class ModalNamedPipeline(NamedPipeline):

@@ -22,6 +22,11 @@ contain it, which is the morphological grey *closing* of the height map by the s
 square (:func:`touchable_mask`). :func:`simulate_touch` applies this to a visual cloud in
 its up frame: walls, the inside of rings and trays, and anything under an overhang go,
 as they do for the skin.
+
+A tactile point is the centre of a module that felt the object, and a module at an edge
+feels it while its centre is off the object: the tactile outline is the touched region
+dilated by up to half a module (8.33 mm modules: ~4 mm). :func:`dilate_by_modules`
+applies the same dilation to a touched visual cloud.
 """
 
 from __future__ import annotations
@@ -184,3 +189,28 @@ def simulate_touch(
     if keep.sum() < min_points:
         return aligned
     return aligned[keep]
+
+
+def dilate_by_modules(points_up: np.ndarray, *, radius: float = 0.003, cell: float = 0.0025) -> np.ndarray:
+    """An up-frame cloud plus the points a module centred up to ``radius`` off its outline would report, (M, 3).
+
+    The cloud's height map (``cell``) is dilated by a square of half-side ``radius`` (grey
+    dilation: a module reports the highest surface under it); every newly covered cell adds
+    one point at its centre and dilated height. ``radius = 0`` returns the cloud unchanged.
+    """
+    cloud = _cloud(points_up, "dilate_by_modules", min_points=1)
+    if not (radius >= 0 and cell > 0):
+        raise ModalityError(f"radius must be non-negative and cell positive; got {radius}, {cell}")
+    half = int(round(radius / cell))
+    if half == 0:
+        return cloud.copy()
+    origin = cloud[:, :2].min(axis=0) - (half + 1) * cell
+    index = np.floor((cloud[:, :2] - origin) / cell).astype(np.int64)
+    shape = tuple(index.max(axis=0) + half + 2)
+    heights = np.full(shape, -np.inf)
+    np.maximum.at(heights, (index[:, 0], index[:, 1]), cloud[:, 2])
+    dilated = ndimage.grey_dilation(heights, size=(2 * half + 1, 2 * half + 1), mode="constant", cval=-np.inf)
+    new = np.isfinite(dilated) & ~np.isfinite(heights)
+    ij = np.argwhere(new)
+    added = np.column_stack([origin + (ij + 0.5) * cell, dilated[new]])
+    return np.vstack([cloud, added])
