@@ -28,14 +28,14 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 
 def surface_distance(world, points: np.ndarray) -> np.ndarray:  # world: drivers.sim.world.World
-    """Unsigned distance (m) of points to the objects' surfaces (the table excluded)."""
+    """Signed distance (m) of points to the objects' surfaces, the table excluded (> 0 outside)."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
     for placed in world.objects:
         for v, t in placed.world_parts():
             scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
+    return scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
 
 
 def explore(object_name: str, pose: tuple[float, float, float], calibration: Path, truth, out: Path, seed: int) -> dict:
@@ -51,9 +51,12 @@ def explore(object_name: str, pose: tuple[float, float, float], calibration: Pat
     t0 = time.perf_counter()
     with simulated_devices(object_name, pose, seed=seed, arm_options=arm_options) as devices:
         result = run_session(config, devices, out)
-        distance = surface_distance(devices.world, result.cloud_points)
+        signed = surface_distance(devices.world, result.cloud_points)
+    distance = np.abs(signed)
     return {
         "points": int(result.points),
+        "signed_mean_mm": float(signed.mean() * 1e3),
+        "signed_std_mm": float(signed.std() * 1e3),
         "mean_distance_mm": float(distance.mean() * 1e3),
         "median_distance_mm": float(np.median(distance) * 1e3),
         "p95_distance_mm": float(np.percentile(distance, 95) * 1e3),
@@ -151,7 +154,8 @@ def main() -> None:
         for label, row in rows.items():
             print(
                 f"{name:<10} {label:<42} {row['points']:>4} points, mean distance to surface {row['mean_distance_mm']:.3f} mm "
-                f"(median {row['median_distance_mm']:.3f}, p95 {row['p95_distance_mm']:.3f}), {row['wall_s']:.0f} s wall",
+                f"(median {row['median_distance_mm']:.3f}, p95 {row['p95_distance_mm']:.3f}; signed {row['signed_mean_mm']:+.3f} "
+                f"+- {row['signed_std_mm']:.3f}), {row['wall_s']:.0f} s wall",
                 flush=True,
             )
     (out / "results.json").write_text(json.dumps(results, indent=1))
