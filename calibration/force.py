@@ -374,6 +374,8 @@ def _fit_module(
         input_offset=np.zeros(N_CHANNELS),
         input_scale=scale,
         ridge_alpha=alpha,
+        input_min=z.min(axis=0),
+        input_max=z.max(axis=0),
         stats=stats,
     )
     if not (np.isfinite(r2[2]) and r2[2] >= config.min_r2_normal):

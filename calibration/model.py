@@ -130,8 +130,9 @@ class ModuleForceModel:
 
     ``F = C @ phi(z)`` with ``z = (counts - tare - input_offset) / input_scale`` and ``phi(z)_k =
     prod_j z_j ** exponents[k, j]``: the affine model is ``exponents = [0, I4]`` (3 x 5 coefficients), a
-    degree-d polynomial lists every monomial up to degree d. Everything is plain numbers, so it is stored in
-    JSON as is.
+    degree-d polynomial lists every monomial up to degree d. ``z`` is first clipped to ``[input_min,
+    input_max]``, the range the fit saw: beyond it a polynomial extrapolates wildly, a clipped one saturates.
+    Everything is plain numbers, so it is stored in JSON as is.
     """
 
     kind: str  # "affine" | "additive" | "polynomial" | "none" (not calibrated: outputs zero)
@@ -143,6 +144,8 @@ class ModuleForceModel:
     saturated: bool = False
     ridge_alpha: float = 0.0
     stats: FitStatistics | None = None
+    input_min: np.ndarray | None = None  # (4,) scaled inputs z; None: no clipping
+    input_max: np.ndarray | None = None
 
     @property
     def usable(self) -> bool:
@@ -161,6 +164,8 @@ class ModuleForceModel:
     def predict(self, delta_counts: np.ndarray) -> np.ndarray:
         """Forces ``(..., 3)`` N from tared counts ``(..., 4)``."""
         z = (np.asarray(delta_counts, dtype=float) - self.input_offset) / self.input_scale
+        if self.input_min is not None and self.input_max is not None:
+            z = np.clip(z, self.input_min, self.input_max)
         return polynomial_features(z, self.exponents) @ self.coefficients.T
 
     @staticmethod
@@ -303,12 +308,12 @@ class SkinCalibration:
         counts = np.asarray(counts, dtype=float)
         if counts.shape[-2:] != (self.n_modules, N_CHANNELS):
             raise CalibrationFormatError(f"counts must have shape (..., {self.n_modules}, {N_CHANNELS}), got {counts.shape}")
-        exponents, coefficients, offset, scale = self._stacked_models()
-        z = (counts - self.tare_counts - offset) / scale
+        exponents, coefficients, offset, scale, low, high = self._stacked_models()
+        z = np.clip((counts - self.tare_counts - offset) / scale, low, high)
         features = polynomial_features(z, exponents)  # (..., 36, F)
         return np.einsum("...mf,maf->...ma", features, coefficients)
 
-    def _stacked_models(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _stacked_models(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         # All modules share the union of their monomials (zero coefficients where a module has none), so one
         # vectorised evaluation serves a whole frame or a whole recording.
         cached = self.__dict__.get("_stacked")
@@ -324,6 +329,8 @@ class SkinCalibration:
         coefficients = np.zeros((self.n_modules, 3, len(union)))
         offset = np.zeros((self.n_modules, N_CHANNELS))
         scale = np.ones((self.n_modules, N_CHANNELS))
+        low = np.full((self.n_modules, N_CHANNELS), -np.inf)
+        high = np.full((self.n_modules, N_CHANNELS), np.inf)
         for m, model in enumerate(self.force_models):
             if not model.usable:
                 continue
@@ -331,7 +338,9 @@ class SkinCalibration:
                 coefficients[m, :, index[tuple(int(v) for v in row)]] = model.coefficients[:, k]
             offset[m] = model.input_offset
             scale[m] = model.input_scale
-        stacked = (exponents, coefficients, offset, scale)
+            if model.input_min is not None and model.input_max is not None:
+                low[m], high[m] = model.input_min, model.input_max
+        stacked = (exponents, coefficients, offset, scale, low, high)
         object.__setattr__(self, "_stacked", stacked)  # frozen dataclass: derived cache only
         return stacked
 
@@ -557,6 +566,8 @@ def _model_to_dict(model: ModuleForceModel) -> dict[str, Any]:
         "coefficients": model.coefficients.tolist(),
         "input_offset": model.input_offset.tolist(),
         "input_scale": model.input_scale.tolist(),
+        "input_min": None if model.input_min is None else model.input_min.tolist(),
+        "input_max": None if model.input_max is None else model.input_max.tolist(),
         "ridge_alpha": model.ridge_alpha,
         "dead": model.dead,
         "saturated": model.saturated,
@@ -605,6 +616,8 @@ def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
         coefficients=coefficients,
         input_offset=np.asarray(data["input_offset"], dtype=float).reshape(N_CHANNELS),
         input_scale=np.asarray(data["input_scale"], dtype=float).reshape(N_CHANNELS),
+        input_min=None if data.get("input_min") is None else np.asarray(data["input_min"], dtype=float).reshape(N_CHANNELS),
+        input_max=None if data.get("input_max") is None else np.asarray(data["input_max"], dtype=float).reshape(N_CHANNELS),
         ridge_alpha=float(data.get("ridge_alpha", 0.0)),
         dead=bool(data.get("dead", False)),
         saturated=bool(data.get("saturated", False)),

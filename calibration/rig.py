@@ -59,10 +59,12 @@ def indentation_plan(
 ) -> IndentationPlan:
     """Load steps for a calibration run: unloaded frames first, then trials module by module.
 
-    A trial's peak normal load is drawn uniformly in ``[0.15, 1] * max_normal_n``; its shear direction
-    uniformly, magnitude uniformly up to ``min(max_shear_n, friction * normal)`` so that shear-dominated and
-    normal-only loads both occur. The load follows ``sin^2`` from zero to the peak and back, and unloaded
-    steps between modules let the fit see the zero again.
+    Per module, the trials' peak normal loads are stratified over ``[0.15, 1] * max_normal_n`` (one per
+    equal-width bin, in random order), their shear directions spread around the circle (one per sector),
+    the shear magnitude uniform in 30-100 % of ``min(max_shear_n, friction * normal)``: every module's
+    trials cover the calibrated range, so the fit interpolates rather than extrapolates. The load follows
+    ``sin^2`` from zero to the peak and back, and unloaded steps between modules let the fit see the zero
+    again.
     """
     if trials_per_module < 2 or steps_per_trial < 3:
         raise CalibrationError("the plan needs at least 2 trials per module (held-out split) and 3 steps per trial")
@@ -74,10 +76,14 @@ def indentation_plan(
     shape = np.sin(np.pi * np.arange(1, steps_per_trial + 1) / (steps_per_trial + 1)) ** 2
     trial = 0
     for module in modules:
-        for _ in range(trials_per_module):
-            normal = rng.uniform(0.15, 1.0) * max_normal_n
-            angle = rng.uniform(0.0, 2.0 * math.pi)
-            shear = rng.uniform(0.0, min(max_shear_n, friction * normal))
+        # Stratified per module, so that every module's trials span the whole range: peak normal loads in
+        # equal-probability bins, shear directions spread around the circle, shear mostly near the limit.
+        n = trials_per_module
+        normals = (0.15 + 0.85 * (rng.permutation(n) + rng.uniform(0.0, 1.0, n)) / n) * max_normal_n
+        angles = 2.0 * math.pi * (np.arange(n) + rng.uniform(0.0, 1.0, n)) / n
+        fractions = rng.uniform(0.3, 1.0, n)
+        for normal, angle, fraction in zip(normals, angles, fractions, strict=True):
+            shear = fraction * min(max_shear_n, friction * normal)
             peak = np.array([shear * math.cos(angle), shear * math.sin(angle), -normal])
             block = np.zeros((steps_per_trial, N_MODULES, 3))
             block[:, module] = shape[:, None] * peak
