@@ -219,6 +219,8 @@ class PadArray:
         self._zero_wrench = np.zeros(6)
         self._zero_wrench.setflags(write=False)
         self._anchor_set = False
+        self._free_key: int | None = None
+        self._lowest_sample = 0.0
 
     def reset(self) -> None:
         """Forget the surface cache and the shear anchors."""
@@ -272,6 +274,13 @@ class PadArray:
         caller that knows the rotation has not changed since the last call (same key)
         skip comparing rotation matrices.
         """
+        # Free space: every footprint sample above the world's highest surface, so no pad can be compressed
+        # (the result below would be zero too). Skipping the surface lookup makes travel between vertices cheap.
+        if rotation_key is None or rotation_key != self._free_key:
+            self._lowest_sample = float((self._samples_skin @ T_base_skin[2, :3]).min())
+            self._free_key = rotation_key
+        if not self._anchor_set and float(T_base_skin[2, 3]) + self._lowest_sample > self.world.top_height():
+            return self._zero, self._zero_wrench
         if not self._cache_valid(T_base_skin, rotation_key):
             self._refresh(T_base_skin)
             self._rotation_key = rotation_key

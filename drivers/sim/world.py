@@ -104,6 +104,7 @@ class World:
         self._scene: Any = None
         self._geometry_to_object: dict[int, int] = {}
         self._raster: HeightRaster | None = None
+        self._top_height: float | None = None
         self._sdf_scenes: list[Any] | None = None
 
     # ---------------------------------------------------------------------------------------------- editing
@@ -135,6 +136,15 @@ class World:
         self._scene = None
         self._raster = None
         self._sdf_scenes = None
+        self._top_height = None
+
+    def top_height(self) -> float:
+        """Height of the highest surface in the world (the table or an object's top), metres."""
+        top = self._top_height
+        if top is None:
+            top = max([self.table_height, *(float(o.world_bounds()[1][2]) for o in self.objects)])
+            self._top_height = top
+        return top
 
     def table_solid(self) -> Solid:
         """The table slab as a closed mesh (top face at table_height, 3 cm thick)."""
@@ -210,7 +220,7 @@ class World:
         """Top surface under points by downward ray casts; the table plane is infinite."""
         n = len(xy)
         # Start the rays just above the highest object: float32 ray casts lose precision far from the origin.
-        top = max([self.table_height, *(o.world_bounds()[1][2] for o in self.objects)]) + 0.05
+        top = self.top_height() + 0.05
         origins = np.column_stack([xy, np.full(n, top)])
         directions = np.tile([0.0, 0.0, -1.0], (n, 1))
         height = np.full(n, self.table_height)
