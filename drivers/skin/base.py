@@ -42,7 +42,10 @@ def nominal_module_positions(pitch_m: float = MODULE_PITCH_M) -> np.ndarray:
 class ForceCalibration(Protocol):
     """What a skin driver needs from a calibration: plain data, no import of :mod:`calibration`."""
 
-    serial_number: str
+    @property
+    def serial_number(self) -> str:
+        """Serial number of the skin this calibration belongs to (read-only is enough)."""
+        ...
 
     def counts_to_force(self, counts: np.ndarray) -> np.ndarray:
         """Map raw counts ``(..., 36, 4)`` to forces ``(..., 36, 3)`` in newtons (skin frame)."""
