@@ -318,7 +318,7 @@ def bootstrap_ci(correct: np.ndarray, n_boot: int = 10000, seed: int = 0) -> tup
 
 def run_study(root: Path, benches: list[str], workers: int, out: Path, variants: list[str] | None = None,
               fusions: tuple[str, ...] = FUSIONS, rows: tuple[str, ...] = tuple(TRANSFER_ROWS),
-              tactile_sets: tuple[str, ...] = ("tactile",)) -> dict:
+              tactile_sets: tuple[str, ...] = ("tactile",), extent_weights: tuple[float, ...] = (1.0,)) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     results: dict = {}
     for bench, tactile in [(b, t) for b in benches for t in tactile_sets]:
@@ -337,12 +337,14 @@ def run_study(root: Path, benches: list[str], workers: int, out: Path, variants:
                 results[f"{bench}|{tactile}|{variant}|{fusion}|rank"] = rank
                 print(f"{bench}/{tactile} {variant:15s} {fusion:9s} mean rank of the true class {rank:.2f}", flush=True)
                 for row in rows:
-                    cells = cell_predictions(Xs, yv, Xt, row, extents=fusion.endswith("+ext"))
-                    accs = {clf: float(np.mean(pred == yt_arr)) for clf, (pred, _) in cells.items()}
-                    d = next((dd for _, dd in cells.values()), None)
-                    results[f"{bench}|{tactile}|{variant}|{fusion}|{row}"] = {"acc": accs, "d": d}
-                    print(f"{bench}/{tactile} {variant:15s} {fusion:9s} {row:9s} d={str(d):4s} "
-                          + " ".join(f"{clf}={100 * a:5.1f}" for clf, a in accs.items()), flush=True)
+                    for weight in extent_weights if fusion.endswith("+ext") else (0.0,):
+                        cells = cell_predictions(Xs, yv, Xt, row, extents=fusion.endswith("+ext"), extent_weight=weight)
+                        accs = {clf: float(np.mean(pred == yt_arr)) for clf, (pred, _) in cells.items()}
+                        d = next((dd for _, dd in cells.values()), None)
+                        label = f"{fusion}@{weight:g}" if fusion.endswith("+ext") else fusion
+                        results[f"{bench}|{tactile}|{variant}|{label}|{row}"] = {"acc": accs, "d": d}
+                        print(f"{bench}/{tactile} {variant:15s} {label:9s} {row:9s} d={str(d):4s} "
+                              + " ".join(f"{clf}={100 * a:5.1f}" for clf, a in accs.items()), flush=True)
         (out / "study.json").write_text(json.dumps(results, indent=1))
     return results
 
@@ -413,11 +415,54 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
     return report
 
 
+#: the ablation chain of docs/crossmodal.md: label -> (descriptor variant, fusion, transfer row)
+ABLATION: tuple[tuple[str, str, str, str], ...] = (
+    ("seed as published: CLUE (no column scaling), PCL normals, GFK d=27", "seed-viewpoint", "clue-none", "gfk27"),
+    ("  same, CMR (no transfer)", "seed-viewpoint", "clue-none", "none"),
+    ("CLUE as published, normals toward the sensor (up frame)", "modal-align", "clue-none", "gfk27"),
+    ("CLUE unit scaling (project default), PCL normals", "seed-viewpoint", "clue-unit", "gfk27"),
+    ("CLUE unit scaling, centroid normals (project default)", "seed-centroid", "clue-unit", "gfk27"),
+    ("CLUE unit scaling, normals toward the sensor (up frame)", "modal-align", "clue-unit", "gfk27"),
+    ("  + GFK d by SDM", "modal-align", "clue-unit", "gfk-sdm"),
+    ("  + metric footprint extents (w = 1): tl-cmr-plus", "modal-align", "clue-unit+ext@1", "gfk-sdm"),
+    ("  tl-cmr-plus with extents w = 0.5", "modal-align", "clue-unit+ext@0.5", "gfk-sdm"),
+    ("  tl-cmr-plus with extents w = 2", "modal-align", "clue-unit+ext@2", "gfk-sdm"),
+    ("  tl-cmr-plus without transfer", "modal-align", "clue-unit+ext@1", "none"),
+    ("  tl-cmr-plus, GFK d = 27", "modal-align", "clue-unit+ext@1", "gfk27"),
+    ("  tl-cmr-plus with ESF instead of CLUE", "modal-align", "esf+ext@1", "gfk-sdm"),
+    ("  tl-cmr-plus + touch simulation (depth 3 mm)", "modal-touch3", "clue-unit+ext@1", "gfk-sdm"),
+    ("  tl-cmr-plus + touch + module dilation 3 mm", "modal-touch3-dil3", "clue-unit+ext@1", "gfk-sdm"),
+    ("ESF alone, no transfer", "seed-centroid", "esf", "none"),
+)
+
+
+def ablation_table(study_files: list[Path], classifiers: tuple[str, ...] = ("svm-rbf", "3nn")) -> str:
+    results: dict = {}
+    for path in study_files:
+        if path.exists():
+            results.update(json.loads(path.read_text()))
+    columns = [(b, t) for b in ("T", "U") for t in ("tactile", "tactile-known")]
+    head = " | ".join(f"{b} {'recorded' if t == 'tactile' else 'known table'} ({'/'.join(classifiers)})" for b, t in columns)
+    lines = [f"| change | {head} |", "|---" * (len(columns) + 1) + "|"]
+    for label, variant, fusion, row in ABLATION:
+        cells = []
+        for bench, tactile in columns:
+            keys = [f"{bench}|{tactile}|{variant}|{fusion}|{row}"]
+            if fusion.endswith("@1"):
+                keys.append(f"{bench}|{tactile}|{variant}|{fusion[:-2]}|{row}")  # runs before weights were swept
+            found = next((results[k] for k in keys if k in results), None)
+            cells.append("/".join(f"{100 * found['acc'][c]:.1f}" if c in found["acc"] else "-" for c in classifiers)
+                         if found else "n/a")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def evaluate(args: argparse.Namespace) -> int:
     run_study(Path(args.root), args.bench, workers=args.workers, out=Path(args.out),
               variants=args.variants.split(",") if args.variants else None,
               fusions=tuple(args.fusions.split(",")), rows=tuple(args.rows.split(",")),
-              tactile_sets=tuple(args.tactile.split(",")))
+              tactile_sets=tuple(args.tactile.split(",")),
+              extent_weights=tuple(float(w) for w in args.extent_weights.split(",")))
     return 0
 
 
@@ -443,6 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--fusions", default=",".join(FUSIONS))
     e.add_argument("--rows", default=",".join(TRANSFER_ROWS))
     e.add_argument("--tactile", default="tactile,tactile-known", help="tactile sets: as recorded, known table height")
+    e.add_argument("--extent-weights", default="1", help="weights of the footprint extents (fusions '+ext')")
     f = sub.add_parser("final", help="tl-cmr-plus through its API: accuracy, bootstrap CI, per class, confusion PNG")
     f.add_argument("--root", default="/work/bench-data")
     f.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
@@ -452,6 +498,9 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--figures", default="docs/figures")
     f.set_defaults(func=lambda a: final_report(Path(a.root), a.bench, tuple(a.tactile.split(",")), a.workers, Path(a.out),
                                                Path(a.figures)) and 0)
+    t = sub.add_parser("table", help="the ablation table (markdown) from the study results")
+    t.add_argument("studies", nargs="+", type=Path)
+    t.set_defaults(func=lambda a: print(ablation_table(a.studies)) or 0)
     k = sub.add_parser("derive", help="tactile-known clouds from the recorded contacts")
     k.add_argument("--root", default="/work/bench-data")
     k.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
