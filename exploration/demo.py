@@ -323,6 +323,11 @@ class Demo:
 
     # -- 4. live sessions
     def live(self, cmr: Any, tl_cmr: Any) -> list[LiveResult]:
+        """Explore the chosen objects at new poses and recognise them with both models.
+
+        One object: explored in this process with the live view. Several (``--object all``):
+        explored in the worker processes, with a progress bar over the objects.
+        """
         from contextlib import nullcontext
 
         from drivers.sim.objects import builtin_object_names
@@ -331,38 +336,44 @@ class Demo:
 
         s = self.settings
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
-        results = []
-        for k, name in enumerate(s.objects):
-            self._step(f"live: exploring {name}", k, len(s.objects))
+        jobs = []
+        for name in s.objects:
             pose = random_pose((s.seed, numbers[name], 99))
             seed = s.seed * 1000 + numbers[name] * 10 + 9
-            config = session_config(name, pose, seed, s.step)
-            directory = s.output / "sessions" / "live" / name
+            jobs.append((name, pose, seed, s.step, str(s.output / "sessions" / "live" / name)))
+        summaries: list[dict[str, Any]] = []
+        if len(jobs) == 1:
+            name, pose, seed, step, directory = jobs[0]
+            self._step(f"live: exploring {name}", 0, 1)
+            config = session_config(name, pose, seed, step)
             with simulated_devices(name, pose, seed=seed) as devices:
                 view = self._live_view(devices.skin, config.press.beta) if self._live_view else nullcontext()
                 with view as shown:
                     result = run_session(config, devices, directory, progress=getattr(shown, "update", None))
             if result.abort is not None:
                 raise ExplorationError(f"the live exploration of {name} aborted: {result.abort}")
+            summaries.append({**result.summary(), "cloud_points": result.cloud_points})
+            self._step(f"live: exploring {name}", 1, 1)
+        else:
+            done = [0]
+
+            def tick() -> None:
+                done[0] += 1
+                self._step("live sessions", done[0], len(jobs))
+
+            self._step("live sessions", 0, len(jobs))
+            summaries = list(_parallel(_explore_worker, jobs, s.workers, tick))
+        results = []
+        for (name, pose, _, _, directory), summary in zip(jobs, summaries, strict=True):
+            cloud = summary["cloud_points"]
             predictions = {}
             for model_name, model in (("cmr", cmr), ("tl-cmr", tl_cmr)):
-                p = model.predict([result.cloud_points])
+                p = model.predict([cloud])
                 label = p.labels[0]
                 scores = dict(zip(p.classes, (float(v) for v in p.scores[0]), strict=True))
                 predictions[model_name] = {"label": label, "score": scores[label], "scores": scores}
-            results.append(
-                LiveResult(
-                    name,
-                    pose,
-                    result.cloud_points,
-                    directory,
-                    result.vertices,
-                    result.duration_s,
-                    result.sim_duration_s,
-                    predictions,
-                )
-            )
-            self._step(f"live: exploring {name}", k + 1, len(s.objects))
+            results.append(LiveResult(name, pose, cloud, Path(directory), summary["vertices"], summary["duration_s"],
+                                      summary["sim_duration_s"], predictions))
         return results
 
     def run(self) -> DemoResult:
