@@ -120,7 +120,20 @@ def explore_one(root: Path, spec: BenchSpec, name: str, seed: int) -> dict:
 KNOWN_TABLE_HEIGHT, KNOWN_TABLE_TOLERANCE = 0.0, 0.0005
 
 
-def derive_known_table(root: Path, bench: str) -> int:
+def snapshot(root: Path, bench: str, name: str, per_object: int = 3) -> int:
+    """Freeze the first ``per_object`` tactile seeds of every object as ``DIR/<name>`` (and its known-table twin)."""
+    target = root / bench / name
+    if target.exists():
+        shutil.rmtree(target)
+    seeds = {str(k) for k in BENCHES[bench].tactile_seeds[:per_object]}
+    for cloud in sorted((root / bench / "tactile").glob("*/*.pcd")):
+        if cloud.stem in seeds:
+            (target / cloud.parent.name).mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(cloud, target / cloud.parent.name / cloud.name)
+    return derive_known_table(root, bench, name)
+
+
+def derive_known_table(root: Path, bench: str, source: str = "tactile") -> int:
     """``DIR/tactile-known/<label>/<K>.pcd``: each session's recorded contacts with the table removed at its known height.
 
     The cloud ``vtac explore`` writes with ``[table] height = 0.0, tolerance = 0.0005`` in its
@@ -134,12 +147,12 @@ def derive_known_table(root: Path, bench: str) -> int:
     count = 0
     for contacts in sorted((root / bench / "sessions").glob("*/contacts.npz")):
         name, seed = contacts.parent.name.rsplit("-", 1)
-        if not (root / bench / "tactile" / name / f"{seed}.pcd").exists():
+        if not (root / bench / source / name / f"{seed}.pcd").exists():
             continue
         with np.load(contacts) as data:
             points = data["points"]
         fit = remove_table(points, TableConfig(height=KNOWN_TABLE_HEIGHT, tolerance=KNOWN_TABLE_TOLERANCE))
-        write_cloud(root / bench / "tactile-known" / name / f"{seed}.pcd", points[fit.keep])
+        write_cloud(root / bench / f"{source}-known" / name / f"{seed}.pcd", points[fit.keep])
         count += 1
     return count
 
@@ -199,6 +212,7 @@ def load_bench(root: Path, bench: str, tactile: str = "tactile") -> tuple[list, 
 
     if tactile == "tactile-known":
         derive_known_table(root, bench)  # same sessions as the recorded set
+    # a frozen set "<name>-known" is derived with its snapshot
     vis, yv, _ = load_dataset_clouds(root / bench / "visual")
     tac, yt, _ = load_dataset_clouds(root / bench / tactile)
     return vis, yv, tac, yt
@@ -436,13 +450,14 @@ ABLATION: tuple[tuple[str, str, str, str], ...] = (
 )
 
 
-def ablation_table(study_files: list[Path], classifiers: tuple[str, ...] = ("svm-rbf", "3nn")) -> str:
+def ablation_table(study_files: list[Path], classifiers: tuple[str, ...] = ("svm-rbf", "3nn"), tactile: str = "tactile") -> str:
     results: dict = {}
     for path in study_files:
         if path.exists():
             results.update(json.loads(path.read_text()))
-    columns = [(b, t) for b in ("T", "U") for t in ("tactile", "tactile-known")]
-    head = " | ".join(f"{b} {'recorded' if t == 'tactile' else 'known table'} ({'/'.join(classifiers)})" for b, t in columns)
+    columns = [(b, t) for b in ("T", "U") for t in (tactile, f"{tactile}-known")]
+    head = " | ".join(f"{b} {'known table' if t.endswith('-known') else 'recorded'} ({'/'.join(classifiers)})"
+                      for b, t in columns)
     lines = [f"| change | {head} |", "|---" * (len(columns) + 1) + "|"]
     for label, variant, fusion, row in ABLATION:
         cells = []
@@ -500,7 +515,14 @@ def main(argv: list[str] | None = None) -> int:
                                                Path(a.figures)) and 0)
     t = sub.add_parser("table", help="the ablation table (markdown) from the study results")
     t.add_argument("studies", nargs="+", type=Path)
-    t.set_defaults(func=lambda a: print(ablation_table(a.studies)) or 0)
+    t.add_argument("--tactile", default="tactile")
+    t.set_defaults(func=lambda a: print(ablation_table(a.studies, tactile=a.tactile)) or 0)
+    n = sub.add_parser("snapshot", help="freeze the tactile clouds explored so far (and their known-table twins)")
+    n.add_argument("--root", default="/work/bench-data")
+    n.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
+    n.add_argument("--name", default="tactile-s3")
+    n.add_argument("--per-object", type=int, default=3)
+    n.set_defaults(func=lambda a: [print(b, snapshot(Path(a.root), b, a.name, a.per_object)) for b in a.bench] and 0)
     k = sub.add_parser("derive", help="tactile-known clouds from the recorded contacts")
     k.add_argument("--root", default="/work/bench-data")
     k.add_argument("--bench", nargs="+", default=["T", "U"], choices=sorted(BENCHES))
