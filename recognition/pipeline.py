@@ -163,6 +163,13 @@ class NamedPipeline:
     #: transfer names it accepts (None: any)
     transfers: tuple[str, ...] | None = None
 
+    def make_descriptor(self, config: PipelineConfig, role: str) -> Any:
+        """The descriptor of ``config`` for clouds of ``role`` ("source": visual, "target": tactile).
+
+        The seed's pipelines describe both roles alike; a modality-aware pipeline overrides this.
+        """
+        return make_config_descriptor(config)
+
     def validate(self, config: PipelineConfig) -> None:
         if self.transfers is not None and config.transfer not in self.transfers:
             raise PipelineConfigError(
@@ -310,8 +317,9 @@ class Recognizer:
     ) -> np.ndarray:
         """Descriptors of raw clouds as this pipeline computes them, ``(n, dim)``."""
         name = self.config.descriptor
+        descriptor = pipeline_entry(self.config.type).make_descriptor(self.config, "target")
         return compute_descriptors(
-            clouds, {name: make_config_descriptor(self.config)}, make_equalizer(self.config),
+            clouds, {name: descriptor}, make_equalizer(self.config),
             workers=workers, cache=cache, progress=progress, names=names,
         )[name]
 
@@ -384,16 +392,22 @@ def train(
     entry = pipeline_entry(config.type)
     if len(source_clouds) != len(source_labels):
         raise PipelineConfigError(f"{len(source_clouds)} source clouds but {len(source_labels)} labels")
-    descriptor, equalizer = make_config_descriptor(config), make_equalizer(config)
+    equalizer = make_equalizer(config)
     name = config.descriptor
     X_source = compute_descriptors(
-        source_clouds, {name: descriptor}, equalizer, workers=workers, cache=cache, progress=progress,
+        source_clouds, {name: entry.make_descriptor(config, "source")}, equalizer,
+        workers=workers, cache=cache, progress=progress,
         names=source_names, description="source descriptors",
     )[name]
     X_target = None
     if entry.uses_target and target_clouds is not None and len(target_clouds):
         X_target = compute_descriptors(
-            target_clouds, {name: descriptor}, equalizer, workers=workers, cache=cache, progress=progress,
+            target_clouds, {name: entry.make_descriptor(config, "target")}, equalizer,
+            workers=workers, cache=cache, progress=progress,
             names=target_names, description="target descriptors",
         )[name]
     return fit_recognizer(config, X_source, source_labels, X_target)
+
+
+# The improved, modality-aware pipeline registers itself (tl-cmr-plus); imported last, it finds the names above.
+from recognition import improved as _improved  # noqa: E402,F401

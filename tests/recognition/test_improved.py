@@ -33,9 +33,18 @@ def test_a_modal_descriptor_without_a_sensor_refuses_rather_than_guessing() -> N
     cloud = np.random.default_rng(0).uniform(0, 0.05, (200, 3))
     with pytest.raises(DescriptorError, match="sensor"):
         make_descriptor("modal-clue").compute(cloud)
+
+
+def test_the_generic_training_path_describes_each_role_with_its_own_sensor() -> None:
     clouds, labels = make_clouds("visual", 2, 0)
-    with pytest.raises(DescriptorError, match="sensor"):
-        seed_train(clouds, labels, clouds, config=improved.plus_config(), workers=1)
+    tactile, _ = make_clouds("tactile", 2, 1)
+    config = improved.plus_config(transfer_params={"n_components": 2})
+    generic = seed_train(clouds, labels, tactile, config=config, workers=1)
+    modal = improved.train(clouds, labels, tactile, config=config, workers=1)
+    np.testing.assert_array_equal(generic.X_source, modal.X_source)
+    np.testing.assert_array_equal(generic.X_target, modal.X_target)
+    # the clouds to recognise are described as skin clouds, as the modal recognizer does
+    np.testing.assert_array_equal(generic.describe(tactile[:2]), modal.describe(tactile[:2]))
 
 
 def test_modal_descriptor_is_invariant_to_the_camera_pose() -> None:
