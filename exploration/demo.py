@@ -83,11 +83,12 @@ class DemoSettings:
                 seed,
                 views=6,
                 poses=2,
-                touches=2,
+                touches=1,
                 step=0.02,
                 training_step=0.03,
                 workers=workers,
                 cv_folds=4,
+                dimension=10,  # GFK needs d + 1 target clouds: 15 here
             )
         # The unlabelled touches use a 2 cm grid (a quarter of the presses of the seed's 1 cm); the live
         # session, the one recognised, uses the seed's 1 cm.
