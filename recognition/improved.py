@@ -11,8 +11,12 @@ kept only because it raised cross-modal accuracy on the untuned benchmark (docs/
    The sensor is the only modality-specific parameter; it says which frame convention the
    cloud comes in, which the seed's setting gives (source clouds: camera; target: skin).
 2. **Fusion** of ESF and SHOT (``fusion``): the seed's CLUE SVD (``"clue"``), or ESF alone.
-3. **GFK's subspace dimension** by Gong et al.'s subspace disagreement measure
-   (:func:`sdm_dimension`) when ``n_components="sdm"``.
+3. **Metric footprint extents** (length, width in metres) beside the fusion, kept out of the
+   transfer (:class:`PlusTransferClassifier`).
+
+Also available, not the default (it tied with the seed's d = 27 on both benchmarks): GFK's
+subspace dimension by Gong et al.'s subspace disagreement measure (:func:`sdm_dimension`) with
+``n_components="sdm"``.
 
 Modality-specific descriptors need the pipeline to describe source clouds and target clouds
 with different descriptor objects. :class:`ModalNamedPipeline` says how
@@ -346,12 +350,14 @@ class ModalNamedPipeline(NamedPipeline):
 
 #: defaults of ``tl-cmr-plus`` (set from the ablation on the tuning benchmark, kept if they hold on the untuned one)
 PLUS_DESCRIPTOR_PARAMS: dict[str, Any] = {"align": True, "touch": False, "fusion": "clue"}
-PLUS_TRANSFER_PARAMS: dict[str, Any] = {"n_components": "sdm"}
+# GFK d: SDM and the seed's 27 tie on both benchmarks once the extents are in, so the seed's value stays;
+# n_components="sdm" selects Gong et al.'s guideline instead.
+PLUS_TRANSFER_PARAMS: dict[str, Any] = {"n_components": 27}
 
 PLUS = register_pipeline(
     ModalNamedPipeline(
         name="tl-cmr-plus",
-        summary="equalize -> up frame per modality (normals toward the sensor) -> CLUE -> GFK (d by SDM) -> classifier",
+        summary="equalize -> up frame per modality (normals toward the sensor) -> CLUE + footprint extents -> GFK -> classifier",
         uses_target=True,
         defaults={"descriptor": "modal-clue", "transfer": "gfk", "classifier": "svm-rbf"},
         build_feature_model=build_plus_model,

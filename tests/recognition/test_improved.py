@@ -80,7 +80,7 @@ def test_sdm_dimension_grows_with_shared_structure() -> None:
 
 def test_sdm_model_refits_identically_from_a_model_file(tmp_path: Path) -> None:
     Xs, ys, Xt, _ = shifted_domains(0, n_classes=6, ns_per=15, nt_per=6, D=40)
-    config = improved.plus_config(descriptor="esf", descriptor_params={}, check_descriptor=True)
+    config = improved.plus_config(descriptor="esf", transfer_params={"n_components": "sdm"})
     config = config.replace(descriptor_params={})
     recognizer = fit_recognizer(config, Xs, [f"obj{v}" for v in ys], Xt)
     assert isinstance(recognizer.feature_model.n_components_, int)
