@@ -110,8 +110,12 @@ class PressConfig:
 class TableConfig:
     """The table plane filter: known height, else a RANSAC plane fitted to the tactile points."""
 
-    height: float | None = None  # metres, base frame; RANSAC if None
-    tolerance: float = 0.0015  # points within this of the plane are table, metres
+    height: float | None = None  # metres, base frame; the devices' table if known, else RANSAC
+    # A module pressed on the table sits below its top by its pad's compression (0.38 mm at beta =
+    # 0.8 N, 1.1 mm at 4 N), so with a known height only points this little above it count as table:
+    # a 2.5 mm hair clip pressed 1.7 mm into its pads still lies above. Metres.
+    height_tolerance: float = 0.0003
+    tolerance: float = 0.0015  # points within this of a RANSAC plane are table, metres
     ransac_iterations: int = 200
     min_inliers: float = 0.05  # fraction of the points a RANSAC plane must hold to count as the table
     max_tilt_deg: float = 10.0  # a RANSAC plane tilted more than this from horizontal is not the table
@@ -151,6 +155,7 @@ class SessionConfig:
             (grid.order in ("serpentine", "raster"), "grid.order must be 'serpentine' or 'raster'"),
             ((grid.bbox_min is None) == (grid.bbox_max is None), "give both grid.bbox_min and grid.bbox_max, or neither"),
             (table.tolerance > 0, "table.tolerance must be > 0 m"),
+            (table.height_tolerance >= 0, "table.height_tolerance must be >= 0 m"),
         ]
         for ok, message in checks:
             if not ok:

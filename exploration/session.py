@@ -367,8 +367,12 @@ def run_session(
                 f"{output_dir}: holds a session already (resume it with --resume, or choose another directory)"
             )
         calibration = load_calibration(config.calibration, identity.serial_number)
-        table_height = config.table.height if config.table.height is not None else devices.table_height
-        plan = make_plan(config, resolve_box(config, devices), table_height)
+        if config.table.height is None and devices.table_height is not None:
+            # The devices know where the table is (the simulated world, or a real rig's configuration):
+            # record it, so the table filter, a replay and a resumption all use this one known plane
+            # instead of a RANSAC guess that takes the lower level of a two-level object for the table.
+            config = config.replace(table__height=float(devices.table_height))
+        plan = make_plan(config, resolve_box(config, devices), config.table.height)
         path = output_dir / "session.mcap"
         first_vertex = 0
         world = devices.description.get("world")

@@ -1,7 +1,8 @@
 """The table plane filter: tactile points pressed on the table are not the object.
 
-With a known table height (configuration), every point within the tolerance of that
-height (or below it) is table. Without one, the table is found as a plane by RANSAC:
+With a known table height (configuration, or the devices' own table), every point
+below that height or at most ``height_tolerance`` above it is table: a module pressed
+on the table reads its contact below the table top, by its pad's compression. Without one, the table is found as a plane by RANSAC:
 the lowest near-horizontal plane that holds a sizeable share of the points. The
 lowest, because the top of a flat object is a horizontal plane too, and often the
 larger one.
@@ -88,7 +89,7 @@ def remove_table(points: np.ndarray, config: TableConfig, seed: int = 0) -> Tabl
     if len(points) == 0:
         return TableFit(np.zeros(0, dtype=bool), None, None, "none")
     if config.height is not None:
-        keep = points[:, 2] > config.height + config.tolerance
+        keep = points[:, 2] > config.height + config.height_tolerance
         return TableFit(keep, np.array([0.0, 0.0, 1.0]), -float(config.height), "height")
     rng = np.random.default_rng(seed)
     planes = ransac_planes(points, config.tolerance, config.ransac_iterations, config.max_tilt_deg, rng)

@@ -67,8 +67,18 @@ def _scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 
 def test_known_table_height_removes_table_points() -> None:
     points, is_object = _scene(np.random.default_rng(1))
-    fit = remove_table(points, TableConfig(height=0.01, tolerance=0.002))
+    fit = remove_table(points, TableConfig(height=0.01, height_tolerance=0.002))
     np.testing.assert_array_equal(fit.keep, is_object)
+
+
+def test_known_table_height_keeps_a_thin_object_above_pressed_table_points() -> None:
+    # Table contacts lie below the top by the pads' compression; a 2.5 mm clip pressed 1.7 mm into
+    # the pads still lies 0.8 mm above it. The RANSAC band (1.5 mm) would take it for table.
+    rng = np.random.default_rng(3)
+    table = np.column_stack([rng.uniform(0.4, 0.7, 50), rng.uniform(-0.1, 0.1, 50), -rng.uniform(0.0004, 0.0011, 50)])
+    clip = np.column_stack([rng.uniform(0.5, 0.56, 30), rng.uniform(-0.005, 0.005, 30), rng.uniform(0.0008, 0.0018, 30)])
+    fit = remove_table(np.vstack([table, clip]), TableConfig(height=0.0))
+    np.testing.assert_array_equal(fit.keep, np.r_[np.zeros(50, bool), np.ones(30, bool)])
 
 
 def test_ransac_finds_the_lowest_plane_not_the_larger_object_top() -> None:

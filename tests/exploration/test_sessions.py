@@ -155,21 +155,24 @@ def test_live_view_marks_modules_at_or_above_beta() -> None:
 
 
 @pytest.mark.slow
-def test_table_contacts_are_filtered_by_ransac_and_by_a_known_height(tmp_path: Path) -> None:
+def test_table_contacts_are_filtered_by_a_known_height_and_by_ransac(tmp_path: Path) -> None:
     from exploration.config import TableConfig
     from exploration.session import assemble_cloud
 
     # A light beta and a grid reaching past the tape: presses beside it end on the table with contacts.
     config = session_config("small_tape", grid__step=0.03, grid__margin=0.02, press__beta=0.12)
     result = run_simulated(config, tmp_path)
-    assert result.abort is None and result.table_method == "ransac" and result.table_points > 20
+    # The simulated devices know their table: the session records and uses its height.
+    assert result.abort is None and result.table_method == "height" and result.table_points > 20
+    recorded = read_recorded_session(tmp_path)
+    assert recorded.config.table.height == 0.0
     arrays = np.load(result.contacts_file)  # type: ignore[arg-type]
     table, points = arrays["table"], arrays["points"]
-    assert np.all(np.abs(points[table, 2]) < 0.0015)  # the table top at z = 0, pads pressed in
+    assert np.all((points[table, 2] < 0.0) & (points[table, 2] > -0.0015))  # below the top by the pads' compression
     assert np.all(result.cloud_points[:, 2] > 0.005)  # only the tape (12 mm tall) is left
-    recorded = read_recorded_session(tmp_path)
-    known = recorded.config.replace(table=TableConfig(height=0.0))
+    # Without the known height, RANSAC finds the same table plane.
+    unknown = recorded.config.replace(table=TableConfig())
     contacts = list(recorded.contacts.values())
-    cloud, fit, _ = assemble_cloud(contacts, known)
-    assert fit.method == "height"
+    cloud, fit, _ = assemble_cloud(contacts, unknown)
+    assert fit.method == "ransac"
     np.testing.assert_array_equal(cloud, result.cloud_points)
