@@ -2,10 +2,10 @@
 
 With a known table height (configuration, or the devices' own table), every point
 below that height or at most ``height_tolerance`` above it is table: a module pressed
-on the table reads its contact below the table top, by its pad's compression. Without one, the table is found as a plane by RANSAC:
-the lowest near-horizontal plane that holds a sizeable share of the points. The
-lowest, because the top of a flat object is a horizontal plane too, and often the
-larger one.
+on the table reads its contact below the table top, by its pad's compression.
+Without one, the table is found as a plane by RANSAC: the lowest near-horizontal
+plane that holds a sizeable share of the points. The lowest, because the top of a
+flat object is a horizontal plane too, and often the larger one.
 """
 
 from __future__ import annotations
