@@ -14,7 +14,14 @@ every fold.
 Each combination is fitted through the same registry entries as ``vtac train``
 (:data:`recognition.pipeline.PIPELINES`), so a table cell is the accuracy the
 corresponding trained model would have; for the two seed pipelines the fitted
-transfer is shared across the classifiers of a row.
+transfer is shared across the classifiers of a row. :func:`evaluate_config`
+scores one complete pipeline configuration (e.g. ``tl-cmr-plus``, whose source
+and target descriptors differ: :func:`describe_config_dataset`).
+
+Every cell carries its confusion matrix, the per-class accuracies read from it,
+and a 95 % percentile-bootstrap confidence interval of its accuracy over the
+scored clouds (:func:`bootstrap_ci`, seeded: the same seed gives the same
+interval).
 """
 
 from __future__ import annotations
@@ -46,6 +53,53 @@ from recognition.pipeline import (
 from recognition.transfer import TRANSFERS, canonical_transfer_name
 from recognition.transfer._base import single_threaded_blas
 
+#: the pipeline ``vtac evaluate`` (without part flags) and ``vtac train`` (with target clouds) use by default
+DEFAULT_PIPELINE = "tl-cmr-plus"
+#: bootstrap resamples of the confidence intervals
+BOOTSTRAP_RESAMPLES = 2000
+#: confidence level of the intervals
+CONFIDENCE = 0.95
+
+
+def bootstrap_ci(
+    correct: Sequence[bool] | np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES, level: float = CONFIDENCE, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile-bootstrap confidence interval of an accuracy over the scored clouds.
+
+    Parameters
+    ----------
+    correct : (n,) bool array
+        Whether each scored cloud was recognised.
+    resamples : int
+        Bootstrap resamples: each draws n clouds with replacement.
+    level : float
+        Confidence level in (0, 1), e.g. 0.95.
+    seed : int
+        Seed of the resampling; the same seed gives the same interval.
+
+    Returns
+    -------
+    (low, high) : floats in [0, 1]
+        The (1 - level) / 2 and (1 + level) / 2 quantiles of the resampled accuracies;
+        ``(acc, acc)`` when every cloud is right (or every one wrong).
+    """
+    hits = np.asarray(correct, dtype=np.float64)
+    if hits.ndim != 1 or len(hits) == 0:
+        raise PipelineConfigError(f"a confidence interval needs at least one scored cloud, got shape {hits.shape}")
+    if resamples < 1:
+        raise PipelineConfigError(f"bootstrap resamples must be >= 1, got {resamples}")
+    if not 0.0 < level < 1.0:
+        raise PipelineConfigError(f"confidence level must be in (0, 1), got {level}")
+    rng = np.random.default_rng(seed)
+    means = np.empty(resamples)
+    chunk = max(1, 2_000_000 // len(hits))  # bounds the (chunk, n) index matrix for large cross-validations
+    for start in range(0, resamples, chunk):
+        stop = min(resamples, start + chunk)
+        means[start:stop] = hits[rng.integers(0, len(hits), size=(stop - start, len(hits)))].mean(axis=1)
+    low, high = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    # an interval of a mean of 0/1 values; quantile interpolation cannot leave [min, max], clip the round-off
+    return float(np.clip(low, 0.0, 1.0)), float(np.clip(high, 0.0, 1.0))
+
 
 @dataclass(frozen=True)
 class CellResult:
@@ -59,6 +113,21 @@ class CellResult:
     n_scored: int
     labels: tuple[str, ...]  # confusion-matrix axis: the source classes
     confusion: np.ndarray  # (n_labels, n_labels) counts, rows true label, columns predicted
+    ci95: tuple[float, float] | None = None  # bootstrap confidence interval of ``accuracy`` (level: Evaluation.bootstrap)
+
+    @property
+    def per_class(self) -> dict[str, float]:
+        """Accuracy of each class that has scored clouds: its diagonal count over its row of the confusion matrix."""
+        totals = self.confusion.sum(axis=1)
+        return {
+            label: float(self.confusion[i, i] / totals[i]) for i, label in enumerate(self.labels) if totals[i] > 0
+        }
+
+    @property
+    def per_class_counts(self) -> dict[str, int]:
+        """Scored clouds of each class that has any."""
+        totals = self.confusion.sum(axis=1)
+        return {label: int(totals[i]) for i, label in enumerate(self.labels) if totals[i] > 0}
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -68,7 +137,40 @@ class CellResult:
             "pipeline": self.pipeline,
             "accuracy": self.accuracy,
             "n_scored": self.n_scored,
+            "ci95": None if self.ci95 is None else [self.ci95[0], self.ci95[1]],
+            "per_class": self.per_class,
+            "confusion": {"labels": list(self.labels), "matrix": self.confusion.tolist()},
         }
+
+    def ci_text(self) -> str:
+        """``"95 % CI 40.0-66.7 %"``, or an empty string without an interval."""
+        if self.ci95 is None:
+            return ""
+        return f"95 % CI {100 * self.ci95[0]:.1f}-{100 * self.ci95[1]:.1f} %"
+
+    def summary(self) -> str:
+        """Accuracy with its interval, per-class accuracies and the confusion matrix, as text."""
+        ci = f" ({self.ci_text()})" if self.ci95 is not None else ""
+        lines = [
+            f"{self.pipeline}: {self.descriptor} + {self.transfer} + {self.classifier}",
+            f"accuracy {100 * self.accuracy:.1f} %{ci}, {int(np.trace(self.confusion))} of {self.n_scored} clouds",
+            "",
+        ]
+        counts, accuracies = self.per_class_counts, self.per_class
+        width = max(5, *(len(label) for label in self.labels))
+        lines.append(f"{'class':<{width}} {'clouds':>6} {'right':>6} {'accuracy':>9}")
+        for i, label in enumerate(self.labels):
+            if label in counts:
+                lines.append(f"{label:<{width}} {counts[label]:>6} {int(self.confusion[i, i]):>6} "
+                             f"{100 * accuracies[label]:>8.1f}%")
+        lines += ["", "confusion matrix (rows true class, columns predicted class by number, '.' = 0):"]
+        n = len(self.labels)
+        cell = max(2, len(str(n)), len(str(int(self.confusion.max(initial=0)))))
+        lines.append(" " * (width + 4) + " ".join(f"{j + 1:>{cell}}" for j in range(n)))
+        for i, label in enumerate(self.labels):
+            values = " ".join(f"{int(v) if v else '.':>{cell}}" for v in self.confusion[i])
+            lines.append(f"{i + 1:>2} {label:<{width}} {values}")
+        return "\n".join(lines)
 
 
 @dataclass
@@ -85,6 +187,10 @@ class Evaluation:
     source_only_labels: tuple[str, ...] = ()
     target_only_labels: tuple[str, ...] = ()
     notes: list[str] = field(default_factory=list)
+    #: how the cells' confidence intervals were computed
+    bootstrap: dict[str, Any] = field(
+        default_factory=lambda: {"resamples": BOOTSTRAP_RESAMPLES, "level": CONFIDENCE, "seed": 0}
+    )
 
     def best(self) -> CellResult:
         """Highest accuracy (the first in table order on ties)."""
@@ -104,6 +210,7 @@ class Evaluation:
             "source_only_labels": list(self.source_only_labels),
             "target_only_labels": list(self.target_only_labels),
             "notes": list(self.notes),
+            "bootstrap": dict(self.bootstrap),
         }
 
     def table(self) -> str:
@@ -203,6 +310,48 @@ def _configs(descriptor: str, transfer: str, classifiers: Sequence[str], equaliz
     return configs
 
 
+def _cell(descriptor: str, transfer: str, config: PipelineConfig, labels: Sequence[str], truth: np.ndarray,
+          predicted: np.ndarray, seed: int, resamples: int) -> CellResult:
+    """Score one cell's predictions of the scored clouds (``truth`` all in ``labels``)."""
+    predicted = np.asarray([str(v) for v in predicted])
+    correct = predicted == truth
+    return CellResult(
+        descriptor=descriptor, transfer=transfer, classifier=config.classifier, pipeline=config.type,
+        accuracy=float(correct.mean()), n_scored=len(truth), labels=tuple(labels),
+        confusion=_confusion(labels, truth, predicted), ci95=bootstrap_ci(correct, resamples=resamples, seed=seed),
+    )
+
+
+def _cross_modal_evaluation(
+    ys: np.ndarray, yt: np.ndarray, equalize: bool | None, seed: int, resamples: int
+) -> tuple[Evaluation, np.ndarray, list[str]]:
+    """An empty cross-modal evaluation, the mask of the scored target samples and the source classes."""
+    source_labels, target_labels = sorted(set(ys.tolist())), sorted(set(yt.tolist()))
+    shared = tuple(label for label in target_labels if label in set(source_labels))
+    if not shared:
+        raise DatasetError(
+            f"source and target share no label (source: {', '.join(source_labels)}; target: {', '.join(target_labels)})"
+        )
+    evaluation = Evaluation(
+        mode="cross-modal", results=[], n_source=len(ys), n_target=len(yt), equalize=equalize, shared_labels=shared,
+        source_only_labels=tuple(label for label in source_labels if label not in shared),
+        target_only_labels=tuple(label for label in target_labels if label not in shared),
+        bootstrap={"resamples": resamples, "level": CONFIDENCE, "seed": seed},
+    )
+    scored = np.isin(yt, shared)
+    if evaluation.source_only_labels or evaluation.target_only_labels:
+        evaluation.notes.append(
+            f"label sets differ: scoring only the {len(shared)} shared labels ({int(scored.sum())} of {len(yt)} target clouds)"
+            + (f"; source only: {', '.join(evaluation.source_only_labels)}" if evaluation.source_only_labels else "")
+            + (f"; target only: {', '.join(evaluation.target_only_labels)}" if evaluation.target_only_labels else "")
+        )
+    return evaluation, scored, source_labels
+
+
+def _labels(values: Sequence[Any]) -> np.ndarray:
+    return np.asarray([str(v) for v in values])
+
+
 def evaluate_features(
     source: Mapping[str, np.ndarray],
     y_source: Sequence[str],
@@ -215,6 +364,8 @@ def evaluate_features(
     pipeline: str | None = None,
     transfer_params: Mapping[str, Mapping[str, Any]] | None = None,
     classifier_params: Mapping[str, Mapping[str, Any]] | None = None,
+    seed: int = 0,
+    resamples: int = BOOTSTRAP_RESAMPLES,
 ) -> Evaluation:
     """Cross-modal accuracy table from precomputed descriptors.
 
@@ -228,26 +379,11 @@ def evaluate_features(
     pipeline : str, optional
         Named pipeline of every cell; default "cmr" for transfer "none", else "tl-cmr".
     transfer_params, classifier_params : mapping name -> parameters, optional
+    seed, resamples : int
+        Seed and number of resamples of each cell's bootstrap interval (:func:`bootstrap_ci`).
     """
-    ys, yt = np.asarray([str(v) for v in y_source]), np.asarray([str(v) for v in y_target])
-    source_labels, target_labels = sorted(set(ys.tolist())), sorted(set(yt.tolist()))
-    shared = tuple(label for label in target_labels if label in set(source_labels))
-    if not shared:
-        raise DatasetError(
-            f"source and target share no label (source: {', '.join(source_labels)}; target: {', '.join(target_labels)})"
-        )
-    evaluation = Evaluation(
-        mode="cross-modal", results=[], n_source=len(ys), n_target=len(yt), equalize=equalize, shared_labels=shared,
-        source_only_labels=tuple(label for label in source_labels if label not in shared),
-        target_only_labels=tuple(label for label in target_labels if label not in shared),
-    )
-    scored = np.isin(yt, shared)
-    if evaluation.source_only_labels or evaluation.target_only_labels:
-        evaluation.notes.append(
-            f"label sets differ: scoring only the {len(shared)} shared labels ({int(scored.sum())} of {len(yt)} target clouds)"
-            + (f"; source only: {', '.join(evaluation.source_only_labels)}" if evaluation.source_only_labels else "")
-            + (f"; target only: {', '.join(evaluation.target_only_labels)}" if evaluation.target_only_labels else "")
-        )
+    ys, yt = _labels(y_source), _labels(y_target)
+    evaluation, scored, source_labels = _cross_modal_evaluation(ys, yt, equalize, seed, resamples)
     transfers = [canonical_transfer_name(t) for t in transfers]
     classifiers = [canonical_classifier_name(c) for c in classifiers]
     for descriptor in source:
@@ -258,13 +394,50 @@ def evaluate_features(
             configs = _configs(descriptor, transfer, classifiers, bool(equalize), pipeline, transfer_params, classifier_params)
             predictions = _fit_predict_row(configs, Xs, ys, Xt)
             for config, predicted in zip(configs, predictions, strict=True):
-                predicted = np.asarray([str(v) for v in predicted])
-                correct = predicted[scored] == yt[scored]
-                evaluation.results.append(CellResult(
-                    descriptor=descriptor, transfer=transfer, classifier=config.classifier, pipeline=config.type,
-                    accuracy=float(correct.mean()), n_scored=int(scored.sum()), labels=tuple(source_labels),
-                    confusion=_confusion(source_labels, yt[scored], predicted[scored]),
-                ))
+                evaluation.results.append(
+                    _cell(descriptor, transfer, config, source_labels, yt[scored], np.asarray(predicted)[scored], seed, resamples)
+                )
+    return evaluation
+
+
+def evaluate_config(
+    config: PipelineConfig,
+    X_source: np.ndarray,
+    y_source: Sequence[str],
+    X_target: np.ndarray,
+    y_target: Sequence[str],
+    *,
+    seed: int = 0,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+) -> Evaluation:
+    """Cross-modal accuracy of one complete pipeline configuration: an evaluation with one cell.
+
+    The model is what :func:`recognition.pipeline.fit_recognizer` trains from ``config`` (the
+    unlabelled ``X_target`` fits its transfer if the pipeline uses one); ``y_target`` only scores.
+    With modality-aware pipelines (``tl-cmr-plus``) describe each side with its own role
+    (:func:`describe_config_dataset`).
+
+    Parameters
+    ----------
+    config : PipelineConfig
+    X_source, X_target : (n, dim) arrays
+        Source (labelled) and target descriptors of ``config``.
+    y_source, y_target : sequences of labels
+    seed, resamples : int
+        Seed and number of resamples of the bootstrap interval (:func:`bootstrap_ci`).
+    """
+    entry = pipeline_entry(config.type)
+    entry.validate(config)
+    ys, yt = _labels(y_source), _labels(y_target)
+    Xs, Xt = np.asarray(X_source, dtype=np.float64), np.asarray(X_target, dtype=np.float64)
+    if len(Xs) != len(ys) or len(Xt) != len(yt):
+        raise PipelineConfigError(f"{config.descriptor}: descriptor and label counts differ")
+    evaluation, scored, source_labels = _cross_modal_evaluation(ys, yt, config.equalize, seed, resamples)
+    predicted = _fit_predict_row([config], Xs, ys, Xt)[0]
+    evaluation.results.append(
+        _cell(config.descriptor, config.transfer, config, source_labels, yt[scored], np.asarray(predicted)[scored], seed,
+              resamples)
+    )
     return evaluation
 
 
@@ -280,20 +453,24 @@ def cross_validate_features(
     pipeline: str | None = None,
     transfer_params: Mapping[str, Mapping[str, Any]] | None = None,
     classifier_params: Mapping[str, Mapping[str, Any]] | None = None,
+    seed: int = 0,
+    resamples: int = BOOTSTRAP_RESAMPLES,
 ) -> Evaluation:
     """Monomodal k-fold accuracy; a transfer method, if any, sees the held-out fold as unlabelled target.
 
     Folds are stratified when every class has at least ``folds`` samples, else
-    plain shuffled folds (noted in :attr:`Evaluation.notes`).
+    plain shuffled folds (noted in :attr:`Evaluation.notes`); ``random_state``
+    seeds the folds, ``seed`` the bootstrap intervals over the pooled predictions.
     """
     from sklearn.model_selection import KFold, StratifiedKFold
 
-    labels = np.asarray([str(v) for v in y])
+    labels = _labels(y)
     if folds < 2 or folds > len(labels):
         raise PipelineConfigError(f"--cv needs 2 <= folds <= number of clouds ({len(labels)}), got {folds}")
     classes, counts = np.unique(labels, return_counts=True)
     evaluation = Evaluation(mode="cross-validation", results=[], n_source=len(labels), n_target=0, equalize=equalize,
-                            folds=folds, shared_labels=tuple(classes.tolist()))
+                            folds=folds, shared_labels=tuple(classes.tolist()),
+                            bootstrap={"resamples": resamples, "level": CONFIDENCE, "seed": seed})
     if counts.min() >= folds:
         splitter: Any = StratifiedKFold(n_splits=folds, shuffle=True, random_state=random_state)
     else:
@@ -314,12 +491,7 @@ def cross_validate_features(
                 for store, fold in zip(predicted, fold_predictions, strict=True):
                     store[test_index] = [str(v) for v in fold]
             for config, pred in zip(configs, predicted, strict=True):
-                pred = pred.astype(str)
-                evaluation.results.append(CellResult(
-                    descriptor=descriptor, transfer=transfer, classifier=config.classifier, pipeline=config.type,
-                    accuracy=float(np.mean(pred == labels)), n_scored=len(labels), labels=tuple(classes.tolist()),
-                    confusion=_confusion(classes.tolist(), labels, pred),
-                ))
+                evaluation.results.append(_cell(descriptor, transfer, config, classes.tolist(), labels, pred, seed, resamples))
     return evaluation
 
 
@@ -342,16 +514,25 @@ def describe_dataset(
     descriptor_params: Mapping[str, Mapping[str, Any]] | None = None,
     equalizer_params: Mapping[str, Any] | None = None,
     description: str = "descriptors",
+    pipeline: str | None = None,
+    role: str = "source",
 ) -> tuple[dict[str, np.ndarray], list[str]]:
-    """Descriptor matrices (one per name) and labels of a dataset directory."""
+    """Descriptor matrices (one per name) and labels of a dataset directory.
+
+    With ``pipeline``, each descriptor is the one that pipeline gives clouds of ``role``
+    ("source": visual, "target": tactile; see :meth:`recognition.pipeline.NamedPipeline.make_descriptor`);
+    without, the seed's role-independent descriptors.
+    """
     clouds, labels, paths = load_dataset_clouds(directory)
     base = PipelineConfig(equalize=equalize, equalizer_params=dict(equalizer_params or {}))
-    objects = {
-        name: make_config_descriptor(
-            base.replace(descriptor=name, descriptor_params=dict((descriptor_params or {}).get(name, {})))
-        )
-        for name in descriptors
-    }
+    entry = None if pipeline is None else pipeline_entry(pipeline)
+    objects = {}
+    for name in descriptors:
+        config = base.replace(descriptor=name, descriptor_params=dict((descriptor_params or {}).get(name, {})))
+        if entry is None:
+            objects[name] = make_config_descriptor(config)
+        else:
+            objects[name] = entry.make_descriptor(config.replace(type=entry.name), role)
     features = compute_descriptors(
         clouds, objects, make_equalizer(base), workers=workers, cache=cache, progress=progress, names=paths,
         description=description,
@@ -359,21 +540,51 @@ def describe_dataset(
     return features, labels
 
 
+def describe_config_dataset(
+    config: PipelineConfig,
+    directory: str | os.PathLike[str],
+    role: str,
+    *,
+    workers: int | None = None,
+    cache: DescriptorCache | None = None,
+    progress: bool = False,
+) -> tuple[np.ndarray, list[str]]:
+    """Descriptors ``(n, dim)`` and labels of a dataset as pipeline ``config`` describes clouds of ``role``.
+
+    ``role`` is "source" (labelled visual clouds) or "target" (tactile clouds); the
+    equalizer and descriptor parameters are the configuration's.
+    """
+    clouds, labels, paths = load_dataset_clouds(directory)
+    descriptor = pipeline_entry(config.type).make_descriptor(config, role)
+    features = compute_descriptors(
+        clouds, {config.descriptor: descriptor}, make_equalizer(config), workers=workers, cache=cache, progress=progress,
+        names=paths, description=f"{role} descriptors",
+    )
+    return features[config.descriptor], labels
+
+
 def write_report(evaluation: Evaluation, directory: str | os.PathLike[str]) -> list[Path]:
-    """Write ``results.csv`` (every cell), ``confusion.json`` and ``confusion.png`` (the best cell)."""
+    """Write ``results.csv`` (every cell, with its interval), ``confusion.json`` and ``confusion.png`` (the best cell).
+
+    ``confusion.json`` holds the best cell's fields (:meth:`CellResult.to_dict`: accuracy, ``ci95``,
+    ``per_class``), its matrix as ``labels`` + ``matrix`` (rows true, columns predicted) and the
+    evaluation's ``bootstrap`` settings.
+    """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     with open(csv_path, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["descriptor", "transfer", "classifier", "pipeline", "accuracy", "n_scored"])
+        writer.writerow(["descriptor", "transfer", "classifier", "pipeline", "accuracy", "n_scored", "ci95_low", "ci95_high"])
         for r in evaluation.results:
-            writer.writerow([r.descriptor, r.transfer, r.classifier, r.pipeline, f"{r.accuracy:.6f}", r.n_scored])
+            low, high = ("", "") if r.ci95 is None else (f"{r.ci95[0]:.6f}", f"{r.ci95[1]:.6f}")
+            writer.writerow([r.descriptor, r.transfer, r.classifier, r.pipeline, f"{r.accuracy:.6f}", r.n_scored, low, high])
     best = evaluation.best()
     json_path = out / "confusion.json"
+    cell = {key: value for key, value in best.to_dict().items() if key != "confusion"}  # the matrix is given flat below
     json_path.write_text(json.dumps({
-        **best.to_dict(), "mode": evaluation.mode, "labels": list(best.labels), "matrix": best.confusion.tolist(),
-        "rows": "true label", "columns": "predicted label",
+        **cell, "mode": evaluation.mode, "labels": list(best.labels), "matrix": best.confusion.tolist(),
+        "rows": "true label", "columns": "predicted label", "bootstrap": dict(evaluation.bootstrap),
     }, indent=2), encoding="utf-8")
     png_path = out / "confusion.png"
     _plot_confusion(best, png_path)
@@ -402,18 +613,26 @@ def _plot_confusion(result: CellResult, path: Path) -> None:
             if result.confusion[i, j]:
                 axes.text(j, i, str(result.confusion[i, j]), ha="center", va="center",
                           color="white" if normalised[i, j] > 0.5 else "black", fontsize=8)
-    axes.set_title(f"{result.descriptor} + {result.transfer}, {result.classifier}: {100 * result.accuracy:.1f} %")
+    ci = f" ({result.ci_text()})" if result.ci95 is not None else ""
+    axes.set_title(f"{result.pipeline}: {result.descriptor} + {result.transfer}, {result.classifier}: "
+                   f"{100 * result.accuracy:.1f} %{ci}", fontsize=9)
     figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04)
     figure.tight_layout()
     figure.savefig(path, dpi=100)
 
 
 __all__ = [
+    "BOOTSTRAP_RESAMPLES",
+    "CONFIDENCE",
+    "DEFAULT_PIPELINE",
     "CellResult",
     "Evaluation",
     "TransferClassifier",
+    "bootstrap_ci",
     "cross_validate_features",
+    "describe_config_dataset",
     "describe_dataset",
+    "evaluate_config",
     "evaluate_features",
     "load_dataset_clouds",
     "parse_names",

@@ -327,7 +327,8 @@ def build_plus_model(config: PipelineConfig) -> PlusTransferClassifier:
     params = dict(config.transfer_params)
     own = {key: params.pop(key) for key in ("sdm_threshold", "sdm_max_d", "extent_weight") if key in params}
     if config.transfer != "none":
-        params.setdefault("n_components", "sdm")
+        # the same d as plus_config(): a configuration without n_components (vtac train, make_config) is tl-cmr-plus as documented
+        params.setdefault("n_components", PLUS_TRANSFER_PARAMS["n_components"])
     extent_dims = 2 if issubclass(DESCRIPTORS.get(config.descriptor, object), ModalDescriptor) else 0
     return PlusTransferClassifier(config.transfer, params, classifier=config.classifier,
                                   classifier_params=dict(config.classifier_params), extent_dims=extent_dims, **own)

@@ -1,4 +1,5 @@
-"""``vtac evaluate`` end to end: table, JSON, report, cross-validation, label mismatch, cache."""
+"""``vtac evaluate`` end to end: the default pipeline with its interval, per-class accuracy and confusion; the table,
+JSON, report, cross-validation, label mismatch, cache."""
 
 from __future__ import annotations
 
@@ -6,8 +7,10 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from recognition.clouds import list_dataset
 from tests.recognition.test_pipeline import OBJECTS, write_dataset
 from vtac.cli import main
 
@@ -25,6 +28,110 @@ def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 FAST = ["--descriptor", "esf", "--no-equalize", "--workers", "1", "--dimension", "5"]
+# no part flag: the default pipeline (its d = 27 needs 28 clouds per domain; the fixture has 24 and 20)
+DEFAULT = ["--no-equalize", "--workers", "1", "--dimension", "5"]
+
+
+def _check_cell(cell: dict) -> None:
+    """Interval around the accuracy, per-class accuracies read from the confusion matrix."""
+    low, high = cell["ci95"]
+    assert 0.0 <= low <= cell["accuracy"] <= high <= 1.0
+    labels, matrix = cell["confusion"]["labels"], np.array(cell["confusion"]["matrix"])
+    assert matrix.shape == (len(labels), len(labels)) and matrix.sum() == cell["n_scored"]
+    assert np.trace(matrix) == round(cell["accuracy"] * cell["n_scored"])
+    rows = matrix.sum(axis=1)
+    assert cell["per_class"] == {label: matrix[i, i] / rows[i] for i, label in enumerate(labels) if rows[i]}
+
+
+def test_default_is_the_one_tl_cmr_plus_pipeline_as_vtac_train_builds_it(
+    tmp_path: Path, datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    visual, tactile = datasets
+    assert main(["evaluate", "--source", str(visual), "--target", str(tactile), *DEFAULT, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["mode"] == "cross-modal" and len(payload["results"]) == 1
+    cell = payload["results"][0]
+    assert (cell["pipeline"], cell["descriptor"], cell["transfer"], cell["classifier"]) == (
+        "tl-cmr-plus", "modal-clue", "gfk", "svm-rbf")
+    assert cell["n_scored"] == 20 and set(cell["per_class"]) == set(OBJECTS)
+    assert cell["confusion"]["labels"] == sorted(OBJECTS)
+    _check_cell(cell)
+    assert payload["bootstrap"] == {"resamples": 2000, "level": 0.95, "seed": 0}
+    # the same model as the default of vtac train, recognising the target clouds with vtac recognize
+    model = tmp_path / "plus.npz"
+    assert main(["train", "--source", str(visual), "--target", str(tactile), *DEFAULT, "-o", str(model)]) == 0
+    assert "tl-cmr-plus modal-clue + gfk + svm-rbf" in capsys.readouterr().out
+    pairs = list_dataset(tactile)
+    assert main(["recognize", "--model", str(model), *(str(path) for _, path in pairs), "--json", "--workers", "1"]) == 0
+    predicted = [json.loads(line)["label"] for line in capsys.readouterr().out.splitlines()]
+    labels = cell["confusion"]["labels"]
+    matrix = np.zeros((len(labels), len(labels)), dtype=int)
+    for (truth, _), label in zip(pairs, predicted, strict=True):
+        matrix[labels.index(truth), labels.index(label)] += 1
+    assert matrix.tolist() == cell["confusion"]["matrix"]
+
+
+def test_default_text_and_report(tmp_path: Path, datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    visual, tactile = datasets
+    report = tmp_path / "report"
+    args = ["evaluate", "--source", str(visual), "--target", str(tactile), *DEFAULT, "--seed", "7"]
+    assert main([*args, "--report", str(report)]) == 0
+    text = capsys.readouterr().out
+    assert main([*args, "--json"]) == 0
+    cell = json.loads(capsys.readouterr().out)["results"][0]
+    lines = text.splitlines()
+    assert lines[1] == "tl-cmr-plus: modal-clue + gfk + svm-rbf"
+    low, high = cell["ci95"]
+    assert lines[2].startswith(f"accuracy {100 * cell['accuracy']:.1f} % (95 % CI {100 * low:.1f}-{100 * high:.1f} %)")
+    for label, accuracy in cell["per_class"].items():  # one line per class: clouds, right, accuracy
+        row = next(line.split() for line in lines if line.split()[:1] == [label])
+        assert row[1:] == ["5", str(round(5 * accuracy)), f"{100 * accuracy:.1f}%"]
+    matrix = cell["confusion"]["matrix"]
+    for i, label in enumerate(cell["confusion"]["labels"]):  # the confusion matrix, '.' for zero
+        row = next(line.split() for line in lines if line.split()[:2] == [str(i + 1), label])
+        assert row[2:] == [str(v) if v else "." for v in matrix[i]]
+    assert "seed 7" in lines[-1]
+    assert sorted(p.name for p in report.iterdir()) == ["confusion.json", "confusion.png", "results.csv"]
+    written = json.loads((report / "confusion.json").read_text())
+    assert written["ci95"] == cell["ci95"] and written["per_class"] == cell["per_class"] and written["matrix"] == matrix
+    assert written["pipeline"] == "tl-cmr-plus" and written["bootstrap"]["seed"] == 7
+    rows = (report / "results.csv").read_text().splitlines()
+    assert rows[0].split(",")[-2:] == ["ci95_low", "ci95_high"] and len(rows) == 2
+
+
+def test_explicit_part_flags_keep_the_full_table(datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    visual, tactile = datasets
+    assert main(["evaluate", "--source", str(visual), "--target", str(tactile), "--descriptor", "all", "--no-equalize",
+                 "--workers", "1", "--dimension", "5", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    classifiers = ("1nn", "3nn", "5nn", "svm-lin", "svm-rbf")
+    transfers = ("none", "pca", "tca", "sa", "gfk")
+    cells = {(r["descriptor"], r["transfer"], r["classifier"]) for r in payload["results"]}
+    assert cells == {(d, t, c) for d in ("esf", "shot", "clue") for t in transfers for c in classifiers}
+    assert {r["pipeline"] for r in payload["results"] if r["transfer"] == "none"} == {"cmr"}
+    assert {r["pipeline"] for r in payload["results"] if r["transfer"] != "none"} == {"tl-cmr"}
+    for cell in payload["results"]:
+        _check_cell(cell)
+
+
+def test_cross_validation_without_part_flags_is_the_monomodal_seed_table(
+    datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    visual, _ = datasets
+    assert main(["evaluate", "--source", str(visual), "--cv", "3", "--no-equalize", "--workers", "1", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["mode"] == "cross-validation" and len(payload["results"]) == 15
+    assert {(r["descriptor"], r["transfer"], r["pipeline"]) for r in payload["results"]} == {
+        (d, "none", "cmr") for d in ("esf", "shot", "clue")}
+
+
+def test_command_defaults_equal_the_library_constants() -> None:
+    from recognition import evaluate
+    from vtac.commands import evaluate as command
+    from vtac.commands import train
+
+    assert command.DEFAULT_PIPELINE == train.DEFAULT_PIPELINE == evaluate.DEFAULT_PIPELINE
+    assert command.BOOTSTRAP_RESAMPLES == evaluate.BOOTSTRAP_RESAMPLES
 
 
 def test_json_has_every_cell(datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
@@ -46,7 +153,7 @@ def test_table_and_report(tmp_path: Path, datasets: tuple[Path, Path], capsys: p
     out = capsys.readouterr().out.splitlines()
     assert out[1].split() == ["descriptor", "transfer", "1-NN", "SVM", "RBF"]
     assert [line.split()[:2] for line in out[3:5]] == [["esf", "none"], ["esf", "gfk"]]
-    assert out[-1].startswith("best: esf + ")
+    assert out[-1].startswith("best: esf + ") and "95 % CI" in out[-1]
     assert sorted(p.name for p in report.iterdir()) == ["confusion.json", "confusion.png", "results.csv"]
     confusion = json.loads((report / "confusion.json").read_text())
     assert confusion["labels"] == sorted(OBJECTS) and sum(map(sum, confusion["matrix"])) == 20

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from recognition.clouds import list_dataset
+from recognition.model_io import load_model
 from tests.recognition.test_pipeline import OBJECTS, write_dataset
 from vtac.cli import main
 
@@ -33,8 +34,8 @@ FAST = ["--descriptor", "esf", "--no-equalize", "--workers", "1"]
 def test_train_tl_cmr_then_recognize_json(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
     visual, tactile = datasets
     model = tmp_path / "model.npz"
-    assert main(["train", "--source", str(visual), "--target", str(tactile), "--transfer", "gfk", "--dimension", "5",
-                 "--classifier", "1nn", *FAST, "-o", str(model)]) == 0
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--pipeline", "tl-cmr", "--transfer", "gfk",
+                 "--dimension", "5", "--classifier", "1nn", *FAST, "-o", str(model)]) == 0
     out = capsys.readouterr().out
     assert "tl-cmr esf + gfk + 1nn" in out and "4 classes, 24 source / 20 target clouds" in out
     clouds = [str(path) for _, path in list_dataset(tactile)][:6]
@@ -47,6 +48,38 @@ def test_train_tl_cmr_then_recognize_json(tmp_path: Path, datasets: tuple[Path, 
         assert row["scores"][row["label"]] == max(row["scores"].values())
     header = json.loads(np.load(model, allow_pickle=False)["meta"].tobytes())
     assert header["config"]["transfer_params"] == {"n_components": 5}
+
+
+def test_train_defaults_to_tl_cmr_plus_with_target(tmp_path: Path, capsys: Capture) -> None:
+    # d = 27 (the pipeline's documented subspace dimension) needs 28 clouds per domain
+    visual = write_dataset(tmp_path / "visual", "visual", 8, seed=0)
+    tactile = write_dataset(tmp_path / "tactile", "tactile", 7, seed=1)
+    model = tmp_path / "plus.npz"
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--no-equalize", "--workers", "1",
+                 "-o", str(model)]) == 0
+    assert "tl-cmr-plus modal-clue + gfk + svm-rbf, 4 classes, 32 source / 28 target clouds" in capsys.readouterr().out
+    loaded = load_model(model)
+    assert loaded.config.type == "tl-cmr-plus" and loaded.feature_model.n_components_ == 27
+    # the recognised clouds are described as skin (target) clouds
+    cloud = next(iter(list_dataset(tactile)))[1]
+    assert main(["recognize", "--model", str(model), str(cloud), "--json", "--workers", "1"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    np.testing.assert_array_equal(
+        [row["scores"][c] for c in loaded.classes], loaded.predict_features(loaded.X_target[:1]).scores[0]
+    )
+
+
+def test_part_flags_replace_the_default_pipelines_parts(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
+    visual, tactile = datasets
+    model = tmp_path / "m.npz"
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--classifier", "1nn", "--dimension", "5",
+                 *FAST, "-o", str(model)]) == 0
+    assert "tl-cmr-plus esf + gfk + 1nn" in capsys.readouterr().out
+    # no transfer: the source-only CMR, which does not use the target
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--transfer", "none", *FAST,
+                 "-o", str(model)]) == 0
+    captured = capsys.readouterr()
+    assert "cmr esf + none + 5nn" in captured.out and "--target is not used" in captured.err
 
 
 def test_train_defaults_to_cmr_without_target(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:

@@ -1,4 +1,4 @@
-"""``vtac evaluate``: accuracy tables of descriptor x transfer x classifier (the seed's Tables II-VII)."""
+"""``vtac evaluate``: the default pipeline's cross-modal accuracy, or accuracy tables of descriptor x transfer x classifier."""
 
 from __future__ import annotations
 
@@ -6,67 +6,72 @@ import argparse
 import json
 import sys
 
+# Written out here so that building the parser imports no numerical library; equal to
+# recognition.evaluate.DEFAULT_PIPELINE and BOOTSTRAP_RESAMPLES (a test checks it).
+DEFAULT_PIPELINE = "tl-cmr-plus"
+BOOTSTRAP_RESAMPLES = 2000
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "evaluate",
-        help="cross-modal (or k-fold monomodal) accuracy tables",
-        description="Train on labelled --source clouds (plus the unlabelled --target clouds for transfer methods) and score on "
-        "the --target labels, for every selected descriptor, transfer and classifier. With --cv K and no --target: "
-        "K-fold accuracy within --source. Names may be 'all' or comma-separated lists.",
+        help="cross-modal accuracy of the default pipeline (tl-cmr-plus), or accuracy tables (the seed's Tables II-VII)",
+        description=f"Train on labelled --source clouds (plus the unlabelled --target clouds for transfer methods) and score "
+        f"on the --target labels. With a --target and none of --descriptor/--transfer/--classifier: one pipeline, "
+        f"--pipeline (default {DEFAULT_PIPELINE}) with its own parts, reported with a 95 % bootstrap confidence interval, "
+        f"per-class accuracy and the confusion matrix. Any of --descriptor/--transfer/--classifier gives a table of every "
+        f"selected combination (names may be 'all' or comma-separated lists; unset ones mean all). With --cv K and no "
+        f"--target: the monomodal K-fold table within --source (the seed's descriptors esf, shot, clue, no transfer, "
+        f"every classifier, unless given).",
     )
     parser.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset DIR/<label>/*.pcd")
     parser.add_argument("--target", metavar="DIR", help="target dataset; labels used only to score")
-    parser.add_argument("--descriptor", default="all", help="esf, shot, clue, ... or all (the seed's: esf, shot, clue)")
-    parser.add_argument("--transfer", default=None, help="none, pca, tca, sa, gfk or all (default: all; none with --cv)")
-    parser.add_argument("--classifier", default="all", help="1nn, 3nn, 5nn, svm-lin, svm-rbf or all")
-    parser.add_argument("--pipeline", default=None, help="named pipeline of every cell (default: cmr for none, else tl-cmr)")
+    parser.add_argument("--descriptor", default=None,
+                        help="esf, shot, clue, ... or all (the seed's: esf, shot, clue); selects the table")
+    parser.add_argument("--transfer", default=None,
+                        help="none, pca, tca, sa, gfk or all (table default: all; none with --cv); selects the table")
+    parser.add_argument("--classifier", default=None,
+                        help="1nn, 3nn, 5nn, svm-lin, svm-rbf or all (table default: all); selects the table")
+    parser.add_argument("--pipeline", default=None,
+                        help=f"named pipeline: without a part flag the one pipeline evaluated (default {DEFAULT_PIPELINE}); "
+                        "with them, the pipeline of every cell (default: cmr for none, else tl-cmr)")
     parser.add_argument("--dimension", type=int, default=None, metavar="D", help="transfer subspace dimension d (default 27)")
     parser.add_argument("--cv", type=int, default=None, metavar="K", help="K-fold cross-validation within --source")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap confidence intervals (default 0)")
+    parser.add_argument("--resamples", type=int, default=BOOTSTRAP_RESAMPLES, metavar="N",
+                        help=f"bootstrap resamples of the confidence intervals (default {BOOTSTRAP_RESAMPLES})")
     parser.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
     parser.add_argument("--workers", type=int, default=None, metavar="N", help="descriptor processes (default: all cores)")
     parser.add_argument("--no-cache", action="store_true", help="neither read nor write the descriptor cache")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    parser.add_argument("--report", metavar="DIR", help="write results.csv and the best cell's confusion matrix (PNG, JSON)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text report")
+    parser.add_argument("--report", metavar="DIR",
+                        help="write results.csv and the best cell's confusion matrix, CI and per-class accuracy (PNG, JSON)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from recognition.cache import DescriptorCache
-    from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
-    from recognition.descriptors import DESCRIPTORS
-    from recognition.evaluate import cross_validate_features, describe_dataset, evaluate_features, parse_names, write_report
-    from recognition.pipeline import SEED_DESCRIPTORS, canonical_descriptor_name
-    from recognition.transfer import TRANSFERS, canonical_transfer_name
+    from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
+    from recognition.evaluate import write_report
     from vtac.cli import UsageError
 
     if args.cv is not None and args.target is not None:
         raise UsageError("--cv evaluates one dataset: give --source only")
     if args.cv is None and args.target is None:
         raise UsageError("give --target DIR for a cross-modal evaluation, or --cv K for k-fold accuracy within --source")
-    every_descriptor = [name for name in SEED_DESCRIPTORS if name in DESCRIPTORS] or sorted(DESCRIPTORS)
-    descriptors = parse_names(args.descriptor, every_descriptor, canonical_descriptor_name)
-    default_transfer = "none" if args.cv is not None else "all"
-    transfers = parse_names(args.transfer or default_transfer, list(TRANSFERS), canonical_transfer_name)
-    classifiers = parse_names(args.classifier, list(CLASSIFIERS), canonical_classifier_name)
-    transfer_params = {t: {"n_components": args.dimension} for t in transfers if t != "none"} if args.dimension else None
-    cache = None if args.no_cache else DescriptorCache()
-    progress = not args.quiet and sys.stderr.isatty()
-    equalize = not args.no_equalize
-    common = {"workers": args.workers, "cache": cache, "progress": progress, "equalize": equalize}
-    source, y_source = describe_dataset(args.source, descriptors, description="source descriptors", **common)
-    if args.cv is not None:
-        evaluation = cross_validate_features(
-            source, y_source, transfers=transfers, classifiers=classifiers, folds=args.cv, equalize=equalize,
-            pipeline=args.pipeline, transfer_params=transfer_params,
-        )
+    if args.resamples < 1:
+        raise UsageError(f"--resamples must be at least 1, got {args.resamples}")
+    common = {
+        "workers": args.workers, "cache": None if args.no_cache else DescriptorCache(),
+        "progress": not args.quiet and sys.stderr.isatty(),
+    }
+    bootstrap = {"seed": args.seed, "resamples": args.resamples}
+    one_pipeline = args.cv is None and args.descriptor is None and args.transfer is None and args.classifier is None
+    if one_pipeline:
+        evaluation = _evaluate_pipeline(args, args.pipeline or default_pipeline, common, bootstrap)
     else:
-        target, y_target = describe_dataset(args.target, descriptors, description="target descriptors", **common)
-        evaluation = evaluate_features(
-            source, y_source, target, y_target, transfers=transfers, classifiers=classifiers, equalize=equalize,
-            pipeline=args.pipeline, transfer_params=transfer_params,
-        )
+        evaluation = _evaluate_table(args, common, bootstrap)
     for note in evaluation.notes:
         print(f"vtac evaluate: note: {note}", file=sys.stderr)
     if args.json:
@@ -75,11 +80,54 @@ def run(args: argparse.Namespace) -> int:
         what = f"{args.cv}-fold cross-validation" if args.cv is not None else "cross-modal"
         scored = evaluation.results[0].n_scored if evaluation.results else 0
         print(f"{what} accuracy (%), {evaluation.n_source} source / {evaluation.n_target} target clouds, {scored} scored, "
-              f"equalization {'on' if equalize else 'off'}")
-        print(evaluation.table())
+              f"equalization {'on' if evaluation.equalize else 'off'}")
         best = evaluation.best()
-        print(f"best: {best.descriptor} + {best.transfer} + {best.classifier}: {100 * best.accuracy:.1f} %")
+        if one_pipeline:
+            print(best.summary())
+            print(f"({evaluation.bootstrap['resamples']} bootstrap resamples over the scored clouds, seed {args.seed})")
+        else:
+            print(evaluation.table())
+            print(f"best: {best.descriptor} + {best.transfer} + {best.classifier}: {100 * best.accuracy:.1f} % "
+                  f"({best.ci_text()})")
     if args.report:
         for path in write_report(evaluation, args.report):
             print(f"vtac evaluate: wrote {path}", file=sys.stderr)
     return 0
+
+
+def _evaluate_pipeline(args: argparse.Namespace, pipeline: str, common: dict, bootstrap: dict):  # type: ignore[no-untyped-def]
+    """One named pipeline with its own parts, source and target described in their roles."""
+    from recognition.evaluate import describe_config_dataset, evaluate_config
+    from recognition.pipeline import make_config
+
+    config = make_config(pipeline, equalize=not args.no_equalize)
+    if args.dimension is not None and config.transfer != "none":
+        config = config.replace(transfer_params={**config.transfer_params, "n_components": args.dimension})
+    X_source, y_source = describe_config_dataset(config, args.source, "source", **common)
+    X_target, y_target = describe_config_dataset(config, args.target, "target", **common)
+    return evaluate_config(config, X_source, y_source, X_target, y_target, **bootstrap)
+
+
+def _evaluate_table(args: argparse.Namespace, common: dict, bootstrap: dict):  # type: ignore[no-untyped-def]
+    """Every selected descriptor x transfer x classifier combination (cross-modal or k-fold)."""
+    from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+    from recognition.descriptors import DESCRIPTORS
+    from recognition.evaluate import cross_validate_features, describe_dataset, evaluate_features, parse_names
+    from recognition.pipeline import SEED_DESCRIPTORS, canonical_descriptor_name
+    from recognition.transfer import TRANSFERS, canonical_transfer_name
+
+    every_descriptor = [name for name in SEED_DESCRIPTORS if name in DESCRIPTORS] or sorted(DESCRIPTORS)
+    descriptors = parse_names(args.descriptor or "all", every_descriptor, canonical_descriptor_name)
+    default_transfer = "none" if args.cv is not None else "all"
+    transfers = parse_names(args.transfer or default_transfer, list(TRANSFERS), canonical_transfer_name)
+    classifiers = parse_names(args.classifier or "all", list(CLASSIFIERS), canonical_classifier_name)
+    transfer_params = {t: {"n_components": args.dimension} for t in transfers if t != "none"} if args.dimension else None
+    equalize = not args.no_equalize
+    describe = {**common, "equalize": equalize, "pipeline": args.pipeline}
+    source, y_source = describe_dataset(args.source, descriptors, description="source descriptors", role="source", **describe)
+    options = {"transfers": transfers, "classifiers": classifiers, "equalize": equalize, "pipeline": args.pipeline,
+               "transfer_params": transfer_params, **bootstrap}
+    if args.cv is not None:
+        return cross_validate_features(source, y_source, folds=args.cv, **options)
+    target, y_target = describe_dataset(args.target, descriptors, description="target descriptors", role="target", **describe)
+    return evaluate_features(source, y_source, target, y_target, **options)

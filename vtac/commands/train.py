@@ -13,16 +13,26 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+# Written out here so that building the parser imports no numerical library; equal to
+# recognition.evaluate.DEFAULT_PIPELINE (a test checks it).
+DEFAULT_PIPELINE = "tl-cmr-plus"
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser(
         "train",
-        help="train a recognition model (CMR or TL-CMR) from dataset directories",
-        description="Train on labelled source clouds DIR/<label>/*.pcd (visual) and, for tl-cmr, unlabelled target clouds "
-        "(tactile; their folder names are not used). Writes a model file (.npz + JSON header, no pickle).",
+        help=f"train a recognition model ({DEFAULT_PIPELINE} with --target, else CMR) from dataset directories",
+        description="Train on labelled source clouds DIR/<label>/*.pcd (visual) and, for pipelines with a transfer, "
+        "unlabelled target clouds (tactile; their folder names are not used). Default pipeline: "
+        f"{DEFAULT_PIPELINE} when --target is given (it fits its transfer on the target clouds), cmr without --target "
+        "or with --transfer none. --descriptor/--transfer/--classifier replace the pipeline's parts. "
+        "Writes a model file (.npz + JSON header, no pickle).",
     )
     train.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset (visual clouds)")
     train.add_argument("--target", metavar="DIR", help="target dataset (tactile clouds), used unlabelled to fit the transfer")
-    train.add_argument("--pipeline", default=None, help="named pipeline: cmr, tl-cmr (default: tl-cmr with --target, else cmr)")
+    train.add_argument("--pipeline", default=None,
+                       help=f"named pipeline: cmr, tl-cmr, {DEFAULT_PIPELINE} (default: {DEFAULT_PIPELINE} with --target, "
+                       "cmr without --target or with --transfer none)")
     train.add_argument("--descriptor", default=None, help="esf, shot, clue, ... (default: the pipeline's)")
     train.add_argument("--transfer", default=None, help="none, pca, tca, sa, gfk (default: the pipeline's)")
     train.add_argument("--classifier", default=None, help="1nn, 3nn, 5nn, svm-lin, svm-rbf (default: the pipeline's)")
@@ -49,13 +59,15 @@ def _cache(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
     from recognition.evaluate import load_dataset_clouds
     from recognition.model_io import save_model
     from recognition.pipeline import make_config, pipeline_entry, train
 
     pipeline = args.pipeline
     if pipeline is None:
-        pipeline = "cmr" if args.target is None or args.transfer == "none" else "tl-cmr"
+        # a transfer needs the unlabelled target clouds; without them (or without a transfer) the source-only CMR
+        pipeline = "cmr" if args.target is None or args.transfer == "none" else default_pipeline
     entry = pipeline_entry(pipeline)
     transfer_params = {"n_components": args.dimension} if args.dimension is not None and args.transfer != "none" else {}
     config = make_config(
