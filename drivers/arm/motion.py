@@ -111,12 +111,21 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
 
 def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (Rodrigues)."""
-    theta = math.sqrt(float(rotvec[0] ** 2 + rotvec[1] ** 2 + rotvec[2] ** 2))
+    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-12:
         return np.eye(3)
-    k = np.asarray(rotvec) / theta
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * K + (1 - math.cos(theta)) * (K @ K)
+    # R = I + sin(theta) K + (1 - cos(theta)) K^2 with K the cross-product matrix of the unit axis, written
+    # out in scalars: the simulated arm rebuilds its rotation at up to 1 kHz and small-array numpy is slower.
+    x, y, z = x / theta, y / theta, z / theta
+    s, c = math.sin(theta), 1.0 - math.cos(theta)
+    return np.array(
+        [
+            [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+            [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+            [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
+        ]
+    )
 
 
 @dataclass
@@ -170,6 +179,12 @@ class TrapezoidProfile:
             s = self._length - 0.5 * a * rest * rest
         return min(max(s / self._length, 0.0), 1.0)
 
+    def position_at(self, t: float, out: np.ndarray) -> np.ndarray:
+        """The setpoint's position (m) at ``t``, written into ``out`` (3,): what a move without rotation needs."""
+        np.multiply(self._delta, self.progress(t), out=out)
+        out += self.T_start[:3, 3]
+        return out
+
     def at(self, t: float) -> np.ndarray:
         s = self.progress(t)
         T = np.eye(4)
@@ -201,6 +216,7 @@ class PressMonitor:
         self._module_above_sq = None if stop.module_force_above is None else stop.module_force_above**2
         self._skin_above = stop.skin_force_above
         self.needs_skin = self._module_above_sq is not None or self._skin_above is not None
+        self._ones: tuple[np.ndarray, np.ndarray] | None = None
         self._start_along = float(self.start_position @ self.direction)
 
     def check_force(self, wrench: np.ndarray) -> PressReason | None:
@@ -215,12 +231,20 @@ class PressMonitor:
         return None
 
     def check_skin(self, module_forces: np.ndarray) -> PressReason | None:
+        # Row sums as products with a vector of ones: for (36, 3) arrays at 1 kHz, several times
+        # cheaper than sum(axis=...).
+        if self._ones is None or len(self._ones[0]) != len(module_forces):
+            self._ones = (np.ones(len(module_forces)), np.ones(module_forces.shape[1]))
         if self._module_above_sq is not None:
-            if float(np.einsum("ij,ij->i", module_forces, module_forces).max()) > self._module_above_sq:
-                return "module_force"
+            squared = module_forces * module_forces
+            # A module's squared norm is at most 3 x its largest squared component: below the threshold
+            # (most cycles of a press) the row sums are not needed.
+            if 3.0 * float(squared.max()) > self._module_above_sq:
+                if float((squared @ self._ones[1]).max()) > self._module_above_sq:
+                    return "module_force"
         if self._skin_above is not None:
-            total = module_forces.sum(axis=0)
-            if math.sqrt(float(total @ total)) > self._skin_above:
+            total = self._ones[0] @ module_forces
+            if math.sqrt(float(total[0]) ** 2 + float(total[1]) ** 2 + float(total[2]) ** 2) > self._skin_above:
                 return "skin_force"
         return None
 

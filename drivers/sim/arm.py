@@ -207,8 +207,10 @@ class SimArm:
     def _update_contact(self) -> None:
         """Pad forces at the current pose; publishes them for module_forces()."""
         x, built = self._x, self._theta_built
-        # Rebuild the rotation only once the orientation error has changed noticeably (scalar compares are cheap).
-        if abs(x[3] - built[0]) > 1e-6 or abs(x[4] - built[1]) > 1e-6 or abs(x[5] - built[2]) > 1e-6:
+        # Rebuild the rotation only once the orientation error has changed by 10 urad on an axis: 0.25 um at
+        # the skin's edge (25 mm from its centre), far below the pads' compression (~1 mm) and the press's
+        # setpoint step (20 um per 1 ms cycle at 20 mm/s). Scalar compares are cheap; a rebuild is not.
+        if abs(x[3] - built[0]) > 1e-5 or abs(x[4] - built[1]) > 1e-5 or abs(x[5] - built[2]) > 1e-5:
             self._rebuild_rotation()
         np.add(x[:3], self._skin_offset, out=self._skin_translation)
         forces, wrench = self._pads.evaluate(self._T_skin, self._velocity3, self._rotation_key)
@@ -321,10 +323,12 @@ class SimArm:
             while True:
                 n += 1
                 elapsed = n * self.cycle_s
-                setpoint = profile.at(elapsed)
-                self._xd[:3] = setpoint[:3, 3]
                 if rotates:
+                    setpoint = profile.at(elapsed)
+                    self._xd[:3] = setpoint[:3, 3]
                     self._set_setpoint_rotation(setpoint[:3, :3])
+                else:
+                    profile.position_at(elapsed, out=self._xd[:3])
                 self._step()
                 if self._stop_event.is_set():
                     self._abort("stopped")

@@ -219,6 +219,12 @@ class PadArray:
         self._zero_wrench = np.zeros(6)
         self._zero_wrench.setflags(write=False)
         self._anchor_set = False
+        self._all_anchored = False  # every anchor set (no NaN): the fast shear path applies
+        self._contact: bytes | None = None  # which pads were in contact at the last general shear step
+        self._idle = np.zeros(self.n_modules, dtype=bool)
+        self._shift = np.zeros(2)
+        self._buffer_centres = np.zeros((self.n_modules, 2))
+        self._buffer_spring = np.zeros((self.n_modules, 2))
         self._free_key: int | None = None
         self._lowest_sample = 0.0
 
@@ -227,6 +233,8 @@ class PadArray:
         self._cache_key = None
         self._anchor = np.full((self.n_modules, 2), np.nan)
         self._anchor_set = False
+        self._all_anchored = False
+        self._contact = None
 
     def _refresh(self, T_base_skin: np.ndarray) -> None:
         R, t = T_base_skin[:3, :3], T_base_skin[:3, 3]
@@ -248,6 +256,7 @@ class PadArray:
         self._mean = np.zeros((self.n_modules, self.n_modules * k))
         self._mean[columns // k, columns] = 1.0 / k
         self._buffer_delta = np.empty(self.n_modules * k)
+        self._buffer_damping = np.empty(self.n_modules * k)
         self._centres_xy0 = (self.module_positions @ R.T + t)[:, :2]
         self._G = wrench_matrix((self.module_positions - self.moment_reference) @ R.T)
         self._GW = self._G @ self._W
@@ -294,6 +303,8 @@ class PadArray:
             if self._anchor_set:
                 self._anchor[:] = np.nan
                 self._anchor_set = False
+                self._all_anchored = False
+                self._contact = None
             return self._zero, self._zero_wrench
         # normal_force() with the fewest temporaries: this runs at every simulated cycle.
         np.maximum(delta, 0.0, out=delta)
@@ -301,23 +312,58 @@ class PadArray:
         f *= delta
         vz = 0.0 if velocity is None else float(velocity[2])
         if vz != 0.0 and p.damping != 0.0:
-            f *= 1.0 - (p.damping * vz) * self._nz  # Hunt-Crossley: d(delta)/dt = -v_z n_z
+            # Hunt-Crossley: d(delta)/dt = -v_z n_z, so the factor is 1 - alpha v_z n_z.
+            damping = np.multiply(self._nz, -p.damping * vz, out=self._buffer_damping)
+            damping += 1.0
+            f *= damping
         f *= p.hertz_stiffness
         bottom = p.bottom_out_fraction * p.thickness
         if deepest > bottom:
             f += p.backing_stiffness * np.maximum(delta - bottom, 0.0)
-        np.clip(f, 0.0, p.max_force, out=f)
+        # The clip of normal_force(): f < 0 only while the pad recedes faster than 1 / alpha.
+        np.minimum(f, p.max_force, out=f)
+        np.maximum(f, 0.0, out=f)
         forces = (self._W @ f).reshape(self.n_modules, 3)
         if not p.shear:
             return forces, self._GW @ f
         key = self._cache_key
         assert key is not None
         fn = self._mean @ f
-        centres = self._centres_xy0 + (float(T_base_skin[0, 3]) - key[0], float(T_base_skin[1, 3]) - key[1])
-        shear, self._anchor = shear_step(self._anchor, centres, fn, p)
-        self._anchor_set = True
-        forces[:, :2] += shear
+        shift = self._shift
+        shift[0] = float(T_base_skin[0, 3]) - key[0]
+        shift[1] = float(T_base_skin[1, 3]) - key[1]
+        centres = np.add(self._centres_xy0, shift, out=self._buffer_centres)
+        forces[:, :2] += self._shear(centres, fn)
         return forces, self._G @ forces.ravel()
+
+    def _shear(self, centres: np.ndarray, fn: np.ndarray) -> np.ndarray:
+        """:func:`shear_step` on the pads' own anchors, in place; the common case (every pad in contact and
+        anchored, none slipping) in the fewest array operations. Returns the shear forces (M, 2), N."""
+        contact = fn > 0.0
+        if self._all_anchored and contact.all():
+            idle = None
+        elif self._contact is not None and contact.tobytes() == self._contact:
+            idle = self._idle  # the same pads as last cycle: all of them anchored, the others idle
+        else:
+            shear, self._anchor = shear_step(self._anchor, centres, fn, self.params)
+            self._anchor_set = True
+            self._all_anchored = not np.isnan(self._anchor[:, 0]).any()
+            self._contact = contact.tobytes()  # bytes: the cheapest equality test on 36 booleans
+            self._idle = ~contact
+            return shear
+        p = self.params
+        spring = np.subtract(self._anchor, centres, out=self._buffer_spring)
+        if idle is not None:
+            spring[idle] = 0.0  # idle pads have no anchor (NaN): no shear
+        spring *= p.shear_stiffness
+        magnitude = np.hypot(spring[:, 0], spring[:, 1])
+        limit = fn * p.friction_coefficient
+        slipping = magnitude > limit
+        if slipping.any():  # Coulomb: the spring force is capped and the anchor dragged along
+            scale = limit[slipping] / magnitude[slipping]
+            spring[slipping] *= scale[:, None]
+            self._anchor[slipping] = centres[slipping] + spring[slipping] / p.shear_stiffness
+        return spring
 
     def state(self, T_base_skin: np.ndarray, velocity: np.ndarray | None = None) -> PadContactState:
         """Full contact state (forces in both frames, compression) at a pose."""
