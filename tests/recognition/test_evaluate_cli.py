@@ -99,6 +99,26 @@ def test_default_text_and_report(tmp_path: Path, datasets: tuple[Path, Path], ca
     assert rows[0].split(",")[-2:] == ["ci95_low", "ci95_high"] and len(rows) == 2
 
 
+def test_pipeline_alone_is_that_pipeline_and_the_table_describes_each_role(
+    datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    visual, tactile = datasets
+    args = ["evaluate", "--source", str(visual), "--target", str(tactile), *DEFAULT, "--json"]
+    assert main([*args, "--pipeline", "cmr"]) == 0
+    cells = json.loads(capsys.readouterr().out)["results"]
+    assert [(c["pipeline"], c["descriptor"], c["transfer"], c["classifier"]) for c in cells] == [("cmr", "clue", "none", "5nn")]
+    assert main(args) == 0
+    default = json.loads(capsys.readouterr().out)["results"][0]
+    # the same pipeline as a table cell: source described as camera clouds, target as skin clouds, as by default
+    assert main([*args, "--pipeline", "tl-cmr-plus", "--descriptor", "modal-clue", "--transfer", "gfk",
+                 "--classifier", "svm-rbf,1nn"]) == 0
+    table = json.loads(capsys.readouterr().out)["results"]
+    assert [c["classifier"] for c in table] == ["svm-rbf", "1nn"]
+    assert table[0] == default
+    assert main([*args, "--seed", "-1"]) == 2
+    assert "--seed" in capsys.readouterr().err
+
+
 def test_explicit_part_flags_keep_the_full_table(datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
     visual, tactile = datasets
     assert main(["evaluate", "--source", str(visual), "--target", str(tactile), "--descriptor", "all", "--no-equalize",

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from recognition.evaluate import Evaluation
 
 # Written out here so that building the parser imports no numerical library; equal to
 # recognition.evaluate.DEFAULT_PIPELINE and BOOTSTRAP_RESAMPLES (a test checks it).
@@ -62,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("give --target DIR for a cross-modal evaluation, or --cv K for k-fold accuracy within --source")
     if args.resamples < 1:
         raise UsageError(f"--resamples must be at least 1, got {args.resamples}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
     common = {
         "workers": args.workers, "cache": None if args.no_cache else DescriptorCache(),
         "progress": not args.quiet and sys.stderr.isatty(),
@@ -95,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate_pipeline(args: argparse.Namespace, pipeline: str, common: dict, bootstrap: dict):  # type: ignore[no-untyped-def]
+def _evaluate_pipeline(args: argparse.Namespace, pipeline: str, common: dict[str, Any], bootstrap: dict[str, int]) -> Evaluation:
     """One named pipeline with its own parts, source and target described in their roles."""
     from recognition.evaluate import describe_config_dataset, evaluate_config
     from recognition.pipeline import make_config
@@ -108,7 +114,7 @@ def _evaluate_pipeline(args: argparse.Namespace, pipeline: str, common: dict, bo
     return evaluate_config(config, X_source, y_source, X_target, y_target, **bootstrap)
 
 
-def _evaluate_table(args: argparse.Namespace, common: dict, bootstrap: dict):  # type: ignore[no-untyped-def]
+def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap: dict[str, int]) -> Evaluation:
     """Every selected descriptor x transfer x classifier combination (cross-modal or k-fold)."""
     from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
     from recognition.descriptors import DESCRIPTORS
