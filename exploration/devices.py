@@ -139,6 +139,9 @@ def parse_arm(spec: str) -> dict[str, Any]:
     raise ConfigError(f"arm {spec!r}: expected sim or fri:HOST:PORT")
 
 
+SIM_SKIN_BURST_S = 0.02  # s, see drivers.sim.skin.SimulatedSkin's burst_s
+
+
 def simulated_devices(
     object_name: str | None = None,
     pose: tuple[float, float, float] | None = None,
@@ -195,8 +198,23 @@ def simulated_devices(
         # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
         # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
         # must not read as a silent device during the connection handshake.
-        options = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0, **(skin_options or {})}
-        skin = make_skin(SkinConfig(type="sim", sim_transport=skin_transport, **options), force_source=arm.module_forces)  # type: ignore[arg-type]
+        options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
+        force_source: Any = arm.module_forces
+        if not pacing and skin_transport == "pty":
+            # Faster than real time, the device runs in a process of its own, fed by a force board, with its
+            # samples in short bursts: a device thread here, and every wake of the driver's reader, would take
+            # the interpreter lock from the arm's physics (drivers.sim.skin_process).
+            from drivers.sim.skin_process import ForceBoard
+
+            board = ForceBoard()
+            devices._closers.extend([lambda: arm.publish_forces_to(None), board.close])
+            arm.publish_forces_to(board)
+            force_source = board
+            options.update(sim_process=True, sim_burst_s=SIM_SKIN_BURST_S)
+        options.update(skin_options or {})
+        if not options.get("sim_process"):
+            force_source = arm.module_forces
+        skin = make_skin(SkinConfig(type="sim", sim_transport=skin_transport, **options), force_source=force_source)  # type: ignore[arg-type]
         skin.connect()
         devices._closers.insert(0, skin.close)
     except BaseException:

@@ -38,9 +38,11 @@ pass through objects), and object motion.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -65,6 +67,20 @@ DEFAULT_MASS = (2.0, 2.0, 2.0, 0.05, 0.05, 0.05)  # kg x3, kg m^2 x3
 BACKOFF_DISTANCE = 0.005  # m retreated after the force limit trips
 MAX_SETTLE_TIME = 2.0  # s a move may take to settle after its setpoint arrived
 SETTLE_TOLERANCE_SQ = 0.0002**2  # m^2: a free move has settled within 0.2 mm of its target
+BOARD_CYCLES = 10  # unpaced, module forces go to a force board every this many cycles (and after every command)
+
+
+def _flushes_board(method):  # type: ignore[no-untyped-def]
+    """After a command that steps the simulation, publish its last cycle's forces to the force board."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._flush_board()
+
+    return wrapper
 
 
 class SimArm:
@@ -215,13 +231,43 @@ class SimArm:
         np.add(x[:3], self._skin_offset, out=self._skin_translation)
         forces, wrench = self._pads.evaluate(self._T_skin, self._velocity3, self._rotation_key)
         self._wrench = wrench
-        if self._rotation_key != self._published_key:
+        rotated = self._rotation_key != self._published_key
+        if rotated:
             self._published_rotation = self._T_skin[:3, :3].copy()
             self._published_key = self._rotation_key
+        board = self._force_board
+        if board is not None and (rotated or forces is not self._latest_forces[0]):
+            # Free space hands back the same zero array every cycle: nothing new to publish. Unpaced, the arm
+            # outruns the skin's wall-clock sampling many times over: publish every BOARD_CYCLES cycles, and
+            # at the end of every command (_flush_board), so a skin measuring a held press sees its end state.
+            self._board_due -= 1
+            if rotated or self._board_due <= 0 or self.pacing:
+                board.write(forces, self._published_rotation if rotated else None)
+                self._board_due = BOARD_CYCLES
+                self._board_stale = False
+            else:
+                self._board_stale = True
         self._latest_forces = (forces, self._published_rotation)
+
+    def _flush_board(self) -> None:
+        if self._force_board is not None and self._board_stale:
+            self._force_board.write(self._latest_forces[0])
+            self._board_stale = False
 
     _published_key = -1
     _published_rotation = np.eye(3)
+    _force_board: Any = None
+    _board_due = 0
+    _board_stale = False
+
+    def publish_forces_to(self, board: Any) -> None:
+        """Also write every cycle's module forces to ``board`` (a :class:`~drivers.sim.skin_process.ForceBoard`).
+
+        For a simulated skin in another process, which cannot call :meth:`module_forces`.
+        """
+        self._force_board = board
+        if board is not None:
+            board.write(self._latest_forces[0], self._latest_forces[1])
 
     def _step(self) -> None:
         """One control cycle: integrate the impedance dynamics (semi-implicit Euler), then update the contact."""
@@ -296,6 +342,7 @@ class SimArm:
     def impedance(self) -> ImpedanceParams:
         return self._impedance
 
+    @_flushes_board
     def move_to(self, T_base_ee: np.ndarray, speed: float, timeout: float = 30.0) -> ArmState:
         """Move the setpoint on a straight trapezoidal profile and wait until the TCP settles.
 
@@ -350,6 +397,7 @@ class SimArm:
                 pacer(self._t - t0)
             return self.state()
 
+    @_flushes_board
     def press(
         self,
         stop: StopCondition,
@@ -531,12 +579,14 @@ class SimArm:
             self._xd[:3] = T_base_ee[:3, 3]
             self._set_setpoint_rotation(np.asarray(T_base_ee[:3, :3], dtype=np.float64))
 
+    @_flushes_board
     def step(self, n: int = 1) -> None:
         """Advance the simulation ``n`` cycles with the current setpoint."""
         with self._lock:
             for _ in range(n):
                 self._step()
 
+    @_flushes_board
     def settle(self, duration: float) -> ArmState:
         """Hold the current setpoint for ``duration`` s of simulated time (paced in real-time mode)."""
         with self._lock:

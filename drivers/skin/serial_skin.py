@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -37,6 +38,7 @@ from drivers.skin.stream import Backoff, StreamingSkin
 
 if TYPE_CHECKING:
     from drivers.sim.skin import SimulatedSkin
+    from drivers.sim.skin_process import SkinProcess
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +58,30 @@ class _Pending:
         self.packet: Packet | None = None
 
 
+def _read_available(port: Any) -> bytes:
+    """Whatever the port holds, waiting up to the read timeout for the first byte.
+
+    On a POSIX port: one ``select`` and one ``os.read`` of everything buffered. pyserial's
+    ``read(port.in_waiting or 1)`` costs an ioctl, two selects and two reads per frame;
+    every one of those calls gives up the interpreter lock, and in a process that also
+    computes (a controller, a simulation) each hand-over back costs that thread a
+    context switch, so the reader keeps them to two per wake.
+    """
+    fd = getattr(port, "fd", None)
+    if os.name != "posix" or not isinstance(fd, int) or not isinstance(port, serial.Serial):
+        return bytes(port.read(port.in_waiting or 1))
+    readable, _, _ = select.select([fd], [], [], _READ_TIMEOUT_S)
+    if not readable:
+        return b""
+    try:
+        data = os.read(fd, 65536)
+    except BlockingIOError:
+        return b""
+    if not data:  # readable but empty: the other end is gone (pyserial reports it the same way)
+        raise serial.SerialException("device reports readiness to read but returned no data (device disconnected?)")
+    return data
+
+
 class SerialSkin(StreamingSkin):
     """A :class:`~drivers.skin.base.Skin` on ``serial.serial_for_url(config.url)``.
 
@@ -64,7 +90,7 @@ class SerialSkin(StreamingSkin):
     :meth:`close`.
     """
 
-    def __init__(self, config: SkinConfig, device: SimulatedSkin | None = None) -> None:
+    def __init__(self, config: SkinConfig, device: SimulatedSkin | SkinProcess | None = None) -> None:
         if config.content not in CONTENT_BY_NAME:
             raise ConfigError(f"unknown stream content {config.content!r}")
         if device is None and not config.url:
@@ -232,7 +258,7 @@ class SerialSkin(StreamingSkin):
                 silent = False
                 continue
             try:
-                chunk = port.read(port.in_waiting or 1)
+                chunk = _read_available(port)
             except (serial.SerialException, OSError, TypeError) as exc:
                 # TypeError: pyserial's posix read after a concurrent close; treated as a lost link.
                 if self._stop.is_set():
