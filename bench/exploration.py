@@ -1,8 +1,9 @@
 """Benchmark: a full-grid simulated exploration session against real time.
 
-Runs one session of a built-in object on the default simulated devices (the
-simulated arm in process, the simulated skin on a pseudo-terminal read by the real
-serial driver, the session recorded to MCAP), real-time pacing off, and reports:
+Runs one session of a built-in object on the default simulated devices (unpaced:
+the simulated arm and the simulated skin each in a child process, the skin on a
+pseudo-terminal read by the real serial driver in this one, the session recorded
+to MCAP), and reports:
 
 - the session's real-time duration: the simulated arm's own clock over the session;
 - wall-clock time, and their ratio (target: >= 20x faster than real time);
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -55,6 +57,12 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
     return arm.state().time_s - start_t, wall, cpu
 
 
+def _cpu_with_children() -> float:
+    """CPU seconds of this process and of its children that have ended."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--object", default="cup_mat")
@@ -80,11 +88,11 @@ def main() -> None:
             from drivers.sim.pads import PadParams
 
             arm_options = {"pads": PadParams(footprint_samples=1, shear=False)}
+        cpu = _cpu_with_children()
         with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
             world = devices.world
-            cpu = time.process_time()
             result = run_session(config, devices, output)
-            cpu = time.process_time() - cpu
+        cpu = _cpu_with_children() - cpu  # the simulated arm and skin run in child processes, joined on close
         assert result.abort is None, result.abort
         sim = result.sim_duration_s or 0.0
         size = result.session.stat().st_size
@@ -96,7 +104,7 @@ def main() -> None:
     what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
     print(f"exploration benchmark ({args.pads} pads): {what}")
     print(f"  session real-time duration (sim arm clock)  {sim:8.1f} s")
-    print(f"  session wall clock                          {result.duration_s:8.2f} s   (process CPU {cpu:.2f} s)")
+    print(f"  session wall clock                          {result.duration_s:8.2f} s   (CPU, arm and skin processes included, {cpu:.2f} s)")
     print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")
     print(f"  per vertex: {sim / result.vertices:.2f} s simulated, {result.duration_s / result.vertices * 1e3:.0f} ms wall")
     print(f"  reference, same arm commands, arm alone     {ref_wall:8.2f} s wall for {ref_sim:.1f} s: {ref_sim / ref_wall:.1f} x")

@@ -152,6 +152,7 @@ def simulated_devices(
     skin_options: dict[str, Any] | None = None,
     arm_options: dict[str, Any] | None = None,
     world: Any = None,
+    arm_process: bool | None = None,
 ) -> Devices:
     """The embedded default devices: a simulated world, arm and skin (through the real skin driver).
 
@@ -170,6 +171,9 @@ def simulated_devices(
         Extra :class:`~drivers.skin.config.SkinConfig` / ``ArmConfig`` fields.
     world
         A ready :class:`~drivers.sim.world.World` (e.g. with extra obstacles) instead of one object.
+    arm_process
+        Run the simulated arm in a child process (:class:`~drivers.sim.arm_process.SimArmProcess`);
+        default: when unpaced with the skin device in its own process.
     """
     from drivers.arm.config import ArmConfig, make_arm  # type: ignore[import-not-found]
     from drivers.sim.world import World
@@ -189,31 +193,38 @@ def simulated_devices(
             "objects": [{"name": o.name, "T_base_object": o.T_base_object.tolist()} for o in world.objects],
             "table_height": world.table_height,
         }
-    arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)
+    # Counts and the device's own forces: points need forces without a calibration file, a later
+    # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
+    # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
+    # must not read as a silent device during the connection handshake.
+    options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
+    if not pacing and skin_transport == "pty":
+        # Faster than real time, the skin device runs in a process of its own with its samples in short
+        # bursts, and so does the arm's 1 kHz loop (as a real arm's runs on its controller): in one
+        # interpreter the skin's threads take its lock from the physics at every frame (drivers.sim.skin_process).
+        options.update(sim_process=True, sim_burst_s=SIM_SKIN_BURST_S)
+    options.update(skin_options or {})
+    separate = bool(options.get("sim_process"))
+    sim_arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)
+    arm: Any = sim_arm
     devices = Devices(arm=arm, skin=None, world=world, table_height=world.table_height, description=description)  # type: ignore[arg-type]
     try:
-        arm.connect()
-        devices._closers.append(arm.close)
-        # Counts and the device's own forces: points need forces without a calibration file, a later
-        # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
-        # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
-        # must not read as a silent device during the connection handshake.
-        options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
-        force_source: Any = arm.module_forces
-        if not pacing and skin_transport == "pty":
-            # Faster than real time, the device runs in a process of its own, fed by a force board, with its
-            # samples in short bursts: a device thread here, and every wake of the driver's reader, would take
-            # the interpreter lock from the arm's physics (drivers.sim.skin_process).
+        force_source: Any = sim_arm.module_forces
+        if separate:
+            from drivers.sim.arm_process import SimArmProcess
             from drivers.sim.skin_process import ForceBoard
 
             board = ForceBoard()
-            devices._closers.extend([lambda: arm.publish_forces_to(None), board.close])
-            arm.publish_forces_to(board)
+            devices._closers.append(board.close)
+            sim_arm.publish_forces_to(board)
             force_source = board
-            options.update(sim_process=True, sim_burst_s=SIM_SKIN_BURST_S)
-        options.update(skin_options or {})
-        if not options.get("sim_process"):
-            force_source = arm.module_forces
+            if (arm_process if arm_process is not None else not pacing):
+                # The child must not need open3d (its thread pools do not survive a fork): the pads read the
+                # world's height raster, built here before forking.
+                world.raster()
+                arm = devices.arm = SimArmProcess(sim_arm)
+        arm.connect()
+        devices._closers.insert(0, arm.close)
         skin = make_skin(SkinConfig(type="sim", sim_transport=skin_transport, **options), force_source=force_source)  # type: ignore[arg-type]
         skin.connect()
         devices._closers.insert(0, skin.close)
