@@ -104,7 +104,7 @@ def main() -> None:
     what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
     print(f"exploration benchmark ({args.pads} pads): {what}")
     print(f"  session real-time duration (sim arm clock)  {sim:8.1f} s")
-    print(f"  session wall clock                          {result.duration_s:8.2f} s   (CPU incl. arm + skin processes {cpu:.2f} s)")
+    print(f"  session wall clock                          {result.duration_s:8.2f} s   (CPU, all processes {cpu:.2f} s)")
     print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")
     print(f"  per vertex: {sim / result.vertices:.2f} s simulated, {result.duration_s / result.vertices * 1e3:.0f} ms wall")
     print(f"  reference, same arm commands, arm alone     {ref_wall:8.2f} s wall for {ref_sim:.1f} s: {ref_sim / ref_wall:.1f} x")
