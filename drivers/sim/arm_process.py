@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 import multiprocessing
 import multiprocessing.connection
+import signal
 import threading
 from typing import Any
 
@@ -35,6 +36,8 @@ _ANSWER_TIMEOUT_S = 600.0  # a press or move is bounded by its own (simulated) t
 
 def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: multiprocessing.connection.Connection) -> None:
     """The child: run the parent's calls on ``arm`` until told to stop or orphaned."""
+    # Ctrl-C reaches the whole process group: the host decides what an interrupt does (retract, then close).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def listen_for_stop() -> None:
         while True:

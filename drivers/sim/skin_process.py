@@ -23,6 +23,7 @@ import mmap
 import multiprocessing
 import multiprocessing.connection
 import os
+import signal
 import tempfile
 import threading
 import time
@@ -116,6 +117,8 @@ class ForceBoard:
 
 def _device_main(connection: multiprocessing.connection.Connection, board_path: str | None, options: dict[str, Any]) -> None:
     """The child: a SimulatedSkin on a pty, serving the parent's requests until told to stop or orphaned."""
+    # Ctrl-C reaches the whole process group: the host decides what an interrupt does (retract, then close).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     from drivers.sim.skin import SimulatedSkin
 
     board = ForceBoard(board_path) if board_path is not None else None
