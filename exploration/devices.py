@@ -139,9 +139,6 @@ def parse_arm(spec: str) -> dict[str, Any]:
     raise ConfigError(f"arm {spec!r}: expected sim or fri:HOST:PORT")
 
 
-SIM_SKIN_BURST_S = 0.02  # s, see drivers.sim.skin.SimulatedSkin's burst_s
-
-
 def simulated_devices(
     object_name: str | None = None,
     pose: tuple[float, float, float] | None = None,
@@ -199,10 +196,10 @@ def simulated_devices(
     # must not read as a silent device during the connection handshake.
     options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
     if not pacing and skin_transport == "pty":
-        # Faster than real time, the skin device runs in a process of its own with its samples in short
-        # bursts, and so does the arm's 1 kHz loop (as a real arm's runs on its controller): in one
-        # interpreter the skin's threads take its lock from the physics at every frame (drivers.sim.skin_process).
-        options.update(sim_process=True, sim_burst_s=SIM_SKIN_BURST_S)
+        # Faster than real time, the skin device runs in a process of its own, and so does the arm's 1 kHz
+        # loop (as a real arm's runs on its controller): in one interpreter the skin's threads take its lock
+        # from the physics at every frame (drivers.sim.skin_process, drivers.sim.arm_process).
+        options.update(sim_process=True)
     options.update(skin_options or {})
     separate = bool(options.get("sim_process"))
     sim_arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)

@@ -159,7 +159,6 @@ class _PtyLink:
         self._queued = 0
         self._head_partial = False  # the first queued entry is the rest of a frame already partly sent
         self.overflowed = 0  # frames dropped because the link's buffers were full
-        self._held: list[bytes] | None = None  # frames collected by hold() until release()
 
     def open(self) -> None:
         master, slave = os.openpty()
@@ -189,15 +188,6 @@ class _PtyLink:
         self.close()
         shutil.rmtree(self._dir, ignore_errors=True)
 
-    def hold(self) -> None:
-        """Collect the frames of the following :meth:`write` calls until :meth:`release` sends them in one write."""
-        self._held = []
-
-    def release(self) -> None:
-        held, self._held = self._held, None
-        if held:
-            self.write(b"".join(held))
-
     def write(self, data: bytes) -> bool:
         """Send ``data`` (one frame) to the host, queueing what the pty does not take yet.
 
@@ -207,9 +197,6 @@ class _PtyLink:
         """
         if self.master is None:
             return False
-        if self._held is not None:
-            self._held.append(data)
-            return True
         self.flush()
         if not self._queue:
             try:
@@ -344,15 +331,6 @@ class SimulatedSkin:
         their device-time spacing but arrive that much faster (a time-compressed run).
     autostart
         Stream at power-up without waiting for a start command.
-    burst_s
-        Wake at most every ``burst_s`` seconds (wall) and send the samples that fell due
-        meanwhile together, each still taken at its own device time tick and numbered in
-        order. 0 (default): every sample leaves when it is due, as a timer-driven MCU sends
-        it. A simulation that runs faster than real time in the same process as its host
-        sets a burst of some milliseconds: each wake of this device's thread, and of the
-        host's reader, takes the interpreter lock from the simulation, and that hand-over,
-        not the sample itself, is the cost (measured: an in-process skin at 150 Hz slowed
-        the simulated arm by ~50 %).
     """
 
     def __init__(
@@ -369,15 +347,11 @@ class SimulatedSkin:
         serial_number: int | None = None,
         clock_scale: float = 1.0,
         autostart: bool = True,
-        burst_s: float = 0.0,
         baudrate: int = DEFAULT_BAUDRATE,
         can_bitrate: int = DEFAULT_CAN_BITRATE,
     ) -> None:
         if clock_scale <= 0:
             raise ConfigError("clock_scale must be positive")
-        if not 0.0 <= burst_s <= 0.1:
-            raise ConfigError("burst_s must be in 0..0.1 s")
-        self.burst_s = burst_s
         if any(not 0 <= m < N_MODULES for m in dead_modules):
             raise ConfigError(f"dead modules must be in 0..{N_MODULES - 1}")
         self.force_source: ForceSource = force_source if force_source is not None else ScriptedLoad()
@@ -556,10 +530,9 @@ class SimulatedSkin:
             if self._handle_power(now):
                 continue
             deadline = self._anchor_wall + (self._tick + 1) * self._period_wall()
-            wake = deadline + self.burst_s if self.streaming else deadline
-            self._service_commands(wake - now)
+            self._service_commands(deadline - now)
             now = time.monotonic()
-            if now < wake:
+            if now < deadline:
                 continue
             if now - deadline > _MAX_CATCH_UP_S:
                 # The process was starved: a timer-driven MCU would not be, but a simulation can be. Skip ahead.
@@ -569,20 +542,10 @@ class SimulatedSkin:
                     self.sequence = (self.sequence + skipped) & 0xFFFF
                     self.counters.overruns += skipped
                     overrun_pending = True
-            bursting = self.burst_s > 0 and self._pty is not None
-            if bursting:
-                self._pty.hold()  # type: ignore[union-attr]  # the samples due now leave in one write
-            # Every sample due by now, in order: one unless a burst collected several.
-            due = int((now - self._anchor_wall) / self._period_wall()) if bursting else self._tick + 1
-            for _ in range(max(due - self._tick, 1)):
-                self._tick += 1
-                if self.streaming:
-                    self._emit_sample(overrun_pending)
-                    overrun_pending = False
-            if bursting:
-                overflowed = self._pty.overflowed  # type: ignore[union-attr]
-                self._pty.release()  # type: ignore[union-attr]
-                self.counters.tx_overflows += self._pty.overflowed - overflowed  # type: ignore[union-attr]
+            self._tick += 1
+            if self.streaming:
+                self._emit_sample(overrun_pending)
+                overrun_pending = False
 
     def _handle_power(self, now: float) -> bool:
         """True while the device is unplugged or bus-off (nothing else happens)."""
@@ -760,7 +723,6 @@ def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None
         "drift_counts": config.sim_drift_counts,
         "dead_modules": config.sim_dead_modules,
         "clock_scale": config.sim_clock_scale,
-        "burst_s": config.sim_burst_s,
         "baudrate": config.baudrate,
         "can_bitrate": config.bitrate,
     }

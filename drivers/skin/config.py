@@ -59,7 +59,6 @@ class SkinConfig:
     sim_drift_counts: float = 0.0
     sim_dead_modules: tuple[int, ...] = ()
     sim_clock_scale: float = 1.0  # device clock runs this much faster than the wall clock (tests)
-    sim_burst_s: float = 0.0  # send the samples due within this window together (faster-than-real-time runs), s
     sim_process: bool = False  # run the simulated device in a child process (pty only; forces from a ForceBoard)
 
     def __post_init__(self) -> None:
