@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.errors import ConfigError, DeviceDisconnected, DeviceTimeout
+from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
 from drivers.sim.skin_process import ForceBoard, SkinProcess
 from drivers.sim.world import World
@@ -60,22 +60,6 @@ def test_device_process_streams_the_board_through_the_serial_driver() -> None:
         assert process is not None and not process.is_alive()  # the child ends with the driver
     finally:
         board.close()
-
-
-def test_fault_injection_reaches_the_device_process() -> None:
-    config = SkinConfig(type="sim", sim_process=True, timeout=0.5, backoff_initial=0.02, backoff_max=0.1)
-    with make_skin(config) as skin:
-        assert isinstance(skin.device, SkinProcess)
-        skin.wait_frames(5, timeout=5.0)
-        skin.device.disconnect()
-        with pytest.raises(DeviceDisconnected):
-            for _ in skin.frames(timeout=config.timeout):
-                pass
-        with pytest.raises(DeviceTimeout):
-            skin.wait_frames(1, timeout=0.2)
-        skin.device.reconnect()
-        assert len(skin.wait_frames(5, timeout=5.0)) == 5
-        assert skin.counters.reconnects == 1 and skin.device.counters.reboots == 1
 
 
 def test_simulated_arm_publishes_its_pad_forces_to_the_board() -> None:

@@ -106,8 +106,10 @@ def test_corrupted_and_dropped_frames_are_counted() -> None:
         assert counters.sequence_gaps == 7
 
 
-def test_disconnect_reaches_the_caller_and_the_driver_resumes() -> None:
-    config = SkinConfig(type="sim", timeout=0.5, backoff_initial=0.02, backoff_max=0.1)
+@pytest.mark.parametrize("in_own_process", [False, True], ids=["device-thread", "device-process"])
+def test_disconnect_reaches_the_caller_and_the_driver_resumes(in_own_process: bool) -> None:
+    # The device in its own process takes its fault injection over a pipe: the same behaviour.
+    config = SkinConfig(type="sim", timeout=0.5, backoff_initial=0.02, backoff_max=0.1, sim_process=in_own_process)
     with make_skin(config, force_source=constant_forces) as skin:
         assert isinstance(skin, SerialSkin) and skin.device is not None
         skin.wait_frames(5, timeout=5.0)
