@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -110,7 +111,13 @@ def test_corrupted_and_dropped_frames_are_counted() -> None:
 def test_disconnect_reaches_the_caller_and_the_driver_resumes(in_own_process: bool) -> None:
     # The device in its own process takes its fault injection over a pipe: the same behaviour.
     config = SkinConfig(type="sim", timeout=0.5, backoff_initial=0.02, backoff_max=0.1, sim_process=in_own_process)
-    with make_skin(config, force_source=constant_forces) as skin:
+    source: Any = constant_forces
+    if in_own_process:
+        from drivers.sim.skin_process import ForceBoard
+
+        source = ForceBoard()
+        source.write(constant_forces(), np.eye(3))
+    with make_skin(config, force_source=source) as skin:
         assert isinstance(skin, SerialSkin) and skin.device is not None
         skin.wait_frames(5, timeout=5.0)
         skin.device.disconnect()
@@ -125,6 +132,8 @@ def test_disconnect_reaches_the_caller_and_the_driver_resumes(in_own_process: bo
         assert len(frames) == 5
         assert skin.counters.reconnects == 1
         assert skin.device.counters.reboots == 1
+    if in_own_process:
+        source.close()
 
 
 def test_not_connected_errors() -> None:
