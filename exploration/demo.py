@@ -6,14 +6,19 @@ simulated world, through the real drivers and protocols:
 1. the simulated RGB-D camera captures the visual dataset of the 15 built-in
    objects (views over two placements each, clouds in the camera's frame);
 2. the simulated arm and skin explore every object a few times, at random
-   poses, giving unlabelled tactile clouds; the CMR model (visual clouds only)
-   and the TL-CMR model (visual clouds + the unlabelled tactile ones) are trained;
+   poses, giving unlabelled tactile clouds; three models are trained: the
+   improved ``tl-cmr-plus`` (the demo's TL-CMR, :mod:`recognition.improved`), and
+   for the paper-style comparison the seed's CMR (visual clouds only) and the
+   seed's TL-CMR (CLUE + GFK, with the unlabelled tactile clouds);
 3. the chosen object is put on the table at a new pose and explored once more as
-   a live session; both models recognise its cloud;
+   a live session; every model recognises its cloud (``tl-cmr-plus`` is the answer);
 4. a report (Markdown and HTML, PNG figures) is written.
 
-Every step but the live sessions runs in ``workers`` processes. Labels of the
-tactile clouds are used only to score, never to fit.
+Steps 1 and 2 share one pool of ``workers`` processes: every job describes the
+clouds it made (one equalization per cloud for all the models' descriptors)
+before it returns, so no cloud is equalized or described twice and no core waits
+for a step's last job while another step has work. Labels of the tactile clouds
+are used only to score, never to fit.
 """
 
 from __future__ import annotations
@@ -21,8 +26,8 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +46,15 @@ SEED_FIGURES = {
     "monomodal_tactile": 0.947,
 }
 
+#: the demo's models; the first is the one whose answer the live recognition gives
+MODELS = ("tl-cmr-plus", "cmr", "tl-cmr")
+PRIMARY_MODEL = MODELS[0]
+
+STEP_CAMERA = "camera: visual dataset"
+STEP_TOUCHES = "arm + skin: unlabelled touches"
+STEP_TRAINING = "training"
+STEP_LIVE = "live sessions"
+
 
 @dataclass(frozen=True)
 class DemoSettings:
@@ -52,12 +66,12 @@ class DemoSettings:
     views: int = 40  # visual clouds per object
     poses: int = 2  # placements of each object seen by the camera
     touches: int = 2  # unlabelled tactile explorations per object for the transfer
-    step: float = 0.01  # exploration grid step, metres
-    training_step: float = 0.01  # grid step of the unlabelled explorations, metres
+    step: float = 0.01  # grid step of the live sessions, metres
+    training_step: float = 0.03  # grid step of the unlabelled explorations, metres
     workers: int = 1
     cv_folds: int = 10
     catalog: tuple[str, ...] | None = None  # objects learnt (seen and touched); None: the 15 built-ins
-    dimension: int = 27  # subspace dimension of the transfer (the seed's d)
+    dimension: int = 27  # subspace dimension of both GFK transfers (the seed's d)
 
     def catalog_names(self) -> list[str]:
         from drivers.sim.objects import builtin_object_names
@@ -90,9 +104,9 @@ class DemoSettings:
                 cv_folds=4,
                 dimension=10,  # GFK needs d + 1 target clouds: 15 here
             )
-        # The unlabelled touches use a 2 cm grid (a quarter of the presses of the seed's 1 cm); the live
-        # session, the one recognised, uses the seed's 1 cm.
-        return cls(tuple(objects), Path(output), seed, views=40, poses=2, touches=2, step=0.01, training_step=0.02,
+        # The unlabelled touches use a 3 cm grid (the 5 cm skin still overlaps itself between vertices; about
+        # a ninth of the presses of the seed's 1 cm); the live session, the one recognised, uses the seed's 1 cm.
+        return cls(tuple(objects), Path(output), seed, views=40, poses=2, touches=2, step=0.01, training_step=0.03,
                    workers=workers)
 
 
@@ -116,39 +130,159 @@ def random_pose(seed: Sequence[int]) -> tuple[float, float, float]:
     return (float(rng.uniform(0.50, 0.60)), float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-math.pi, math.pi)))
 
 
+# ------------------------------------------------------------------------------------ the models
+
+
+def model_configs(dimension: int = 27) -> dict[str, Any]:
+    """The demo's pipeline configurations by model name (:data:`MODELS`), GFK with subspace dimension ``dimension``."""
+    from recognition.improved import plus_config
+    from recognition.pipeline import make_config
+
+    return {
+        "tl-cmr-plus": plus_config(transfer_params={"n_components": dimension}),
+        "cmr": make_config("cmr"),
+        "tl-cmr": make_config("tl-cmr", transfer_params={"n_components": dimension}),
+    }
+
+
+def role_descriptors(configs: Mapping[str, Any], role: str) -> tuple[dict[str, Any], Any]:
+    """The descriptors the models need for clouds of ``role`` ("source": visual, "target": tactile), and their equalizer.
+
+    One descriptor per name: the seed's CMR and TL-CMR share CLUE. The models must share their
+    equalization, so that one equalized cloud serves every descriptor.
+    """
+    from recognition.pipeline import make_equalizer, pipeline_entry
+
+    equalizations = {(c.equalize, tuple(sorted(c.equalizer_params.items()))) for c in configs.values()}
+    if len(equalizations) != 1:
+        raise ConfigError("the demo's models must share their equalization")
+    descriptors: dict[str, Any] = {}
+    for config in configs.values():
+        descriptor = pipeline_entry(config.type).make_descriptor(config, role)
+        known = descriptors.setdefault(config.descriptor, descriptor)
+        if known.get_params() != descriptor.get_params():
+            raise ConfigError(f"the demo's models describe {role} clouds with two different {config.descriptor!r}")
+    return descriptors, make_equalizer(next(iter(configs.values())))
+
+
+def describe_clouds(clouds: Sequence[np.ndarray], role: str, dimension: int = 27) -> dict[str, np.ndarray]:
+    """Every descriptor the demo's models need of raw clouds in ``role``, ``name -> (n, dim)``, in this process."""
+    from recognition.features import compute_descriptors
+
+    descriptors, equalizer = role_descriptors(model_configs(dimension), role)
+    return compute_descriptors(clouds, descriptors, equalizer, workers=1)
+
+
 # ------------------------------------------------------------------------------- worker processes
 
 
-def _capture_worker(name: str, views: int, poses: int, seed: int, directory: str) -> tuple[str, list[np.ndarray]]:
+def _capture_job(name: str, views: int, poses: int, seed: int, directory: str, dimension: int) -> dict[str, Any]:
+    """Capture one object's visual clouds, write them, describe them as source clouds."""
     from drivers.sim.camera import capture_object_views
     from recognition.clouds import write_cloud
 
+    started = time.monotonic()
     clouds = []
     for view in capture_object_views(name, views, poses, seed, "camera"):
         write_cloud(Path(directory) / name / f"{view.index:03d}.pcd", view.points)
         clouds.append(view.points)
-    return name, clouds
+    captured = time.monotonic()
+    features = describe_clouds(clouds, "source", dimension)
+    return {"name": name, "clouds": clouds, "features": features,
+            "seconds": {"camera": captured - started, "descriptors": time.monotonic() - captured}}
 
 
 def session_config(name: str, pose: tuple[float, float, float], seed: int, step: float) -> SessionConfig:
     return SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(grid__step=step)
 
 
-def _explore_worker(name: str, pose: tuple[float, float, float], seed: int, step: float, directory: str) -> dict[str, Any]:
+def _explore_job(
+    name: str, pose: tuple[float, float, float], seed: int, step: float, directory: str, dimension: int
+) -> dict[str, Any]:
+    """Explore one object (simulated arm and skin through the real drivers), describe the cloud as a target cloud."""
     from exploration.devices import simulated_devices
     from exploration.session import run_session
 
+    started = time.monotonic()
     config = session_config(name, pose, seed, step)
     with simulated_devices(name, pose, seed=seed) as devices:
         result = run_session(config, devices, directory)
     if result.abort is not None:
         raise ExplorationError(f"exploration of {name} aborted: {result.abort}")
-    summary = result.summary()
-    summary["cloud_points"] = result.cloud_points
-    return summary
+    if len(result.cloud_points) == 0:
+        raise ExplorationError(f"the exploration of {name} gave no contact point")
+    explored = time.monotonic()
+    features = describe_clouds([result.cloud_points], "target", dimension)
+    return {**result.summary(), "name": name, "cloud_points": result.cloud_points,
+            "features": {key: value[0] for key, value in features.items()},
+            "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored}}
+
+
+def grid_vertices(name: str, yaw: float, step: float) -> int:
+    """About how many vertices a session plans over an object at ``yaw`` (its rotated box / step): its cost, for ordering."""
+    from drivers.sim.objects import builtin_object
+
+    low, high = (np.asarray(v, dtype=float) for v in builtin_object(name).bounds)
+    length, width = (high - low)[:2]
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    return int((math.floor((length * c + width * s) / step) + 1) * (math.floor((length * s + width * c) / step) + 1))
+
+
+@dataclass(frozen=True)
+class _Job:
+    step: str  # the progress step it counts for
+    key: tuple[Any, ...]
+    function: Callable[..., dict[str, Any]]
+    args: tuple[Any, ...]
+
+
+def _run_jobs(jobs: Sequence[_Job], workers: int) -> Iterator[tuple[_Job, dict[str, Any]]]:
+    """Run the jobs, ``workers`` processes at a time, in the given order; yield ``(job, result)`` as each finishes."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield job, job.function(*job.args)
+        return
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        pending: dict[Future[dict[str, Any]], _Job] = {pool.submit(job.function, *job.args): job for job in jobs}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield pending.pop(future), future.result()
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
 
 
 # ---------------------------------------------------------------------------------------- the demo
+
+
+@dataclass
+class Dataset:
+    """Clouds of one modality by label, with every descriptor of each cloud (``features[label][k][name]``)."""
+
+    clouds: dict[str, list[np.ndarray]]
+    features: dict[str, list[dict[str, np.ndarray]]]
+
+    def __len__(self) -> int:
+        return sum(len(v) for v in self.clouds.values())
+
+    def matrices(self) -> tuple[dict[str, np.ndarray], list[str]]:
+        """``(descriptor name -> (n, dim), labels)`` in label order."""
+        rows = [(label, f) for label in self.clouds for f in self.features[label]]
+        names = list(rows[0][1]) if rows else []
+        return {name: np.vstack([f[name] for _, f in rows]) for name in names}, [label for label, _ in rows]
+
+
+@dataclass
+class Trained:
+    """The trained models (by :data:`MODELS` name) and the accuracy tables on the demo's data."""
+
+    models: dict[str, Any]
+    table: Any  # recognition.evaluate.Evaluation: the seed's CLUE, no transfer and GFK, every classifier
+    plus: Any  # recognition.evaluate.Evaluation: tl-cmr-plus, one cell with its bootstrap CI
+    monomodal: Any  # recognition.evaluate.Evaluation: k-fold on the visual clouds (CLUE)
 
 
 @dataclass
@@ -171,15 +305,18 @@ class DemoResult:
     visual: dict[str, list[np.ndarray]]
     tactile: dict[str, list[np.ndarray]]
     live: list[LiveResult]
-    table: Any  # recognition.evaluate.Evaluation on the unlabelled tactile clouds
+    table: Any  # recognition.evaluate.Evaluation: the seed's pipelines on the unlabelled tactile clouds
     monomodal: Any  # recognition.evaluate.Evaluation, k-fold on the visual clouds
-    timings: dict[str, float] = field(default_factory=dict)
+    plus: Any = None  # recognition.evaluate.Evaluation: tl-cmr-plus on the unlabelled tactile clouds
+    timings: dict[str, float] = field(default_factory=dict)  # wall time of each step, seconds
+    work: dict[str, float] = field(default_factory=dict)  # time spent in the worker processes by kind, seconds
+    sessions: list[dict[str, Any]] = field(default_factory=list)  # the unlabelled explorations
     report: Path | None = None
 
     @property
     def live_accuracy(self) -> dict[str, float]:
         out = {}
-        for model in ("cmr", "tl-cmr"):
+        for model in MODELS:
             hits = [r.predictions[model]["label"] == r.truth for r in self.live]
             out[model] = float(np.mean(hits)) if hits else float("nan")
         return out
@@ -188,20 +325,14 @@ class DemoResult:
 StepCallback = Callable[[str, int, int], None]  # (step description, done, total)
 
 
-def _parallel(fn: Callable[..., Any], jobs: list[tuple[Any, ...]], workers: int, on_done: Callable[[], None]) -> Iterator[Any]:
-    """Run ``fn(*job)`` for every job, ``workers`` processes at a time, yielding results in job order."""
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            result = fn(*job)
-            on_done()
-            yield result
-        return
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        futures = [pool.submit(fn, *job) for job in jobs]
-        for future in futures:
-            result = future.result()
-            on_done()
-            yield result
+def _predictions(models: Mapping[str, Any], features: Mapping[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+    """What every model recognises from one cloud's descriptors."""
+    out = {}
+    for name, model in models.items():
+        p = model.predict_features(np.asarray(features[model.config.descriptor])[None, :])
+        scores = dict(zip(p.classes, (float(v) for v in p.scores[0]), strict=True))
+        out[name] = {"label": p.labels[0], "score": scores[p.labels[0]], "scores": scores}
+    return out
 
 
 class Demo:
@@ -212,7 +343,8 @@ class Demo:
     settings
         What to do.
     step
-        Called as ``step(description, done, total)`` while a step advances.
+        Called as ``step(description, done, total)`` while a step advances; the visual dataset and
+        the unlabelled touches advance together (one pool of processes).
     live_view
         ``live_view(skin, beta)`` returns a context manager with an ``update(progress)``
         method (e.g. :class:`exploration.view.LiveView`), or None for no view.
@@ -224,107 +356,111 @@ class Demo:
         self.settings = settings
         self._step = step or (lambda description, done, total: None)
         self._live_view = live_view
+        self.work: dict[str, float] = {}
+        self.sessions: list[dict[str, Any]] = []
 
-    # -- 1. visual dataset
-    def capture(self) -> dict[str, list[np.ndarray]]:
-        s = self.settings
-        names = s.catalog_names()
-        done = [0]
+    def _count_work(self, seconds: Mapping[str, float]) -> None:
+        for kind, value in seconds.items():
+            self.work[kind] = self.work.get(kind, 0.0) + value
 
-        def tick() -> None:
-            done[0] += 1
-            self._step("camera: visual dataset", done[0], len(names))
-
-        self._step("camera: visual dataset", 0, len(names))
-        jobs = [(name, s.views, s.poses, s.seed, str(s.output / "visual")) for name in names]
-        return dict(_parallel(_capture_worker, jobs, s.workers, tick))
-
-    # -- 2. unlabelled tactile clouds
-    def explore_unlabelled(self) -> dict[str, list[np.ndarray]]:
+    # -- 1 and 2. visual dataset and unlabelled tactile clouds, described
+    def gather(self) -> tuple[Dataset, Dataset]:
+        """Capture the visual dataset and explore every object ``touches`` times; every cloud described."""
         from drivers.sim.objects import builtin_object_names
         from recognition.clouds import write_cloud
 
         s = self.settings
-        jobs = []
+        names = s.catalog_names()
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
-        for name in s.catalog_names():
+        captures = [_Job(STEP_CAMERA, (name,), _capture_job, (name, s.views, s.poses, s.seed, str(s.output / "visual"),
+                                                               s.dimension)) for name in names]
+        touches = []
+        for name in names:
             number = numbers[name]
             for touch in range(s.touches):
-                seed = s.seed * 1000 + number * 10 + touch
+                pose = random_pose((s.seed, number, touch, 1))
                 directory = s.output / "sessions" / "training" / f"{name}-{touch}"
-                jobs.append((name, random_pose((s.seed, number, touch, 1)), seed, s.training_step, str(directory)))
-        done = [0]
+                touches.append(_Job(STEP_TOUCHES, (name, touch), _explore_job,
+                                    (name, pose, s.seed * 1000 + number * 10 + touch, s.training_step, str(directory),
+                                     s.dimension)))
+        # Longest first, so that the pool's last jobs are short: the captures (40 views and their descriptors
+        # each), then the sessions by their planned vertices.
+        touches.sort(key=lambda job: -grid_vertices(job.args[0], job.args[1][2], s.training_step))
+        done = {STEP_CAMERA: 0, STEP_TOUCHES: 0}
+        total = {STEP_CAMERA: len(captures), STEP_TOUCHES: len(touches)}
+        for description in done:
+            self._step(description, 0, total[description])
+        captured: dict[str, dict[str, Any]] = {}
+        explored: dict[tuple[str, int], dict[str, Any]] = {}
+        for job, result in _run_jobs([*captures, *touches], s.workers):
+            self._count_work(result["seconds"])
+            if job.step == STEP_CAMERA:
+                captured[job.key[0]] = result
+            else:
+                explored[job.key] = result
+            done[job.step] += 1
+            self._step(job.step, done[job.step], total[job.step])
+        visual = Dataset(
+            {name: captured[name]["clouds"] for name in names},
+            {name: [{k: v[i] for k, v in captured[name]["features"].items()} for i in range(len(captured[name]["clouds"]))]
+             for name in names},
+        )
+        tactile = Dataset({}, {})
+        for name in names:
+            for touch in range(s.touches):
+                summary = explored[(name, touch)]
+                cloud = summary["cloud_points"]
+                write_cloud(s.output / "tactile" / name / f"{touch:03d}.pcd", cloud)
+                tactile.clouds.setdefault(name, []).append(cloud)
+                tactile.features.setdefault(name, []).append(summary["features"])
+                self.sessions.append({"object": name, "touch": touch, "vertices": summary["vertices"],
+                                      "points": summary["points"], "duration_s": summary["duration_s"],
+                                      "seconds": summary["seconds"]})
+        return visual, tactile
 
-        def tick() -> None:
-            done[0] += 1
-            self._step("arm + skin: unlabelled touches", done[0], len(jobs))
-
-        self._step("arm + skin: unlabelled touches", 0, len(jobs))
-        tactile: dict[str, list[np.ndarray]] = {}
-        for job, summary in zip(jobs, _parallel(_explore_worker, jobs, s.workers, tick), strict=True):
-            name = job[0]
-            cloud = summary["cloud_points"]
-            if len(cloud) == 0:
-                raise ExplorationError(f"the exploration of {name} gave no contact point")
-            write_cloud(s.output / "tactile" / name / f"{len(tactile.get(name, [])):03d}.pcd", cloud)
-            tactile.setdefault(name, []).append(cloud)
-        return tactile
-
-    # -- 3. models
-    def train(self, visual: dict[str, list[np.ndarray]], tactile: dict[str, list[np.ndarray]]) -> tuple[Any, Any, Any, Any]:
-        from recognition.evaluate import cross_validate_features, evaluate_features
-        from recognition.features import compute_descriptors
+    # -- 2. models
+    def train(self, visual: Dataset, tactile: Dataset) -> Trained:
+        """Fit the three models on the descriptors, save them, and score them on the unlabelled tactile clouds."""
+        from recognition.evaluate import cross_validate_features, evaluate_config, evaluate_features
+        from recognition.improved import as_modal
         from recognition.model_io import save_model
-        from recognition.pipeline import fit_recognizer, make_config, make_config_descriptor, make_equalizer
+        from recognition.pipeline import fit_recognizer, pipeline_entry
 
         s = self.settings
-        cmr_config = make_config("cmr")
-        tl_config = make_config("tl-cmr", transfer_params={"n_components": s.dimension})
-        if (cmr_config.descriptor, cmr_config.descriptor_params, cmr_config.equalize) != (
-            tl_config.descriptor,
-            tl_config.descriptor_params,
-            tl_config.equalize,
-        ):
-            raise ConfigError("the demo's CMR and TL-CMR pipelines must share their descriptor")
-        name = tl_config.descriptor
-        descriptor, equalizer = make_config_descriptor(tl_config), make_equalizer(tl_config)
-        source_clouds = [c for label in visual for c in visual[label]]
-        y_source = [label for label in visual for _ in visual[label]]
-        target_clouds = [c for label in tactile for c in tactile[label]]
-        y_target = [label for label in tactile for _ in tactile[label]]
-        total = len(source_clouds) + len(target_clouds)
-        self._step("descriptors", 0, total)
-        X_source = compute_descriptors(source_clouds, {name: descriptor}, equalizer, workers=s.workers)[name]
-        self._step("descriptors", len(source_clouds), total)
-        X_target = compute_descriptors(target_clouds, {name: descriptor}, equalizer, workers=s.workers)[name]
-        self._step("descriptors", total, total)
-        self._step("training", 0, 2)
-        cmr = fit_recognizer(cmr_config, X_source, y_source)
-        tl_cmr = fit_recognizer(tl_config, X_source, y_source, X_target)
-        models = s.output / "models"
-        models.mkdir(parents=True, exist_ok=True)
-        save_model(cmr, models / "cmr.npz")
-        save_model(tl_cmr, models / "tl-cmr.npz")
-        self._step("training", 1, 2)
-        # The paper-style table: CLUE without transfer (CMR) and with GFK (TL-CMR), every classifier,
-        # scored on the unlabelled tactile clouds (their labels only score).
-        table = evaluate_features(
-            {name: X_source},
-            y_source,
-            {name: X_target},
-            y_target,
-            transfers=("none", "gfk"),
-            equalize=tl_config.equalize,
-            transfer_params={"gfk": {"n_components": s.dimension}},
-        )
-        folds = min(s.cv_folds, min(len(v) for v in visual.values()))
-        monomodal = cross_validate_features({name: X_source}, y_source, folds=folds, equalize=tl_config.equalize)
-        self._step("training", 2, 2)
-        return cmr, tl_cmr, table, monomodal
+        configs = model_configs(s.dimension)
+        X_source, y_source = visual.matrices()
+        X_target, y_target = tactile.matrices()
+        self._step(STEP_TRAINING, 0, 3)
+        models: dict[str, Any] = {}
+        directory = s.output / "models"
+        directory.mkdir(parents=True, exist_ok=True)
+        for name, config in configs.items():
+            uses_target = pipeline_entry(config.type).uses_target
+            recognizer = fit_recognizer(config, X_source[config.descriptor], y_source,
+                                        X_target[config.descriptor] if uses_target else None)
+            models[name] = as_modal(recognizer) if name == "tl-cmr-plus" else recognizer
+            save_model(recognizer, directory / f"{name}.npz")
+        self._step(STEP_TRAINING, 1, 3)
+        # The paper-style table: the seed's CLUE without transfer (CMR) and with GFK (TL-CMR), every classifier,
+        # and tl-cmr-plus with its bootstrap interval, scored on the unlabelled tactile clouds (their labels only score).
+        seed_config = configs["tl-cmr"]
+        clue = seed_config.descriptor
+        table = evaluate_features({clue: X_source[clue]}, y_source, {clue: X_target[clue]}, y_target,
+                                  transfers=("none", "gfk"), equalize=seed_config.equalize,
+                                  transfer_params={"gfk": {"n_components": s.dimension}}, seed=s.seed)
+        plus_config = configs["tl-cmr-plus"]
+        plus = evaluate_config(plus_config, X_source[plus_config.descriptor], y_source, X_target[plus_config.descriptor],
+                               y_target, seed=s.seed)
+        self._step(STEP_TRAINING, 2, 3)
+        folds = min(s.cv_folds, min(len(v) for v in visual.clouds.values()))
+        monomodal = cross_validate_features({clue: X_source[clue]}, y_source, folds=folds, equalize=seed_config.equalize,
+                                            seed=s.seed)
+        self._step(STEP_TRAINING, 3, 3)
+        return Trained(models, table, plus, monomodal)
 
-    # -- 4. live sessions
-    def live(self, cmr: Any, tl_cmr: Any) -> list[LiveResult]:
-        """Explore the chosen objects at new poses and recognise them with both models.
+    # -- 3. live sessions
+    def live(self, models: Mapping[str, Any]) -> list[LiveResult]:
+        """Explore the chosen objects at new poses and recognise them with every model.
 
         One object: explored in this process with the live view. Several (``--object all``):
         explored in the worker processes, with a progress bar over the objects.
@@ -341,11 +477,13 @@ class Demo:
         for name in s.objects:
             pose = random_pose((s.seed, numbers[name], 99))
             seed = s.seed * 1000 + numbers[name] * 10 + 9
-            jobs.append((name, pose, seed, s.step, str(s.output / "sessions" / "live" / name)))
-        summaries: list[dict[str, Any]] = []
+            jobs.append(_Job(STEP_LIVE, (name,), _explore_job,
+                             (name, pose, seed, s.step, str(s.output / "sessions" / "live" / name), s.dimension)))
+        summaries: dict[str, dict[str, Any]] = {}
         if len(jobs) == 1:
-            name, pose, seed, step, directory = jobs[0]
+            name, pose, seed, step, directory, _ = jobs[0].args
             self._step(f"live: exploring {name}", 0, 1)
+            started = time.monotonic()
             config = session_config(name, pose, seed, step)
             with simulated_devices(name, pose, seed=seed) as devices:
                 view = self._live_view(devices.skin, config.press.beta) if self._live_view else nullcontext()
@@ -353,28 +491,27 @@ class Demo:
                     result = run_session(config, devices, directory, progress=getattr(shown, "update", None))
             if result.abort is not None:
                 raise ExplorationError(f"the live exploration of {name} aborted: {result.abort}")
-            summaries.append({**result.summary(), "cloud_points": result.cloud_points})
+            if len(result.cloud_points) == 0:
+                raise ExplorationError(f"the live exploration of {name} gave no contact point")
+            explored = time.monotonic()
+            features = describe_clouds([result.cloud_points], "target", s.dimension)
+            summaries[name] = {**result.summary(), "cloud_points": result.cloud_points,
+                               "features": {key: value[0] for key, value in features.items()},
+                               "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored}}
             self._step(f"live: exploring {name}", 1, 1)
         else:
-            done = [0]
-
-            def tick() -> None:
-                done[0] += 1
-                self._step("live sessions", done[0], len(jobs))
-
-            self._step("live sessions", 0, len(jobs))
-            summaries = list(_parallel(_explore_worker, jobs, s.workers, tick))
+            jobs.sort(key=lambda job: -grid_vertices(job.args[0], job.args[1][2], s.step))
+            self._step(STEP_LIVE, 0, len(jobs))
+            for job, summary in _run_jobs(jobs, s.workers):
+                summaries[job.key[0]] = summary
+                self._step(STEP_LIVE, len(summaries), len(jobs))
         results = []
-        for (name, pose, _, _, directory), summary in zip(jobs, summaries, strict=True):
-            cloud = summary["cloud_points"]
-            predictions = {}
-            for model_name, model in (("cmr", cmr), ("tl-cmr", tl_cmr)):
-                p = model.predict([cloud])
-                label = p.labels[0]
-                scores = dict(zip(p.classes, (float(v) for v in p.scores[0]), strict=True))
-                predictions[model_name] = {"label": label, "score": scores[label], "scores": scores}
-            results.append(LiveResult(name, pose, cloud, Path(directory), summary["vertices"], summary["duration_s"],
-                                      summary["sim_duration_s"], predictions))
+        for name in s.objects:
+            summary = summaries[name]
+            pose = random_pose((s.seed, numbers[name], 99))
+            results.append(LiveResult(name, pose, summary["cloud_points"], s.output / "sessions" / "live" / name,
+                                      summary["vertices"], summary["duration_s"], summary["sim_duration_s"],
+                                      _predictions(models, summary["features"])))
         return results
 
     def run(self) -> DemoResult:
@@ -382,18 +519,16 @@ class Demo:
 
         timings: dict[str, float] = {}
         started = time.monotonic()
-        visual = self.capture()
-        timings["capture"] = time.monotonic() - started
+        visual, tactile = self.gather()
+        timings["visual dataset + unlabelled touches"] = time.monotonic() - started
         mark = time.monotonic()
-        tactile = self.explore_unlabelled()
-        timings["unlabelled explorations"] = time.monotonic() - mark
+        trained = self.train(visual, tactile)
+        timings["training + accuracy tables"] = time.monotonic() - mark
         mark = time.monotonic()
-        cmr, tl_cmr, table, monomodal = self.train(visual, tactile)
-        timings["descriptors and training"] = time.monotonic() - mark
-        mark = time.monotonic()
-        live = self.live(cmr, tl_cmr)
+        live = self.live(trained.models)
         timings["live sessions"] = time.monotonic() - mark
-        result = DemoResult(self.settings, visual, tactile, live, table, monomodal, timings)
+        result = DemoResult(self.settings, visual.clouds, tactile.clouds, live, trained.table, trained.monomodal,
+                            trained.plus, timings, self.work, self.sessions)
         mark = time.monotonic()
         result.report = write_report(result)
         timings["report"] = time.monotonic() - mark

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -106,30 +107,54 @@ def render_overview(visual: np.ndarray, tactile: np.ndarray, path: Path, caption
     return path
 
 
-def _cell(table: Any, transfer: str, classifier: str) -> float | None:
-    for r in table.results:
-        if r.transfer == transfer and r.classifier == classifier:
-            return float(r.accuracy)
-    return None
+@dataclass(frozen=True)
+class ComparisonRow:
+    """One row of the summary table: what, this run's figure, the seed's, and a 95 % interval if any (fractions)."""
+
+    what: str
+    ours: float | None
+    seed: float | None
+    ci95: tuple[float, float] | None = None
+
+
+def _cell(table: Any, transfer: str, classifier: str) -> Any:
+    return next((r for r in table.results if r.transfer == transfer and r.classifier == classifier), None)
+
+
+def _accuracy(cell: Any) -> float | None:
+    return None if cell is None else float(cell.accuracy)
 
 
 def _pct(value: float | None) -> str:
     return "-" if value is None or not np.isfinite(value) else f"{100 * value:.1f} %"
 
 
-def comparison_rows(result: DemoResult) -> list[tuple[str, float | None, float | None]]:
-    """(what, this run, the seed) rows of the summary table."""
+def _ci(row: ComparisonRow) -> str:
+    return "" if row.ci95 is None else f"{100 * row.ci95[0]:.1f}-{100 * row.ci95[1]:.1f} %"
+
+
+def comparison_rows(result: DemoResult) -> list[ComparisonRow]:
+    """The summary table's rows: the seed's pipelines and tl-cmr-plus on the demo's tactile clouds, then the live sessions."""
     from exploration.demo import SEED_FIGURES
 
     mono = max((r.accuracy for r in result.monomodal.results), default=None)
+    plus = result.plus.results[0] if result.plus is not None and result.plus.results else None
     live = result.live_accuracy
+    n_live = len(result.live)
     return [
-        ("CMR: CLUE, 5-NN (tactile clouds, no transfer)", _cell(result.table, "none", "5nn"), SEED_FIGURES["cmr_5nn"]),
-        ("TL-CMR: CLUE + GFK, RBF SVM", _cell(result.table, "gfk", "svm-rbf"), SEED_FIGURES["tl_cmr_svm_rbf"]),
-        ("TL-CMR: CLUE + GFK, 3-NN", _cell(result.table, "gfk", "3nn"), SEED_FIGURES["tl_cmr_3nn"]),
-        (f"monomodal visual: CLUE, best classifier ({result.monomodal.folds}-fold)", mono, SEED_FIGURES["monomodal_visual"]),
-        ("live sessions: CMR", live["cmr"], None),
-        ("live sessions: TL-CMR", live["tl-cmr"], None),
+        ComparisonRow("CMR (seed): CLUE, 5-NN, no transfer", _accuracy(_cell(result.table, "none", "5nn")),
+                      SEED_FIGURES["cmr_5nn"], getattr(_cell(result.table, "none", "5nn"), "ci95", None)),
+        ComparisonRow("TL-CMR (seed): CLUE + GFK, RBF SVM", _accuracy(_cell(result.table, "gfk", "svm-rbf")),
+                      SEED_FIGURES["tl_cmr_svm_rbf"], getattr(_cell(result.table, "gfk", "svm-rbf"), "ci95", None)),
+        ComparisonRow("TL-CMR (seed): CLUE + GFK, 3-NN", _accuracy(_cell(result.table, "gfk", "3nn")),
+                      SEED_FIGURES["tl_cmr_3nn"], getattr(_cell(result.table, "gfk", "3nn"), "ci95", None)),
+        ComparisonRow("tl-cmr-plus: up frame, CLUE + footprint, GFK, RBF SVM", _accuracy(plus), SEED_FIGURES["tl_cmr_svm_rbf"],
+                      getattr(plus, "ci95", None)),
+        ComparisonRow(f"monomodal visual: CLUE, best classifier ({result.monomodal.folds}-fold)", mono,
+                      SEED_FIGURES["monomodal_visual"]),
+        ComparisonRow(f"live sessions ({n_live}): tl-cmr-plus", live["tl-cmr-plus"], None),
+        ComparisonRow(f"live sessions ({n_live}): CMR (seed)", live["cmr"], None),
+        ComparisonRow(f"live sessions ({n_live}): TL-CMR (seed)", live["tl-cmr"], None),
     ]
 
 
@@ -137,8 +162,25 @@ def _mark(label: str, truth: str) -> str:
     return f"{label} {'✓' if label == truth else '✗'}"
 
 
+#: confusion matrices in the report: (file stem, title)
+CONFUSIONS = (
+    ("tl-cmr-plus", "tl-cmr-plus (up frame, CLUE + footprint, GFK, RBF SVM)"),
+    ("cmr", "CMR, the seed's (CLUE, 5-NN)"),
+    ("tl-cmr", "TL-CMR, the seed's (CLUE + GFK, RBF SVM)"),
+)
+
+
+def _confusion_cells(result: DemoResult) -> dict[str, Any]:
+    cells = {"cmr": _cell(result.table, "none", "5nn"), "tl-cmr": _cell(result.table, "gfk", "svm-rbf")}
+    if result.plus is not None and result.plus.results:
+        cells["tl-cmr-plus"] = result.plus.results[0]
+    return cells
+
+
 def write_report(result: DemoResult) -> Path:
     """Write ``summary.md``, ``summary.html``, ``summary.json`` and the PNGs into the demo's directory."""
+    from exploration.demo import MODELS, PRIMARY_MODEL
+
     out = result.settings.output
     figures = out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
@@ -146,53 +188,35 @@ def write_report(result: DemoResult) -> Path:
     first = result.live[0] if result.live else None
     if first is not None:
         visual = result.visual[first.truth][0]
-        images.append(
-            (
-                f"Overview: {first.truth}",
-                render_overview(
-                    visual,
-                    first.cloud,
-                    figures / "overview.png",
-                    f"{first.truth}: recognised by touch as {first.predictions['tl-cmr']['label']} (TL-CMR)",
-                ).name,
-            )
-        )
-        images.append(
-            (
-                f"Visual cloud of {first.truth}",
-                render_cloud(
-                    visual, figures / f"visual-{first.truth}.png", f"{first.truth}: one camera view", principal=True
-                ).name,
-            )
-        )
-        images.append(
-            (
-                f"Tactile cloud of {first.truth}",
-                render_cloud(
-                    first.cloud, figures / f"tactile-{first.truth}.png", f"{first.truth}: live tactile exploration"
-                ).name,
-            )
-        )
-    for transfer, classifier, title in (("none", "5nn", "CMR (CLUE, 5-NN)"), ("gfk", "svm-rbf", "TL-CMR (CLUE + GFK, RBF SVM)")):
-        cell = next((r for r in result.table.results if r.transfer == transfer and r.classifier == classifier), None)
+        recognised = first.predictions[PRIMARY_MODEL]["label"]
+        images.append((
+            f"Overview: {first.truth}",
+            render_overview(visual, first.cloud, figures / "overview.png",
+                            f"{first.truth}: recognised by touch as {recognised} ({PRIMARY_MODEL})").name,
+        ))
+        images.append((
+            f"Visual cloud of {first.truth}",
+            render_cloud(visual, figures / f"visual-{first.truth}.png", f"{first.truth}: one camera view", principal=True).name,
+        ))
+        images.append((
+            f"Tactile cloud of {first.truth}",
+            render_cloud(first.cloud, figures / f"tactile-{first.truth}.png", f"{first.truth}: live tactile exploration").name,
+        ))
+    cells = _confusion_cells(result)
+    for stem, title in CONFUSIONS:
+        cell = cells.get(stem)
         if cell is not None:
-            name = f"confusion-{'cmr' if transfer == 'none' else 'tl-cmr'}.png"
-            images.append(
-                (
-                    title,
-                    render_confusion(
-                        cell.confusion,
-                        cell.labels,
-                        figures / name,
-                        f"{title} on {cell.n_scored} tactile clouds: {100 * cell.accuracy:.1f} %",
-                    ).name,
-                )
-            )
+            images.append((
+                title,
+                render_confusion(cell.confusion, cell.labels, figures / f"confusion-{stem}.png",
+                                 f"{title}\non {cell.n_scored} tactile clouds: {100 * cell.accuracy:.1f} %").name,
+            ))
 
     rows = comparison_rows(result)
     s = result.settings
     n_visual = sum(len(v) for v in result.visual.values())
     n_tactile = sum(len(v) for v in result.tactile.values())
+    plus_cell = cells.get("tl-cmr-plus")
     md = [
         "# vtac demo report",
         "",
@@ -202,38 +226,52 @@ def write_report(result: DemoResult) -> Path:
         "",
         "## Accuracy beside the seed (Falco et al. 2019, 15 real objects)",
         "",
-        "| pipeline | this run | seed |",
-        "|---|---:|---:|",
-        *[f"| {what} | {_pct(ours)} | {_pct(seed)} |" for what, ours, seed in rows],
+        "| pipeline | this run | 95 % CI | seed |",
+        "|---|---:|---:|---:|",
+        *[f"| {r.what} | {_pct(r.ours)} | {_ci(r)} | {_pct(r.seed)} |" for r in rows],
         "",
         "The tactile clouds are the unlabelled target of the transfer and are recognised by the trained models "
-        "(transductive, as in the seed); their labels only score.",
+        "(transductive, as in the seed); their labels only score. The seed's figure beside tl-cmr-plus is its TL-CMR's. "
+        "The intervals are percentile bootstraps over the scored clouds.",
         "",
-        "## Every classifier (CLUE descriptor, tactile clouds)",
+        "## Every classifier (the seed's CLUE descriptor, tactile clouds)",
         "",
         "```",
         result.table.table(),
         "```",
         "",
+        "## tl-cmr-plus on the tactile clouds",
+        "",
+        "```",
+        plus_cell.summary() if plus_cell is not None else "-",
+        "```",
+        "",
         "## Live recognitions",
         "",
-        "| object | CMR | TL-CMR | TL-CMR score | vertices | wall (s) | real time (s) |",
-        "|---|---|---|---:|---:|---:|---:|",
+        "| object | tl-cmr-plus | score | CMR (seed) | TL-CMR (seed) | vertices | wall (s) | real time (s) |",
+        "|---|---|---:|---|---|---:|---:|---:|",
     ]
     for r in result.live:
-        c, t = r.predictions["cmr"], r.predictions["tl-cmr"]
+        p, c, t = (r.predictions[m] for m in MODELS)
         md.append(
-            f"| {r.truth} | {_mark(c['label'], r.truth)} | {_mark(t['label'], r.truth)} | {t['score']:.3f} | "
-            f"{r.vertices} | "
-            f"{r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
+            f"| {r.truth} | {_mark(p['label'], r.truth)} | {p['score']:.3f} | {_mark(c['label'], r.truth)} | "
+            f"{_mark(t['label'], r.truth)} | {r.vertices} | {r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
         )
     md += [
         "",
         "## Timings",
         "",
+        f"Wall time of each step ({s.workers} worker processes):",
+        "",
         "| step | seconds |",
         "|---|---:|",
         *[f"| {k} | {v:.1f} |" for k, v in result.timings.items()],
+        "",
+        "Time spent in the worker processes (the visual dataset and the unlabelled touches run side by side):",
+        "",
+        "| work | process-seconds |",
+        "|---|---:|",
+        *[f"| {k} | {v:.1f} |" for k, v in result.work.items()],
         "",
         "## Figures",
         "",
@@ -243,15 +281,20 @@ def write_report(result: DemoResult) -> Path:
 
     body = [
         f"<h1>vtac demo report</h1><p>{html.escape(md[2])}</p>",
-        "<h2>Accuracy beside the seed (Falco et al. 2019)</h2><table><tr><th>pipeline</th><th>this run</th><th>seed</th></tr>",
+        "<h2>Accuracy beside the seed (Falco et al. 2019)</h2>"
+        "<table><tr><th>pipeline</th><th>this run</th><th>95 % CI</th><th>seed</th></tr>",
     ]
-    body += [f"<tr><td>{html.escape(w)}</td><td>{_pct(o)}</td><td>{_pct(sd)}</td></tr>" for w, o, sd in rows]
-    body.append(f"</table><h2>Every classifier</h2><pre>{html.escape(result.table.table())}</pre><h2>Live recognitions</h2><ul>")
+    body += [f"<tr><td>{html.escape(r.what)}</td><td>{_pct(r.ours)}</td><td>{_ci(r)}</td><td>{_pct(r.seed)}</td></tr>"
+             for r in rows]
+    body.append(f"</table><h2>Every classifier (the seed's CLUE)</h2><pre>{html.escape(result.table.table())}</pre>")
+    if plus_cell is not None:
+        body.append(f"<h2>tl-cmr-plus on the tactile clouds</h2><pre>{html.escape(plus_cell.summary())}</pre>")
+    body.append("<h2>Live recognitions</h2><ul>")
     for r in result.live:
-        t = r.predictions["tl-cmr"]
+        p, c, t = (r.predictions[m] for m in MODELS)
         body.append(
-            f"<li>{html.escape(r.truth)}: TL-CMR {html.escape(t['label'])} (score {t['score']:.3f}), "
-            f"CMR {html.escape(r.predictions['cmr']['label'])}</li>"
+            f"<li>{html.escape(r.truth)}: tl-cmr-plus {html.escape(p['label'])} (score {p['score']:.3f}), "
+            f"CMR {html.escape(c['label'])}, TL-CMR (seed) {html.escape(t['label'])}</li>"
         )
     body.append("</ul><h2>Figures</h2>")
     body += [
@@ -270,20 +313,27 @@ def write_report(result: DemoResult) -> Path:
         "seed": s.seed,
         "n_visual": n_visual,
         "n_tactile": n_tactile,
+        "models": list(MODELS),
         "table": result.table.to_json(),
+        "plus": None if result.plus is None else result.plus.to_json(),
         "monomodal": result.monomodal.to_json(),
-        "comparison": [{"what": w, "ours": o, "seed": sd} for w, o, sd in rows],
+        "comparison": [{"what": r.what, "ours": r.ours, "seed": r.seed, "ci95": None if r.ci95 is None else list(r.ci95)}
+                       for r in rows],
         "live": [
             {
                 "truth": r.truth,
                 "pose": list(r.pose),
                 "session": str(r.session),
+                "vertices": r.vertices,
+                "duration_s": r.duration_s,
                 **{m: {"label": p["label"], "score": p["score"]} for m, p in r.predictions.items()},
             }
             for r in result.live
         ],
         "live_accuracy": result.live_accuracy,
         "timings": result.timings,
+        "work": result.work,
+        "training_sessions": result.sessions,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return out / "summary.md"

@@ -43,7 +43,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
         touches=2,
         step=0.03,
         training_step=0.03,
-        workers=1,
+        workers=2,
         cv_folds=2,
         catalog=catalog,
         dimension=4,
@@ -54,32 +54,57 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     visual = list_dataset(tmp_path / "demo" / "visual")
     assert sorted({label for label, _ in visual}) == sorted(catalog) and len(visual) == 12
     tactile = list_dataset(tmp_path / "demo" / "tactile")
-    assert len(tactile) == 6
-    assert {d for d, _, _ in steps} >= {"camera: visual dataset", "arm + skin: unlabelled touches", "descriptors", "training"}
+    assert len(tactile) == 6 and sorted({label for label, _ in tactile}) == sorted(catalog)
+    assert {d for d, _, _ in steps} >= {"camera: visual dataset", "arm + skin: unlabelled touches", "training"}
     assert all(done <= total for _, done, total in steps)
+    # every job of the shared pool is counted once: each step reaches its total exactly
+    assert max(done for d, done, _ in steps if d == "camera: visual dataset") == 3
+    assert max(done for d, done, _ in steps if d == "arm + skin: unlabelled touches") == 6
 
     [live] = result.live
     assert live.truth == "small_tape" and len(live.cloud) > 0
-    for model in ("cmr", "tl-cmr"):
-        prediction = live.predictions[model]
+    assert set(live.predictions) == {"tl-cmr-plus", "cmr", "tl-cmr"}
+    for prediction in live.predictions.values():
         assert prediction["label"] in catalog
         assert prediction["score"] == max(prediction["scores"].values())
     # the live cloud lies on the object's top (12 mm roll) above the table, in the base frame
     assert 0.0 < live.cloud[:, 2].min() and live.cloud[:, 2].max() < 0.02
+
+    # the descriptors computed in the worker processes are the ones the saved models hold and recompute
+    from recognition.model_io import load_model
+
+    plus = load_model(tmp_path / "demo" / "models" / "tl-cmr-plus.npz")
+    assert plus.config.type == "tl-cmr-plus" and plus.X_source.shape == (12, 642) and plus.X_target.shape == (6, 642)
+    from recognition.improved import as_modal
+
+    again = as_modal(plus).predict([live.cloud])
+    assert again.labels[0] == live.predictions["tl-cmr-plus"]["label"]
+    assert np.isclose(max(again.scores[0]), live.predictions["tl-cmr-plus"]["score"])
+    cmr = load_model(tmp_path / "demo" / "models" / "cmr.npz")
+    assert cmr.predict([live.cloud]).labels[0] == live.predictions["cmr"]["label"]
 
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert summary["n_visual"] == 12 and summary["n_tactile"] == 6
     cells = summary["table"]["results"]
     assert {(c["transfer"], c["classifier"]) for c in cells} >= {("none", "5nn"), ("gfk", "svm-rbf"), ("gfk", "3nn")}
     assert all(0.0 <= c["accuracy"] <= 1.0 for c in cells)
+    [plus_cell] = summary["plus"]["results"]
+    assert plus_cell["pipeline"] == "tl-cmr-plus" and plus_cell["n_scored"] == 6
+    low, high = plus_cell["ci95"]
+    assert low <= plus_cell["accuracy"] <= high
     seed_rows = [row for row in summary["comparison"] if row["seed"] is not None]
-    assert [row["seed"] for row in seed_rows] == [0.773, 0.947, 0.893, 0.987]
+    assert [row["seed"] for row in seed_rows] == [0.773, 0.947, 0.893, 0.947, 0.987]
+    assert seed_rows[3]["what"].startswith("tl-cmr-plus") and seed_rows[3]["ours"] == plus_cell["accuracy"]
+    assert summary["live"][0]["tl-cmr-plus"]["label"] == live.predictions["tl-cmr-plus"]["label"]
+    assert len(summary["training_sessions"]) == 6 and all(t["vertices"] > 0 for t in summary["training_sessions"])
     md = (tmp_path / "demo" / "summary.md").read_text()
-    assert "77.3 %" in md and "small_tape" in md
-    for png in ("overview.png", "visual-small_tape.png", "tactile-small_tape.png", "confusion-cmr.png", "confusion-tl-cmr.png"):
+    assert "77.3 %" in md and "small_tape" in md and "tl-cmr-plus" in md
+    for png in ("overview.png", "visual-small_tape.png", "tactile-small_tape.png", "confusion-cmr.png", "confusion-tl-cmr.png",
+                "confusion-tl-cmr-plus.png"):
         data = (tmp_path / "demo" / "figures" / png).read_bytes()
         assert data.startswith(b"\x89PNG") and len(data) > 5000
-    assert (tmp_path / "demo" / "models" / "tl-cmr.npz").is_file()
+    for model in ("cmr", "tl-cmr", "tl-cmr-plus"):
+        assert (tmp_path / "demo" / "models" / f"{model}.npz").is_file()
     assert (tmp_path / "demo" / "sessions" / "live" / "small_tape" / "session.mcap").is_file()
 
 

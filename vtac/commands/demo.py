@@ -12,9 +12,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "demo",
         help="end-to-end demonstration on the simulated devices",
         description="Capture the visual dataset of the 15 built-in objects with the simulated camera, explore each "
-        "a few times with the simulated arm and skin, train the CMR and TL-CMR models, explore the chosen object "
-        "once more live and recognise it, and write a report. Runs on the simulated devices through the real "
-        "drivers and protocols.",
+        "a few times with the simulated arm and skin, train the TL-CMR model tl-cmr-plus (and the seed's CMR and "
+        "TL-CMR for the comparison), explore the chosen object once more live and recognise it, and write a report. "
+        "Runs on the simulated devices through the real drivers and protocols.",
     )
     parser.add_argument("--object", default="random", metavar="NAME",
                         help="object to recognise live: a built-in name, 'random' (default) or 'all'")
@@ -36,8 +36,7 @@ class _Steps:
         self.console = Console(stderr=True)
         self.enabled = enabled
         self._progress: Any = None
-        self._task: Any = None
-        self._description = ""
+        self._tasks: dict[str, Any] = {}
 
     def __call__(self, description: str, done: int, total: int) -> None:
         if description.startswith("live:"):
@@ -46,31 +45,33 @@ class _Steps:
                 self.console.print(f"[bold]{description}[/bold] ({done + 1} of {total})")
             return
         if not self.enabled:
-            if done == 0:
+            if description not in self._tasks:
+                self._tasks[description] = None
                 self.console.print(description)
             return
-        if description != self._description:
-            self.stop()
+        if self._progress is None:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._progress = Progress(TextColumn("{task.description:<32}"), BarColumn(), MofNCompleteColumn(),
                                       TimeElapsedColumn(), console=self.console)
             self._progress.start()
-            self._task = self._progress.add_task(description, total=total)
-            self._description = description
-        self._progress.update(self._task, completed=done, total=total)
+        if description not in self._tasks:
+            # steps that run side by side (the camera and the touches share the worker processes) get a bar each
+            self._tasks[description] = self._progress.add_task(description, total=total)
+        self._progress.update(self._tasks[description], completed=done, total=total)
 
     def stop(self) -> None:
         if self._progress is not None:
             self._progress.stop()
-        self._progress, self._description = None, ""
+        self._progress = None
+        self._tasks = {}
 
 
 def run(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 
-    from exploration.demo import Demo, DemoSettings, resolve_objects
+    from exploration.demo import PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
     from exploration.report import comparison_rows
     from exploration.view import LiveView
     from vtac.cli import UsageError
@@ -98,14 +99,16 @@ def run(args: argparse.Namespace) -> int:
         return 0
     out = sys.stdout
     for r in result.live:
-        t, c = r.predictions["tl-cmr"], r.predictions["cmr"]
-        verdict = "correct" if t["label"] == r.truth else "wrong"
-        print(f"touched {r.truth:<14} TL-CMR: {t['label']:<14} (score {t['score']:.3f}, {verdict})   CMR: {c['label']}", file=out)
+        p, c, t = r.predictions[PRIMARY_MODEL], r.predictions["cmr"], r.predictions["tl-cmr"]
+        verdict = "correct" if p["label"] == r.truth else "wrong"
+        print(f"touched {r.truth:<14} recognised {p['label']:<14} (score {p['score']:.3f}, {verdict}; {PRIMARY_MODEL})"
+              f"   seed's CMR: {c['label']}, TL-CMR: {t['label']}", file=out)
     print("", file=out)
-    for what, ours, seed in comparison_rows(result):
-        ours_text = "-" if ours is None else f"{100 * ours:5.1f} %"
-        seed_text = "" if seed is None else f"   (seed {100 * seed:.1f} %)"
-        print(f"{what:<62} {ours_text}{seed_text}", file=out)
+    for row in comparison_rows(result):
+        ours_text = "-" if row.ours is None else f"{100 * row.ours:5.1f} %"
+        ci_text = "" if row.ci95 is None else f" [{100 * row.ci95[0]:.1f}-{100 * row.ci95[1]:.1f}]"
+        seed_text = "" if row.seed is None else f"   (seed {100 * row.seed:.1f} %)"
+        print(f"{row.what:<58} {ours_text}{ci_text}{seed_text}", file=out)
     print(f"\nreport: {result.report} and {output / 'summary.html'}  ({result.timings['total']:.0f} s)", file=out)
 
     return 0
