@@ -72,6 +72,7 @@ class DemoSettings:
     cv_folds: int = 10
     catalog: tuple[str, ...] | None = None  # objects learnt (seen and touched); None: the 15 built-ins
     dimension: int = 27  # subspace dimension of both GFK transfers (the seed's d)
+    cache: Path | None = None  # descriptor cache root (recognition.cache); None: describe every cloud anew
 
     def catalog_names(self) -> list[str]:
         from drivers.sim.objects import builtin_object_names
@@ -89,7 +90,12 @@ class DemoSettings:
         seed: int = 0,
         workers: int | None = None,
     ) -> DemoSettings:
+        from recognition.cache import default_cache_dir
+
         workers = workers or max(1, os.cpu_count() or 1)
+        # The visual dataset of a seed is the same every run: its equalized clouds and descriptors come from
+        # the project's descriptor cache after the first run (as for vtac evaluate).
+        cache = default_cache_dir()
         if quick:
             return cls(
                 tuple(objects),
@@ -103,11 +109,12 @@ class DemoSettings:
                 workers=workers,
                 cv_folds=4,
                 dimension=10,  # GFK needs d + 1 target clouds: 15 here
+                cache=cache,
             )
         # The unlabelled touches use a 3 cm grid (the 5 cm skin still overlaps itself between vertices; about
         # a ninth of the presses of the seed's 1 cm); the live session, the one recognised, uses the seed's 1 cm.
         return cls(tuple(objects), Path(output), seed, views=40, poses=2, touches=2, step=0.01, training_step=0.03,
-                   workers=workers)
+                   workers=workers, cache=cache)
 
 
 def resolve_objects(choice: str, seed: int) -> tuple[str, ...]:
@@ -165,31 +172,49 @@ def role_descriptors(configs: Mapping[str, Any], role: str) -> tuple[dict[str, A
     return descriptors, make_equalizer(next(iter(configs.values())))
 
 
-def describe_clouds(clouds: Sequence[np.ndarray], role: str, dimension: int = 27) -> dict[str, np.ndarray]:
-    """Every descriptor the demo's models need of raw clouds in ``role``, ``name -> (n, dim)``, in this process."""
+def describe_clouds(
+    clouds: Sequence[np.ndarray], role: str, dimension: int = 27, cache: str | os.PathLike[str] | None = None
+) -> dict[str, np.ndarray]:
+    """Every descriptor the demo's models need of raw clouds in ``role``, ``name -> (n, dim)``, in this process.
+
+    ``cache``: root of a :class:`recognition.cache.DescriptorCache` to read and fill, or None.
+    """
+    from recognition.cache import DescriptorCache
     from recognition.features import compute_descriptors
 
     descriptors, equalizer = role_descriptors(model_configs(dimension), role)
-    return compute_descriptors(clouds, descriptors, equalizer, workers=1)
+    return compute_descriptors(clouds, descriptors, equalizer, workers=1,
+                               cache=None if cache is None else DescriptorCache(cache))
 
 
 # ------------------------------------------------------------------------------- worker processes
 
 
-def _capture_job(name: str, views: int, poses: int, seed: int, directory: str, dimension: int) -> dict[str, Any]:
+def _cpu_seconds() -> float:
+    """CPU time of this process (all its threads) and of its finished children (the simulated devices' processes), seconds."""
+    import resource
+
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
+def _capture_job(
+    name: str, views: int, poses: int, seed: int, directory: str, dimension: int, cache: str | None
+) -> dict[str, Any]:
     """Capture one object's visual clouds, write them, describe them as source clouds."""
     from drivers.sim.camera import capture_object_views
     from recognition.clouds import write_cloud
 
-    started = time.monotonic()
+    started, cpu_started = time.monotonic(), _cpu_seconds()
     clouds = []
     for view in capture_object_views(name, views, poses, seed, "camera"):
         write_cloud(Path(directory) / name / f"{view.index:03d}.pcd", view.points)
         clouds.append(view.points)
-    captured = time.monotonic()
-    features = describe_clouds(clouds, "source", dimension)
+    captured, cpu_captured = time.monotonic(), _cpu_seconds()
+    features = describe_clouds(clouds, "source", dimension, cache)
     return {"name": name, "clouds": clouds, "features": features,
-            "seconds": {"camera": captured - started, "descriptors": time.monotonic() - captured}}
+            "seconds": {"camera": captured - started, "descriptors": time.monotonic() - captured},
+            "cpu_seconds": {"camera": cpu_captured - cpu_started, "descriptors": _cpu_seconds() - cpu_captured}}
 
 
 def session_config(name: str, pose: tuple[float, float, float], seed: int, step: float) -> SessionConfig:
@@ -203,7 +228,7 @@ def _explore_job(
     from exploration.devices import simulated_devices
     from exploration.session import run_session
 
-    started = time.monotonic()
+    started, cpu_started = time.monotonic(), _cpu_seconds()
     config = session_config(name, pose, seed, step)
     with simulated_devices(name, pose, seed=seed) as devices:
         result = run_session(config, devices, directory)
@@ -211,11 +236,12 @@ def _explore_job(
         raise ExplorationError(f"exploration of {name} aborted: {result.abort}")
     if len(result.cloud_points) == 0:
         raise ExplorationError(f"the exploration of {name} gave no contact point")
-    explored = time.monotonic()
+    explored, cpu_explored = time.monotonic(), _cpu_seconds()
     features = describe_clouds([result.cloud_points], "target", dimension)
     return {**result.summary(), "name": name, "cloud_points": result.cloud_points,
             "features": {key: value[0] for key, value in features.items()},
-            "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored}}
+            "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored},
+            "cpu_seconds": {"arm + skin": cpu_explored - cpu_started, "descriptors": _cpu_seconds() - cpu_explored}}
 
 
 def grid_vertices(name: str, yaw: float, step: float) -> int:
@@ -236,13 +262,31 @@ class _Job:
     args: tuple[Any, ...]
 
 
+def _single_threaded_worker() -> None:
+    """Pool initializer: one BLAS/OpenMP thread per process, for the libraries loaded now and the ones loaded later.
+
+    The jobs already fill every core, one process each; a second BLAS thread per process only spins. Measured
+    on the camera's views (a (307200, 3) x (3, 3) product per frame): 0.20 CPU-s per view with OpenBLAS's two
+    threads, 0.084 with one.
+    """
+    from threadpoolctl import threadpool_limits
+
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[variable] = "1"
+    threadpool_limits(limits=1)
+
+
 def _run_jobs(jobs: Sequence[_Job], workers: int) -> Iterator[tuple[_Job, dict[str, Any]]]:
-    """Run the jobs, ``workers`` processes at a time, in the given order; yield ``(job, result)`` as each finishes."""
+    """Run the jobs in the given order, ``workers`` processes at a time (``workers`` = 1: in this process, one after
+    the other); yield ``(job, result)`` as each finishes."""
     if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            yield job, job.function(*job.args)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            for job in jobs:
+                yield job, job.function(*job.args)
         return
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_single_threaded_worker) as pool:
         pending: dict[Future[dict[str, Any]], _Job] = {pool.submit(job.function, *job.args): job for job in jobs}
         try:
             while pending:
@@ -309,7 +353,8 @@ class DemoResult:
     monomodal: Any  # recognition.evaluate.Evaluation, k-fold on the visual clouds
     plus: Any = None  # recognition.evaluate.Evaluation: tl-cmr-plus on the unlabelled tactile clouds
     timings: dict[str, float] = field(default_factory=dict)  # wall time of each step, seconds
-    work: dict[str, float] = field(default_factory=dict)  # time spent in the worker processes by kind, seconds
+    work: dict[str, float] = field(default_factory=dict)  # wall time spent in the worker processes by kind, seconds
+    cpu: dict[str, float] = field(default_factory=dict)  # CPU time of the same work (with the simulators' processes), s
     sessions: list[dict[str, Any]] = field(default_factory=list)  # the unlabelled explorations
     report: Path | None = None
 
@@ -357,11 +402,13 @@ class Demo:
         self._step = step or (lambda description, done, total: None)
         self._live_view = live_view
         self.work: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
         self.sessions: list[dict[str, Any]] = []
 
-    def _count_work(self, seconds: Mapping[str, float]) -> None:
-        for kind, value in seconds.items():
-            self.work[kind] = self.work.get(kind, 0.0) + value
+    def _count_work(self, result: Mapping[str, Any]) -> None:
+        for totals, seconds in ((self.work, result["seconds"]), (self.cpu, result["cpu_seconds"])):
+            for kind, value in seconds.items():
+                totals[kind] = totals.get(kind, 0.0) + value
 
     # -- 1 and 2. visual dataset and unlabelled tactile clouds, described
     def gather(self) -> tuple[Dataset, Dataset]:
@@ -372,8 +419,9 @@ class Demo:
         s = self.settings
         names = s.catalog_names()
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
-        captures = [_Job(STEP_CAMERA, (name,), _capture_job, (name, s.views, s.poses, s.seed, str(s.output / "visual"),
-                                                               s.dimension)) for name in names]
+        cache = None if s.cache is None else str(s.cache)
+        captures = [_Job(STEP_CAMERA, (name,), _capture_job,
+                         (name, s.views, s.poses, s.seed, str(s.output / "visual"), s.dimension, cache)) for name in names]
         touches = []
         for name in names:
             number = numbers[name]
@@ -383,8 +431,9 @@ class Demo:
                 touches.append(_Job(STEP_TOUCHES, (name, touch), _explore_job,
                                     (name, pose, s.seed * 1000 + number * 10 + touch, s.training_step, str(directory),
                                      s.dimension)))
-        # Longest first, so that the pool's last jobs are short: the captures (40 views and their descriptors
-        # each), then the sessions by their planned vertices.
+        # Longest first, so that the pool's last jobs are short: the captures (every view and its descriptors),
+        # then the sessions by their planned vertices. Mixing them does not pay: a session's three processes
+        # (controller, arm, skin) exchange every control cycle and slow down beside a computing job.
         touches.sort(key=lambda job: -grid_vertices(job.args[0], job.args[1][2], s.training_step))
         done = {STEP_CAMERA: 0, STEP_TOUCHES: 0}
         total = {STEP_CAMERA: len(captures), STEP_TOUCHES: len(touches)}
@@ -393,7 +442,7 @@ class Demo:
         captured: dict[str, dict[str, Any]] = {}
         explored: dict[tuple[str, int], dict[str, Any]] = {}
         for job, result in _run_jobs([*captures, *touches], s.workers):
-            self._count_work(result["seconds"])
+            self._count_work(result)
             if job.step == STEP_CAMERA:
                 captured[job.key[0]] = result
             else:
@@ -415,7 +464,7 @@ class Demo:
                 tactile.features.setdefault(name, []).append(summary["features"])
                 self.sessions.append({"object": name, "touch": touch, "vertices": summary["vertices"],
                                       "points": summary["points"], "duration_s": summary["duration_s"],
-                                      "seconds": summary["seconds"]})
+                                      "seconds": summary["seconds"], "cpu_seconds": summary["cpu_seconds"]})
         return visual, tactile
 
     # -- 2. models
@@ -528,7 +577,7 @@ class Demo:
         live = self.live(trained.models)
         timings["live sessions"] = time.monotonic() - mark
         result = DemoResult(self.settings, visual.clouds, tactile.clouds, live, trained.table, trained.monomodal,
-                            trained.plus, timings, self.work, self.sessions)
+                            trained.plus, timings, self.work, self.cpu, self.sessions)
         mark = time.monotonic()
         result.report = write_report(result)
         timings["report"] = time.monotonic() - mark

@@ -267,11 +267,12 @@ def write_report(result: DemoResult) -> Path:
         "|---|---:|",
         *[f"| {k} | {v:.1f} |" for k, v in result.timings.items()],
         "",
-        "Time spent in the worker processes (the visual dataset and the unlabelled touches run side by side):",
+        "Work in the worker processes (the visual dataset and the unlabelled touches share them): wall time of the "
+        "jobs and their CPU time, the simulated devices' processes included:",
         "",
-        "| work | process-seconds |",
-        "|---|---:|",
-        *[f"| {k} | {v:.1f} |" for k, v in result.work.items()],
+        "| work | wall (process-seconds) | CPU (seconds) |",
+        "|---|---:|---:|",
+        *[f"| {k} | {v:.1f} | {result.cpu.get(k, float('nan')):.1f} |" for k, v in result.work.items()],
         "",
         "## Figures",
         "",
@@ -333,6 +334,7 @@ def write_report(result: DemoResult) -> Path:
         "live_accuracy": result.live_accuracy,
         "timings": result.timings,
         "work": result.work,
+        "cpu": result.cpu,
         "training_sessions": result.sessions,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
