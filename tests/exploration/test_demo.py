@@ -10,7 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exploration.demo import Demo, DemoSettings, random_pose, resolve_objects
+from exploration.demo import (
+    Demo,
+    DemoSettings,
+    describe_clouds,
+    grid_vertices,
+    model_configs,
+    random_pose,
+    resolve_objects,
+    role_descriptors,
+)
 from exploration.errors import ConfigError
 from recognition.clouds import list_dataset
 
@@ -29,6 +38,50 @@ def test_random_pose_is_on_the_table_in_reach() -> None:
     assert poses[:, 0].min() >= 0.5 and poses[:, 0].max() <= 0.6
     assert np.abs(poses[:, 1]).max() <= 0.05
     assert len({tuple(p) for p in poses}) == 50
+
+
+def test_the_models_share_clue_and_describe_each_modality_in_its_frame() -> None:
+    configs = model_configs(27)
+    assert list(configs) == ["tl-cmr-plus", "cmr", "tl-cmr"]
+    assert configs["tl-cmr-plus"].type == "tl-cmr-plus" and configs["tl-cmr"].transfer_params["n_components"] == 27
+    source, equalizer = role_descriptors(configs, "source")
+    target, _ = role_descriptors(configs, "target")
+    assert set(source) == set(target) == {"clue", "modal-clue"}
+    assert source["modal-clue"].sensor == "camera" and target["modal-clue"].sensor == "skin"
+    assert source["clue"].get_params() == target["clue"].get_params()
+    assert equalizer is not None
+
+
+def _plate(seed: int) -> np.ndarray:
+    """A 6 x 3 cm plate 4 mm thick seen from above, tilted as in a camera frame, metres."""
+    rng = np.random.default_rng(seed)
+    top = np.column_stack([rng.uniform(-0.03, 0.03, 600), rng.uniform(-0.015, 0.015, 600), np.full(600, 0.004)])
+    tilt = np.deg2rad(30)
+    rotation = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    return top @ rotation.T + np.array([0.0, 0.0, 0.6])
+
+
+def test_describe_clouds_fills_and_reads_the_descriptor_cache(tmp_path: Path) -> None:
+    clouds = [_plate(1), _plate(2)]
+    fresh = describe_clouds(clouds, "source")
+    assert fresh["clue"].shape == (2, 640) and fresh["modal-clue"].shape == (2, 642)
+    # the footprint extents (length, width in metres) close the modal descriptor: the plate's 6 x 3 cm, grown a
+    # few millimetres by the equalization's upsampling at the edges
+    extents = fresh["modal-clue"][:, -2:]
+    assert np.all((extents[:, 0] > 0.058) & (extents[:, 0] < 0.07) & (extents[:, 1] > 0.028) & (extents[:, 1] < 0.042))
+    cached = describe_clouds(clouds, "source", cache=tmp_path)
+    assert any((tmp_path / "equalized").rglob("*.npy")) and any((tmp_path / "descriptors").rglob("*.npy"))
+    again = describe_clouds(clouds, "source", cache=tmp_path)
+    for name in fresh:
+        assert np.allclose(cached[name], fresh[name]) and np.array_equal(again[name], cached[name])
+    # a tactile cloud is described in the base frame: another modal descriptor than the camera's
+    assert not np.allclose(describe_clouds(clouds, "target")["modal-clue"], fresh["modal-clue"])
+
+
+def test_grid_vertices_orders_sessions_by_their_size() -> None:
+    assert grid_vertices("mat", 0.0, 0.03) > grid_vertices("tweezers", 0.0, 0.03) > grid_vertices("hairpin", 0.0, 0.03)
+    assert grid_vertices("ruler", 0.0, 0.01) > 2 * grid_vertices("ruler", 0.0, 0.02)
+    assert grid_vertices("ruler", np.pi / 4, 0.02) > grid_vertices("ruler", 0.0, 0.02)  # a diagonal box is bigger
 
 
 @pytest.mark.slow
