@@ -40,6 +40,15 @@ def test_random_pose_is_on_the_table_in_reach() -> None:
     assert len({tuple(p) for p in poses}) == 50
 
 
+def test_defaults_follow_the_seed_and_quick_does_less(tmp_path: Path) -> None:
+    full = DemoSettings.defaults(("mouse",), tmp_path, workers=2)
+    quick = DemoSettings.defaults(("mouse",), tmp_path, quick=True, workers=2)
+    assert (full.views, full.poses, full.step, full.dimension) == (40, 2, 0.01, 27)  # the seed's dataset, grid and GFK d
+    assert full.touches * 15 > full.dimension  # GFK needs more target clouds than its dimension
+    assert quick.views < full.views and quick.touches * 15 > quick.dimension and quick.step > full.step
+    assert full.cache is not None and full.workers == 2
+
+
 def test_the_models_share_clue_and_describe_each_modality_in_its_frame() -> None:
     configs = model_configs(27)
     assert list(configs) == ["tl-cmr-plus", "cmr", "tl-cmr"]
