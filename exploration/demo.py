@@ -432,8 +432,9 @@ class Demo:
                                     (name, pose, s.seed * 1000 + number * 10 + touch, s.training_step, str(directory),
                                      s.dimension)))
         # Longest first, so that the pool's last jobs are short: the captures (every view and its descriptors),
-        # then the sessions by their planned vertices. Mixing them does not pay: a session's three processes
-        # (controller, arm, skin) exchange every control cycle and slow down beside a computing job.
+        # then the sessions by their planned vertices. Two jobs per core with both kinds mixed was measured
+        # slower (docs/demo.md): a session's three processes (controller, arm, skin) exchange every control
+        # cycle and lose time beside a computing job.
         touches.sort(key=lambda job: -grid_vertices(job.args[0], job.args[1][2], s.training_step))
         done = {STEP_CAMERA: 0, STEP_TOUCHES: 0}
         total = {STEP_CAMERA: len(captures), STEP_TOUCHES: len(touches)}
