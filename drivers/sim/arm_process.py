@@ -29,6 +29,7 @@ import numpy as np
 
 from drivers.arm.base import ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
 from drivers.errors import DeviceError, DeviceNotConnected
+from drivers.sim.skin_process import end_with_parent
 
 _CALLS = ("connect", "close", "state", "set_impedance", "move_to", "press", "recover")
 _ANSWER_TIMEOUT_S = 600.0  # a press or move is bounded by its own (simulated) timeout; this bounds a hung child
@@ -48,6 +49,7 @@ def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: m
             arm.stop()
 
     threading.Thread(target=listen_for_stop, name="arm-stop", daemon=True).start()
+    end_with_parent()
     while True:
         try:
             number, call, args, kwargs = connection.recv()

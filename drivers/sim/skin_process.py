@@ -27,6 +27,7 @@ import signal
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -115,6 +116,27 @@ class ForceBoard:
             os.unlink(self.path)
 
 
+def end_with_parent(cleanup: Callable[[], None] | None = None, poll_s: float = 0.25) -> None:
+    """In a forked child: run ``cleanup`` and exit as soon as the parent is gone (killed, even with SIGKILL).
+
+    A pipe's end-of-file cannot say so: a forked child inherits the parent's end of its own
+    pipe (and those of its siblings), which keeps them open. The parent's death re-parents
+    the child, which a watch on ``getppid()`` sees within ``poll_s`` seconds.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        try:
+            if cleanup is not None:
+                cleanup()
+        finally:
+            os._exit(0)  # nobody is left to report to
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def _device_main(connection: multiprocessing.connection.Connection, board_path: str | None, options: dict[str, Any]) -> None:
     """The child: a SimulatedSkin on a pty, serving the parent's requests until told to stop or orphaned."""
     # Ctrl-C reaches the whole process group: the host decides what an interrupt does (retract, then close).
@@ -123,6 +145,13 @@ def _device_main(connection: multiprocessing.connection.Connection, board_path: 
 
     board = ForceBoard(board_path) if board_path is not None else None
     device = SimulatedSkin(board, **options)
+
+    def orphaned() -> None:
+        device.close()  # removes the pty's directory
+        if board_path is not None and os.path.exists(board_path):
+            os.unlink(board_path)  # its owner died without removing it
+
+    end_with_parent(orphaned)
     try:
         connection.send(("ok", device.start_pty()))
         while True:

@@ -80,17 +80,27 @@ CHILD = textwrap.dedent(
     from exploration.session import run_session
     config = session_config("small_tape")
     with simulated_devices(config.object.name, config.object.pose, seed=config.seed) as devices:
+        print("devices", devices.arm._process.pid, devices.skin.device._process.pid, flush=True)
         run_session(config, devices, sys.argv[1], progress=lambda p: print("done", p.done, flush=True))
     """
 )
 
 
 @pytest.mark.slow
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def test_kill_9_mid_session_keeps_a_readable_resumable_file(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     child = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path)], stdout=subprocess.PIPE, text=True, env=env)
     try:
         assert child.stdout is not None
+        device_pids = [int(pid) for pid in child.stdout.readline().split()[1:]]  # the simulated arm and skin
         for line in child.stdout:  # blocks on the child's progress
             if line.split() == ["done", "4"]:
                 break
@@ -99,6 +109,11 @@ def test_kill_9_mid_session_keeps_a_readable_resumable_file(tmp_path: Path) -> N
     finally:
         child.wait(timeout=30)
     assert child.returncode == -signal.SIGKILL
+    # The device processes end with their host, however it died.
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and any(_alive(pid) for pid in device_pids):
+        time.sleep(0.05)
+    assert len(device_pids) == 2 and not any(_alive(pid) for pid in device_pids)
     log = read_session_file(tmp_path / "session.mcap")
     assert not log.complete
     done = [p["vertex"] for p in log.topic("/exploration/vertex_done")]
