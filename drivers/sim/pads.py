@@ -219,9 +219,8 @@ class PadArray:
         self._zero_wrench = np.zeros(6)
         self._zero_wrench.setflags(write=False)
         self._anchor_set = False
-        self._all_anchored = False  # every anchor set (no NaN): the fast shear path applies
-        self._contact: bytes | None = None  # which pads were in contact at the last general shear step
-        self._idle = np.zeros(self.n_modules, dtype=bool)
+        self._contact: bytes | None = None  # which pads were in contact at the last full shear step
+        self._idle: np.ndarray | None = None  # the others (None: every pad in contact)
         self._shift = np.zeros(2)
         self._buffer_centres = np.zeros((self.n_modules, 2))
         self._buffer_spring = np.zeros((self.n_modules, 2))
@@ -233,7 +232,6 @@ class PadArray:
         self._cache_key = None
         self._anchor = np.full((self.n_modules, 2), np.nan)
         self._anchor_set = False
-        self._all_anchored = False
         self._contact = None
 
     def _refresh(self, T_base_skin: np.ndarray) -> None:
@@ -303,7 +301,6 @@ class PadArray:
             if self._anchor_set:
                 self._anchor[:] = np.nan
                 self._anchor_set = False
-                self._all_anchored = False
                 self._contact = None
             return self._zero, self._zero_wrench
         # normal_force() with the fewest temporaries: this runs at every simulated cycle.
@@ -337,20 +334,17 @@ class PadArray:
         return forces, self._G @ forces.ravel()
 
     def _shear(self, centres: np.ndarray, fn: np.ndarray) -> np.ndarray:
-        """:func:`shear_step` on the pads' own anchors, in place; the common case (every pad in contact and
-        anchored, none slipping) in the fewest array operations. Returns the shear forces (M, 2), N."""
+        """:func:`shear_step` on the pads' own anchors, in place; while the same pads as at the last full
+        step are in contact (all of them anchored, the others idle), in the fewest array operations.
+        Returns the shear forces (M, 2), N."""
         contact = fn > 0.0
-        if self._all_anchored and contact.all():
-            idle = None
-        elif self._contact is not None and contact.tobytes() == self._contact:
-            idle = self._idle  # the same pads as last cycle: all of them anchored, the others idle
-        else:
+        if self._contact is None or contact.tobytes() != self._contact:
             shear, self._anchor = shear_step(self._anchor, centres, fn, self.params)
             self._anchor_set = True
-            self._all_anchored = not np.isnan(self._anchor[:, 0]).any()
             self._contact = contact.tobytes()  # bytes: the cheapest equality test on 36 booleans
-            self._idle = ~contact
+            self._idle = None if contact.all() else ~contact
             return shear
+        idle = self._idle
         p = self.params
         spring = np.subtract(self._anchor, centres, out=self._buffer_spring)
         if idle is not None:
