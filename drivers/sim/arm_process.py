@@ -91,7 +91,6 @@ class SimArmProcess:
         if getattr(arm, "pacing", False):
             raise DeviceError("a paced simulated arm runs in the host's process (its skin measure is a callable)")
         self.limits: SafetyLimits = arm.limits
-        self.cycle_s: float = arm.cycle_s
         context = _fork_context()
         self._connection, child_end = context.Pipe()
         self._stops, child_stops = context.Pipe()

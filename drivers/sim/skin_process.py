@@ -162,13 +162,7 @@ def _device_main(connection: multiprocessing.connection.Connection, board_path: 
             if call == "close":
                 break
             try:
-                if call == "counters":
-                    result: Any = device.counters
-                elif call == "state":
-                    result = {"rate_hz": device.rate_hz, "streaming": device.streaming, "error": repr(device.error)
-                              if device.error is not None else None}
-                else:
-                    result = getattr(device, call)(*args)
+                result: Any = device.counters if call == "counters" else getattr(device, call)(*args)
                 connection.send(("ok", result))
             except Exception as exc:  # report to the caller; the device keeps running
                 connection.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -214,7 +208,6 @@ class SkinProcess:
         self._process: Any = None
         self._connection: multiprocessing.connection.Connection | None = None
         self._lock = threading.Lock()
-        self.tty_path: str | None = None
 
     def start_pty(self) -> str:
         """Start the child and its device; returns the pty path to open."""
@@ -234,8 +227,8 @@ class SkinProcess:
         if not parent.poll(30.0):
             self.close()
             raise DeviceError("simulated skin process did not start within 30 s")
-        self.tty_path = self._answer()
-        return self.tty_path
+        path: str = self._answer()
+        return path
 
     def _answer(self) -> Any:
         assert self._connection is not None
@@ -272,20 +265,6 @@ class SkinProcess:
     @property
     def counters(self) -> Any:
         return self._call("counters")
-
-    @property
-    def rate_hz(self) -> int:
-        return int(self._call("state")["rate_hz"])
-
-    @property
-    def error(self) -> str | None:
-        if self._connection is None:
-            return None
-        return self._call("state")["error"]  # type: ignore[no-any-return]
-
-    @property
-    def transport(self) -> str | None:
-        return "pty" if self._process is not None else None
 
     def close(self) -> None:
         with self._lock:
