@@ -324,12 +324,6 @@ def true_class_rank(Xs: np.ndarray, ys: list[str], Xt: np.ndarray, yt: list[str]
     return float(ranks.mean())
 
 
-def bootstrap_ci(correct: np.ndarray, n_boot: int = 10000, seed: int = 0) -> tuple[float, float]:
-    rng = np.random.default_rng(seed)
-    means = correct[rng.integers(0, len(correct), size=(n_boot, len(correct)))].mean(axis=1)
-    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
 def run_study(root: Path, benches: list[str], workers: int, out: Path, variants: list[str] | None = None,
               fusions: tuple[str, ...] = FUSIONS, rows: tuple[str, ...] = tuple(TRANSFER_ROWS),
               tactile_sets: tuple[str, ...] = ("tactile",), extent_weights: tuple[float, ...] = (1.0,)) -> dict:
@@ -392,6 +386,7 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
 
     from recognition import improved
     from recognition.cache import DescriptorCache
+    from recognition.evaluate import bootstrap_ci
     from recognition.model_io import load_model, save_model
 
     report: dict = {}
@@ -408,7 +403,7 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
         labels = np.asarray(predictions.labels)
         truth = np.asarray(yt)
         correct = (labels == truth).astype(float)
-        low, high = bootstrap_ci(correct)
+        low, high = bootstrap_ci(correct, resamples=10000)
         classes = sorted(set(yv))
         confusion = np.zeros((len(classes), len(classes)), dtype=int)
         for a, b in zip(truth, labels, strict=True):
