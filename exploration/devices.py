@@ -212,7 +212,7 @@ def simulated_devices(
             from drivers.sim.skin_process import ForceBoard
 
             board = ForceBoard()
-            devices._closers.append(board.close)
+            devices._closers.extend([lambda: sim_arm.publish_forces_to(None), board.close])
             sim_arm.publish_forces_to(board)
             force_source = board
             if (arm_process if arm_process is not None else not pacing):
