@@ -44,9 +44,10 @@ def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: m
         while True:
             try:
                 stops.recv()
+                arm.stop()
+                stops.send(True)  # the caller returns once the arm has stopped, not merely been told to
             except (EOFError, OSError):
                 return
-            arm.stop()
 
     threading.Thread(target=listen_for_stop, name="arm-stop", daemon=True).start()
     end_with_parent()
@@ -102,6 +103,7 @@ class SimArmProcess:
         child_stops.close()
         self._numbers = itertools.count()
         self._lock = threading.Lock()
+        self._stop_lock = threading.Lock()
         self._closed = False
 
     def _call(self, call: str, *args: Any, **kwargs: Any) -> Any:
@@ -177,11 +179,16 @@ class SimArmProcess:
         """Halt a running motion (``MotionAborted`` in its caller); the arm is faulted until :meth:`recover`."""
         if self._closed:
             return
-        try:
-            self._stops.send(True)
-        except (OSError, ValueError):
-            return
-        self._call("state")  # returns once the child has taken the stop (its calls are serialised)
+        with self._stop_lock:
+            try:
+                self._stops.send(True)
+                # The child's stop listener answers once the arm has stopped: a call sent after this one
+                # cannot overtake the stop (the listener runs beside the thread serving calls).
+                if not self._stops.poll(_ANSWER_TIMEOUT_S):
+                    raise DeviceError(f"simulated arm process did not stop within {_ANSWER_TIMEOUT_S:.0f} s")
+                self._stops.recv()
+            except (EOFError, OSError, ValueError) as exc:
+                raise DeviceError(f"simulated arm process ended: {exc!r}") from exc
 
     def recover(self) -> None:
         self._call("recover")

@@ -69,7 +69,9 @@ def test_errors_cross_with_their_types_and_the_arm_goes_on() -> None:
 
 
 def test_stop_from_another_thread_interrupts_a_running_press() -> None:
-    arm = SimArmProcess(SimArm(world(), pacing=False))
+    # Measurement noise keeps the arm stepping cycle by cycle (no coasting through free space), so the press
+    # below takes seconds of wall time.
+    arm = SimArmProcess(SimArm(world(), pacing=False, wrench_noise_std=(0.01, 0.0)))
     try:
         arm.connect()
         arm.set_impedance(IMPEDANCE)
@@ -95,6 +97,20 @@ def test_stop_from_another_thread_interrupts_a_running_press() -> None:
             arm.move_to(pose((0.35, 0.0, 0.2)), 0.1)
         arm.recover()
         assert arm.state().fault is None
+    finally:
+        arm.close()
+
+
+def test_stop_has_taken_effect_when_it_returns() -> None:
+    # The stop travels beside the calls (to interrupt a running one): the next call must not overtake it.
+    arm = SimArmProcess(SimArm(world()))
+    try:
+        arm.connect()
+        for _ in range(30):
+            arm.stop()
+            assert arm.state().fault == "stopped"
+            arm.recover()
+            assert arm.state().fault is None
     finally:
         arm.close()
 
