@@ -37,6 +37,7 @@ class ArmConfig:
     seed: int = 0
     pacing: bool = False  # pace the simulation to the wall clock (real time)
     wrench_noise_std: tuple[float, float] = (0.0, 0.0)  # N, N m: white noise on the measured wrench
+    coasting: bool = True  # unpaced: integrate free-space stretches many cycles at a time (drivers.sim.coasting)
     # --- FRI ---
     fri_host: str = "0.0.0.0"  # local address the FRI socket binds to
     fri_port: int = 49938

@@ -185,6 +185,24 @@ class TrapezoidProfile:
         out += self.T_start[:3, 3]
         return out
 
+    def positions_at(self, times: np.ndarray) -> np.ndarray:
+        """:meth:`position_at` of many times at once, ``(k, 3)`` m (the same arithmetic, element by element)."""
+        t = np.asarray(times, dtype=np.float64)
+        if self._length <= 0.0:
+            s = np.ones_like(t)
+        else:
+            a, tr, vp, length = self.acceleration, self._t_ramp, self._v_peak, self._length
+            rest = self.duration - t
+            distance = np.where(
+                t < tr,
+                0.5 * a * t * t,
+                np.where(t < self.duration - tr, 0.5 * a * tr * tr + vp * (t - tr), length - 0.5 * a * rest * rest),
+            )
+            s = np.minimum(np.maximum(distance / length, 0.0), 1.0)
+            s[t <= 0.0] = 0.0
+            s[t >= self.duration] = 1.0  # progress() tests this first
+        return s[:, None] * self._delta + self.T_start[:3, 3]
+
     def at(self, t: float) -> np.ndarray:
         s = self.progress(t)
         T = np.eye(4)
@@ -247,6 +265,35 @@ class PressMonitor:
             if math.sqrt(float(total[0]) ** 2 + float(total[1]) ** 2 + float(total[2]) ** 2) > self._skin_above:
                 return "skin_force"
         return None
+
+    def unloaded_cannot_stop(self) -> bool:
+        """True if a zero wrench and zero module forces pass :meth:`check_force` and :meth:`check_skin`."""
+        return (
+            self._force_limit >= 0.0
+            and (self._force_above is None or self._force_above >= 0.0)
+            and (self._skin_above is None or self._skin_above >= 0.0)
+        )
+
+    def check_motion_many(
+        self, positions: np.ndarray, elapsed: np.ndarray, setpoint_done: np.ndarray, at_rest: np.ndarray
+    ) -> tuple[np.ndarray, int | None, PressReason | None]:
+        """:meth:`check_motion` over consecutive cycles without load: (depths, first cycle that ends the press, reason).
+
+        ``depth`` is left at the depth of that cycle, or of the last one if none ends it.
+        """
+        d = self.direction
+        depths = positions[:, 0] * d[0] + positions[:, 1] * d[1] + positions[:, 2] * d[2] - self._start_along
+        deep = setpoint_done & at_rest
+        if self.stop.depth is not None:
+            deep |= depths >= self.stop.depth
+        late = elapsed >= self.stop.timeout
+        ends = np.flatnonzero(deep | late)
+        if len(ends) == 0:
+            self.depth = float(depths[-1])
+            return depths, None, None
+        first = int(ends[0])
+        self.depth = float(depths[first])
+        return depths, first, "depth" if deep[first] else "timeout"
 
     def check_motion(self, position: np.ndarray, elapsed: float, setpoint_done: bool, at_rest: bool) -> PressReason | None:
         """Depth and time conditions.

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.arm.base import ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition, pose
+from drivers.arm.base import ArmState, ImpedanceParams, PressReason, PressResult, SafetyLimits, SkinMeasure, StopCondition, pose
 from drivers.arm.config import ArmConfig
 from drivers.arm.motion import (
     PressMonitor,
@@ -59,6 +59,7 @@ from drivers.arm.motion import (
     validate_impedance,
 )
 from drivers.errors import ArmFault, ConfigError, DeviceNotConnected, DeviceTimeout, MotionAborted, SafetyLimitExceeded
+from drivers.sim.coasting import accumulate_time, coast, coast_groups
 from drivers.sim.pads import PadArray, PadParams
 from drivers.sim.world import World
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
@@ -68,6 +69,8 @@ BACKOFF_DISTANCE = 0.005  # m retreated after the force limit trips
 MAX_SETTLE_TIME = 2.0  # s a move may take to settle after its setpoint arrived
 SETTLE_TOLERANCE_SQ = 0.0002**2  # m^2: a free move has settled within 0.2 mm of its target
 BOARD_CYCLES = 10  # unpaced, module forces go to a force board every this many cycles (and after every command)
+COAST_CYCLES = 256  # unpaced, free-space cycles are integrated up to this many at a time (drivers.sim.coasting)
+ROTATION_REBUILD = 1e-5  # rad of orientation change on an axis before the skin's rotation is recomputed
 
 
 def _flushes_board(method):  # type: ignore[no-untyped-def]
@@ -109,6 +112,10 @@ class SimArm:
         Pace commands to the wall clock (real time).
     wrench_noise_std
         White noise (N, N m) on the measured wrench; the dynamics use the true wrench.
+    coasting
+        Unpaced and without wrench noise, integrate free-space stretches many cycles at a
+        time (:mod:`drivers.sim.coasting`; the same checks, cycle by cycle, and the same
+        states to rounding). False steps every cycle. ``cycles_coasted`` counts them.
     """
 
     def __init__(
@@ -128,6 +135,7 @@ class SimArm:
         seed: int = 0,
         pacing: bool = False,
         wrench_noise_std: tuple[float, float] = (0.0, 0.0),
+        coasting: bool = True,
     ) -> None:
         self.world = world if world is not None else World()
         self.limits = limits or SafetyLimits()
@@ -145,6 +153,8 @@ class SimArm:
         self.acceleration = float(acceleration)
         self.settle_speed = float(settle_speed)
         self.pacing = bool(pacing)
+        self.coasting = bool(coasting)
+        self.cycles_coasted = 0
         self.seed = seed
         self._noise_std = (float(wrench_noise_std[0]), float(wrench_noise_std[1]))
         self._rng = np.random.default_rng(seed)
@@ -179,6 +189,7 @@ class SimArm:
             seed=config.seed,
             pacing=config.pacing,
             wrench_noise_std=config.wrench_noise_std,
+            coasting=config.coasting,
         )
 
     # ------------------------------------------------------------------------------------------ state
@@ -189,6 +200,7 @@ class SimArm:
         self._K_dt_M = self._K * self.cycle_s / self._mass
         self._D_dt_M = self._D * self.cycle_s / self._mass
         self._dt_M = self.cycle_s / self._mass
+        self._coast_groups = coast_groups(self._K_dt_M, self._D_dt_M, self.cycle_s)
         # Semi-implicit Euler is stable for omega * dt < 2; keep a wide margin.
         omega = np.sqrt(self._K / self._mass)
         if float(omega.max()) * self.cycle_s > 0.5:
@@ -226,7 +238,8 @@ class SimArm:
         # Rebuild the rotation only once the orientation error has changed by 10 urad on an axis: 0.25 um at
         # the skin's edge (25 mm from its centre), far below the pads' compression (~1 mm) and the press's
         # setpoint step (20 um per 1 ms cycle at 20 mm/s). Scalar compares are cheap; a rebuild is not.
-        if abs(x[3] - built[0]) > 1e-5 or abs(x[4] - built[1]) > 1e-5 or abs(x[5] - built[2]) > 1e-5:
+        limit = ROTATION_REBUILD
+        if abs(x[3] - built[0]) > limit or abs(x[4] - built[1]) > limit or abs(x[5] - built[2]) > limit:
             self._rebuild_rotation()
         np.add(x[:3], self._skin_offset, out=self._skin_translation)
         forces, wrench = self._pads.evaluate(self._T_skin, self._velocity3, self._rotation_key)
@@ -280,6 +293,102 @@ class SimArm:
         self._x += self._v * self.cycle_s
         self._t += self.cycle_s
         self._update_contact()
+
+    def _can_coast(self) -> bool:
+        """Whether the coming cycles may be coasted: unpaced, no measurement noise, the pads clear of the world now."""
+        if not self.coasting or self.pacing or self._noise_std != (0.0, 0.0) or self._wrench.any():
+            return False
+        return bool(self._pads.clear_of_world(self._T_skin[2, 3], self._T_skin, self._rotation_key))
+
+    def _coast(self, setpoints: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        """The free-space states of the coming cycles, with setpoint positions ``setpoints`` (k, 3).
+
+        Returns how many of them, from the first, :meth:`_step` would have run without
+        touching the world and without recomputing the skin's rotation, and the states
+        (positions and velocities, (k, 6)). Nothing is committed.
+        """
+        targets = np.empty((len(setpoints), 6))
+        targets[:, :3] = setpoints
+        targets[:, 3:] = self._xd[3:]
+        positions, velocities = coast(self._x, self._v, targets, self._coast_groups, self.cycle_s)
+        clear = self._pads.clear_of_world(positions[:, 2] + self._skin_offset[2], self._T_skin, self._rotation_key)
+        clear &= (np.abs(positions[:, 3:] - self._theta_built) <= ROTATION_REBUILD).all(axis=1)
+        blocked = np.flatnonzero(~clear)
+        return (int(blocked[0]) if len(blocked) else len(clear)), positions, velocities
+
+    def _commit_coast(self, n: int, setpoints: np.ndarray, positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+        """Take the state after the first ``n`` coasted cycles; returns the simulated times of all ``n``."""
+        self._x[:] = positions[n - 1]
+        self._v[:] = velocities[n - 1]
+        self._xd[:3] = setpoints[n - 1]
+        times = accumulate_time(self._t, self.cycle_s, n)
+        self._t = float(times[-1])
+        self.cycles_coasted += n
+        self._update_contact()
+        return times
+
+    def _coast_move(self, profile: TrapezoidProfile, n: int, timeout: float) -> tuple[int, bool]:
+        """Coast the cycles after the ``n``-th of a move without rotation: (cycles run, move settled).
+
+        The same checks as :meth:`move_to`'s loop, cycle by cycle; out of contact the
+        force limit cannot trip. Raises DeviceTimeout as the loop does.
+        """
+        elapsed = np.arange(n + 1, n + COAST_CYCLES + 1) * self.cycle_s
+        setpoints = profile.positions_at(elapsed)
+        count, positions, velocities = self._coast(setpoints)
+        if count == 0:
+            return 0, False
+        elapsed, p, v, sp = elapsed[:count], positions[:count], velocities[:count], setpoints[:count]
+        slow = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2] < self.settle_speed**2
+        e = sp - p[:, :3]
+        on_target = e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2] < SETTLE_TOLERANCE_SQ
+        settled = ((elapsed >= profile.duration) & slow & on_target) | (elapsed > profile.duration + MAX_SETTLE_TIME)
+        ends = np.flatnonzero(settled | (elapsed > timeout))
+        run = int(ends[0]) + 1 if len(ends) else count
+        self._commit_coast(run, setpoints, positions, velocities)
+        if self._stop_event.is_set():
+            self._abort("stopped")
+        if len(ends) and not settled[run - 1]:
+            raise DeviceTimeout(f"move did not settle within {timeout} s")
+        return run, bool(len(ends))
+
+    def _coast_press(
+        self,
+        n: int,
+        cycles: int,
+        setpoint_start: np.ndarray,
+        direction: np.ndarray,
+        travel: float,
+        speed: float,
+        monitor: PressMonitor,
+        trace: tuple[list[float], list[float], list[float]],
+    ) -> tuple[int, PressReason | None]:
+        """Coast up to ``cycles`` cycles after the ``n``-th of a press: (cycles run, reason the press ended or None).
+
+        The same setpoint ramp, checks and trace as :meth:`press`'s loop, cycle by cycle;
+        without load, only the depth and time conditions can end it.
+        """
+        elapsed = np.arange(n + 1, n + cycles + 1) * self.cycle_s
+        ramp = speed / self.acceleration
+        travelled = np.where(elapsed < ramp, 0.5 * self.acceleration * elapsed * elapsed, speed * (elapsed - 0.5 * ramp))
+        done = travelled >= travel
+        travelled[done] = travel
+        setpoints = setpoint_start + travelled[:, None] * direction
+        count, positions, velocities = self._coast(setpoints)
+        if count == 0:
+            return 0, None
+        v = velocities[:count]
+        at_rest = done[:count] & (v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2] < self.settle_speed**2)
+        depths, first, reason = monitor.check_motion_many(positions[:count, :3], elapsed[:count], done[:count], at_rest)
+        run = count if first is None else first + 1
+        times = self._commit_coast(run, setpoints, positions, velocities)
+        monitor.last_force = 0.0  # check_force() of the zero wrench
+        if self._stop_event.is_set():
+            self._abort("stopped")
+        trace[0].extend(times.tolist())
+        trace[1].extend(depths[:run].tolist())
+        trace[2].extend([0.0] * run)
+        return run, reason
 
     def _measured(self) -> np.ndarray:
         if self._noise_std == (0.0, 0.0):
@@ -367,7 +476,15 @@ class SimArm:
             n = 0
             limit_sq = self.limits.max_force**2
             settle_sq = self.settle_speed**2
+            may_coast = not rotates
             while True:
+                if may_coast and self._can_coast():
+                    run, settled = self._coast_move(profile, n, timeout)
+                    n += run
+                    if settled:
+                        break
+                    if run:
+                        continue
                 n += 1
                 elapsed = n * self.cycle_s
                 if rotates:
@@ -423,15 +540,24 @@ class SimArm:
             t0 = self._t
             ramp = speed / self.acceleration
             settle_sq = self.settle_speed**2
-            trace_t: list[float] = []
-            trace_depth: list[float] = []
-            trace_force: list[float] = []
+            trace: tuple[list[float], list[float], list[float]] = ([], [], [])
+            trace_t, trace_depth, trace_force = trace
             setpoint = self._xd[:3]  # a view: the setpoint is written in place every cycle
             setpoint_step = np.zeros(3)
             reason = None
             n = 0
             n_max = int(math.ceil(stop.timeout / dt)) + 1
+            may_coast = not use_skin_callable and monitor.unloaded_cannot_stop()
             while n < n_max:
+                if may_coast and self._can_coast():
+                    run, reason = self._coast_press(
+                        n, min(n_max - n, COAST_CYCLES), setpoint_start, d, travel, speed, monitor, trace
+                    )
+                    n += run
+                    if reason is not None:
+                        break
+                    if run:
+                        continue
                 n += 1
                 elapsed = n * dt
                 # Setpoint travel with an acceleration ramp, capped at the allowed travel.

@@ -271,6 +271,24 @@ class PadArray:
             return True
         return float(np.abs(T_base_skin[:3, :3] - key[2]).max()) <= self.rotation_tolerance
 
+    def _lowest(self, T_base_skin: np.ndarray, rotation_key: int | None) -> float:
+        """Height (m) of the lowest footprint sample above the skin origin (negative: below), at this orientation."""
+        if rotation_key is None or rotation_key != self._free_key:
+            self._lowest_sample = float((self._samples_skin @ T_base_skin[2, :3]).min())
+            self._free_key = rotation_key
+        return self._lowest_sample
+
+    def clear_of_world(self, skin_z: np.ndarray, T_base_skin: np.ndarray, rotation_key: int | None = None) -> np.ndarray:
+        """Which of the skin-origin heights ``skin_z`` (m, base z) keep every pad off the world, at this orientation.
+
+        Exactly where :meth:`evaluate` returns no force without looking the surface up. All
+        False while pads hold shear anchors: their release is for :meth:`evaluate` to see.
+        """
+        skin_z = np.asarray(skin_z, dtype=np.float64)
+        if self._anchor_set:
+            return np.zeros(skin_z.shape, dtype=bool)
+        return skin_z + self._lowest(T_base_skin, rotation_key) > self.world.top_height()
+
     def evaluate(
         self, T_base_skin: np.ndarray, velocity: np.ndarray | None = None, rotation_key: int | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -283,10 +301,7 @@ class PadArray:
         """
         # Free space: every footprint sample above the world's highest surface, so no pad can be compressed
         # (the result below would be zero too). Skipping the surface lookup makes travel between vertices cheap.
-        if rotation_key is None or rotation_key != self._free_key:
-            self._lowest_sample = float((self._samples_skin @ T_base_skin[2, :3]).min())
-            self._free_key = rotation_key
-        if not self._anchor_set and float(T_base_skin[2, 3]) + self._lowest_sample > self.world.top_height():
+        if not self._anchor_set and float(T_base_skin[2, 3]) + self._lowest(T_base_skin, rotation_key) > self.world.top_height():
             return self._zero, self._zero_wrench
         if not self._cache_valid(T_base_skin, rotation_key):
             self._refresh(T_base_skin)

@@ -78,3 +78,43 @@ def test_press_monitor_reasons_in_priority_order() -> None:
     assert monitor.check_motion(np.array([0.5, 0.0, 0.095]), 0.5, True, True) == "depth"  # held short of the depth
     assert monitor.check_motion(np.array([0.5, 0.0, 0.089]), 0.5, False, False) == "depth"
     assert monitor.check_motion(np.array([0.5, 0.0, 0.095]), 1.0, False, False) == "timeout"
+
+
+def test_profile_positions_of_many_times_are_those_of_one_at_a_time() -> None:
+    start, goal = pose((0.5, 0.0, 0.1)), pose((0.53, -0.02, 0.06))
+    for speed in (0.1, 0.01, 1.0):  # trapezoid, long cruise, triangle
+        profile = TrapezoidProfile(start, goal, speed)
+        times = np.concatenate([[0.0, -0.001], np.arange(1, int(profile.duration * 1000) + 50) * 0.001])
+        one_by_one = np.array([profile.position_at(float(t), np.empty(3)) for t in times])
+        np.testing.assert_array_equal(profile.positions_at(times), one_by_one)
+    still = TrapezoidProfile(start, start, 0.1)
+    np.testing.assert_array_equal(still.positions_at(np.array([0.0, 0.5])), [start[:3, 3]] * 2)
+
+
+def test_press_monitor_over_many_unloaded_cycles_ends_where_cycle_by_cycle_does() -> None:
+    limits = SafetyLimits()
+    down = np.array([0.0, 0.0, -1.0])
+    z = 0.1 - np.arange(1, 301) * 1e-4  # 0.1 mm per cycle, 30 mm in all
+    positions = np.column_stack([np.full(300, 0.5), np.zeros(300), z])
+    elapsed = np.arange(1, 301) * 0.001
+    cases = [  # (stop, setpoint done from this cycle on, at rest from this cycle on)
+        (StopCondition(force_above=38.0, depth=0.012, timeout=5.0), 300, 300),  # depth
+        (StopCondition(force_above=38.0, depth=0.05, timeout=0.25), 300, 300),  # timeout first
+        (StopCondition(force_above=38.0, depth=0.05, timeout=5.0), 100, 150),  # held short: done and at rest
+        (StopCondition(force_above=38.0, depth=0.05, timeout=5.0), 300, 300),  # nothing ends it
+    ]
+    for stop, done_from, rest_from in cases:
+        done, rest = np.arange(300) >= done_from, np.arange(300) >= rest_from
+        stepwise = PressMonitor(stop, np.array([0.5, 0.0, 0.1]), down, 0.05, limits)
+        expected = None
+        for i in range(300):
+            reason = stepwise.check_motion(positions[i], float(elapsed[i]), bool(done[i]), bool(rest[i]))
+            if reason is not None:
+                expected = (i, reason)
+                break
+        batch = PressMonitor(stop, np.array([0.5, 0.0, 0.1]), down, 0.05, limits)
+        depths, first, reason = batch.check_motion_many(positions, elapsed, done, rest)
+        assert (None if first is None else (first, reason)) == expected
+        assert batch.depth == pytest.approx(stepwise.depth, abs=1e-15)
+        assert depths[:10] == pytest.approx(np.arange(1, 11) * 1e-4)
+    assert PressMonitor(cases[0][0], np.zeros(3), down, 0.05, limits).unloaded_cannot_stop()

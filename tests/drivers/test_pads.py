@@ -113,3 +113,22 @@ def test_sphere_pushes_along_its_normal() -> None:
     # Off-centre modules are pushed away from the sphere's axis.
     assert np.all(np.sign(forces[touching, 0]) == np.sign(lateral)) or np.all(np.abs(lateral) < 1e-9)
     assert DEFAULT_T_EE_SKIN[2, 3] == pytest.approx(0.035)
+
+
+def test_clear_of_world_is_exactly_where_no_pad_touches() -> None:
+    world = World()
+    world.add(plate_fixture(), (0.55, 0.0), 0.0)  # top at 10 mm
+    pads = PadArray(world, nominal_module_positions())
+    heights = np.linspace(0.005, 0.015, 101)  # the skin's sensing surface from 5 mm into the plate to 5 mm above it
+    T = skin_pose(0.55, 0.0, 0.0)
+    clear = pads.clear_of_world(heights, T)
+    assert clear.any() and not clear.all()
+    for z, free in zip(heights, clear, strict=True):
+        T[2, 3] = z
+        forces, _ = pads.evaluate(T)
+        if free:
+            assert not forces.any()
+    assert not clear[heights < 0.010].any()  # below the plate's top: never clear (the surface must be looked at)
+    T[2, 3] = 0.009
+    pads.evaluate(T)  # pressed: the pads hold shear anchors until a lookup sees them released
+    assert not pads.clear_of_world(np.array([0.5]), T).any()

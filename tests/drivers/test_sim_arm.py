@@ -204,3 +204,36 @@ def test_deterministic_presses() -> None:
         results.append(arm.press(StopCondition(force_above=6.0, depth=0.04), speed=0.01))
     assert results[0].depth == results[1].depth and results[0].duration == results[1].duration
     assert results[0].state.wrench == pytest.approx(results[1].state.wrench, abs=0)
+
+
+def _vertex_cycle(arm: SimArm, x: float) -> list[object]:
+    """A vertex of an exploration: travel above it, a guarded descent, a press into the object, back up."""
+    arm.set_impedance(ImpedanceParams(stiffness=(2000.0, 2000.0, 1000.0, 200.0, 200.0, 200.0)))
+    above = pose((x, 0.0, 0.12))
+    travel = arm.move_to(above, 0.1)
+    descent = arm.press(StopCondition(force_above=38.0, module_force_above=0.8, depth=0.05, timeout=10.0), 0.05)
+    press = arm.press(
+        StopCondition(force_above=38.0, module_force_above=4.0, skin_force_above=30.0, depth=0.03, timeout=10.0), 0.02
+    )
+    back = arm.move_to(above, 0.1)
+    return [travel, descent, press, back]
+
+
+def test_coasting_through_free_space_gives_the_stepped_motion() -> None:
+    world = World()
+    world.add(plate_fixture(), (0.55, 0.0), 0.0)
+    stepped, coasted = connected_arm(world, coasting=False), connected_arm(world)
+    for x in (0.54, 0.56):
+        expected, got = _vertex_cycle(stepped, x), _vertex_cycle(coasted, x)
+        for a, b in zip(expected[::3], got[::3], strict=True):  # the moves
+            assert a.time_s == b.time_s  # type: ignore[attr-defined]  # the same cycles, to the bit
+            np.testing.assert_allclose(a.T_base_ee, b.T_base_ee, atol=1e-9)  # type: ignore[attr-defined]
+        for a, b in zip(expected[1:3], got[1:3], strict=True):  # the presses
+            assert a.reason == b.reason and len(a.trace["time_s"]) == len(b.trace["time_s"])  # type: ignore[attr-defined]
+            np.testing.assert_array_equal(a.trace["time_s"], b.trace["time_s"])  # type: ignore[attr-defined]
+            np.testing.assert_allclose(a.trace["depth"], b.trace["depth"], atol=1e-9)  # type: ignore[attr-defined]
+            np.testing.assert_allclose(a.trace["force"], b.trace["force"], atol=1e-6)  # type: ignore[attr-defined]
+            assert a.depth == pytest.approx(b.depth, abs=1e-9)  # type: ignore[attr-defined]
+    assert stepped.cycles_coasted == 0
+    assert coasted.cycles_coasted > 0.5 * coasted.time_s / coasted.cycle_s  # most of it was travel through the air
+    np.testing.assert_allclose(stepped.module_forces(), coasted.module_forces(), atol=1e-6)
