@@ -41,6 +41,7 @@ while the skin's normal is within ~45 degrees of base -z), and adhesion.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -226,6 +227,18 @@ class PadArray:
         self._buffer_spring = np.zeros((self.n_modules, 2))
         self._free_key: int | None = None
         self._lowest_sample = 0.0
+        # Sample forces (M K,), in units of the Hertz stiffness, -> module force vectors (3 M,) stacked over the
+        # module normal forces (M,): one product per cycle gives both. Each sample adds k_h n / K to its
+        # module's force and k_h / K to its normal force; the n entries change with the surface (_refresh).
+        n_points = self.n_modules * self._n_samples
+        columns = np.arange(n_points)
+        module = columns // self._n_samples
+        self._force_map = np.zeros((4 * self.n_modules, n_points))
+        self._force_map[3 * self.n_modules + module, columns] = self.params.hertz_stiffness / self._n_samples
+        self._normal_entries = ((3 * module[:, None] + np.arange(3)).ravel(), np.repeat(columns, 3))
+        self._buffer_delta = np.empty(n_points)
+        self._buffer_force = np.empty(n_points)
+        self._buffer_damping = np.empty(n_points)
 
     def reset(self) -> None:
         """Forget the surface cache and the shear anchors."""
@@ -242,22 +255,14 @@ class PadArray:
         nz = normal[:, 2]
         if facing_down < 0.3:  # height-field contact is meaningless for a skin facing sideways or up
             nz = np.zeros_like(nz)
-        k = self._n_samples
         self._z0 = float(t[2])
         self._a = compression(height, nz, points[:, 2])  # at the cached pose
         self._nz = nz
-        # Sample normal forces (M K,) -> stacked module force vectors (3 M,): each sample adds n / K to its module.
-        W = np.zeros((self.n_modules, 3, self.n_modules * k))
-        columns = np.arange(self.n_modules * k)
-        W[columns // k, :, columns] = normal / k
-        self._W = W.reshape(3 * self.n_modules, self.n_modules * k)
-        self._mean = np.zeros((self.n_modules, self.n_modules * k))
-        self._mean[columns // k, columns] = 1.0 / k
-        self._buffer_delta = np.empty(self.n_modules * k)
-        self._buffer_damping = np.empty(self.n_modules * k)
+        self._nz_bound = float(np.abs(nz).max())
+        self._force_map[self._normal_entries] = (normal * (self.params.hertz_stiffness / self._n_samples)).ravel()
         self._centres_xy0 = (self.module_positions @ R.T + t)[:, :2]
         self._G = wrench_matrix((self.module_positions - self.moment_reference) @ R.T)
-        self._GW = self._G @ self._W
+        self._GW: np.ndarray | None = None  # without shear, the wrench straight from the sample forces (on first use)
         self._R = R.copy()
         self._cache_key = (float(t[0]), float(t[1]), R.copy())
 
@@ -318,29 +323,40 @@ class PadArray:
                 self._anchor_set = False
                 self._contact = None
             return self._zero, self._zero_wrench
-        # normal_force() with the fewest temporaries: this runs at every simulated cycle.
+        # normal_force() in units of the Hertz stiffness (the force map carries it), with the fewest array
+        # operations: this runs at every simulated cycle in contact.
         np.maximum(delta, 0.0, out=delta)
-        f = np.sqrt(delta)
+        f = np.sqrt(delta, out=self._buffer_force)
         f *= delta
         vz = 0.0 if velocity is None else float(velocity[2])
+        factor_bound, receding = 1.0, False
         if vz != 0.0 and p.damping != 0.0:
             # Hunt-Crossley: d(delta)/dt = -v_z n_z, so the factor is 1 - alpha v_z n_z.
             damping = np.multiply(self._nz, -p.damping * vz, out=self._buffer_damping)
             damping += 1.0
             f *= damping
-        f *= p.hertz_stiffness
+            swing = p.damping * abs(vz) * self._nz_bound
+            factor_bound, receding = 1.0 + swing, swing > 1.0
         bottom = p.bottom_out_fraction * p.thickness
+        backing = 0.0
         if deepest > bottom:
-            f += p.backing_stiffness * np.maximum(delta - bottom, 0.0)
-        # The clip of normal_force(): f < 0 only while the pad recedes faster than 1 / alpha.
-        np.minimum(f, p.max_force, out=f)
-        np.maximum(f, 0.0, out=f)
-        forces = (self._W @ f).reshape(self.n_modules, 3)
+            f += (p.backing_stiffness / p.hertz_stiffness) * np.maximum(delta - bottom, 0.0)
+            backing = p.backing_stiffness * (deepest - bottom)
+        # The clip of normal_force(), where it can bite: the cap beyond a bound on the largest sample force,
+        # the floor (f < 0) only while a pad recedes faster than 1 / alpha.
+        if p.hertz_stiffness * deepest * math.sqrt(deepest) * factor_bound + backing > p.max_force:
+            np.minimum(f, p.max_force / p.hertz_stiffness, out=f)
+        if receding:
+            np.maximum(f, 0.0, out=f)
+        mapped = self._force_map @ f
+        forces = mapped[: 3 * self.n_modules].reshape(self.n_modules, 3)
         if not p.shear:
+            if self._GW is None:
+                self._GW = self._G @ self._force_map[: 3 * self.n_modules]
             return forces, self._GW @ f
         key = self._cache_key
         assert key is not None
-        fn = self._mean @ f
+        fn = mapped[3 * self.n_modules :]
         shift = self._shift
         shift[0] = float(T_base_skin[0, 3]) - key[0]
         shift[1] = float(T_base_skin[1, 3]) - key[1]
