@@ -48,11 +48,15 @@ class DeviceClock:
     The offset ``host_time_ns - device_time`` of the frame with the least latency bounds the
     sampling time of every frame from above; it is tracked as a running minimum that creeps up by
     ``creep_ns`` per frame, so it follows a device clock running slower than the host (150 ppm at
-    150 Hz). The 32-bit microsecond device clock is unwrapped.
+    150 Hz). The 32-bit microsecond device clock is unwrapped. A device clock that runs ``scale``
+    times faster than the host's (a time-compressed simulated skin) is divided by it first.
     """
 
-    def __init__(self, creep_ns: int = 1000) -> None:
+    def __init__(self, creep_ns: int = 1000, scale: float = 1.0) -> None:
+        if not scale > 0:
+            raise ExplorationError(f"device clock scale must be positive, got {scale}")
         self.creep_ns = creep_ns
+        self.scale = scale
         self._offset: int | None = None
         self._last_raw: int | None = None
         self._wraps = 0
@@ -61,7 +65,8 @@ class DeviceClock:
         if self._last_raw is not None and device_time_us < self._last_raw - (1 << 31):
             self._wraps += 1
         self._last_raw = device_time_us
-        return (device_time_us + self._wraps * (1 << 32)) * 1000
+        device_ns = (device_time_us + self._wraps * (1 << 32)) * 1000
+        return device_ns if self.scale == 1.0 else int(round(device_ns / self.scale))
 
     def update(self, frame: SkinFrame) -> int:
         """Feed a frame (in decoding order); returns its estimated sampling time, host ns."""

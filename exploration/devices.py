@@ -28,6 +28,10 @@ from exploration.grid import Box
 RawListener = Callable[[int, Any], None]
 log = logging.getLogger(__name__)
 
+# Unpaced simulated sessions: the simulated skin's clock runs this many times faster than the wall clock.
+# 150 Hz of device time is then 300 frames per wall second, which the host's reader decodes in ~10 % of a core.
+UNPACED_SKIN_CLOCK_SCALE = 2.0
+
 
 @dataclass
 class Devices:
@@ -51,6 +55,9 @@ class Devices:
         What the session file records about the devices (types, world set-up).
     sim_time : callable or None
         The simulated arm's clock (seconds), to report the session's real-time duration.
+    skin_clock_scale : float
+        Seconds of the skin's device clock per host second: 1 for hardware; more for a
+        simulated skin running time-compressed (unpaced), so frames are dated right.
     """
 
     arm: Arm
@@ -61,6 +68,7 @@ class Devices:
     table_height: float | None = None
     description: dict[str, Any] = field(default_factory=dict)
     sim_time: Callable[[], float] | None = None
+    skin_clock_scale: float = 1.0
     world: Any = None  # the simulated world, when simulated
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
@@ -195,12 +203,18 @@ def simulated_devices(
     # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
     # must not read as a silent device during the connection handshake.
     options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
+    if not pacing:
+        # Unpaced, no device keeps to the wall clock: the arm runs as fast as it computes, the skin's clock
+        # UNPACED_SKIN_CLOCK_SCALE times faster than real time (its frames keep their device-time spacing).
+        # A session waits for skin frames at every vertex; the host decodes this rate with room to spare.
+        options.update(sim_clock_scale=UNPACED_SKIN_CLOCK_SCALE)
     if not pacing and skin_transport == "pty":
         # Faster than real time, the skin device runs in a process of its own, and so does the arm's 1 kHz
         # loop (as a real arm's runs on its controller): in one interpreter the skin's threads take its lock
         # from the physics at every frame (drivers.sim.skin_process, drivers.sim.arm_process).
         options.update(sim_process=True)
     options.update(skin_options or {})
+    description["skin"]["clock_scale"] = float(options.get("sim_clock_scale", 1.0))
     separate = bool(options.get("sim_process"))
     sim_arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)
     arm: Any = sim_arm
@@ -231,6 +245,7 @@ def simulated_devices(
     devices.skin = skin
     devices.skin_transport = "can" if skin_transport == "can" else "serial"
     devices.sim_time = lambda: float(arm.state().time_s)
+    devices.skin_clock_scale = float(options.get("sim_clock_scale", 1.0))
     if world.objects:
         lows, highs = zip(*(o.world_bounds() for o in world.objects), strict=True)
         low, high = np.min(lows, axis=0), np.max(highs, axis=0)

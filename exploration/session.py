@@ -301,7 +301,7 @@ def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float
             f"the skin's frames carry no forces ({devices.skin_transport} stream of counts only): give a calibration "
             "file with force models (vtac calibrate force)"
         ) from None
-    clock = DeviceClock()
+    clock = DeviceClock(scale=devices.skin_clock_scale)
     for frame in frames:
         clock.update(frame)
     return clock

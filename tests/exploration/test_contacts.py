@@ -116,3 +116,21 @@ def test_device_clock_bounds_sampling_times_by_the_least_latency() -> None:
     # The device clock wraps after 2^32 us: unwrapped, time keeps increasing.
     wrapped = SkinFrame(9, 5, base + ((1 << 32) + 5) * 1000 + 500_000, np.zeros((36, 4), np.uint16), None)
     assert 0 <= clock.update(wrapped) - (base + ((1 << 32) + 5) * 1000) <= 0.5e6
+
+
+def test_device_clock_of_a_time_compressed_skin_dates_frames_in_host_time() -> None:
+    from exploration.controller import DeviceClock
+
+    # The device's clock runs twice as fast as the host's: 6.667 ms of device time between frames, 3.333 ms of host time.
+    clock, unscaled = DeviceClock(creep_ns=0, scale=2.0), DeviceClock(creep_ns=0)
+    base = 5_000_000_000
+    latencies_ms = [2.0, 0.5, 1.0, 3.0, 0.7]
+    for k, latency in enumerate(latencies_ms):
+        device_us = 1_000_000 + k * 6667
+        sampled = base + round(device_us * 1000 / 2.0)
+        frame = SkinFrame(k, device_us, sampled + int(latency * 1e6), np.zeros((36, 4), np.uint16), None)
+        estimate, naive = clock.update(frame), unscaled.update(frame)
+        if k >= 1:  # from the least-latency frame on
+            assert 0 <= estimate - sampled <= 0.5e6 + 1
+    # Read as a real-time clock, the device seems to run ahead and the latency of the last frame is lost.
+    assert naive - sampled > 0.6e6
