@@ -108,7 +108,8 @@ def main() -> None:
     print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")
     print(f"  per vertex: {sim / result.vertices:.2f} s simulated, {result.duration_s / result.vertices * 1e3:.0f} ms wall")
     print(f"  reference, same arm commands, arm alone     {ref_wall:8.2f} s wall for {ref_sim:.1f} s: {ref_sim / ref_wall:.1f} x")
-    print(f"  on CPU time (less sensitive to a busy host) session {sim / cpu:.1f} x, arm alone {ref_sim / ref_cpu:.1f} x")
+    # The session's CPU time includes the arm process polling for its next call between calls (SPIN_S).
+    print(f"  on CPU time (incl. the arm's polling)      session {sim / cpu:.1f} x, arm alone {ref_sim / ref_cpu:.1f} x")
     print(f"  session wall / arm-alone wall               {result.duration_s / ref_wall:8.2f}")
     print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")

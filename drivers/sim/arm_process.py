@@ -21,8 +21,10 @@ from __future__ import annotations
 import itertools
 import multiprocessing
 import multiprocessing.connection
+import os
 import signal
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -32,7 +34,22 @@ from drivers.errors import DeviceError, DeviceNotConnected
 from drivers.sim.skin_process import end_with_parent
 
 _CALLS = ("connect", "close", "state", "set_impedance", "move_to", "press", "recover")
+# Between calls the child polls for the next one this long before it blocks. A session sends its calls a
+# few milliseconds apart (it waits for skin frames between them): a child that slept through each gap woke
+# each time on a CPU gone idle, with its caches taken by the skin and the host, and computed its next
+# motion 25-35 % slower (the exploration benchmark: 7.5 s of arm CPU alone, 10 s with 8 ms gaps between calls).
+SPIN_S = 0.05
 _ANSWER_TIMEOUT_S = 600.0  # a press or move is bounded by its own (simulated) timeout; this bounds a hung child
+
+
+def _wait_for_call(connection: multiprocessing.connection.Connection, spin_s: float = SPIN_S) -> None:
+    """Return once a call is waiting: polling for up to ``spin_s`` s, then blocking."""
+    deadline = time.monotonic() + spin_s
+    while time.monotonic() < deadline:
+        if connection.poll(0):
+            return
+        os.sched_yield()  # anybody else runnable on this CPU goes first
+    connection.poll(None)
 
 
 def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: multiprocessing.connection.Connection) -> None:
@@ -53,6 +70,7 @@ def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: m
     end_with_parent()
     while True:
         try:
+            _wait_for_call(connection)
             number, call, args, kwargs = connection.recv()
         except (EOFError, OSError):  # the parent is gone
             break

@@ -68,20 +68,33 @@ def test_errors_cross_with_their_types_and_the_arm_goes_on() -> None:
         arm.state()
 
 
+class _SignallingArm(SimArm):
+    """Sets ``running`` (an event shared with the forked child) as a press starts in the child."""
+
+    def __init__(self, *args: object, running: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.running = running
+
+    def press(self, *args: object, **kwargs: object) -> object:  # type: ignore[override]
+        self.running.set()  # type: ignore[attr-defined]
+        return super().press(*args, **kwargs)  # type: ignore[arg-type]
+
+
 def test_stop_from_another_thread_interrupts_a_running_press() -> None:
+    import multiprocessing
+
+    running = multiprocessing.get_context("fork").Event()
     # Measurement noise keeps the arm stepping cycle by cycle (no coasting through free space), so the press
     # below takes seconds of wall time.
-    arm = SimArmProcess(SimArm(world(), pacing=False, wrench_noise_std=(0.01, 0.0)))
+    arm = SimArmProcess(_SignallingArm(world(), pacing=False, wrench_noise_std=(0.01, 0.0), running=running))
     try:
         arm.connect()
         arm.set_impedance(IMPEDANCE)
         arm.move_to(pose((0.35, 0.0, 0.2)), 0.1)  # above bare table, far from it: a long press in free space
         slow = StopCondition(force_above=38.0, depth=0.15, timeout=100.0)
         outcome: list[BaseException] = []
-        started = threading.Event()
 
         def press() -> None:
-            started.set()
             try:
                 arm.press(slow, speed=0.001)  # 150 s of simulated time: still running when stopped
             except DeviceError as exc:
@@ -89,7 +102,7 @@ def test_stop_from_another_thread_interrupts_a_running_press() -> None:
 
         worker = threading.Thread(target=press)
         worker.start()
-        started.wait(5.0)
+        assert running.wait(10.0)  # the press runs in the child
         arm.stop()
         worker.join(30.0)
         assert not worker.is_alive() and len(outcome) == 1 and isinstance(outcome[0], MotionAborted)
@@ -118,3 +131,21 @@ def test_stop_has_taken_effect_when_it_returns() -> None:
 def test_a_paced_arm_stays_in_process() -> None:
     with pytest.raises(DeviceError, match="paced"):
         SimArmProcess(SimArm(World(), pacing=True))
+
+
+@pytest.mark.parametrize("spin_s", [0.0, 0.01, 5.0])
+def test_the_child_waits_for_its_next_call_polling_then_blocking(spin_s: float) -> None:
+    import multiprocessing
+
+    from drivers.sim.arm_process import _wait_for_call
+
+    parent, child = multiprocessing.Pipe()
+    sender = threading.Timer(0.2, lambda: parent.send(("call", 1)))  # after the short spins have given up
+    sender.start()
+    try:
+        _wait_for_call(child, spin_s=spin_s)
+        assert child.poll(0) and child.recv() == ("call", 1)
+    finally:
+        sender.cancel()
+        parent.close()
+        child.close()
