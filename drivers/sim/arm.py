@@ -14,6 +14,12 @@ external wrench ``w_ext`` is the sum of the skin's pad forces
 (:mod:`drivers.sim.pads`) with its moment about the TCP: the arm feels exactly the
 module forces that :meth:`SimArm.module_forces` hands to the simulated skin.
 
+Out of contact (every footprint sample above the world's highest surface) the
+dynamics are linear per axis, and an unpaced, noise-free arm *coasts*: it
+integrates up to ``COAST_CYCLES`` cycles at once (:mod:`drivers.sim.coasting`),
+checking the command's stop and settle conditions cycle by cycle on the result.
+Simulated times are those of stepping to the bit, states equal to rounding.
+
 Simulated time advances only while a command runs (``move_to``, ``press``,
 ``settle``, ``step``); between commands the arm holds its state. Without
 ``pacing`` it runs as fast as it can (well above real time); with it, every
