@@ -203,16 +203,16 @@ def simulated_devices(
     # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
     # must not read as a silent device during the connection handshake.
     options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
-    if not pacing:
-        # Unpaced, no device keeps to the wall clock: the arm runs as fast as it computes, the skin's clock
-        # UNPACED_SKIN_CLOCK_SCALE times faster than real time (its frames keep their device-time spacing).
-        # A session waits for skin frames at every vertex; the host decodes this rate with room to spare.
-        options.update(sim_clock_scale=UNPACED_SKIN_CLOCK_SCALE)
     if not pacing and skin_transport == "pty":
         # Faster than real time, the skin device runs in a process of its own, and so does the arm's 1 kHz
         # loop (as a real arm's runs on its controller): in one interpreter the skin's threads take its lock
         # from the physics at every frame (drivers.sim.skin_process, drivers.sim.arm_process).
-        options.update(sim_process=True)
+        # And no device keeps to the wall clock: the arm runs as fast as it computes, the skin's clock
+        # UNPACED_SKIN_CLOCK_SCALE times faster than real time (its frames keep their device-time spacing).
+        # A session waits for skin frames at every vertex; the host decodes this rate with room to spare.
+        # Not on virtual CAN: its device and bus share the host's interpreter with the arm, and twice the
+        # frames made a session twice as slow (holder, 130 vertices: 35 -> 74 s).
+        options.update(sim_process=True, sim_clock_scale=UNPACED_SKIN_CLOCK_SCALE)
     options.update(skin_options or {})
     description["skin"]["clock_scale"] = float(options.get("sim_clock_scale", 1.0))
     separate = bool(options.get("sim_process"))

@@ -32,3 +32,15 @@ def test_object_and_pose_are_random_for_the_seed_and_reproducible() -> None:
     assert {resolve_object(SessionConfig(seed=s)).name for s in range(12)} != {first.name}  # the seed picks
     given = resolve_object(SessionConfig(seed=4).replace(object__name="ruler", object__pose=(0.5, 0.0, 0.0)))
     assert (given.name, given.pose) == ("ruler", (0.5, 0.0, 0.0))
+
+
+@pytest.mark.parametrize(("transport", "scale"), [("pty", 2.0), ("can", 1.0)])
+def test_unpaced_simulated_skin_runs_time_compressed_in_its_own_process_only(transport: str, scale: float) -> None:
+    from exploration.devices import UNPACED_SKIN_CLOCK_SCALE, simulated_devices
+
+    assert UNPACED_SKIN_CLOCK_SCALE == 2.0
+    with simulated_devices("hairpin", (0.55, 0.02, 0.3), seed=5, skin_transport=transport) as devices:
+        assert devices.skin_clock_scale == scale == devices.description["skin"]["clock_scale"]
+        frames = devices.skin.wait_frames(5, timeout=5.0)
+    # Compressed or not, the frames keep the device's own spacing (150 Hz of device time).
+    assert {b.device_time_us - a.device_time_us for a, b in zip(frames, frames[1:], strict=False)} <= {6666, 6667}
