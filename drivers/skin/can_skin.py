@@ -80,7 +80,6 @@ class CanSkin(StreamingSkin):
         self._notifier: can.Notifier | None = None
         self._decoder = CanCycleDecoder()
         self._decoder_lock = threading.Lock()
-        self._stop = threading.Event()
         self._bus_failed = threading.Event()
         self._supervisor: threading.Thread | None = None
         self._answers: dict[int, tuple[threading.Event, list[Any]]] = {}
@@ -116,20 +115,9 @@ class CanSkin(StreamingSkin):
     def close(self) -> None:
         if not self._connected and self._supervisor is None:
             return
-        if self._bus is not None:
-            try:
-                self._send_command(MessageType.STOP_STREAM)
-            except DeviceError:
-                pass
-        self._connected = False
-        self._stop.set()
-        if self._supervisor is not None:
-            self._supervisor.join(timeout=2.0)
-            self._supervisor = None
-        self._close_bus()
-        self._hub.wake()
-        if self.device is not None:
-            self.device.close()
+        stop_streaming = (lambda: self._send_command(MessageType.STOP_STREAM)) if self._bus is not None else None
+        self._shut_down_link(self._supervisor, stop_streaming, self._close_bus)
+        self._supervisor = None
 
     def identify(self) -> SkinIdentity:
         self._require_connected()

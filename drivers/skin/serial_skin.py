@@ -105,7 +105,6 @@ class SerialSkin(StreamingSkin):
         self._pending: dict[int, _Pending] = {}
         self._pending_lock = threading.Lock()
         self._host_sequence = 0
-        self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._identity: SkinIdentity | None = None
         self._backoff = Backoff(config.backoff_initial, config.backoff_max)
@@ -140,21 +139,9 @@ class SerialSkin(StreamingSkin):
     def close(self) -> None:
         if not self._connected and self._thread is None:
             return
-        port = self._port
-        if port is not None:
-            try:
-                self._send(MessageType.STOP_STREAM)
-            except DeviceError:
-                pass  # the link is already gone: nothing to stop
-        self._connected = False
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        self._close_port()
-        self._hub.wake()
-        if self.device is not None:
-            self.device.close()
+        stop_streaming = (lambda: self._send(MessageType.STOP_STREAM)) if self._port is not None else None
+        self._shut_down_link(self._thread, stop_streaming, self._close_port)
+        self._thread = None
 
     def identify(self) -> SkinIdentity:
         """Ask the device for its identity (serial number, firmware, module count); ``DeviceTimeout`` if it does not answer."""

@@ -89,6 +89,7 @@ class StreamingSkin:
         self._connected = False
         self._lock = threading.Lock()
         self._fatal: DeviceError | None = None  # why a reader thread died; raised to every later consumer
+        self._stop = threading.Event()  # set by close(): the backend's threads end
 
     # --------------------------------------------------------------- lifecycle (backends extend)
     def __enter__(self) -> StreamingSkin:
@@ -184,6 +185,27 @@ class StreamingSkin:
         return out
 
     # -------------------------------------------------------------------------------- backends
+    device: Any = None  # a simulated skin the backend owns: started by connect(), closed by close()
+
+    def _shut_down_link(
+        self, worker: threading.Thread | None, stop_streaming: Callable[[], None] | None, close_link: Callable[[], None]
+    ) -> None:
+        """Close a live link: ask the device to stop streaming (``None``: the link is down), end the
+        supervising thread, close the link, wake every waiting consumer, close an owned simulated device."""
+        if stop_streaming is not None:
+            try:
+                stop_streaming()
+            except DeviceError:
+                pass  # the link is already gone: nothing to stop
+        self._connected = False
+        self._stop.set()
+        if worker is not None:
+            worker.join(timeout=2.0)
+        close_link()
+        self._hub.wake()
+        if self.device is not None:
+            self.device.close()
+
     def _closed(self) -> bool:
         return not self._connected
 
