@@ -386,7 +386,7 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
 
     from recognition import improved
     from recognition.cache import DescriptorCache
-    from recognition.evaluate import bootstrap_ci
+    from recognition.evaluate import bootstrap_ci, confusion_matrix
     from recognition.model_io import load_model, save_model
 
     report: dict = {}
@@ -405,9 +405,7 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
         correct = (labels == truth).astype(float)
         low, high = bootstrap_ci(correct, resamples=10000)
         classes = sorted(set(yv))
-        confusion = np.zeros((len(classes), len(classes)), dtype=int)
-        for a, b in zip(truth, labels, strict=True):
-            confusion[classes.index(a), classes.index(b)] += 1
+        confusion = confusion_matrix(classes, truth, labels)
         per_class = {c: float(correct[truth == c].mean()) for c in classes if (truth == c).any()}
         key = f"{bench}|{tactile}"
         report[key] = {"accuracy": float(correct.mean()), "ci95": [low, high], "n": len(truth), "per_class": per_class,

@@ -255,7 +255,8 @@ def _pipeline_for(transfer: str, pipeline: str | None) -> str:
     return "cmr" if transfer == "none" else "tl-cmr"
 
 
-def _confusion(labels: Sequence[str], truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+def confusion_matrix(labels: Sequence[str], truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """Counts ``(L, L)``: row the true label, column the predicted one, in the order of ``labels``."""
     index = {label: i for i, label in enumerate(labels)}
     matrix = np.zeros((len(labels), len(labels)), dtype=np.int64)
     for t, p in zip(truth, predicted, strict=True):
@@ -318,7 +319,7 @@ def _cell(descriptor: str, transfer: str, config: PipelineConfig, labels: Sequen
     return CellResult(
         descriptor=descriptor, transfer=transfer, classifier=config.classifier, pipeline=config.type,
         accuracy=float(correct.mean()), n_scored=len(truth), labels=tuple(labels),
-        confusion=_confusion(labels, truth, predicted), ci95=bootstrap_ci(correct, resamples=resamples, seed=seed),
+        confusion=confusion_matrix(labels, truth, predicted), ci95=bootstrap_ci(correct, resamples=resamples, seed=seed),
     )
 
 
