@@ -109,6 +109,20 @@ def inverse_static_force(force: float, params: PadParams) -> float:
     return float(brentq(lambda d: float(normal_force(np.array(d), 0.0, params)) - force, 0.0, 10 * params.thickness))
 
 
+def _coulomb_slip(
+    spring: np.ndarray, anchor: np.ndarray, point_xy: np.ndarray, force_normal: np.ndarray, params: PadParams
+) -> None:
+    """Coulomb: cap the spring forces ``(M, 2)`` N at ``mu`` x the normal force, in place; the anchors
+    of the pads that slip are dragged along (in place) so that their springs carry just the cap."""
+    magnitude = np.hypot(spring[:, 0], spring[:, 1])
+    limit = params.friction_coefficient * force_normal
+    slipping = magnitude > limit
+    if slipping.any():
+        scale = limit[slipping] / magnitude[slipping]
+        spring[slipping] *= scale[:, None]
+        anchor[slipping] = point_xy[slipping] + spring[slipping] / params.shear_stiffness
+
+
 def shear_step(
     anchor_xy: np.ndarray, point_xy: np.ndarray, force_normal: np.ndarray, params: PadParams
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -136,13 +150,7 @@ def shear_step(
         anchor[fresh] = point_xy[fresh]
     spring = np.subtract(anchor, point_xy)
     spring *= params.shear_stiffness
-    magnitude = np.hypot(spring[:, 0], spring[:, 1])
-    limit = params.friction_coefficient * force_normal
-    slipping = magnitude > limit
-    if slipping.any():  # Coulomb: the spring force is capped and the anchor dragged along
-        scale = limit[slipping] / magnitude[slipping]
-        spring[slipping] *= scale[:, None]
-        anchor[slipping] = point_xy[slipping] + spring[slipping] / params.shear_stiffness
+    _coulomb_slip(spring, anchor, point_xy, force_normal, params)
     if not all_in_contact:
         anchor[~contact] = np.nan
         spring[~contact] = 0.0
@@ -381,13 +389,7 @@ class PadArray:
         if idle is not None:
             spring[idle] = 0.0  # idle pads have no anchor (NaN): no shear
         spring *= p.shear_stiffness
-        magnitude = np.hypot(spring[:, 0], spring[:, 1])
-        limit = fn * p.friction_coefficient
-        slipping = magnitude > limit
-        if slipping.any():  # Coulomb: the spring force is capped and the anchor dragged along
-            scale = limit[slipping] / magnitude[slipping]
-            spring[slipping] *= scale[:, None]
-            self._anchor[slipping] = centres[slipping] + spring[slipping] / p.shear_stiffness
+        _coulomb_slip(spring, self._anchor, centres, fn, p)
         return spring
 
     def state(self, T_base_skin: np.ndarray, velocity: np.ndarray | None = None) -> PadContactState:
