@@ -356,8 +356,7 @@ class SimulatedSkin:
             raise ConfigError(f"dead modules must be in 0..{N_MODULES - 1}")
         self.force_source: ForceSource = force_source if force_source is not None else ScriptedLoad()
         self.seed = seed
-        self.serial_number = serial_number if serial_number is not None else 0x5C000000 + (seed & 0xFFFFFF)
-        self.model = OptoelectronicModel.from_seed(seed, serial_number=format_serial_number(self.serial_number))
+        self.serial_number, self.model = device_identity(seed, serial_number)
         self.noise_counts = noise_counts
         self.drift_counts = drift_counts
         self.drift_period_s = drift_period_s
@@ -707,6 +706,12 @@ class SimulatedSkin:
 
     def _now_us(self) -> int:
         return self._anchor_device_us + int(round((time.monotonic() - self._anchor_wall) * self.clock_scale * 1e6))
+
+
+def device_identity(seed: int, serial_number: int | None = None) -> tuple[int, OptoelectronicModel]:
+    """A simulated device's serial number (default: from its seed) and its optics, which follow from both."""
+    number = serial_number if serial_number is not None else 0x5C000000 + (seed & 0xFFFFFF)
+    return number, OptoelectronicModel.from_seed(seed, serial_number=format_serial_number(number))
 
 
 def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None, **_: Any) -> StreamingSkin:

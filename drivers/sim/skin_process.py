@@ -10,8 +10,8 @@ process (the host's serial driver still reading it in-process) by 6-9 %.
 :class:`SkinProcess` starts the same :class:`SimulatedSkin` firmware in a child
 process on a pseudo-terminal; the host's real serial driver opens the pty as
 before. Module forces cross the process boundary through :class:`ForceBoard`, a
-memory-mapped file the simulated arm writes at every cycle it is in contact and
-the device reads once per sample (a sequence lock makes every read one
+memory-mapped file the simulated arm writes while it is in contact (every few
+cycles and at the end of every command) and the device reads once per sample (a sequence lock makes every read one
 consistent cycle). Fault injection (:meth:`SkinProcess.disconnect`,
 :meth:`~SkinProcess.corrupt_next`, ...) and the device counters go over a pipe.
 The child ends when the host closes it or dies.
@@ -33,9 +33,8 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import DeviceError
+from drivers.sim.skin import SimulatedSkin, device_identity
 from drivers.skin.base import N_MODULES
-from drivers.skin.codec import format_serial_number
-from drivers.skin.optics import OptoelectronicModel
 
 # Layout of the board (float64 slots): a sequence number (odd while a write is under way), the module
 # forces in the base frame (N_MODULES x 3, N) and the rotation base <- skin (3 x 3).
@@ -141,8 +140,6 @@ def _device_main(connection: multiprocessing.connection.Connection, board_path: 
     """The child: a SimulatedSkin on a pty, serving the parent's requests until told to stop or orphaned."""
     # Ctrl-C reaches the whole process group: the host decides what an interrupt does (retract, then close).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from drivers.sim.skin import SimulatedSkin
-
     board = ForceBoard(board_path) if board_path is not None else None
     device = SimulatedSkin(board, **options)
 
@@ -201,10 +198,7 @@ class SkinProcess:
         self.board = board
         self.options = options
         # The device's identity and optics follow from its seed: the same on both sides of the pipe.
-        seed = int(options.get("seed", 0))
-        serial_number = options.get("serial_number")
-        self.serial_number: int = serial_number if serial_number is not None else 0x5C000000 + (seed & 0xFFFFFF)
-        self.model = OptoelectronicModel.from_seed(seed, serial_number=format_serial_number(self.serial_number))
+        self.serial_number, self.model = device_identity(int(options.get("seed", 0)), options.get("serial_number"))
         self._process: Any = None
         self._connection: multiprocessing.connection.Connection | None = None
         self._lock = threading.Lock()
