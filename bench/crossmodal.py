@@ -357,28 +357,6 @@ def run_study(root: Path, benches: list[str], workers: int, out: Path, variants:
     return results
 
 
-def plot_confusion(confusion: np.ndarray, classes: list[str], title: str, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.5, 6.5))
-    ax.imshow(confusion, cmap="Blues")
-    ax.set_xticks(range(len(classes)), classes, rotation=90)
-    ax.set_yticks(range(len(classes)), classes)
-    for i, j in zip(*np.nonzero(confusion), strict=True):
-        ax.text(j, i, str(confusion[i, j]), ha="center", va="center", fontsize=8,
-                color="white" if confusion[i, j] > confusion.max() / 2 else "black")
-    ax.set_xlabel("predicted")
-    ax.set_ylabel("true")
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], workers: int, out: Path,
                  figures: Path | None) -> dict:
     """The improved pipeline through its public API (train, save, reload, recognise): accuracy, 95 % CI, per class, confusion."""
@@ -386,7 +364,7 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
 
     from recognition import improved
     from recognition.cache import DescriptorCache
-    from recognition.evaluate import bootstrap_ci, confusion_matrix
+    from recognition.evaluate import bootstrap_ci, confusion_matrix, plot_confusion
     from recognition.model_io import load_model, save_model
 
     report: dict = {}
@@ -415,8 +393,8 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
               f"d = {recognizer.feature_model.n_components_}), reloaded model identical: {same}", flush=True)
         print("  per class: " + ", ".join(f"{c} {100 * a:.0f}" for c, a in per_class.items()), flush=True)
         if figures is not None:
-            plot_confusion(confusion, classes, f"tl-cmr-plus, benchmark {bench} ({tactile}): {100 * correct.mean():.1f} %",
-                           figures / f"crossmodal-confusion-{bench}-{tactile}.png")
+            plot_confusion(confusion, classes, figures / f"crossmodal-confusion-{bench}-{tactile}.png",
+                           f"tl-cmr-plus, benchmark {bench} ({tactile}): {100 * correct.mean():.1f} %")
     out.mkdir(parents=True, exist_ok=True)
     (out / "final.json").write_text(json.dumps(report, indent=1))
     return report

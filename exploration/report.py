@@ -54,36 +54,6 @@ def render_cloud(points: np.ndarray, path: Path, title: str, *, color: str = "ta
     return path
 
 
-def render_confusion(confusion: np.ndarray, labels: tuple[str, ...], path: Path, title: str) -> Path:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.2, 6.4), dpi=110)
-    totals = confusion.sum(axis=1, keepdims=True)
-    rates = np.divide(confusion, totals, out=np.zeros(confusion.shape, dtype=float), where=totals > 0)
-    image = ax.imshow(rates, cmap="Blues", vmin=0, vmax=1)
-    ax.set_xticks(range(len(labels)), labels, rotation=60, ha="right", fontsize=8)
-    ax.set_yticks(range(len(labels)), labels, fontsize=8)
-    for i in range(len(labels)):
-        for j in range(len(labels)):
-            if confusion[i, j]:
-                ax.text(
-                    j,
-                    i,
-                    str(int(confusion[i, j])),
-                    ha="center",
-                    va="center",
-                    fontsize=7,
-                    color="white" if rates[i, j] > 0.5 else "black",
-                )
-    ax.set_xlabel("recognised")
-    ax.set_ylabel("true object")
-    ax.set_title(title, fontsize=10)
-    fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04, label="fraction of the true object's clouds")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
 def render_overview(visual: np.ndarray, tactile: np.ndarray, path: Path, caption: str) -> Path:
     """Seen vs touched side by side (the README's picture)."""
     plt = _pyplot()
@@ -202,14 +172,16 @@ def write_report(result: DemoResult) -> Path:
             f"Tactile cloud of {first.truth}",
             render_cloud(first.cloud, figures / f"tactile-{first.truth}.png", f"{first.truth}: live tactile exploration").name,
         ))
+    from recognition.evaluate import plot_confusion  # scikit-learn and the rest: only once a report is written
+
     cells = _confusion_cells(result)
     for stem, title in CONFUSIONS:
         cell = cells.get(stem)
         if cell is not None:
             images.append((
                 title,
-                render_confusion(cell.confusion, cell.labels, figures / f"confusion-{stem}.png",
-                                 f"{title}\non {cell.n_scored} tactile clouds: {100 * cell.accuracy:.1f} %").name,
+                plot_confusion(cell.confusion, cell.labels, figures / f"confusion-{stem}.png",
+                               f"{title}\non {cell.n_scored} tactile clouds: {100 * cell.accuracy:.1f} %").name,
             ))
 
     rows = comparison_rows(result)

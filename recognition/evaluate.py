@@ -587,39 +587,46 @@ def write_report(evaluation: Evaluation, directory: str | os.PathLike[str]) -> l
         **cell, "mode": evaluation.mode, "labels": list(best.labels), "matrix": best.confusion.tolist(),
         "rows": "true label", "columns": "predicted label", "bootstrap": dict(evaluation.bootstrap),
     }, indent=2), encoding="utf-8")
-    png_path = out / "confusion.png"
-    _plot_confusion(best, png_path)
+    ci = f" ({best.ci_text()})" if best.ci95 is not None else ""
+    title = f"{best.pipeline}: {best.descriptor} + {best.transfer}, {best.classifier}: {100 * best.accuracy:.1f} %{ci}"
+    png_path = plot_confusion(best.confusion, best.labels, out / "confusion.png", title)
     return [csv_path, json_path, png_path]
 
 
-def _plot_confusion(result: CellResult, path: Path) -> None:
+def plot_confusion(confusion: np.ndarray, labels: Sequence[str], path: str | os.PathLike[str], title: str) -> Path:
+    """A confusion matrix as PNG: each row's share of its true class, coloured, with the counts written in.
+
+    Rows are true labels, columns predicted ones, in the order of ``labels``; returns the path.
+    """
     # Figure + Agg canvas directly: no pyplot, no global backend switch in a library.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    n = len(result.labels)
+    confusion = np.asarray(confusion)
+    n = len(labels)
     size = max(4.0, 0.45 * n + 2.0)
     figure = Figure(figsize=(size, size))
     FigureCanvasAgg(figure)
     axes = figure.add_subplot()
-    row_sums = result.confusion.sum(axis=1, keepdims=True)
-    normalised = np.divide(result.confusion, row_sums, out=np.zeros(result.confusion.shape), where=row_sums > 0)
+    row_sums = confusion.sum(axis=1, keepdims=True)
+    normalised = np.divide(confusion, row_sums, out=np.zeros(confusion.shape), where=row_sums > 0)
     image = axes.imshow(normalised, vmin=0.0, vmax=1.0, cmap="Blues")
-    axes.set_xticks(range(n), result.labels, rotation=90)
-    axes.set_yticks(range(n), result.labels)
+    axes.set_xticks(range(n), list(labels), rotation=90)
+    axes.set_yticks(range(n), list(labels))
     axes.set_xlabel("predicted")
     axes.set_ylabel("true")
     for i in range(n):
         for j in range(n):
-            if result.confusion[i, j]:
-                axes.text(j, i, str(result.confusion[i, j]), ha="center", va="center",
+            if confusion[i, j]:
+                axes.text(j, i, str(int(confusion[i, j])), ha="center", va="center",
                           color="white" if normalised[i, j] > 0.5 else "black", fontsize=8)
-    ci = f" ({result.ci_text()})" if result.ci95 is not None else ""
-    axes.set_title(f"{result.pipeline}: {result.descriptor} + {result.transfer}, {result.classifier}: "
-                   f"{100 * result.accuracy:.1f} %{ci}", fontsize=9)
-    figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04)
+    axes.set_title(title, fontsize=9)
+    figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04, label="share of the true class's clouds")
     figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=100)
+    return path
 
 
 __all__ = [
@@ -630,6 +637,7 @@ __all__ = [
     "Evaluation",
     "TransferClassifier",
     "bootstrap_ci",
+    "confusion_matrix",
     "cross_validate_features",
     "describe_config_dataset",
     "describe_dataset",
@@ -637,5 +645,6 @@ __all__ = [
     "evaluate_features",
     "load_dataset_clouds",
     "parse_names",
+    "plot_confusion",
     "write_report",
 ]
