@@ -122,6 +122,13 @@ class TableConfig:
 
 
 @dataclass(frozen=True)
+class SimConfig:
+    """The simulated cell's physical variations (ignored on hardware)."""
+
+    pad_stiffness_scale: float = 1.0  # multiplies the modules' pad (Hertz) stiffness: 0.5 a softer skin, 2 a firmer one
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """Everything that defines an exploration session; recorded verbatim in the session file."""
 
@@ -135,6 +142,7 @@ class SessionConfig:
     grid: GridConfig = field(default_factory=GridConfig)
     press: PressConfig = field(default_factory=PressConfig)
     table: TableConfig = field(default_factory=TableConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
         press, grid, table = self.press, self.grid, self.table
@@ -156,6 +164,7 @@ class SessionConfig:
             ((grid.bbox_min is None) == (grid.bbox_max is None), "give both grid.bbox_min and grid.bbox_max, or neither"),
             (table.tolerance > 0, "table.tolerance must be > 0 m"),
             (table.height_tolerance >= 0, "table.height_tolerance must be >= 0 m"),
+            (0.1 <= self.sim.pad_stiffness_scale <= 10.0, "sim.pad_stiffness_scale must be in [0.1, 10]"),
         ]
         for ok, message in checks:
             if not ok:

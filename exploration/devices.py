@@ -259,7 +259,18 @@ def make_devices(config: SessionConfig) -> Devices:
     if skin_spec["type"] == "sim" and arm_spec["type"] == "sim":
         obj = resolve_object(config)
         height = config.table.height if config.table.height is not None else 0.0
-        return simulated_devices(obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height)
+        arm_options: dict[str, Any] = {}
+        if config.sim.pad_stiffness_scale != 1.0:
+            from drivers.sim.pads import PadParams
+
+            base = PadParams()
+            arm_options["pads"] = PadParams(
+                hertz_stiffness=base.hertz_stiffness * config.sim.pad_stiffness_scale,
+                backing_stiffness=base.backing_stiffness * config.sim.pad_stiffness_scale,
+            )
+        return simulated_devices(
+            obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options
+        )
     if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
         raise ConfigError(
             "a simulated skin needs the simulated arm (its forces come from the arm's contact model) and vice versa"

@@ -179,9 +179,33 @@ def assemble_cloud(contacts: list[Contacts], config: SessionConfig) -> tuple[np.
     return np.ascontiguousarray(points[fit.keep]), fit, arrays
 
 
-def write_outputs(cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: Path) -> tuple[Path | None, Path]:
-    """Write the cloud (if it has points) and the contacts beside it (``<stem>.contacts.npz`` or ``contacts.npz``)."""
+def cloud_geometry(config: SessionConfig, fit: TableFit) -> Any:
+    """What the session knows of its cloud's geometry (:class:`recognition.geometry.CloudGeometry`).
+
+    The cloud is in the robot base frame; the table is the plane the filter used; the skin is
+    the nominal 6 x 6 grid at the session's contact threshold; the grid step is the plan's.
+    """
+    from recognition.geometry import CloudGeometry, SkinGeometry
+
+    up = (0.0, 0.0, 1.0) if fit.normal is None else tuple(float(v) for v in fit.normal)
+    offset = fit.offset if fit.offset is not None else (None if config.table.height is None else -float(config.table.height))
+    return CloudGeometry(
+        sensor="skin", frame="base", up=up,  # type: ignore[arg-type]
+        table_offset=None if offset is None else float(offset),
+        skin=SkinGeometry(beta=float(config.press.beta)), grid_step=float(config.grid.step),
+    )
+
+
+def write_outputs(
+    cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: Path, geometry: Any = None
+) -> tuple[Path | None, Path]:
+    """Write the cloud (if it has points), its geometry sidecar, and the contacts beside it.
+
+    The contacts go to ``<stem>.contacts.npz`` (``contacts.npz`` for ``cloud.pcd``), the geometry
+    (:mod:`recognition.geometry`) to ``<stem>.json``.
+    """
     from recognition.clouds import write_cloud
+    from recognition.geometry import write_geometry
 
     cloud_path.parent.mkdir(parents=True, exist_ok=True)
     contacts_path = cloud_path.parent / ("contacts.npz" if cloud_path.stem == "cloud" else f"{cloud_path.stem}.contacts.npz")
@@ -190,7 +214,10 @@ def write_outputs(cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: 
         if cloud_path.exists():
             cloud_path.unlink()
         return None, contacts_path
-    return write_cloud(cloud_path, cloud), contacts_path
+    written = write_cloud(cloud_path, cloud)
+    if geometry is not None:
+        write_geometry(cloud_path, geometry)
+    return written, contacts_path
 
 
 # ------------------------------------------------------------------------------------------- recorded state
@@ -489,7 +516,7 @@ def run_session(
         writer.close()
 
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
-    cloud_path, contacts_path = write_outputs(cloud, arrays, output_dir / cloud_name)
+    cloud_path, contacts_path = write_outputs(cloud, arrays, output_dir / cloud_name, cloud_geometry(config, fit))
     aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
     sim_end = devices.sim_time() if devices.sim_time else None
     return SessionResult(
@@ -583,7 +610,9 @@ def replay_session(
     identical = beta is None and calibration is None and _same_contacts(contacts, recorded.contacts)
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
     session_dir = recorded.segments[0].parent
-    cloud_path, contacts_path = write_outputs(cloud, arrays, Path(output) if output is not None else session_dir / "replay.pcd")
+    cloud_path, contacts_path = write_outputs(
+        cloud, arrays, Path(output) if output is not None else session_dir / "replay.pcd", cloud_geometry(config, fit)
+    )
     return SessionResult(
         vertices=total,
         completed=len(contacts),

@@ -184,7 +184,8 @@ def summarize(cloud: LoadedCloud) -> CloudSummary:
 def list_dataset(directory: str | os.PathLike[str]) -> list[tuple[str, Path]]:
     """List a dataset laid out as ``DIR/<label>/<anything>.<ext>``.
 
-    Returns ``(label, path)`` pairs sorted by label then path. Hidden files are
+    Returns ``(label, path)`` pairs sorted by label then path. Hidden files and the
+    geometry sidecars of clouds (:mod:`recognition.geometry`) are
     ignored.
 
     Raises
@@ -197,6 +198,8 @@ def list_dataset(directory: str | os.PathLike[str]) -> list[tuple[str, Path]]:
     if not root.is_dir():
         raise DatasetError(f"{root}: no such dataset directory")
     pairs: list[tuple[str, Path]] = []
+    from recognition.geometry import is_sidecar
+
     label_dirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not label_dirs:
         raise DatasetError(f"{root}: no label folders (expected {root}/<label>/<cloud>.pcd)")
@@ -205,6 +208,8 @@ def list_dataset(directory: str | os.PathLike[str]) -> list[tuple[str, Path]]:
         if not files:
             raise DatasetError(f"{label_dir}: empty class folder")
         for file in files:
+            if file.suffix.lower() == ".json" and is_sidecar(file):
+                continue  # the geometry of the cloud beside it (recognition.geometry)
             if file.suffix.lower() not in CLOUD_SUFFIXES:
                 raise DatasetError(
                     f"{file}: unknown extension {file.suffix!r} in dataset (expected {', '.join(CLOUD_SUFFIXES)})"

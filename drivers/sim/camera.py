@@ -29,7 +29,7 @@ import threading
 import time
 import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -239,6 +239,50 @@ class CapturedView:
     points: np.ndarray  # (N, 3) object cloud, in the requested frame
     T_base_camera: np.ndarray
     object_pose: tuple[float, float, float]  # x, y (m), yaw (rad) on the table
+    # The table plane the segmentation removed, in the cloud's frame: unit normal toward the camera's side
+    # (up) and offset, height above the table = points @ normal + offset (m).
+    table_normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    table_offset: float = 0.0
+    frame: str = "camera"
+
+    @property
+    def sensor_position(self) -> np.ndarray:
+        """The camera's optical centre in the cloud's frame (m)."""
+        return np.zeros(3) if self.frame == "camera" else self.T_base_camera[:3, 3].copy()
+
+
+@dataclass(frozen=True)
+class ViewRig:
+    """Where the person holding the camera stands, and how noisy the depth is.
+
+    The defaults are the handheld capture of :func:`handheld_views`. ``noise_scale``
+    multiplies the PrimeSense disparity and lateral noise (1: the Xtion-like default).
+    """
+
+    distance: tuple[float, float] = (0.6, 1.0)  # m, camera to the object's centre
+    elevation_deg: tuple[float, float] = (35.0, 75.0)  # above the table plane
+    noise_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        low, high = self.distance
+        e_low, e_high = self.elevation_deg
+        if not (0.3 <= low <= high <= 3.0):
+            raise ConfigError(f"camera distance range must lie in [0.3, 3.0] m with min <= max, got {self.distance}")
+        if not (5.0 <= e_low <= e_high <= 90.0):
+            raise ConfigError(f"camera elevation range must lie in [5, 90] degrees with min <= max, got {self.elevation_deg}")
+        if not (math.isfinite(self.noise_scale) and 0.0 <= self.noise_scale <= 10.0):
+            raise ConfigError(f"depth noise scale must be in [0, 10], got {self.noise_scale}")
+
+    def noise(self) -> PrimeSenseNoise:
+        base = PrimeSenseNoise()
+        if self.noise_scale == 1.0:
+            return base
+        return replace(
+            base,
+            disparity_sigma=base.disparity_sigma * self.noise_scale,
+            lateral_sigma_px=base.lateral_sigma_px * self.noise_scale,
+            enabled=self.noise_scale > 0,
+        )
 
 
 def object_placements(
@@ -263,6 +307,7 @@ def capture_object_views(
     segmentation: SegmentationParams | None = None,
     table_height: float = 0.0,
     model: ObjectModel | None = None,
+    rig: ViewRig | None = None,
 ) -> Iterator[CapturedView]:
     """Views of one object as the seed captured them: ``n_views`` over ``n_poses`` placements.
 
@@ -283,6 +328,9 @@ def capture_object_views(
         raise ConfigError("need at least one pose and one view per pose")
     if model is None:
         model = builtin_object(label)
+    rig = rig or ViewRig()
+    if noise is None and rig.noise_scale != 1.0:
+        noise = rig.noise()
     # Seeds per object: built-ins by their number, other objects by a stable hash of their label.
     object_number = list(BUILTIN_OBJECTS).index(label) if label in BUILTIN_OBJECTS else 1000 + zlib.crc32(label.encode()) % 100000
     rng = np.random.default_rng([seed, object_number])
@@ -295,7 +343,10 @@ def capture_object_views(
         camera = SimCamera(world, noise=noise)
         low, high = world.objects[0].world_bounds()
         target = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, table_height + (high[2] - low[2]) / 2])
-        poses = handheld_views(count, target, np.random.default_rng([seed, object_number, len(placements), index]))
+        poses = handheld_views(
+            count, target, np.random.default_rng([seed, object_number, len(placements), index]),
+            distance=rig.distance, elevation_deg=rig.elevation_deg,
+        )
         for T_planned in poses:
             T = T_planned
             for attempt in range(6):
@@ -304,15 +355,18 @@ def capture_object_views(
                     closer = (0.5, max(0.55, 0.9 - 0.1 * attempt))
                     T = handheld_views(1, target, view_rng, distance=closer, elevation_deg=(55.0, 80.0))[0]
                 try:
-                    points, _ = segment_object(camera.render(T, view_rng).points, segmentation, view_rng)
+                    points, (normal, offset) = segment_object(camera.render(T, view_rng).points, segmentation, view_rng)
                     break
                 except SegmentationError:
                     continue
             else:
                 raise SegmentationError(f"{label}: no usable object cluster in view {index} after 6 attempts")
+            normal = np.asarray(normal, dtype=np.float64)
             if frame == "base":
                 points = points @ T[:3, :3].T + T[:3, 3]
-            yield CapturedView(label, index, points, T, placement)
+                normal = T[:3, :3] @ normal
+                offset = float(offset) - float(normal @ T[:3, 3])
+            yield CapturedView(label, index, points, T, placement, normal, float(offset), frame)
             index += 1
 
 
@@ -325,27 +379,34 @@ def make_sim_camera(config, world: World | None = None) -> SimCamera:  # config:
 
 
 def _capture_label(
-    label: str, model: ObjectModel | None, n_views: int, n_poses: int, seed: int, frame: str, output: Path, write: Callable
+    label: str, model: ObjectModel | None, n_views: int, n_poses: int, seed: int, frame: str, output: Path, write: Callable,
+    rig: ViewRig | None = None,
 ) -> int:
-    for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model):
-        write(output / label / f"{view.index:03d}.pcd", view.points)
+    for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model, rig=rig):
+        write(output / _label_dir(label) / f"{view.index:03d}.pcd", view)
     return n_views
+
+
+def _label_dir(label: str) -> str:
+    """Dataset folder of a label: a set object ``set/name`` is stored under its name alone."""
+    return label.rpartition("/")[2]
 
 
 def capture_dataset(
     objects: dict[str, ObjectModel | None],
     output: str | os.PathLike[str],
-    write: Callable[[Path, np.ndarray], object],
+    write: Callable[[Path, CapturedView], object],
     n_views: int = 40,
     n_poses: int = 2,
     seed: int = 0,
     frame: str = "camera",
     jobs: int = 1,
     on_progress: Callable[[str, int], None] | None = None,
+    rig: ViewRig | None = None,
 ) -> int:
     """Capture ``objects`` (label -> model, None for a built-in) into ``output/<label>/NNN.pcd``.
 
-    ``write(path, points)`` writes one cloud (a module-level function when
+    ``write(path, view)`` writes one view's cloud (a module-level function when
     ``jobs > 1``: it runs in worker processes). The views of an object depend only
     on the seed and its label, so the dataset is the same for any ``jobs``.
     ``on_progress(label, n)`` is told of ``n`` more views written (per view with
@@ -361,15 +422,15 @@ def capture_dataset(
     total = 0
     if jobs == 1:
         for label, model in objects.items():
-            for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model):
-                write(output / label / f"{view.index:03d}.pcd", view.points)
+            for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model, rig=rig):
+                write(output / _label_dir(label) / f"{view.index:03d}.pcd", view)
                 total += 1
                 if on_progress is not None:
                     on_progress(label, 1)
         return total
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = {
-            pool.submit(_capture_label, label, model, n_views, n_poses, seed, frame, output, write): label
+            pool.submit(_capture_label, label, model, n_views, n_poses, seed, frame, output, write, rig): label
             for label, model in objects.items()
         }
         for future in as_completed(futures):

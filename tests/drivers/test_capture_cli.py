@@ -33,10 +33,12 @@ def test_capture_in_base_frame_is_reproducible(tmp_path: Path) -> None:
     assert first[:, 2].max() == pytest.approx(0.032, abs=0.004)  # the mouse's height above the table
 
 
-def test_objects_lists_fifteen(capsys: pytest.CaptureFixture[str]) -> None:
+def test_objects_lists_the_seeds_fifteen_and_the_procedural_sets(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["objects", "--json"]) == 0
-    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    every = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    rows = [r for r in every if r["set"] == "seed"]
     assert len(rows) == 15 and {"name", "length_m", "width_m", "height_m"} <= set(rows[0])
+    assert sum(r["set"] == "shapes-a" for r in every) == sum(r["set"] == "shapes-b" for r in every) == 12
     assert {r["name"] for r in rows} >= {"cup_mat", "socket_wrench", "allen_key", "small_tape", "mouse"}
     assert main(["objects"]) == 0
     assert "mouse" in capsys.readouterr().out
@@ -73,14 +75,45 @@ def test_capture_a_user_mesh(tmp_path: Path) -> None:
 
 def test_parallel_capture_writes_the_same_dataset(tmp_path: Path) -> None:
     from drivers.sim.camera import capture_dataset
-    from recognition.clouds import write_cloud
+    from vtac.commands.capture import write_view
 
     objects = {"spanner": None, "small_tape": None}
-    serial = capture_dataset(objects, tmp_path / "serial", write_cloud, n_views=2, n_poses=1, seed=4)
-    parallel = capture_dataset(objects, tmp_path / "parallel", write_cloud, n_views=2, n_poses=1, seed=4, jobs=2)
+    serial = capture_dataset(objects, tmp_path / "serial", write_view, n_views=2, n_poses=1, seed=4)
+    parallel = capture_dataset(objects, tmp_path / "parallel", write_view, n_views=2, n_poses=1, seed=4, jobs=2)
     assert serial == parallel == 4
     for label in objects:
         for name in ("000.pcd", "001.pcd"):
             assert np.array_equal(
                 load_points(tmp_path / "serial" / label / name), load_points(tmp_path / "parallel" / label / name)
             )
+
+
+def test_capture_writes_the_table_plane_and_camera_beside_each_cloud(tmp_path: Path) -> None:
+    from recognition.geometry import read_geometry
+
+    for frame in ("camera", "base"):
+        out = tmp_path / frame
+        assert main(["capture", "--object", "shapes-a/tower", "--views", "2", "--poses", "1", "--seed", "2",
+                     "--frame", frame, "--elevation", "30", "40", "-o", str(out)]) == 0
+        cloud_path = out / "tower" / "000.pcd"
+        points = load_points(cloud_path)
+        geometry = read_geometry(cloud_path)
+        assert geometry is not None and geometry.sensor == "camera" and geometry.frame == frame
+        up = np.asarray(geometry.up)
+        heights = points @ up + geometry.table_offset
+        # The tower is 45 mm tall: the points lie between the table and its top, the top face at 45 mm.
+        assert heights.min() > -0.003 and np.percentile(heights, 95) == pytest.approx(0.045, abs=0.003)
+        if frame == "base":
+            assert np.allclose(up, [0.0, 0.0, 1.0], atol=0.02)  # the simulated table is level
+            assert geometry.sensor_position is not None and geometry.sensor_position[2] > 0.2
+        else:
+            assert geometry.sensor_position == (0.0, 0.0, 0.0)
+
+
+def test_capture_takes_object_sets_and_rig_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["capture", "--object", "set:shapes-b", "--views", "1", "--poses", "1", "-o", str(tmp_path / "b")]) == 0
+    assert len(list((tmp_path / "b").iterdir())) == 12
+    assert main(["capture", "--object", "set:nosuch", "--views", "1", "--poses", "1", "-o", str(tmp_path / "c")]) == 2
+    assert "unknown object set" in capsys.readouterr().err
+    assert main(["capture", "--object", "mouse", "--elevation", "80", "20", "-o", str(tmp_path / "d")]) == 2
+    assert "elevation" in capsys.readouterr().err

@@ -15,7 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "keep the object cluster and write DIR/<label>/NNN.pcd (like a person walking around the table with a camera).",
     )
     capture.add_argument(
-        "--object", default="all", metavar="NAME", help="built-in object name, 'all' (default), or a mesh file (STL, OBJ, PLY)"
+        "--object", default="all", metavar="NAME",
+        help="built-in object name, 'all' (default: the seed's 15), set:SET (a procedural set, see 'vtac objects'), "
+        "SET/NAME, or a mesh file (STL, OBJ, PLY)",
     )
     capture.add_argument("--mesh-scale", type=float, default=1.0, metavar="S", help="mesh units to metres (0.001 for mm)")
     capture.add_argument("--views", type=int, default=40, metavar="N", help="views per object (default 40)")
@@ -26,6 +28,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("camera", "base"),
         default="camera",
         help="frame of the written clouds: the camera's own (default) or the robot base",
+    )
+    capture.add_argument(
+        "--distance", type=float, nargs=2, default=(0.6, 1.0), metavar=("MIN", "MAX"),
+        help="camera distance to the object, metres (default 0.6 1.0)",
+    )
+    capture.add_argument(
+        "--elevation", type=float, nargs=2, default=(35.0, 75.0), metavar=("MIN", "MAX"),
+        help="camera elevation above the table, degrees (default 35 75)",
+    )
+    capture.add_argument(
+        "--depth-noise", type=float, default=1.0, metavar="SCALE",
+        help="multiply the depth sensor's disparity and lateral noise (default 1: Xtion-like)",
     )
     capture.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes, one object each (default 1)")
     capture.add_argument("-o", "--output", required=True, metavar="DIR", help="dataset directory")
@@ -41,21 +55,34 @@ def run_capture(args: argparse.Namespace) -> int:
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from drivers.sim.camera import capture_dataset
-    from drivers.sim.objects import MESH_SUFFIXES, ObjectModel, builtin_object_names, load_object
-    from recognition.clouds import write_cloud
+    from drivers.errors import ConfigError
+    from drivers.sim.camera import ViewRig, capture_dataset
+    from drivers.sim.object_sets import object_set_names, set_members
+    from drivers.sim.objects import MESH_SUFFIXES, ObjectModel, builtin_object_names, is_object_name, load_object
     from vtac.cli import UsageError
 
     models: dict[str, ObjectModel | None]
     if args.object == "all":
         models = dict.fromkeys(builtin_object_names())
+    elif args.object.startswith("set:"):
+        set_name = args.object[4:]
+        if set_name == "seed":
+            models = dict.fromkeys(builtin_object_names())
+        elif set_name in object_set_names():
+            models = dict.fromkeys(set_members(set_name))
+        else:
+            raise UsageError(f"unknown object set {set_name!r}; sets: seed, {', '.join(object_set_names())}")
     elif Path(args.object).suffix.lower() in MESH_SUFFIXES:
         user = load_object(args.object, scale=args.mesh_scale)
         models = {user.name: user}
-    elif args.object in builtin_object_names():
+    elif is_object_name(args.object):
         models = {args.object: None}
     else:
         raise UsageError(f"unknown object {args.object!r}; see 'vtac objects', or give a mesh file")
+    try:
+        rig = ViewRig(tuple(args.distance), tuple(args.elevation), args.depth_noise)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
     names = list(models)
     if args.views <= 0 or args.poses <= 0 or args.views < args.poses:
         raise UsageError("--views and --poses must be positive, with at least one view per pose")
@@ -72,23 +99,48 @@ def run_capture(args: argparse.Namespace) -> int:
         def advance(label: str, n: int) -> None:
             progress.update(task, description=label, advance=n)
 
-        written = capture_dataset(models, output, write_cloud, args.views, args.poses, args.seed, args.frame, args.jobs, advance)
+        written = capture_dataset(
+            models, output, write_view, args.views, args.poses, args.seed, args.frame, args.jobs, advance, rig=rig
+        )
     print(f"wrote {written} clouds of {len(names)} objects to {output}", file=sys.stderr)
     return 0
 
 
+def write_view(path, view) -> None:  # type: ignore[no-untyped-def]  # (Path, drivers.sim.camera.CapturedView)
+    """Write one captured view: its cloud and its geometry sidecar (the table plane removed, the camera's position).
+
+    Module level: ``capture -j N`` calls it in worker processes.
+    """
+    from recognition.clouds import write_cloud
+    from recognition.geometry import CloudGeometry, write_geometry
+
+    write_cloud(path, view.points)
+    geometry = CloudGeometry(
+        sensor="camera",
+        frame=view.frame,
+        up=tuple(float(v) for v in view.table_normal),  # type: ignore[arg-type]
+        table_offset=float(view.table_offset),
+        sensor_position=tuple(float(v) for v in view.sensor_position),  # type: ignore[arg-type]
+    )
+    write_geometry(path, geometry)
+
+
 def run_objects(args: argparse.Namespace) -> int:
+    from drivers.sim.object_sets import OBJECT_SETS
     from drivers.sim.objects import BUILTIN_OBJECTS
 
-    for name, build in BUILTIN_OBJECTS.items():
+    builders = dict(BUILTIN_OBJECTS)
+    for set_name, members in OBJECT_SETS.items():
+        builders.update({f"{set_name}/{name}": build for name, build in members.items()})
+    for name, build in builders.items():
         model = build()
         length, width, height = (float(v) for v in model.dimensions)
         if args.json:
             print(
                 json.dumps(
-                    {"name": name, "length_m": length, "width_m": width, "height_m": height, "description": model.description}
+                    {"name": name, "set": name.partition("/")[0] if "/" in name else "seed", "length_m": length, "width_m": width, "height_m": height, "description": model.description}
                 )
             )
         else:
-            print(f"{name:<14} {length * 1e3:6.1f} x {width * 1e3:5.1f} x {height * 1e3:5.1f} mm  {model.description}")
+            print(f"{name:<24} {length * 1e3:6.1f} x {width * 1e3:5.1f} x {height * 1e3:5.1f} mm  {model.description}")
     return 0

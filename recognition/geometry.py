@@ -1,0 +1,193 @@
+"""What a cloud's producer knows about its geometry: the sensor, the table plane, the skin and grid.
+
+A cloud from anywhere is just points. A cloud written by ``vtac capture`` or ``vtac explore``
+also has a *sidecar*, a small JSON file beside it with the same stem (``003.pcd`` ->
+``003.json``, ``cloud.pcd`` -> ``cloud.json``), holding a :class:`CloudGeometry`:
+
+``{"format": "vtac-cloud-geometry", "version": 1, "sensor": "camera" | "skin", "frame": ...,
+"up": [x, y, z], "table_offset": d, "sensor_position": [x, y, z], "skin": {...}, "grid_step": s}``
+
+- ``up`` and ``table_offset``: the table plane in the cloud's frame, as the capture removed it
+  (camera) or as the session used it (skin): a point's height above the table is
+  ``points @ up + table_offset`` (m);
+- ``sensor_position``: where the sensor was, in the cloud's frame (the camera's optical centre);
+- ``skin`` (tactile clouds): ``pitch``, ``footprint`` (m), ``rows``, ``cols``, ``beta`` (N) of the
+  skin that touched it; ``grid_step``: the exploration grid's step (m).
+
+Every field is optional. A recognizer uses what is present and estimates the rest
+(:func:`estimate_up_robust` for the up direction of a camera cloud with no table plane).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recognition.errors import CloudError
+
+SIDECAR_FORMAT = "vtac-cloud-geometry"
+SIDECAR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SkinGeometry:
+    """The tactile skin's layout: ``rows`` x ``cols`` modules ``pitch`` apart (m), contact threshold ``beta`` (N)."""
+
+    pitch: float = 0.05 / 6
+    rows: int = 6
+    cols: int = 6
+    beta: float = 0.8
+
+    @property
+    def footprint(self) -> tuple[float, float]:
+        """Side lengths of the sensing surface (m) along x (columns) and y (rows)."""
+        return (self.cols * self.pitch, self.rows * self.pitch)
+
+    def module_offsets(self) -> np.ndarray:
+        """Module centres in the skin frame, ``(rows * cols, 2)`` m, centred on the skin's centre."""
+        cols = (np.arange(self.cols) - (self.cols - 1) / 2) * self.pitch
+        rows = (np.arange(self.rows) - (self.rows - 1) / 2) * self.pitch
+        x, y = np.meshgrid(cols, rows)
+        return np.column_stack([x.ravel(), y.ravel()])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"pitch": self.pitch, "rows": self.rows, "cols": self.cols, "beta": self.beta}
+
+
+@dataclass(frozen=True)
+class CloudGeometry:
+    """What is known of a cloud's frame (see the module docstring); ``None`` fields are unknown."""
+
+    sensor: str | None = None  # "camera" or "skin"
+    frame: str | None = None  # "camera", "base", ...
+    up: tuple[float, float, float] | None = None
+    table_offset: float | None = None
+    sensor_position: tuple[float, float, float] | None = None
+    skin: SkinGeometry | None = None
+    grid_step: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def has_table(self) -> bool:
+        return self.up is not None and self.table_offset is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        data: dict[str, Any] = {"format": SIDECAR_FORMAT, "version": SIDECAR_VERSION}
+        for key in ("sensor", "frame", "up", "table_offset", "sensor_position", "grid_step"):
+            value = getattr(self, key)
+            if value is not None:
+                data[key] = list(value) if isinstance(value, tuple) else value
+        if self.skin is not None:
+            data["skin"] = self.skin.to_dict()
+        return data
+
+    def identity(self) -> str:
+        """A stable text of the fields that change a description (cache keys)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "geometry") -> CloudGeometry:
+        if data.get("format") != SIDECAR_FORMAT:
+            raise CloudError(f"{where}: not a cloud geometry file (format {data.get('format')!r})")
+        version = data.get("version")
+        if version != SIDECAR_VERSION:
+            raise CloudError(f"{where}: geometry version {version!r} is not the supported {SIDECAR_VERSION}")
+
+        def vector(key: str) -> tuple[float, float, float] | None:
+            value = data.get(key)
+            if value is None:
+                return None
+            array = np.asarray(value, dtype=np.float64)
+            if array.shape != (3,) or not np.isfinite(array).all():
+                raise CloudError(f"{where}: {key} must be three finite numbers, got {value!r}")
+            return (float(array[0]), float(array[1]), float(array[2]))
+
+        def number(key: str, low: float = -math.inf, high: float = math.inf) -> float | None:
+            value = data.get(key)
+            if value is None:
+                return None
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not (low <= float(value) <= high):
+                raise CloudError(f"{where}: {key} must be a number in [{low}, {high}], got {value!r}")
+            return float(value)
+
+        up = vector("up")
+        if up is not None:
+            norm = math.sqrt(sum(v * v for v in up))
+            if norm < 1e-9:
+                raise CloudError(f"{where}: up must not be the zero vector")
+            up = (up[0] / norm, up[1] / norm, up[2] / norm)
+        skin = None
+        if isinstance(data.get("skin"), dict):
+            s = data["skin"]
+            try:
+                skin = SkinGeometry(float(s["pitch"]), int(s["rows"]), int(s["cols"]), float(s.get("beta", 0.8)))
+            except (KeyError, TypeError, ValueError):
+                raise CloudError(f"{where}: skin needs pitch, rows and cols, got {s!r}") from None
+            if not (0 < skin.pitch < 0.1 and 1 <= skin.rows <= 64 and 1 <= skin.cols <= 64 and skin.beta > 0):
+                raise CloudError(f"{where}: implausible skin geometry {s!r}")
+        sensor = data.get("sensor")
+        if sensor is not None and sensor not in ("camera", "skin"):
+            raise CloudError(f"{where}: sensor must be 'camera' or 'skin', got {sensor!r}")
+        return cls(
+            sensor=sensor,
+            frame=data.get("frame") if isinstance(data.get("frame"), str) else None,
+            up=up,
+            table_offset=number("table_offset", -100.0, 100.0),
+            sensor_position=vector("sensor_position"),
+            skin=skin,
+            grid_step=number("grid_step", 1e-4, 1.0),
+        )
+
+
+def sidecar_path(cloud_path: str | os.PathLike[str]) -> Path:
+    """The geometry sidecar of a cloud file: same folder and stem, ``.json``."""
+    return Path(cloud_path).with_suffix(".json")
+
+
+def write_geometry(cloud_path: str | os.PathLike[str], geometry: CloudGeometry) -> Path:
+    """Write the sidecar of ``cloud_path`` (atomically: temporary file, then rename)."""
+    path = sidecar_path(cloud_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(json.dumps(geometry.to_dict(), indent=1) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def read_geometry(cloud_path: str | os.PathLike[str]) -> CloudGeometry | None:
+    """The sidecar of ``cloud_path`` if there is one, else ``None``.
+
+    Raises
+    ------
+    CloudError
+        If a sidecar exists but is not a valid geometry file.
+    """
+    path = sidecar_path(cloud_path)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CloudError(f"{path}: unreadable cloud geometry ({exc})") from None
+    if not isinstance(data, dict):
+        raise CloudError(f"{path}: a cloud geometry file holds one JSON object")
+    return CloudGeometry.from_dict(data, str(path))
+
+
+def is_sidecar(path: Path) -> bool:
+    """Whether ``path`` is the geometry sidecar of a cloud beside it (so datasets skip it)."""
+    if path.suffix.lower() != ".json":
+        return False
+    from recognition.clouds import CLOUD_SUFFIXES
+
+    return any(path.with_suffix(suffix).is_file() for suffix in CLOUD_SUFFIXES)
