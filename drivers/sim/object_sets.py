@@ -76,20 +76,32 @@ def _shapes_a() -> dict[str, Callable[[], ObjectModel]]:
     return {
         "cube_box": lambda: _model(s, "cube_box", "box 40 x 40 x 30 mm, vertical sides", [box(0.040, 0.040, 0.030)]),
         "tower": lambda: _model(s, "tower", "box 30 x 30 x 45 mm, taller than wide", [box(0.030, 0.030, 0.045)]),
-        "narrow_bar": lambda: _model(s, "narrow_bar", "bar 120 x 12 x 8 mm, narrower than two modules", [box(0.120, 0.012, 0.008)]),
+        "narrow_bar": lambda: _model(
+            s, "narrow_bar", "bar 120 x 12 x 8 mm, narrower than two modules", [box(0.120, 0.012, 0.008)]
+        ),
         "pencil": lambda: _model(s, "pencil", "hexagonal pencil 150 mm, 7 mm across flats", [hex_bar(0.007, 0.150)]),
-        "square_frame": lambda: _model(s, "square_frame", "square frame 80 mm, 10 mm bars, 6 mm high", frame(0.080, 0.080, 0.010, 0.006)),
+        "square_frame": lambda: _model(
+            s, "square_frame", "square frame 80 mm, 10 mm bars, 6 mm high", frame(0.080, 0.080, 0.010, 0.006)
+        ),
         "big_ring": lambda: _model(s, "big_ring", "ring 90 mm across, 10 mm wide, 10 mm high", [ring(0.035, 0.045, 0.010)]),
         "hammer": lambda: _model(
-            s, "hammer", "hammer: handle 150 x 20 x 15 mm, head 25 x 80 x 25 mm",
+            s,
+            "hammer",
+            "hammer: handle 150 x 20 x 15 mm, head 25 x 80 x 25 mm",
             [box(0.150, 0.020, 0.015, centre=(0.010, 0.0)), box(0.025, 0.080, 0.025, centre=(-0.075, 0.0))],
         ),
         "small_dome": lambda: _model(s, "small_dome", "dome 60 mm across, 25 mm high", [dome(0.030, 0.030, 0.025)]),
         "wedge": lambda: _model(s, "wedge", "wedge 80 x 50 mm rising from 1 to 25 mm", [wedge(0.080, 0.050, 0.025)]),
-        "large_plate": lambda: _model(s, "large_plate", "plate 120 x 90 x 6 mm, larger than the skin", [box(0.120, 0.090, 0.006)]),
-        "small_plate": lambda: _model(s, "small_plate", "plate 80 x 60 x 4 mm: the large plate at 2/3 scale", [box(0.080, 0.060, 0.004)]),
+        "large_plate": lambda: _model(
+            s, "large_plate", "plate 120 x 90 x 6 mm, larger than the skin", [box(0.120, 0.090, 0.006)]
+        ),
+        "small_plate": lambda: _model(
+            s, "small_plate", "plate 80 x 60 x 4 mm: the large plate at 2/3 scale", [box(0.080, 0.060, 0.004)]
+        ),
         "cross": lambda: _model(
-            s, "cross", "two crossed bars 100 x 15 x 10 mm",
+            s,
+            "cross",
+            "two crossed bars 100 x 15 x 10 mm",
             [box(0.100, 0.015, 0.010), box(0.015, 0.100, 0.010)],
         ),
     }
@@ -117,12 +129,18 @@ def _shapes_b() -> dict[str, Callable[[], ObjectModel]]:
         "wide_dome": lambda: _model(s, "wide_dome", "dome 100 x 70 mm, 20 mm high", [dome(0.050, 0.035, 0.020)]),
         "ramp": lambda: _model(s, "ramp", "ramp 120 x 40 mm rising from 1 to 15 mm", [wedge(0.120, 0.040, 0.015)]),
         "tray": lambda: _model(
-            s, "tray", "tray 140 x 100 mm, 3 mm floor, 8 mm rim",
+            s,
+            "tray",
+            "tray 140 x 100 mm, 3 mm floor, 8 mm rim",
             [box(0.140, 0.100, 0.003), *frame(0.140, 0.100, 0.008, 0.008)],
         ),
-        "small_disk": lambda: _model(s, "small_disk", "disk 60 mm across, 8 mm thick", [extrude_polygon(circle_outline(0.030), 0.008)]),
+        "small_disk": lambda: _model(
+            s, "small_disk", "disk 60 mm across, 8 mm thick", [extrude_polygon(circle_outline(0.030), 0.008)]
+        ),
         "large_disk": lambda: _model(
-            s, "large_disk", "disk 90 mm across, 12 mm thick: the small disk at 1.5 x scale",
+            s,
+            "large_disk",
+            "disk 90 mm across, 12 mm thick: the small disk at 1.5 x scale",
             [extrude_polygon(circle_outline(0.045), 0.012)],
         ),
     }

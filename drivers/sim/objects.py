@@ -453,7 +453,9 @@ def builtin_object(name: str) -> ObjectModel:
         from drivers.sim.object_sets import set_object
 
         return set_object(name)
-    raise ConfigError(f"unknown object {name!r}; built-in objects: {', '.join(BUILTIN_OBJECTS)} (or set/object, see vtac objects)")
+    raise ConfigError(
+        f"unknown object {name!r}; built-in objects: {', '.join(BUILTIN_OBJECTS)} (or set/object, see vtac objects)"
+    )
 
 
 def is_object_name(name: str) -> bool:

@@ -138,7 +138,10 @@ def run_objects(args: argparse.Namespace) -> int:
         if args.json:
             print(
                 json.dumps(
-                    {"name": name, "set": name.partition("/")[0] if "/" in name else "seed", "length_m": length, "width_m": width, "height_m": height, "description": model.description}
+                    {
+                        "name": name, "set": name.partition("/")[0] if "/" in name else "seed",
+                        "length_m": length, "width_m": width, "height_m": height, "description": model.description,
+                    }
                 )
             )
         else:
