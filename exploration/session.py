@@ -185,7 +185,7 @@ def cloud_geometry(config: SessionConfig, fit: TableFit) -> Any:
     The cloud is in the robot base frame; the table is the plane the filter used; the skin is
     the nominal 6 x 6 grid at the session's contact threshold; the grid step is the plan's.
     """
-    from recognition.geometry import CloudGeometry, SkinGeometry
+    from recognition.geometry import CloudGeometry, PressPolicy, SkinGeometry
 
     up = (0.0, 0.0, 1.0) if fit.normal is None else tuple(float(v) for v in fit.normal)
     offset = fit.offset if fit.offset is not None else (None if config.table.height is None else -float(config.table.height))
@@ -193,6 +193,9 @@ def cloud_geometry(config: SessionConfig, fit: TableFit) -> Any:
         sensor="skin", frame="base", up=up,  # type: ignore[arg-type]
         table_offset=None if offset is None else float(offset),
         skin=SkinGeometry(beta=float(config.press.beta)), grid_step=float(config.grid.step),
+        press=PressPolicy(
+            config.press.total_force, config.press.module_force_max, config.press.extra_depth, config.press.stiffness_z
+        ),
     )
 
 

@@ -101,6 +101,41 @@ def bootstrap_ci(
     return float(np.clip(low, 0.0, 1.0)), float(np.clip(high, 0.0, 1.0))
 
 
+def clopper_pearson(successes: int, trials: int, level: float = CONFIDENCE) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) binomial confidence interval of ``successes / trials``."""
+    from scipy.stats import beta
+
+    if trials < 1 or not 0 <= successes <= trials:
+        raise PipelineConfigError(f"an exact interval needs 0 <= successes <= trials >= 1, got {successes} of {trials}")
+    alpha = 1.0 - level
+    low = 0.0 if successes == 0 else float(beta.ppf(alpha / 2, successes, trials - successes + 1))
+    high = 1.0 if successes == trials else float(beta.ppf(1 - alpha / 2, successes + 1, trials - successes))
+    return low, high
+
+
+def cluster_bootstrap_ci(
+    correct: Sequence[bool] | np.ndarray, clusters: Sequence[Any], *, resamples: int = BOOTSTRAP_RESAMPLES,
+    level: float = CONFIDENCE, seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile-bootstrap interval of an accuracy when samples come in dependent clusters.
+
+    The explorations of one object are not independent (same shape, same failure modes): each
+    resample draws whole clusters (objects) with replacement and pools their samples.
+    """
+    hits = np.asarray(correct, dtype=np.float64)
+    groups = np.asarray([str(c) for c in clusters])
+    if hits.ndim != 1 or len(hits) == 0 or len(groups) != len(hits):
+        raise PipelineConfigError("a clustered interval needs one cluster per scored sample")
+    names, inverse = np.unique(groups, return_inverse=True)
+    sums = np.bincount(inverse, weights=hits, minlength=len(names))
+    sizes = np.bincount(inverse, minlength=len(names)).astype(np.float64)
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(names), size=(resamples, len(names)))
+    means = sums[draws].sum(axis=1) / sizes[draws].sum(axis=1)
+    low, high = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return float(np.clip(low, 0.0, 1.0)), float(np.clip(high, 0.0, 1.0))
+
+
 @dataclass(frozen=True)
 class CellResult:
     """One table cell: a descriptor + transfer + classifier combination."""
@@ -504,6 +539,22 @@ def load_dataset_clouds(directory: str | os.PathLike[str]) -> tuple[list[np.ndar
     return [load_points(path) for _, path in pairs], [label for label, _ in pairs], [path for _, path in pairs]
 
 
+def load_dataset_geometries(paths: Sequence[Path]) -> list[Any]:
+    """The geometry sidecar of every cloud (:func:`recognition.geometry.read_geometry`), ``None`` where absent."""
+    from recognition.geometry import read_geometry
+
+    return [read_geometry(path) for path in paths]
+
+
+def adapt_config_to_target(config: PipelineConfig, target_directory: str | os.PathLike[str]) -> PipelineConfig:
+    """``config`` adapted to the cell the target dataset's geometry sidecars describe (skin layout, grid step)."""
+    from recognition.clouds import list_dataset
+
+    entry = pipeline_entry(config.type)
+    geometries = load_dataset_geometries([path for _, path in list_dataset(target_directory)])
+    return entry.adapt(config, geometries)
+
+
 def describe_dataset(
     directory: str | os.PathLike[str],
     descriptors: Sequence[str],
@@ -534,9 +585,10 @@ def describe_dataset(
             objects[name] = make_config_descriptor(config)
         else:
             objects[name] = entry.make_descriptor(config.replace(type=entry.name), role)
+    geometries = load_dataset_geometries(paths) if any(getattr(o, "uses_geometry", False) for o in objects.values()) else None
     features = compute_descriptors(
         clouds, objects, make_equalizer(base), workers=workers, cache=cache, progress=progress, names=paths,
-        description=description,
+        description=description, geometries=geometries,
     )
     return features, labels
 
@@ -557,9 +609,10 @@ def describe_config_dataset(
     """
     clouds, labels, paths = load_dataset_clouds(directory)
     descriptor = pipeline_entry(config.type).make_descriptor(config, role)
+    geometries = load_dataset_geometries(paths) if getattr(descriptor, "uses_geometry", False) else None
     features = compute_descriptors(
         clouds, {config.descriptor: descriptor}, make_equalizer(config), workers=workers, cache=cache, progress=progress,
-        names=paths, description=f"{role} descriptors",
+        names=paths, description=f"{role} descriptors", geometries=geometries,
     )
     return features[config.descriptor], labels
 

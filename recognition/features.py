@@ -27,7 +27,7 @@ from recognition.errors import RecognitionError, WorkerError
 # Below this many clouds to compute, starting worker processes costs more than it saves.
 _MIN_PARALLEL_JOBS = 8
 
-_Job = tuple[int, np.ndarray, bool, tuple[str, ...], str]
+_Job = tuple[int, np.ndarray, bool, tuple[str, ...], str, Any]
 _Outcome = tuple[int, "np.ndarray | None", dict[str, np.ndarray], "tuple[str, str] | None"]
 
 
@@ -53,13 +53,13 @@ def _compute_chunk(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping
 
 def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping[str, Any]) -> list[_Outcome]:
     outcomes: list[_Outcome] = []
-    for index, points, is_equalized, wanted, where in jobs:
+    for index, points, is_equalized, wanted, where, geometry in jobs:
         equalized: np.ndarray | None = None
         try:
             if equalizer is not None and not is_equalized:
                 equalized = _equalize(equalizer, points)
                 points = equalized
-            vectors = {name: np.asarray(descriptors[name].compute(points), dtype=np.float64) for name in wanted}
+            vectors = {name: np.asarray(_describe(descriptors[name], points, geometry), dtype=np.float64) for name in wanted}
         except RecognitionError as exc:
             outcomes.append((index, None, {}, (type(exc).__module__ + ":" + type(exc).__qualname__, str(exc))))
             continue
@@ -69,6 +69,23 @@ def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptor
             raise
         outcomes.append((index, equalized, vectors, None))
     return outcomes
+
+
+def _describe(descriptor: Any, points: np.ndarray, geometry: Any) -> np.ndarray:
+    """One descriptor vector; descriptors that declare ``uses_geometry`` also get the cloud's geometry."""
+    if getattr(descriptor, "uses_geometry", False):
+        return np.asarray(descriptor.compute(points, geometry))
+    return np.asarray(descriptor.compute(points))
+
+
+def _digest(points: np.ndarray, geometry: Any) -> str:
+    """Cache key of a cloud: its points, and its geometry when it has one (the same points mean another frame)."""
+    digest = cloud_digest(points)
+    if geometry is None:
+        return digest
+    import hashlib
+
+    return digest[:48] + hashlib.sha256(geometry.identity().encode()).hexdigest()[:16]
 
 
 def _equalizer_module(equalizer: Any | None) -> list[str]:
@@ -99,6 +116,7 @@ def compute_descriptors(
     progress: bool = False,
     names: Sequence[str | Path] | None = None,
     description: str = "descriptors",
+    geometries: Sequence[Any] | None = None,
 ) -> dict[str, np.ndarray]:
     """Descriptor matrices of ``clouds``, one ``(len(clouds), dim)`` array per descriptor name.
 
@@ -119,11 +137,17 @@ def compute_descriptors(
         Show a progress bar on stderr.
     names : sequence, optional
         Where each cloud came from, used in error messages.
+    geometries : sequence of CloudGeometry or None, optional
+        What is known of each cloud's frame (:mod:`recognition.geometry`), for descriptors that
+        declare ``uses_geometry``; the others ignore it.
     """
     n = len(clouds)
+    if geometries is not None and len(geometries) != n:
+        raise RecognitionError(f"{n} clouds but {len(geometries)} geometries")
+    geometry_of = list(geometries) if geometries is not None else [None] * n
     wanted_names = tuple(descriptors)
     results: dict[str, list[np.ndarray | None]] = {name: [None] * n for name in wanted_names}
-    digests = [cloud_digest(points) for points in clouds] if cache is not None else []
+    digests = [_digest(points, geometry_of[i]) for i, points in enumerate(clouds)] if cache is not None else []
     descriptor_spaces = (
         {name: cache.descriptor_namespace(name, descriptors[name], equalizer) for name in wanted_names} if cache else {}
     )
@@ -148,7 +172,7 @@ def compute_descriptors(
             stored = cache.load(equalized_space, digests[index])
             if stored is not None and stored.ndim == 2 and stored.shape[1] == 3:
                 source, is_equalized = stored, True
-        jobs.append((index, source, is_equalized, tuple(missing), where(index)))
+        jobs.append((index, source, is_equalized, tuple(missing), where(index), geometry_of[index]))
 
     def absorb(outcomes: list[_Outcome]) -> None:
         for index, equalized, vectors, error in outcomes:

@@ -11,8 +11,9 @@ also has a *sidecar*, a small JSON file beside it with the same stem (``003.pcd`
   (camera) or as the session used it (skin): a point's height above the table is
   ``points @ up + table_offset`` (m);
 - ``sensor_position``: where the sensor was, in the cloud's frame (the camera's optical centre);
-- ``skin`` (tactile clouds): ``pitch``, ``footprint`` (m), ``rows``, ``cols``, ``beta`` (N) of the
-  skin that touched it; ``grid_step``: the exploration grid's step (m).
+- ``skin`` (tactile clouds): ``pitch`` (m), ``rows``, ``cols``, ``beta`` (N) of the skin that
+  touched it; ``grid_step``: the exploration grid's step (m); ``press``: how each press ended
+  (:class:`PressPolicy`).
 
 Every field is optional. A recognizer uses what is present and estimates the rest
 (:func:`estimate_up_robust` for the up direction of a camera cloud with no table plane).
@@ -61,6 +62,26 @@ class SkinGeometry:
 
 
 @dataclass(frozen=True)
+class PressPolicy:
+    """How each press ended (``vtac explore``'s ``[press]``): the first of these stop conditions.
+
+    ``None`` switches a condition off. Forces in newtons, ``extra_depth`` in metres of setpoint
+    travel past the first contact, ``stiffness_z`` the arm's Cartesian stiffness along z (N/m).
+    """
+
+    total_force: float | None = 30.0
+    module_force_max: float | None = 4.0
+    extra_depth: float | None = 0.03
+    stiffness_z: float = 1000.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "total_force": self.total_force, "module_force_max": self.module_force_max,
+            "extra_depth": self.extra_depth, "stiffness_z": self.stiffness_z,
+        }
+
+
+@dataclass(frozen=True)
 class CloudGeometry:
     """What is known of a cloud's frame (see the module docstring); ``None`` fields are unknown."""
 
@@ -71,6 +92,7 @@ class CloudGeometry:
     sensor_position: tuple[float, float, float] | None = None
     skin: SkinGeometry | None = None
     grid_step: float | None = None
+    press: PressPolicy | None = None
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
     @property
@@ -85,6 +107,8 @@ class CloudGeometry:
                 data[key] = list(value) if isinstance(value, tuple) else value
         if self.skin is not None:
             data["skin"] = self.skin.to_dict()
+        if self.press is not None:
+            data["press"] = self.press.to_dict()
         return data
 
     def identity(self) -> str:
@@ -131,6 +155,22 @@ class CloudGeometry:
                 raise CloudError(f"{where}: skin needs pitch, rows and cols, got {s!r}") from None
             if not (0 < skin.pitch < 0.1 and 1 <= skin.rows <= 64 and 1 <= skin.cols <= 64 and skin.beta > 0):
                 raise CloudError(f"{where}: implausible skin geometry {s!r}")
+        press = None
+        if isinstance(data.get("press"), dict):
+            values = data["press"]
+
+            def optional_positive(key: str) -> float | None:
+                value = values.get(key)
+                if value is None:
+                    return None
+                if not isinstance(value, (int, float)) or isinstance(value, bool) or not (0 <= float(value) < 1e4):
+                    raise CloudError(f"{where}: press.{key} must be a non-negative number, got {value!r}")
+                return float(value)
+
+            press = PressPolicy(
+                optional_positive("total_force"), optional_positive("module_force_max"), optional_positive("extra_depth"),
+                optional_positive("stiffness_z") or 1000.0,
+            )
         sensor = data.get("sensor")
         if sensor is not None and sensor not in ("camera", "skin"):
             raise CloudError(f"{where}: sensor must be 'camera' or 'skin', got {sensor!r}")
@@ -142,6 +182,7 @@ class CloudGeometry:
             sensor_position=vector("sensor_position"),
             skin=skin,
             grid_step=number("grid_step", 1e-4, 1.0),
+            press=press,
         )
 
 

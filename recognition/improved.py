@@ -395,8 +395,9 @@ class ModalRecognizer(Recognizer):
 
     def describe(
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
-        progress: bool = False, names: Sequence[str | Path] | None = None,
+        progress: bool = False, names: Sequence[str | Path] | None = None, geometries: Sequence[Any] | None = None,
     ) -> np.ndarray:
+        # The modal descriptors read frames from the points alone: the geometry sidecars are not theirs to use.
         return describe(self.config, clouds, "target", workers=workers, cache=cache, progress=progress, names=names)
 
 

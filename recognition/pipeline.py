@@ -170,6 +170,10 @@ class NamedPipeline:
         """
         return make_config_descriptor(config)
 
+    def adapt(self, config: PipelineConfig, target_geometries: Sequence[Any]) -> PipelineConfig:
+        """``config`` adapted to what the target clouds' geometries say of the cell; the seed's pipelines keep it."""
+        return config
+
     def validate(self, config: PipelineConfig) -> None:
         if self.transfers is not None and config.transfer not in self.transfers:
             raise PipelineConfigError(
@@ -249,7 +253,8 @@ def make_config(
         descriptor=(canonical_descriptor_name if check_descriptor else str)(descriptor or entry.defaults["descriptor"]),
         transfer=canonical_transfer_name(transfer or entry.defaults["transfer"]),
         classifier=canonical_classifier_name(classifier or entry.defaults["classifier"]),
-        equalize=equalize,
+        # A pipeline that declares ``"equalize": False`` works on the raw clouds (touch-bridge: the module lattice).
+        equalize=bool(equalize and entry.defaults.get("equalize", True)),
         **{key: dict(value) for key, value in params.items()},
     )
     entry.validate(config)
@@ -313,14 +318,18 @@ class Recognizer:
 
     def describe(
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
-        progress: bool = False, names: Sequence[str | Path] | None = None,
+        progress: bool = False, names: Sequence[str | Path] | None = None, geometries: Sequence[Any] | None = None,
     ) -> np.ndarray:
-        """Descriptors of raw clouds as this pipeline computes them, ``(n, dim)``."""
+        """Descriptors of raw clouds as this pipeline computes them, ``(n, dim)``.
+
+        ``geometries`` (:class:`recognition.geometry.CloudGeometry` or ``None`` per cloud) is what is known
+        of each cloud's frame; pipelines that use it (touch-bridge) estimate what is missing.
+        """
         name = self.config.descriptor
         descriptor = pipeline_entry(self.config.type).make_descriptor(self.config, "target")
         return compute_descriptors(
             clouds, {name: descriptor}, make_equalizer(self.config),
-            workers=workers, cache=cache, progress=progress, names=names,
+            workers=workers, cache=cache, progress=progress, names=names, geometries=geometries,
         )[name]
 
     def predict_features(self, X: np.ndarray) -> Predictions:
@@ -337,10 +346,10 @@ class Recognizer:
 
     def predict(
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
-        names: Sequence[str | Path] | None = None,
+        names: Sequence[str | Path] | None = None, geometries: Sequence[Any] | None = None,
     ) -> Predictions:
         """Recognise raw ``(N, 3)`` clouds (metres)."""
-        return self.predict_features(self.describe(clouds, workers=workers, cache=cache, names=names))
+        return self.predict_features(self.describe(clouds, workers=workers, cache=cache, names=names, geometries=geometries))
 
 
 def fit_recognizer(
@@ -376,6 +385,8 @@ def train(
     progress: bool = False,
     source_names: Sequence[str | Path] | None = None,
     target_names: Sequence[str | Path] | None = None,
+    source_geometries: Sequence[Any] | None = None,
+    target_geometries: Sequence[Any] | None = None,
 ) -> Recognizer:
     """Train a pipeline from clouds in memory.
 
@@ -387,9 +398,14 @@ def train(
         Unlabelled tactile clouds (needed by pipelines with ``uses_target``, ignored by "cmr").
     config
         Default: :func:`make_config` ("tl-cmr" with CLUE, GFK, RBF SVM).
+    source_geometries, target_geometries
+        What is known of each cloud's frame (:mod:`recognition.geometry`), ``None`` where nothing is; the
+        target clouds' geometries also adapt the configuration to the cell (:meth:`NamedPipeline.adapt`).
     """
     config = config or make_config()
     entry = pipeline_entry(config.type)
+    if target_geometries is not None:
+        config = entry.adapt(config, target_geometries)
     if len(source_clouds) != len(source_labels):
         raise PipelineConfigError(f"{len(source_clouds)} source clouds but {len(source_labels)} labels")
     equalizer = make_equalizer(config)
@@ -397,17 +413,19 @@ def train(
     X_source = compute_descriptors(
         source_clouds, {name: entry.make_descriptor(config, "source")}, equalizer,
         workers=workers, cache=cache, progress=progress,
-        names=source_names, description="source descriptors",
+        names=source_names, description="source descriptors", geometries=source_geometries,
     )[name]
     X_target = None
     if entry.uses_target and target_clouds is not None and len(target_clouds):
         X_target = compute_descriptors(
             target_clouds, {name: entry.make_descriptor(config, "target")}, equalizer,
             workers=workers, cache=cache, progress=progress,
-            names=target_names, description="target descriptors",
+            names=target_names, description="target descriptors", geometries=target_geometries,
         )[name]
     return fit_recognizer(config, X_source, source_labels, X_target)
 
 
-# The improved, modality-aware pipeline registers itself (tl-cmr-plus); imported last, it finds the names above.
+# The improved, modality-aware pipeline registers itself (tl-cmr-plus), and so does the virtual-exploration
+# pipeline (touch-bridge); imported last, they find the names above.
+from recognition import bridge as _bridge  # noqa: E402,F401
 from recognition import improved as _improved  # noqa: E402,F401

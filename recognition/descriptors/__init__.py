@@ -18,6 +18,7 @@ from recognition.descriptors.esf import ESF
 from recognition.descriptors.pfh import FPFH, PFH
 from recognition.descriptors.shot import SHOT
 from recognition.descriptors.spin import SpinImage
+from recognition.descriptors.touch_shape import TouchShape
 
 DESCRIPTORS: dict[str, type[CloudDescriptor]] = {
     "esf": ESF,
@@ -27,6 +28,7 @@ DESCRIPTORS: dict[str, type[CloudDescriptor]] = {
     "pfh": PFH,
     "fpfh": FPFH,
     "si": SpinImage,
+    "touch-shape": TouchShape,
 }
 
 

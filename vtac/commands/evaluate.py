@@ -103,10 +103,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _evaluate_pipeline(args: argparse.Namespace, pipeline: str, common: dict[str, Any], bootstrap: dict[str, int]) -> Evaluation:
     """One named pipeline with its own parts, source and target described in their roles."""
-    from recognition.evaluate import describe_config_dataset, evaluate_config
+    from recognition.evaluate import adapt_config_to_target, describe_config_dataset, evaluate_config
     from recognition.pipeline import make_config
 
-    config = make_config(pipeline, equalize=not args.no_equalize)
+    config = adapt_config_to_target(make_config(pipeline, equalize=not args.no_equalize), args.target)
     if args.dimension is not None and config.transfer != "none":
         config = config.replace(transfer_params={**config.transfer_params, "n_components": args.dimension})
     X_source, y_source = describe_config_dataset(config, args.source, "source", **common)

@@ -1,0 +1,345 @@
+"""The generalization suite: cross-modal benchmarks on objects and cells nobody tuned on.
+
+Each benchmark is made with the project's own commands (``vtac capture``, ``vtac explore``)
+and frozen on disk (a manifest of SHA-256 digests) before anything is evaluated on it:
+
+- ``DIR/<bench>/visual/<label>/NNN.pcd`` (+ ``NNN.json`` geometry sidecars): ``vtac capture``;
+- ``DIR/<bench>/tactile/<label>/<K>.pcd`` (+ ``<K>.json``): ``vtac explore --object NAME --seed K``;
+- ``DIR/<bench>/manifest.json``: the benchmark's spec and the digest of every file (``freeze``).
+
+Benchmarks (:data:`BENCHES`):
+
+``T``       the seed's 15 objects, the default cell: **the one the default pipeline was tuned on**;
+``A``       ``shapes-a`` (12 objects none of the seed's), default cell;
+``A-rig``   ``shapes-a``, camera far and low (0.9-1.1 m, 30-45 deg), 1.5x depth noise, a softer skin
+            (pad stiffness x0.5) pressed by depth past first contact (no force cap), 1 cm grid;
+``B-rig``   ``shapes-b`` (12 other objects), camera close and high (0.5-0.7 m, 60-75 deg), a firmer
+            skin (x2), force-capped presses, 2 cm grid;
+``T-rig``   the seed's 15 objects, camera 0.5-1.1 m and 30-75 deg, 2x depth noise, skin x2, 2 cm grid.
+
+Usage::
+
+    python bench/generalization.py build --bench T A A-rig B-rig T-rig --root /work/gen-data --jobs 2
+    python bench/generalization.py freeze --root /work/gen-data
+    python bench/generalization.py evaluate --root /work/gen-data --bench T          # tuning
+    python bench/generalization.py evaluate --root /work/gen-data                    # the rest, once frozen
+
+``build`` is resumable (a tactile cloud already made is not explored again). ``evaluate``
+refuses a benchmark whose files differ from its manifest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+# Run as a script, this directory comes first on sys.path, and bench/recognition.py would shadow the package.
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    sys.path.pop(0)
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """One benchmark: which objects, how the camera captured them, how the skin explored them."""
+
+    name: str
+    objects: str  # "seed", "shapes-a", "shapes-b"
+    visual_seed: int
+    tactile_seeds: tuple[int, ...]
+    views: int = 40
+    poses: int = 2
+    distance: tuple[float, float] = (0.6, 1.0)
+    elevation: tuple[float, float] = (35.0, 75.0)
+    depth_noise: float = 1.0
+    step: float = 0.01
+    session_toml: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    tuned_on: bool = False
+
+    def members(self) -> list[str]:
+        from drivers.sim.object_sets import set_members
+        from drivers.sim.objects import builtin_object_names
+
+        return builtin_object_names() if self.objects == "seed" else set_members(self.objects)
+
+
+# Depth past first contact: 15 mm of setpoint travel (15 N through the 1000 N/m impedance), the force stops out
+# of reach (37.9 N total, 37 N a module), where the default presses to 30 N total or 4 N on one module.
+SOFT_DEPTH_POLICY: dict[str, dict[str, float | None]] = {
+    "sim": {"pad_stiffness_scale": 0.5},
+    "press": {"extra_depth": 0.015, "total_force": 37.9, "module_force_max": 37.0},
+}
+FIRM_SKIN: dict[str, dict[str, float | None]] = {"sim": {"pad_stiffness_scale": 2.0}}
+
+BENCHES = {
+    "T": BenchSpec("T", "seed", 1000, (1, 2, 3), tuned_on=True),
+    "A": BenchSpec("A", "shapes-a", 3000, (301, 302, 303), views=20),
+    "A-rig": BenchSpec(
+        "A-rig", "shapes-a", 4000, (401, 402, 403), views=20, distance=(0.9, 1.1), elevation=(30.0, 45.0),
+        depth_noise=1.5, session_toml=SOFT_DEPTH_POLICY,
+    ),
+    "B-rig": BenchSpec(
+        "B-rig", "shapes-b", 5000, (501, 502, 503), views=20, distance=(0.5, 0.7), elevation=(60.0, 75.0),
+        step=0.02, session_toml=FIRM_SKIN,
+    ),
+    "T-rig": BenchSpec(
+        "T-rig", "seed", 6000, (601, 602, 603), views=20, distance=(0.5, 1.1), elevation=(30.0, 75.0),
+        depth_noise=2.0, step=0.02, session_toml=FIRM_SKIN,
+    ),
+}
+
+
+def _vtac() -> str:
+    exe = Path(sys.executable).with_name("vtac")
+    return str(exe) if exe.exists() else "vtac"
+
+
+def _run(cmd: list[str], log: Path) -> tuple[int, float, str]:
+    start = time.monotonic()
+    with open(log, "w") as err:
+        proc = subprocess.run(["nice", "-n", "10", *cmd], stdout=subprocess.PIPE, stderr=err, text=True)
+    return proc.returncode, time.monotonic() - start, proc.stdout
+
+
+def _toml(sections: dict[str, dict[str, float | None]]) -> str:
+    lines = []
+    for section, values in sections.items():
+        lines.append(f"[{section}]")
+        lines.extend(f"{key} = {value}" for key, value in values.items() if value is not None)
+    return "\n".join(lines) + "\n"
+
+
+def _session_config(root: Path, spec: BenchSpec) -> Path | None:
+    """The benchmark's session.toml (its press policy and skin), or ``None`` for the defaults."""
+    if not spec.session_toml:
+        return None
+    path = root / spec.name / "session.toml"
+    path.write_text(_toml(spec.session_toml))
+    return path
+
+
+def build_visual(root: Path, spec: BenchSpec) -> None:
+    out = root / spec.name / "visual"
+    done = root / spec.name / "visual.done"
+    if done.exists():
+        print(f"[{spec.name}] visual: already built", flush=True)
+        return
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [
+        _vtac(), "capture", "--object", f"set:{spec.objects}", "--views", str(spec.views), "--poses", str(spec.poses),
+        "--seed", str(spec.visual_seed), "--distance", *map(str, spec.distance), "--elevation", *map(str, spec.elevation),
+        "--depth-noise", str(spec.depth_noise), "-o", str(out), "-j", "1",
+    ]
+    rc, wall, _ = _run(cmd, root / spec.name / "capture.log")
+    if rc != 0:
+        raise SystemExit(f"[{spec.name}] vtac capture failed (exit {rc}); see {root / spec.name / 'capture.log'}")
+    done.write_text(json.dumps({"wall_s": round(wall, 1)}))
+    print(f"[{spec.name}] visual: {sum(1 for _ in out.glob('*/*.pcd'))} clouds in {wall:.0f} s", flush=True)
+
+
+def explore_one(root: Path, spec: BenchSpec, name: str, seed: int, config: Path | None) -> dict:
+    bench = root / spec.name
+    label = name.rpartition("/")[2]
+    target = bench / "tactile" / label / f"{seed}.pcd"
+    summary_path = bench / "sessions" / f"{label}-{seed}.json"
+    if target.exists() and summary_path.exists():
+        return dict(json.loads(summary_path.read_text()))
+    session = bench / "sessions" / f"{label}-{seed}"
+    if session.exists():
+        shutil.rmtree(session)
+    session.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [_vtac(), "explore", "--object", name, "--seed", str(seed), "--step", str(spec.step), "--json", "-o", str(session)]
+    if config is not None:
+        cmd += ["--config", str(config)]
+    rc, wall, stdout = _run(cmd, bench / "sessions" / f"{label}-{seed}.log")
+    summary: dict = {"object": label, "seed": seed, "exit": rc, "wall_s": round(wall, 1)}
+    if rc == 0:
+        try:
+            summary.update(json.loads(stdout.strip().splitlines()[-1]))
+        except (json.JSONDecodeError, IndexError):
+            summary["stdout"] = stdout[-500:]
+        cloud = session / "cloud.pcd"
+        if cloud.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(cloud, target)
+            shutil.copyfile(session / "cloud.json", target.with_suffix(".json"))
+    summary_path.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def build(root: Path, names: list[str], jobs: int) -> None:
+    specs = [BENCHES[n] for n in names]
+    for spec in specs:
+        (root / spec.name).mkdir(parents=True, exist_ok=True)
+        (root / spec.name / "spec.json").write_text(json.dumps(asdict(spec), indent=1))
+    tasks = []
+    for seed_index in range(max(len(s.tactile_seeds) for s in specs)):  # seed by seed: a partial build covers every object
+        for spec in specs:
+            if seed_index < len(spec.tactile_seeds):
+                config = _session_config(root, spec)
+                tasks.extend((spec, name, spec.tactile_seeds[seed_index], config) for name in spec.members())
+    with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
+        visual = [pool.submit(build_visual, root, spec) for spec in specs]
+        futures = [pool.submit(explore_one, root, *task) for task in tasks]
+        for done, future in enumerate(cf.as_completed(futures), 1):
+            summary = future.result()
+            status = "ok" if summary.get("exit") == 0 else f"exit {summary.get('exit')}"
+            print(f"[{done}/{len(futures)}] {summary['object']}-{summary['seed']}: {status}, {summary.get('points')} points, "
+                  f"{summary['wall_s']} s", flush=True)
+        for future in visual:
+            future.result()
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _bench_files(bench: Path) -> list[Path]:
+    return sorted(p for sub in ("visual", "tactile") for p in (bench / sub).glob("*/*") if p.is_file())
+
+
+def freeze(root: Path, names: list[str]) -> None:
+    for name in names:
+        bench = root / name
+        files = _bench_files(bench)
+        manifest = {
+            "spec": json.loads((bench / "spec.json").read_text()),
+            "frozen_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "files": {str(p.relative_to(bench)): _digest(p) for p in files},
+        }
+        (bench / "manifest.json").write_text(json.dumps(manifest, indent=1))
+        n_visual = sum(1 for p in files if p.parts[-3] == "visual" and p.suffix == ".pcd")
+        n_tactile = sum(1 for p in files if p.parts[-3] == "tactile" and p.suffix == ".pcd")
+        print(f"[{name}] frozen: {n_visual} visual and {n_tactile} tactile clouds")
+
+
+def verify(root: Path, name: str) -> dict:
+    bench = root / name
+    path = bench / "manifest.json"
+    if not path.exists():
+        raise SystemExit(f"[{name}] not frozen: run 'freeze' first")
+    manifest = json.loads(path.read_text())
+    files = {str(p.relative_to(bench)): p for p in _bench_files(bench)}
+    if set(files) != set(manifest["files"]):
+        raise SystemExit(f"[{name}] files differ from the manifest ({len(files)} on disk, {len(manifest['files'])} frozen)")
+    for rel, digest in manifest["files"].items():
+        if _digest(files[rel]) != digest:
+            raise SystemExit(f"[{name}] {rel} changed since the benchmark was frozen")
+    return dict(manifest)
+
+
+PIPELINES = ("touch-bridge", "tl-cmr-plus", "tl-cmr", "cmr")
+
+
+def _pipeline_row(pipeline: str, visual: Path, tactile: Path, workers: int | None, cache: object) -> dict:
+    """Train ``pipeline`` on the visual clouds (and the unlabelled tactile ones if it uses them), score the tactile ones."""
+    import numpy as np
+
+    from recognition.evaluate import (
+        adapt_config_to_target,
+        clopper_pearson,
+        cluster_bootstrap_ci,
+        describe_config_dataset,
+    )
+    from recognition.pipeline import fit_recognizer, make_config
+
+    start = time.monotonic()
+    config = adapt_config_to_target(make_config(pipeline), tactile)
+    common = {"workers": workers, "cache": cache}
+    X_source, y_source = describe_config_dataset(config, visual, "source", **common)  # type: ignore[arg-type]
+    X_target, y_target = describe_config_dataset(config, tactile, "target", **common)  # type: ignore[arg-type]
+    recognizer = fit_recognizer(config, X_source, y_source, X_target)
+    predicted = np.asarray(recognizer.predict_features(X_target).labels)
+    truth = np.asarray(y_target)
+    correct = predicted == truth
+    hits = int(correct.sum())
+    cp = clopper_pearson(hits, len(truth))
+    clustered = cluster_bootstrap_ci(correct, truth, seed=0)
+    wrong = sorted({f"{t}->{p}" for t, p in zip(truth, predicted, strict=True) if t != p})
+    return {
+        "pipeline": pipeline, "accuracy": hits / len(truth), "correct": hits, "n": len(truth),
+        "clopper_pearson": cp, "cluster_bootstrap": clustered, "errors": wrong,
+        "config": config.to_dict(), "wall_s": round(time.monotonic() - start, 1),
+    }
+
+
+def _monomodal(features_of: str, directory: Path, role: str, folds: int, workers: int | None, cache: object) -> dict:
+    """k-fold accuracy within one modality with ``features_of``'s descriptor (touch-shape in its role, or CLUE)."""
+    from recognition.evaluate import cross_validate_features, describe_config_dataset
+    from recognition.pipeline import make_config
+
+    config = make_config(features_of) if features_of == "touch-bridge" else make_config("cmr")
+    X, y = describe_config_dataset(config, directory, role, workers=workers, cache=cache)  # type: ignore[arg-type]
+    evaluation = cross_validate_features({config.descriptor: X}, y, classifiers=("svm-rbf",), folds=folds)
+    cell = evaluation.results[0]
+    return {"descriptor": config.descriptor, "folds": folds, "accuracy": cell.accuracy, "n": cell.n_scored}
+
+
+def evaluate(root: Path, names: list[str], pipelines: list[str], workers: int | None, output: Path | None) -> list[dict]:
+    from recognition.cache import DescriptorCache
+
+    cache = DescriptorCache()
+    rows = []
+    for name in names:
+        manifest = verify(root, name)
+        visual, tactile = root / name / "visual", root / name / "tactile"
+        result: dict = {"bench": name, "tuned_on": bool(manifest["spec"].get("tuned_on")), "pipelines": []}
+        for pipeline in pipelines:
+            row = _pipeline_row(pipeline, visual, tactile, workers, cache)
+            result["pipelines"].append(row)
+            lo, hi = row["clopper_pearson"]
+            blo, bhi = row["cluster_bootstrap"]
+            print(f"[{name}] {pipeline:13s} {100 * row['accuracy']:5.1f} % ({row['correct']}/{row['n']}; exact 95 % "
+                  f"{100 * lo:.1f}-{100 * hi:.1f}; by object {100 * blo:.1f}-{100 * bhi:.1f}) {row['wall_s']} s", flush=True)
+        tactile_folds = min(3, min(len(list(p.glob("*.pcd"))) for p in tactile.iterdir() if p.is_dir()))
+        result["tactile_only"] = [
+            _monomodal(p, tactile, "target", tactile_folds, workers, cache) for p in ("touch-bridge", "cmr")
+        ]
+        result["visual_only"] = [_monomodal(p, visual, "source", 10, workers, cache) for p in ("touch-bridge", "cmr")]
+        for key in ("tactile_only", "visual_only"):
+            for row in result[key]:
+                print(f"[{name}] {key} {row['descriptor']:11s} {row['folds']}-fold {100 * row['accuracy']:5.1f} % of {row['n']}",
+                      flush=True)
+        rows.append(result)
+    if output is not None:
+        output.write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="make benchmarks with vtac capture and vtac explore")
+    b.add_argument("--bench", nargs="+", default=list(BENCHES), choices=list(BENCHES))
+    b.add_argument("--root", type=Path, required=True)
+    b.add_argument("--jobs", type=int, default=2)
+    f = sub.add_parser("freeze", help="write each benchmark's manifest")
+    f.add_argument("--bench", nargs="+", default=list(BENCHES), choices=list(BENCHES))
+    f.add_argument("--root", type=Path, required=True)
+    e = sub.add_parser("evaluate", help="score the pipelines on frozen benchmarks")
+    e.add_argument("--bench", nargs="+", default=list(BENCHES), choices=list(BENCHES))
+    e.add_argument("--root", type=Path, required=True)
+    e.add_argument("--pipelines", nargs="+", default=list(PIPELINES))
+    e.add_argument("--workers", type=int, default=None)
+    e.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = parser.parse_args()
+    if args.command == "build":
+        build(args.root, args.bench, args.jobs)
+    elif args.command == "freeze":
+        freeze(args.root, args.bench)
+    elif args.command == "evaluate":
+        evaluate(args.root, args.bench, args.pipelines, args.workers, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
