@@ -315,6 +315,59 @@ def evaluate(root: Path, names: list[str], pipelines: list[str], workers: int | 
     return rows
 
 
+UP_OBJECTS = ("shapes-a/tower", "shapes-a/cube_box", "shapes-b/big_cube", "shapes-b/slim_box", "shapes-b/post",
+              "shapes-a/large_plate", "mouse", "socket_wrench")
+
+
+def up_check(views: int, seed: int) -> list[dict]:
+    """Angular error (degrees) of the up direction of camera clouds, by estimator, object and elevation band.
+
+    Each view is rendered by the simulated camera and segmented as ``vtac capture`` does; the truth is the
+    table's normal in the camera frame. Estimators: the RANSAC plane the segmentation removed (what the
+    sidecar stores), :func:`recognition.touch.estimate_up_robust` (no sidecar), and
+    :func:`recognition.modality.estimate_up` (tl-cmr-plus's).
+    """
+    import math
+
+    import numpy as np
+
+    from drivers.camera.segmentation import segment_object
+    from drivers.sim.camera import SimCamera, handheld_views
+    from drivers.sim.objects import builtin_object
+    from drivers.sim.world import World
+    from recognition.modality import estimate_up
+    from recognition.touch import estimate_up_robust
+
+    def angle(a: np.ndarray, b: np.ndarray) -> float:
+        return math.degrees(math.acos(float(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+    rows = []
+    for band in ((30.0, 45.0), (45.0, 60.0), (60.0, 75.0)):
+        for name in UP_OBJECTS:
+            world = World()
+            world.add(builtin_object(name), (0.55, 0.0), 0.3)
+            camera = SimCamera(world)
+            low, high = world.objects[0].world_bounds()
+            target = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, (high[2] - low[2]) / 2])
+            rng = np.random.default_rng([seed, int(band[0]), len(rows)])
+            errors: dict[str, list[float]] = {"sidecar": [], "robust": [], "tl-cmr-plus": []}
+            for T in handheld_views(views, target, rng, distance=(0.5, 1.1), elevation_deg=band):
+                points, (normal, _) = segment_object(camera.render(T, rng).points, seed=rng)
+                truth = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+                errors["sidecar"].append(angle(np.asarray(normal), truth))
+                errors["robust"].append(angle(estimate_up_robust(points), truth))
+                errors["tl-cmr-plus"].append(angle(estimate_up(points, "camera"), truth))
+            row = {"object": name, "elevation": band, "views": views}
+            for key, values in errors.items():
+                row[key] = {"median": float(np.median(values)), "p90": float(np.percentile(values, 90)),
+                            "max": float(np.max(values)), "over_10deg": int(np.sum(np.asarray(values) > 10.0))}
+            rows.append(row)
+            print(f"{name:20s} {band[0]:.0f}-{band[1]:.0f} deg  " + "  ".join(
+                f"{k} median {v['median']:4.1f} p90 {v['p90']:5.1f} max {v['max']:5.1f} >10: {v['over_10deg']}"
+                for k, v in ((k, row[k]) for k in errors)), flush=True)
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -331,11 +384,19 @@ def main() -> int:
     e.add_argument("--pipelines", nargs="+", default=list(PIPELINES))
     e.add_argument("--workers", type=int, default=None)
     e.add_argument("--json", type=Path, default=None, help="write the results here")
+    u = sub.add_parser("up", help="angular error of the up direction of camera clouds")
+    u.add_argument("--views", type=int, default=20)
+    u.add_argument("--seed", type=int, default=0)
+    u.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     if args.command == "build":
         build(args.root, args.bench, args.jobs)
     elif args.command == "freeze":
         freeze(args.root, args.bench)
+    elif args.command == "up":
+        rows = up_check(args.views, args.seed)
+        if args.json is not None:
+            args.json.write_text(json.dumps(rows, indent=1))
     elif args.command == "evaluate":
         evaluate(args.root, args.bench, args.pipelines, args.workers, args.json)
     return 0

@@ -78,6 +78,7 @@ class SessionResult:
     session: Path
     segments: list[Path] = field(default_factory=list)
     cloud_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    geometry: Any = None  # recognition.geometry.CloudGeometry of the cloud (base frame, table, skin, grid)
     table_method: str = "none"
     abort: ExplorationAborted | None = None
     identical: bool | None = None  # replay only: same contacts as recorded, bit for bit
@@ -519,7 +520,8 @@ def run_session(
         writer.close()
 
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
-    cloud_path, contacts_path = write_outputs(cloud, arrays, output_dir / cloud_name, cloud_geometry(config, fit))
+    geometry = cloud_geometry(config, fit)
+    cloud_path, contacts_path = write_outputs(cloud, arrays, output_dir / cloud_name, geometry)
     aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
     sim_end = devices.sim_time() if devices.sim_time else None
     return SessionResult(
@@ -536,6 +538,7 @@ def run_session(
         session=output_dir / "session.mcap",
         segments=session_segments(output_dir),
         cloud_points=cloud,
+        geometry=geometry,
         table_method=fit.method,
         abort=abort,
     )
@@ -650,13 +653,17 @@ def _same_contacts(a: dict[int, Contacts], b: dict[int, Contacts]) -> bool:
     return True
 
 
-def recognise(model_path: str | Path, cloud: np.ndarray) -> dict[str, Any]:
-    """Label and score of a tactile cloud with a trained model (:func:`recognition.model_io.load_model`)."""
+def recognise(model_path: str | Path, cloud: np.ndarray, geometry: Any = None) -> dict[str, Any]:
+    """Label and score of a tactile cloud with a trained model (:func:`recognition.model_io.load_model`).
+
+    ``geometry`` is the session's :class:`~recognition.geometry.CloudGeometry` of the cloud (its table plane,
+    skin and grid), for the pipelines that use it.
+    """
     from recognition.model_io import load_model
 
     if len(cloud) == 0:
         raise ExplorationError("the session produced no points to recognise")
-    predictions = load_model(model_path).predict([cloud])
+    predictions = load_model(model_path).predict([cloud], geometries=[geometry])
     result = predictions.per_cloud()[0]
     label = result["label"]
     return {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}

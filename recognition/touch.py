@@ -189,6 +189,7 @@ def virtual_exploration(
     yaw: float = 0.0,
     cell: float = 0.002,
     pad: float = 0.004,
+    flat_tolerance: float = 0.0015,
 ) -> np.ndarray:
     """What ``skin`` would feel of a table-frame cloud on a grid of ``step``, ``(M, 3)`` points in the table frame.
 
@@ -214,6 +215,10 @@ def virtual_exploration(
         Height-map resolution (m).
     pad : float
         Side of a module's contact pad (m): a module feels the highest surface under it.
+    flat_tolerance : float
+        Surfaces under a press within this of its highest are taken as level with it (m): a depth
+        camera's noise (about 1.5 mm at 1 m) makes a flat face look bumpy, and on bumps the
+        press's force would gather on a few modules that a real flat face shares among all.
 
     Raises
     ------
@@ -257,6 +262,8 @@ def virtual_exploration(
     surface, modules = surface[touching], modules[touching]
     if len(surface) == 0:
         raise TouchError("virtual_exploration: no press reached the object")
+    top = surface.max(axis=1, keepdims=True)
+    surface = np.where(surface >= top - flat_tolerance, top, surface)
     plane = press_plane(surface, policy, skin.beta, stiffness)
     force = stiffness * np.maximum(surface - plane[:, None], 0.0) ** 1.5
     report = (force >= report_margin * skin.beta) & (surface > TABLE_BAND)

@@ -116,7 +116,7 @@ def run_explore(args: argparse.Namespace) -> int:
             result = run_session(config, devices, output, progress=view.update, resume=bool(args.resume))
     summary = result.summary()
     if args.model and result.abort is None:
-        result.recognition = recognise(args.model, result.cloud_points)
+        result.recognition = recognise(args.model, result.cloud_points, result.geometry)
         summary = result.summary()
     if args.json:
         print(json.dumps(summary), flush=True)

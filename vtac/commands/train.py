@@ -60,9 +60,9 @@ def _cache(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 def run_train(args: argparse.Namespace) -> int:
     from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
-    from recognition.evaluate import load_dataset_clouds
+    from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
     from recognition.model_io import save_model
-    from recognition.pipeline import make_config, pipeline_entry, train
+    from recognition.pipeline import NamedPipeline, make_config, pipeline_entry, train
 
     pipeline = args.pipeline
     if pipeline is None:
@@ -80,16 +80,23 @@ def run_train(args: argparse.Namespace) -> int:
         from vtac.cli import UsageError
 
         raise UsageError(f"pipeline {entry.name!r} needs --target (unlabelled tactile clouds)")
+    adapts = type(entry).adapt is not NamedPipeline.adapt
     if not entry.uses_target and args.target is not None:
-        print(f"vtac train: note: pipeline {entry.name!r} trains on the source only; --target is not used", file=sys.stderr)
+        use = "only the cell's skin and grid are read from its clouds' sidecars" if adapts else "--target is not used"
+        print(f"vtac train: note: pipeline {entry.name!r} trains on the source only; {use}", file=sys.stderr)
     source_clouds, source_labels, source_paths = load_dataset_clouds(args.source)
-    target_clouds, target_paths = None, None
-    if entry.uses_target:
+    source_geometries = load_dataset_geometries(source_paths)
+    target_clouds, target_paths, target_geometries = None, None, None
+    if args.target is not None and (entry.uses_target or adapts):
         target_clouds, _, target_paths = load_dataset_clouds(args.target)
+        target_geometries = load_dataset_geometries(target_paths)
+        if not entry.uses_target:
+            target_clouds = None
     progress = not args.quiet and sys.stderr.isatty()
     recognizer = train(
         source_clouds, source_labels, target_clouds, config=config, workers=args.workers, cache=_cache(args),
         progress=progress, source_names=source_paths, target_names=target_paths,
+        source_geometries=source_geometries, target_geometries=target_geometries,
     )
     path = save_model(recognizer, args.output)
     n_target = 0 if recognizer.X_target is None else len(recognizer.X_target)
@@ -102,11 +109,13 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_recognize(args: argparse.Namespace) -> int:
     from recognition.clouds import load_points
+    from recognition.geometry import read_geometry
     from recognition.model_io import load_model
 
     recognizer = load_model(args.model)
     clouds = [load_points(path) for path in args.clouds]
-    predictions = recognizer.predict(clouds, workers=args.workers, cache=_cache(args), names=args.clouds)
+    geometries = [read_geometry(path) for path in args.clouds]
+    predictions = recognizer.predict(clouds, workers=args.workers, cache=_cache(args), names=args.clouds, geometries=geometries)
     for path, row in zip(args.clouds, predictions.per_cloud(), strict=True):
         if args.json:
             print(json.dumps({"path": path, **row}), flush=True)
