@@ -43,6 +43,7 @@ from calibration.model import (
     utc_now,
 )
 from drivers.skin.base import COUNTS_MAX, N_CHANNELS, N_MODULES
+from outputs import atomic_output
 
 RECORDING_FORMAT = "vtac-force-recording"
 RECORDING_VERSION = 1
@@ -104,25 +105,24 @@ class ForceRecording:
     def n_frames(self) -> int:
         return int(self.counts.shape[0])
 
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the recording as a compressed ``.npz`` (no pickled objects), atomically."""
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = True) -> Path:
+        """Write the recording as a compressed ``.npz`` (no pickled objects), atomically; over a file only with ``overwrite``."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp.npz")
-        np.savez_compressed(
-            tmp,
-            format=np.array(RECORDING_FORMAT),
-            version=np.array(RECORDING_VERSION),
-            serial_number=np.array(self.serial_number),
-            counts=self.counts.astype(np.uint16),
-            reference_forces=self.reference_forces.astype(np.float64),
-            loaded_module=self.loaded_module.astype(np.int16),
-            trial=self.trial.astype(np.int32),
-            time_s=self.time_s.astype(np.float64),
-            reference_wrench=self.reference_wrench.astype(np.float64),
-            procedure=np.array(json.dumps(self.procedure)),
-        )
-        os.replace(tmp, path)
+        with atomic_output(path, overwrite=overwrite) as tmp, open(tmp, "wb") as handle:
+            # a file object, not a name: numpy would append ".npz" to a name without it
+            np.savez_compressed(
+                handle,
+                format=np.array(RECORDING_FORMAT),
+                version=np.array(RECORDING_VERSION),
+                serial_number=np.array(self.serial_number),
+                counts=self.counts.astype(np.uint16),
+                reference_forces=self.reference_forces.astype(np.float64),
+                loaded_module=self.loaded_module.astype(np.int16),
+                trial=self.trial.astype(np.int32),
+                time_s=self.time_s.astype(np.float64),
+                reference_wrench=self.reference_wrench.astype(np.float64),
+                procedure=np.array(json.dumps(self.procedure)),
+            )
         return path
 
     @classmethod

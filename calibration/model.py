@@ -25,7 +25,6 @@ import json
 import math
 import os
 import re
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,7 @@ from drivers.skin.base import (
     N_MODULES,
     N_ROWS,
 )
+from outputs import atomic_write_text
 
 FORMAT_NAME = "vtac-skin-calibration"
 FORMAT_VERSION = 1
@@ -464,21 +464,11 @@ class SkinCalibration:
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationFormatError(f"{source}: malformed calibration ({type(exc).__name__}: {exc})") from exc
 
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the calibration atomically (temporary file in the same directory, fsync, rename)."""
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = True) -> Path:
+        """Write the calibration atomically (:func:`outputs.atomic_write_text`), over a file only with ``overwrite``."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         text = _compact_number_lists(json.dumps(self.to_dict(), indent=1, allow_nan=False))
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as handle:
-                handle.write(text + "\n")
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_text(path, text + "\n", overwrite=overwrite)
         return path
 
     @classmethod

@@ -9,6 +9,7 @@ import numpy as np
 
 from calibration.model import FORCE_AXES, SkinCalibration, transform_points
 from drivers.skin.base import DEFAULT_T_EE_SKIN
+from outputs import atomic_output
 
 
 def summary_lines(calibration: SkinCalibration) -> list[str]:
@@ -72,8 +73,13 @@ def _default_nominal(calibration: SkinCalibration) -> np.ndarray:
     return transform_points(DEFAULT_T_EE_SKIN, calibration.grid.module_positions())
 
 
-def plot_module_positions(calibration: SkinCalibration, path: str | os.PathLike[str], truth_ee: np.ndarray | None = None) -> Path:
-    """PNG of module positions in the end-effector xy plane: nominal grid vs calibrated (offsets magnified)."""
+def plot_module_positions(
+    calibration: SkinCalibration, path: str | os.PathLike[str], truth_ee: np.ndarray | None = None, *, overwrite: bool = True
+) -> Path:
+    """PNG of module positions in the end-effector xy plane: nominal grid vs calibrated (offsets magnified).
+
+    Written atomically; over an existing file only with ``overwrite``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -99,7 +105,9 @@ def plot_module_positions(calibration: SkinCalibration, path: str | os.PathLike[
     ax.grid(True, lw=0.3)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        with atomic_output(path, overwrite=overwrite) as tmp:
+            fig.savefig(tmp)
+    finally:
+        plt.close(fig)
     return path

@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from outputs import atomic_output, atomic_write_text
+
 if TYPE_CHECKING:
     from exploration.demo import DemoResult
 
@@ -49,8 +51,11 @@ def render_cloud(points: np.ndarray, path: Path, title: str, *, color: str = "ta
     ax.view_init(elev=35, azim=-60)
     ax.set_title(f"{title}\n{len(points)} points", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -72,8 +77,11 @@ def render_overview(visual: np.ndarray, tactile: np.ndarray, path: Path, caption
         ax.set_xlabel("mm", fontsize=7)
     fig.suptitle(caption, fontsize=11)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -250,7 +258,7 @@ def write_report(result: DemoResult) -> Path:
         "",
     ]
     md += [f"![{title}](figures/{name})" for title, name in images]
-    (out / "summary.md").write_text("\n".join(md) + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
 
     body = [
         f"<h1>vtac demo report</h1><p>{html.escape(md[2])}</p>",
@@ -275,10 +283,10 @@ def write_report(result: DemoResult) -> Path:
         for t, n in images
     ]
     style = "body{font-family:sans-serif;max-width:60em;margin:2em auto}td,th{padding:.2em .8em;border-bottom:1px solid #ccc}"
-    (out / "summary.html").write_text(
+    atomic_write_text(
+        out / "summary.html",
         f"<!doctype html><html><head><meta charset='utf-8'><title>vtac demo</title><style>{style}</style></head>"
         f"<body>{''.join(body)}</body></html>\n",
-        encoding="utf-8",
     )
 
     summary = {
@@ -309,5 +317,5 @@ def write_report(result: DemoResult) -> Path:
         "cpu": result.cpu,
         "training_sessions": result.sessions,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return out / "summary.md"

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from outputs import atomic_output, check_output
 from recognition.errors import CloudError, DatasetError
 
 CLOUD_SUFFIXES = (".pcd", ".ply", ".xyz", ".txt", ".npy")
@@ -121,20 +122,19 @@ def load_points(path: str | os.PathLike[str]) -> np.ndarray:
     return read_cloud(path).points
 
 
-def write_cloud(path: str | os.PathLike[str], points: np.ndarray) -> Path:
+def write_cloud(path: str | os.PathLike[str], points: np.ndarray, *, overwrite: bool = True) -> Path:
     """Write ``(N, 3)`` points (metres) in the format given by the file suffix.
 
-    The file is written to a temporary name and renamed, so an existing file is
-    never left half-written.
+    The file is written atomically (:func:`outputs.atomic_output`): an existing file is
+    never left half-written, and replaced only with ``overwrite``; a special file is never
+    written to.
     """
     path = Path(path)
     suffix = _suffix(path)
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise CloudError(f"{path}: can only write (N, 3) points, got shape {points.shape}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{suffix}")
-    try:
+    with atomic_output(path, overwrite=overwrite) as tmp:
         if suffix in (".xyz", ".txt"):
             np.savetxt(tmp, points, fmt="%.9g")
         elif suffix == ".npy":
@@ -147,11 +147,13 @@ def write_cloud(path: str | os.PathLike[str], points: np.ndarray) -> Path:
             cloud.points = o3d.utility.Vector3dVector(points)
             if not o3d.io.write_point_cloud(tmp, cloud, write_ascii=False):
                 raise CloudError(f"{path}: open3d could not write the cloud")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
+
+
+def check_cloud_output(path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+    """Check before any work that ``path`` may be written as a cloud: a known suffix and a safe output path."""
+    _suffix(Path(path))
+    return check_output(path, overwrite=overwrite)
 
 
 @dataclass(frozen=True)

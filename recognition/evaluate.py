@@ -27,6 +27,7 @@ interval).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 from sklearn.base import clone
 
+from outputs import atomic_output, atomic_write_text, check_output_dir
 from recognition.cache import DescriptorCache
 from recognition.classifiers import CLASSIFIERS, canonical_classifier_name, classify
 from recognition.errors import DatasetError, PipelineConfigError
@@ -617,36 +619,47 @@ def describe_config_dataset(
     return features[config.descriptor], labels
 
 
-def write_report(evaluation: Evaluation, directory: str | os.PathLike[str]) -> list[Path]:
+REPORT_FILES = ("results.csv", "confusion.json", "confusion.png")
+
+
+def check_report_output(directory: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+    """Check, before the evaluation, that :func:`write_report` may write its files into ``directory``."""
+    return check_output_dir(directory, REPORT_FILES, overwrite=overwrite)
+
+
+def write_report(evaluation: Evaluation, directory: str | os.PathLike[str], *, overwrite: bool = True) -> list[Path]:
     """Write ``results.csv`` (every cell, with its interval), ``confusion.json`` and ``confusion.png`` (the best cell).
 
     ``confusion.json`` holds the best cell's fields (:meth:`CellResult.to_dict`: accuracy, ``ci95``,
     ``per_class``), its matrix as ``labels`` + ``matrix`` (rows true, columns predicted) and the
-    evaluation's ``bootstrap`` settings.
+    evaluation's ``bootstrap`` settings. Each file is written atomically; existing ones are
+    replaced only with ``overwrite`` (:data:`REPORT_FILES`, checked before the first is written).
     """
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_report_output(directory, overwrite=overwrite)
     csv_path = out / "results.csv"
-    with open(csv_path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["descriptor", "transfer", "classifier", "pipeline", "accuracy", "n_scored", "ci95_low", "ci95_high"])
-        for r in evaluation.results:
-            low, high = ("", "") if r.ci95 is None else (f"{r.ci95[0]:.6f}", f"{r.ci95[1]:.6f}")
-            writer.writerow([r.descriptor, r.transfer, r.classifier, r.pipeline, f"{r.accuracy:.6f}", r.n_scored, low, high])
+    rows = io.StringIO(newline="")
+    writer = csv.writer(rows)
+    writer.writerow(["descriptor", "transfer", "classifier", "pipeline", "accuracy", "n_scored", "ci95_low", "ci95_high"])
+    for r in evaluation.results:
+        low, high = ("", "") if r.ci95 is None else (f"{r.ci95[0]:.6f}", f"{r.ci95[1]:.6f}")
+        writer.writerow([r.descriptor, r.transfer, r.classifier, r.pipeline, f"{r.accuracy:.6f}", r.n_scored, low, high])
+    atomic_write_text(csv_path, rows.getvalue(), overwrite=overwrite)
     best = evaluation.best()
     json_path = out / "confusion.json"
     cell = {key: value for key, value in best.to_dict().items() if key != "confusion"}  # the matrix is given flat below
-    json_path.write_text(json.dumps({
+    atomic_write_text(json_path, json.dumps({
         **cell, "mode": evaluation.mode, "labels": list(best.labels), "matrix": best.confusion.tolist(),
         "rows": "true label", "columns": "predicted label", "bootstrap": dict(evaluation.bootstrap),
-    }, indent=2), encoding="utf-8")
+    }, indent=2), overwrite=overwrite)
     ci = f" ({best.ci_text()})" if best.ci95 is not None else ""
     title = f"{best.pipeline}: {best.descriptor} + {best.transfer}, {best.classifier}: {100 * best.accuracy:.1f} %{ci}"
-    png_path = plot_confusion(best.confusion, best.labels, out / "confusion.png", title)
+    png_path = plot_confusion(best.confusion, best.labels, out / "confusion.png", title, overwrite=overwrite)
     return [csv_path, json_path, png_path]
 
 
-def plot_confusion(confusion: np.ndarray, labels: Sequence[str], path: str | os.PathLike[str], title: str) -> Path:
+def plot_confusion(
+    confusion: np.ndarray, labels: Sequence[str], path: str | os.PathLike[str], title: str, *, overwrite: bool = True
+) -> Path:
     """A confusion matrix as PNG: each row's share of its true class, coloured, with the counts written in.
 
     Rows are true labels, columns predicted ones, in the order of ``labels``; returns the path.
@@ -677,8 +690,8 @@ def plot_confusion(confusion: np.ndarray, labels: Sequence[str], path: str | os.
     figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04, label="share of the true class's clouds")
     figure.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
+    with atomic_output(path, overwrite=overwrite) as tmp:
+        figure.savefig(tmp, dpi=100)
     return path
 
 
@@ -686,10 +699,12 @@ __all__ = [
     "BOOTSTRAP_RESAMPLES",
     "CONFIDENCE",
     "DEFAULT_PIPELINE",
+    "REPORT_FILES",
     "CellResult",
     "Evaluation",
     "TransferClassifier",
     "bootstrap_ci",
+    "check_report_output",
     "confusion_matrix",
     "cross_validate_features",
     "describe_config_dataset",

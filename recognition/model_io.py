@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from outputs import atomic_write_bytes
 from recognition.cache import software_version
 from recognition.errors import ModelError, ModelVersionError, RecognitionError
 from recognition.pipeline import PipelineConfig, Recognizer, fit_recognizer
@@ -48,8 +49,8 @@ _CHECK_ROWS = 32
 _REQUIRED = ("meta", "X_source", "y_source", "X_target", "check_X", "check_scores")
 
 
-def save_model(recognizer: Recognizer, path: str | os.PathLike[str]) -> Path:
-    """Write ``recognizer`` to ``path`` (atomically: temporary file, then rename)."""
+def save_model(recognizer: Recognizer, path: str | os.PathLike[str], *, overwrite: bool = True) -> Path:
+    """Write ``recognizer`` to ``path`` atomically (:func:`outputs.atomic_write_bytes`), over a file only with ``overwrite``."""
     path = Path(path)
     classes = list(recognizer.classes)
     index = {c: i for i, c in enumerate(classes)}
@@ -81,14 +82,7 @@ def save_model(recognizer: Recognizer, path: str | os.PathLike[str]) -> Path:
     }
     buffer = io.BytesIO()
     np.savez_compressed(buffer, allow_pickle=False, **arrays)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(buffer.getvalue())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_write_bytes(path, buffer.getvalue(), overwrite=overwrite)
     return path
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
 from drivers.errors import ConfigError, FrameError
+from outputs import PendingOutput
 
 RAW_MAGIC = b"VTSKINRAW 1\n"
 RAW_SUFFIX = ".vtskin"
@@ -46,11 +47,17 @@ def transport_of(path: str | Path) -> str:
 
 
 class SerialRawWriter:
-    """Writes ``(host_time_ns, bytes)`` chunks to a ``.vtskin`` file; thread-safe, flushed on close."""
+    """Writes ``(host_time_ns, bytes)`` chunks to a ``.vtskin`` file; thread-safe.
 
-    def __init__(self, path: str | Path, metadata: dict[str, Any] | None = None) -> None:
+    The chunks go to a temporary file beside ``path`` that :meth:`close` flushes to disk and
+    renames to ``path`` (:class:`outputs.PendingOutput`): an existing file is replaced only
+    with ``overwrite``, and only by a complete recording.
+    """
+
+    def __init__(self, path: str | Path, metadata: dict[str, Any] | None = None, *, overwrite: bool = True) -> None:
         self.path = Path(path)
-        self._file: BinaryIO | None = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+        self._output = PendingOutput(self.path, overwrite=overwrite)
+        self._file: BinaryIO | None = open(self._output.temporary, "wb")  # noqa: SIM115 - closed by close()
         self._lock = threading.Lock()
         self._file.write(RAW_MAGIC)
         self._file.write(json.dumps({"transport": "serial", **(metadata or {})}).encode() + b"\n")
@@ -69,16 +76,25 @@ class SerialRawWriter:
             if self._file is not None:
                 self._file.close()
                 self._file = None
+                self._output.commit()
 
 
 class CanLogWriter:
-    """Writes ``(host_time_ns, can.Message)`` to a python-can log chosen by suffix."""
+    """Writes ``(host_time_ns, can.Message)`` to a python-can log chosen by suffix.
 
-    def __init__(self, path: str | Path) -> None:
+    Like :class:`SerialRawWriter`, into a temporary file (same suffix) renamed to ``path`` on close.
+    """
+
+    def __init__(self, path: str | Path, *, overwrite: bool = True) -> None:
         import can
 
         self.path = Path(path)
-        self._logger: Any = can.Logger(str(self.path))
+        self._output = PendingOutput(self.path, overwrite=overwrite)
+        try:
+            self._logger: Any = can.Logger(str(self._output.temporary))
+        except BaseException:
+            self._output.discard()
+            raise
         self._lock = threading.Lock()
         self.chunks = 0
 
@@ -102,13 +118,19 @@ class CanLogWriter:
             if self._logger is not None:
                 self._logger.stop()  # writers buffer: without stop() the file may stay empty
                 self._logger = None
+                self._output.commit()
 
 
-def open_recorder(path: str | Path, metadata: dict[str, Any] | None = None) -> SerialRawWriter | CanLogWriter:
-    """A recorder for ``path``: ``.vtskin`` raw serial bytes, otherwise a python-can log format."""
+def open_recorder(
+    path: str | Path, metadata: dict[str, Any] | None = None, *, overwrite: bool = True
+) -> SerialRawWriter | CanLogWriter:
+    """A recorder for ``path``: ``.vtskin`` raw serial bytes, otherwise a python-can log format.
+
+    Nothing appears at ``path`` before the recorder is closed; an existing file is replaced only with ``overwrite``.
+    """
     if transport_of(path) == "serial":
-        return SerialRawWriter(path, metadata)
-    return CanLogWriter(path)
+        return SerialRawWriter(path, metadata, overwrite=overwrite)
+    return CanLogWriter(path, overwrite=overwrite)
 
 
 def read_raw_metadata(path: str | Path) -> dict[str, Any]:
