@@ -43,6 +43,7 @@ from exploration.recording import (
 )
 from exploration.replay import ReplaySkin, decode_recording, encode_raw_chunk
 from exploration.table import TableFit, remove_table
+from outputs import atomic_output, check_output, check_output_dir, same_file
 
 FLOOR_BELOW_TABLE = 0.005  # presses may end this far below a known table top (pad compression), metres
 
@@ -199,28 +200,78 @@ def cloud_geometry(config: SessionConfig, fit: TableFit) -> Any:
     )
 
 
-def write_outputs(
-    cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: Path, geometry: Any = None
-) -> tuple[Path | None, Path]:
-    """Write the cloud (if it has points), its geometry sidecar, and the contacts beside it.
+def contacts_path_for(cloud_path: Path) -> Path:
+    """Where the contacts of ``cloud_path`` go: ``contacts.npz`` beside ``cloud.pcd``, else ``<stem>.contacts.npz``."""
+    return cloud_path.parent / ("contacts.npz" if cloud_path.stem == "cloud" else f"{cloud_path.stem}.contacts.npz")
 
-    The contacts go to ``<stem>.contacts.npz`` (``contacts.npz`` for ``cloud.pcd``), the geometry
-    (:mod:`recognition.geometry`) to ``<stem>.json``.
+
+def output_paths(cloud_path: Path) -> list[Path]:
+    """Every file :func:`write_outputs` may write for ``cloud_path``: the cloud, its contacts, its geometry sidecar."""
+    from recognition.geometry import sidecar_path
+
+    return [cloud_path, contacts_path_for(cloud_path), sidecar_path(cloud_path)]
+
+
+def write_outputs(
+    cloud: np.ndarray, arrays: dict[str, np.ndarray], cloud_path: Path, geometry: Any = None, *, overwrite: bool = False
+) -> tuple[Path | None, Path]:
+    """Write the cloud (if it has points), its geometry sidecar, and the contacts beside it, each atomically.
+
+    The contacts go to :func:`contacts_path_for` (``contacts.npz`` for ``cloud.pcd``), the geometry
+    (:mod:`recognition.geometry`) to ``<stem>.json``. Existing files are replaced only with ``overwrite``
+    (then an empty cloud removes a stale cloud file).
     """
-    from recognition.clouds import write_cloud
+    from recognition.clouds import check_cloud_output, write_cloud
     from recognition.geometry import write_geometry
 
-    cloud_path.parent.mkdir(parents=True, exist_ok=True)
-    contacts_path = cloud_path.parent / ("contacts.npz" if cloud_path.stem == "cloud" else f"{cloud_path.stem}.contacts.npz")
-    np.savez(contacts_path, cloud=cloud, **arrays)  # type: ignore[arg-type]
-    if len(cloud) == 0:
-        if cloud_path.exists():
-            cloud_path.unlink()
-        return None, contacts_path
-    written = write_cloud(cloud_path, cloud)
+    _, contacts_path, sidecar = output_paths(cloud_path)
+    check_cloud_output(cloud_path, overwrite=overwrite)
     if geometry is not None:
-        write_geometry(cloud_path, geometry)
+        check_output(sidecar, overwrite=overwrite)
+    with atomic_output(contacts_path, overwrite=overwrite) as tmp, open(tmp, "wb") as handle:
+        np.savez(handle, cloud=cloud, **arrays)  # type: ignore[arg-type]
+    if len(cloud) == 0:
+        cloud_path.unlink(missing_ok=True)
+        return None, contacts_path
+    written = write_cloud(cloud_path, cloud, overwrite=overwrite)
+    if geometry is not None:
+        write_geometry(cloud_path, geometry, overwrite=overwrite)
     return written, contacts_path
+
+
+def check_session_output(output_dir: str | Path, *, overwrite: bool = False, cloud_name: str = "cloud.pcd") -> Path:
+    """Check, before any device is opened or moved, that a new session may be recorded in ``output_dir``.
+
+    A directory holding a session is refused (resume it instead: a recording is never replaced); its
+    cloud, contacts and geometry files, if there are any without a session, only with ``overwrite``.
+    Other files in the directory are no obstacle.
+    """
+    directory = Path(output_dir)
+    if directory.is_dir() and any(directory.glob("session*.mcap")):
+        raise SessionFileError(f"{directory}: holds a session already (resume it with --resume, or choose another directory)")
+    check_output_dir(directory, [p.name for p in output_paths(directory / cloud_name)], overwrite=overwrite)
+    return directory
+
+
+def check_replay_output(segments: list[Path], cloud_path: Path, *, overwrite: bool = False) -> None:
+    """Check, before a replay, that its cloud and contacts may be written, and are none of the session's own files.
+
+    The recording and the recorded ``cloud.pcd``/``contacts.npz``/``cloud.json`` are never replaced by a
+    replay, even with ``overwrite``: a replay with another beta would otherwise silently stand in for what
+    was measured.
+    """
+    from recognition.clouds import check_cloud_output
+
+    recorded = [*segments, *output_paths(segments[0].parent / "cloud.pcd")]
+    for path in output_paths(cloud_path):
+        for own in recorded:
+            if same_file(path, own) or path.resolve() == own.resolve():
+                raise SessionFileError(
+                    f"{path}: is the session's recorded {own.name}; a replay never replaces it (choose another output)"
+                )
+    check_cloud_output(cloud_path, overwrite=overwrite)
+    for path in output_paths(cloud_path)[1:]:
+        check_output(path, overwrite=overwrite)
 
 
 # ------------------------------------------------------------------------------------------- recorded state
@@ -345,6 +396,7 @@ def run_session(
     progress: ProgressCallback | None = None,
     resume: bool = False,
     cloud_name: str = "cloud.pcd",
+    overwrite: bool = False,
 ) -> SessionResult:
     """Explore the object with the devices and write the session directory.
 
@@ -360,6 +412,9 @@ def run_session(
         Called after every vertex.
     resume
         Continue the session in ``output_dir`` after its last completed vertex.
+    overwrite
+        Replace a cloud and contacts file found in ``output_dir`` without a session
+        (:func:`check_session_output`); a session is never replaced.
 
     Returns
     -------
@@ -392,10 +447,7 @@ def run_session(
         path = next_segment_path(output_dir)
         first_vertex = previous.completed
     else:
-        if (output_dir / "session.mcap").exists():
-            raise SessionFileError(
-                f"{output_dir}: holds a session already (resume it with --resume, or choose another directory)"
-            )
+        check_session_output(output_dir, overwrite=overwrite, cloud_name=cloud_name)
         calibration = load_calibration(config.calibration, identity.serial_number)
         if config.table.height is None and devices.table_height is not None:
             # The devices know where the table is (the simulated world, or a real rig's configuration):
@@ -519,7 +571,9 @@ def run_session(
         writer.close()
 
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
-    cloud_path, contacts_path = write_outputs(cloud, arrays, output_dir / cloud_name, cloud_geometry(config, fit))
+    cloud_path, contacts_path = write_outputs(
+        cloud, arrays, output_dir / cloud_name, cloud_geometry(config, fit), overwrite=overwrite or resume
+    )
     aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
     sim_end = devices.sim_time() if devices.sim_time else None
     return SessionResult(
@@ -548,6 +602,7 @@ def replay_session(
     session: str | Path,
     output: str | Path | None = None,
     *,
+    overwrite: bool = False,
     beta: float | None = None,
     calibration: str | None = None,
     progress: ProgressCallback | None = None,
@@ -563,9 +618,15 @@ def replay_session(
     session
         Session directory or file.
     output
-        Cloud file to write (default ``replay.pcd`` in the session directory).
+        Cloud file to write (default ``replay.pcd`` in the session directory), its contacts beside it;
+        never one of the session's own files (:func:`check_replay_output`).
+    overwrite
+        Replace existing output files.
     """
     started = time.monotonic()
+    segments = session_segments(session)
+    cloud_path = Path(output) if output is not None else segments[0].parent / "replay.pcd"
+    check_replay_output(segments, cloud_path, overwrite=overwrite)
     recorded = read_recorded_session(session)
     config = recorded.config
     if beta is not None:
@@ -612,10 +673,7 @@ def replay_session(
                 progress(Progress(len(contacts), total, vertex, len(result.contacts.modules), total_contacts))
     identical = beta is None and calibration is None and _same_contacts(contacts, recorded.contacts)
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
-    session_dir = recorded.segments[0].parent
-    cloud_path, contacts_path = write_outputs(
-        cloud, arrays, Path(output) if output is not None else session_dir / "replay.pcd", cloud_geometry(config, fit)
-    )
+    written, contacts_path = write_outputs(cloud, arrays, cloud_path, cloud_geometry(config, fit), overwrite=overwrite)
     return SessionResult(
         vertices=total,
         completed=len(contacts),
@@ -625,7 +683,7 @@ def replay_session(
         aborts=recorded.aborts,
         duration_s=time.monotonic() - started,
         sim_duration_s=None,
-        cloud=cloud_path,
+        cloud=written,
         contacts_file=contacts_path,
         session=recorded.segments[0],
         segments=recorded.segments,

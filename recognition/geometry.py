@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from outputs import atomic_write_text
 from recognition.errors import CloudError
 
 SIDECAR_FORMAT = "vtac-cloud-geometry"
@@ -191,17 +192,10 @@ def sidecar_path(cloud_path: str | os.PathLike[str]) -> Path:
     return Path(cloud_path).with_suffix(".json")
 
 
-def write_geometry(cloud_path: str | os.PathLike[str], geometry: CloudGeometry) -> Path:
-    """Write the sidecar of ``cloud_path`` (atomically: temporary file, then rename)."""
+def write_geometry(cloud_path: str | os.PathLike[str], geometry: CloudGeometry, *, overwrite: bool = True) -> Path:
+    """Write the sidecar of ``cloud_path`` atomically (:func:`outputs.atomic_write_text`), over a file only with ``overwrite``."""
     path = sidecar_path(cloud_path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(json.dumps(geometry.to_dict(), indent=1) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_write_text(path, json.dumps(geometry.to_dict(), indent=1) + "\n", overwrite=overwrite)
     return path
 
 

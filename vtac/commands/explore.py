@@ -30,6 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--seed", type=int, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
     explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
+    explore.add_argument("--force", action="store_true",
+                         help="replace a cloud.pcd and contacts.npz found in DIR (a recorded session is never replaced)")
     explore.set_defaults(func=run_explore)
 
     replay = subparsers.add_parser(
@@ -43,6 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("--beta", type=float, metavar="N", help="contact threshold in newtons")
     replay.add_argument("--calibration", metavar="CAL", help="recompute forces with this calibration file")
     replay.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    replay.add_argument("--force", action="store_true",
+                        help="replace CLOUD and its contacts file if they exist (never the session's own files)")
     replay.set_defaults(func=run_replay)
 
 
@@ -90,7 +94,7 @@ def _print_summary(summary: dict, stream=sys.stdout) -> None:
 def run_explore(args: argparse.Namespace) -> int:
     from exploration.devices import make_devices
     from exploration.errors import ConfigError
-    from exploration.session import read_recorded_session, recognise, run_session
+    from exploration.session import check_session_output, read_recorded_session, recognise, run_session
     from exploration.view import LiveView
 
     if args.resume:
@@ -107,13 +111,16 @@ def run_explore(args: argparse.Namespace) -> int:
         changes = {k: getattr(args, k) for k in ("skin", "arm") if getattr(args, k) is not None}
         config = config.replace(**changes) if changes else config
     else:
-        if not args.output:
+        if args.output is None:
             raise ConfigError("give -o DIR (the session directory)")
         output = args.output
         config = _config(args)
+        check_session_output(output, overwrite=args.force)  # before the devices are opened
     with make_devices(config) as devices:
         with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
-            result = run_session(config, devices, output, progress=view.update, resume=bool(args.resume))
+            result = run_session(
+                config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force
+            )
     summary = result.summary()
     if args.model and result.abort is None:
         result.recognition = recognise(args.model, result.cloud_points)
@@ -131,7 +138,7 @@ def run_explore(args: argparse.Namespace) -> int:
 def run_replay(args: argparse.Namespace) -> int:
     from exploration.session import replay_session
 
-    result = replay_session(args.session, args.output, beta=args.beta, calibration=args.calibration)
+    result = replay_session(args.session, args.output, overwrite=args.force, beta=args.beta, calibration=args.calibration)
     summary = result.summary()
     if args.json:
         print(json.dumps(summary), flush=True)
