@@ -77,7 +77,7 @@ def test_part_flags_replace_the_default_pipelines_parts(tmp_path: Path, datasets
     assert "tl-cmr-plus esf + gfk + 1nn" in capsys.readouterr().out
     # no transfer: the source-only CMR, which does not use the target
     assert main(["train", "--source", str(visual), "--target", str(tactile), "--transfer", "none", *FAST,
-                 "-o", str(model)]) == 0
+                 "-o", str(model), "--force"]) == 0
     captured = capsys.readouterr()
     assert "cmr esf + none + 5nn" in captured.out and "--target is not used" in captured.err
 

@@ -18,6 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     record.add_argument("--trials", type=int, default=8, help="load trials per module")
     record.add_argument("--steps", type=int, default=10, help="load steps per trial")
     record.add_argument("--dead-modules", type=int, nargs="*", default=[], metavar="M", help="modules with their emitters off")
+    record.add_argument("--force", action="store_true", help="replace FILE if it exists")
     record.set_defaults(func=run_record_force)
 
     force = sub.add_parser("force", help="fit per-module force models from a recording")
@@ -25,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     force.add_argument("--calibration", metavar="CAL", help="calibration to update (geometry kept); nominal if omitted")
     force.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
     force.add_argument("--table", action="store_true", help="print the per-module table")
+    force.add_argument("--force", action="store_true",
+                       help="replace CAL if it exists (updating --calibration in place needs none)")
     force.set_defaults(func=run_force)
 
     geometry = sub.add_parser("geometry", help="estimate module positions and mounting from plate and sphere presses")
@@ -44,6 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     geometry.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
     geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated (and simulated true) module positions")
     geometry.add_argument("--json", action="store_true", help="machine-readable summary")
+    geometry.add_argument("--force", action="store_true",
+                          help="replace CAL and --png if they exist (updating --calibration in place needs none)")
     geometry.set_defaults(func=run_geometry)
 
     tare = sub.add_parser("tare", help="take a tare with the skin off contact")
@@ -58,20 +63,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tare.add_argument("--calibration", metavar="CAL", help="calibration to update; nominal for the skin if omitted")
     tare.add_argument("--frames", type=int, default=50)
     tare.add_argument("-o", "--output", metavar="CAL", help="where to write (default: --calibration in place)")
+    tare.add_argument("--force", action="store_true", help="replace CAL if it exists and is not --calibration")
     tare.set_defaults(func=run_tare)
 
     show = sub.add_parser("show", help="summarise a calibration file")
     show.add_argument("calibration", metavar="CAL")
     show.add_argument("--png", metavar="PATH", help="figure of module positions, nominal vs calibrated")
     show.add_argument("--json", action="store_true", help="print the file's parts as JSON (force models summarised)")
+    show.add_argument("--force", action="store_true", help="replace --png if it exists")
     show.set_defaults(func=run_show)
+
+
+def _replaces(args: argparse.Namespace, path: str) -> bool:
+    """Whether ``path`` may be replaced: with --force, or when it is the --calibration being updated."""
+    from outputs import same_file
+
+    return bool(args.force) or same_file(path, getattr(args, "calibration", None))
+
+
+def _check_outputs(args: argparse.Namespace, *paths: str | None) -> None:
+    """Before any recording, fit or device motion: every output writable, none replaced unless :func:`_replaces`."""
+    from outputs import check_output
+
+    for path in paths:
+        if path is not None:
+            check_output(path, overwrite=_replaces(args, path))
 
 
 def run_record_force(args: argparse.Namespace) -> int:
     from calibration.sim import record_force_on_simulated_rig
 
+    _check_outputs(args, args.output)
     recording = record_force_on_simulated_rig(args.seed, args.trials, args.steps, tuple(args.dead_modules))
-    path = recording.save(args.output)
+    path = recording.save(args.output, overwrite=args.force)
     print(f"{path}: {recording.n_frames} frames of skin {recording.serial_number}, {recording.procedure['trials']} load trials")
     return 0
 
@@ -80,10 +104,11 @@ def run_force(args: argparse.Namespace) -> int:
     from calibration.force import ForceRecording, fit_force_calibration, summarize_fit
     from calibration.model import SkinCalibration
 
+    _check_outputs(args, args.output)
     recording = ForceRecording.load(args.recording)
     base = SkinCalibration.load(args.calibration, expected_serial=recording.serial_number) if args.calibration else None
     result = fit_force_calibration(recording, base)
-    path = result.calibration.save(args.output)
+    path = result.calibration.save(args.output, overwrite=_replaces(args, args.output))
     if args.table:
         print(summarize_fit(result))
     details = result.calibration.records["force"].details
@@ -144,6 +169,7 @@ def run_geometry(args: argparse.Namespace) -> int:
     from calibration.sim import calibrate_geometry_on_simulated_bench, perturbed_skin, record_force_on_simulated_rig
 
     config = GeometryConfig(iterations=args.iterations)
+    _check_outputs(args, args.output, args.png)
     if args.skin != "sim" or args.arm != "sim":
         if not args.calibration:
             from vtac.cli import UsageError
@@ -158,9 +184,9 @@ def run_geometry(args: argparse.Namespace) -> int:
             result = calibrate_geometry(
                 arm, skin, base, SphereReference((x, y, z), radius), PlateReference(height, (px, py)), config
             )
-        path = result.calibration.save(args.output)
+        path = result.calibration.save(args.output, overwrite=_replaces(args, args.output))
         if args.png:
-            plot_module_positions(result.calibration, args.png)
+            plot_module_positions(result.calibration, args.png, overwrite=args.force)
         shift = result.details["shift_from_previous_rms_m"] * 1e3
         _print_geometry(
             args,
@@ -175,9 +201,9 @@ def run_geometry(args: argparse.Namespace) -> int:
     truth = perturbed_skin(args.perturbation_seed, max_offset_m=args.max_offset_mm * 1e-3)
     run = calibrate_geometry_on_simulated_bench(base, truth, skin_seed=args.seed, config=config)
     calibration = run.result.calibration  # type: ignore[attr-defined]
-    path = calibration.save(args.output)
+    path = calibration.save(args.output, overwrite=_replaces(args, args.output))
     if args.png:
-        plot_module_positions(calibration, args.png, truth_ee=truth.module_positions_ee())
+        plot_module_positions(calibration, args.png, truth_ee=truth.module_positions_ee(), overwrite=args.force)
     summary = {
         "calibration": str(path),
         "serial_number": calibration.serial_number,
@@ -201,6 +227,7 @@ def run_tare(args: argparse.Namespace) -> int:
     from calibration.tare import TareConfig, tare_skin
     from drivers.skin.config import make_skin
 
+    _check_outputs(args, args.output or args.calibration)
     if args.skin == "sim":
         if args.arm:
             from vtac.cli import UsageError
@@ -221,7 +248,7 @@ def run_tare(args: argparse.Namespace) -> int:
         )
         updated, result = tare_skin(skin, calibration, arm=arm, config=TareConfig(n_frames=args.frames))
     output = args.output or args.calibration
-    where = f"{updated.save(output)}: " if output else ""
+    where = f"{updated.save(output, overwrite=_replaces(args, output))}: " if output else ""
     print(f"{where}tare of skin {serial} from {result.n_frames} frames, count noise max {result.std.max():.1f} rms")
     return 0
 
@@ -230,6 +257,7 @@ def run_show(args: argparse.Namespace) -> int:
     from calibration.model import SkinCalibration
     from calibration.report import plot_module_positions, summary_lines
 
+    _check_outputs(args, args.png)
     calibration = SkinCalibration.load(args.calibration)
     if args.json:
         data = calibration.to_dict()
@@ -245,5 +273,5 @@ def run_show(args: argparse.Namespace) -> int:
     else:
         print("\n".join(summary_lines(calibration)))
     if args.png:
-        print(f"figure: {plot_module_positions(calibration, args.png)}")
+        print(f"figure: {plot_module_positions(calibration, args.png, overwrite=args.force)}")
     return 0

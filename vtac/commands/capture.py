@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
+from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,6 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     capture.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes, one object each (default 1)")
     capture.add_argument("-o", "--output", required=True, metavar="DIR", help="dataset directory")
+    capture.add_argument("--force", action="store_true",
+                         help="replace the clouds of the captured objects if DIR already holds some")
     capture.set_defaults(func=run_capture)
 
     objects = subparsers.add_parser("objects", help="list the built-in objects and their dimensions")
@@ -51,8 +55,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_capture(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from drivers.errors import ConfigError
@@ -88,7 +90,7 @@ def run_capture(args: argparse.Namespace) -> int:
         raise UsageError("--views and --poses must be positive, with at least one view per pose")
     if args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
-    output = Path(args.output)
+    output = check_dataset_output(args.output, names, args.views, overwrite=args.force)
     from rich.console import Console
 
     console = Console(file=sys.stderr)
@@ -99,22 +101,23 @@ def run_capture(args: argparse.Namespace) -> int:
         def advance(label: str, n: int) -> None:
             progress.update(task, description=label, advance=n)
 
+        write = functools.partial(write_view, overwrite=args.force)  # picklable, for the worker processes
         written = capture_dataset(
-            models, output, write_view, args.views, args.poses, args.seed, args.frame, args.jobs, advance, rig=rig
+            models, output, write, args.views, args.poses, args.seed, args.frame, args.jobs, advance, rig=rig
         )
     print(f"wrote {written} clouds of {len(names)} objects to {output}", file=sys.stderr)
     return 0
 
 
-def write_view(path, view) -> None:  # type: ignore[no-untyped-def]  # (Path, drivers.sim.camera.CapturedView)
+def write_view(path, view, *, overwrite: bool = False) -> None:  # type: ignore[no-untyped-def]  # (Path, CapturedView)
     """Write one captured view: its cloud and its geometry sidecar (the table plane removed, the camera's position).
 
-    Module level: ``capture -j N`` calls it in worker processes.
+    Module level: ``capture -j N`` calls it in worker processes. Existing files only with ``overwrite``.
     """
     from recognition.clouds import write_cloud
     from recognition.geometry import CloudGeometry, write_geometry
 
-    write_cloud(path, view.points)
+    write_cloud(path, view.points, overwrite=overwrite)
     geometry = CloudGeometry(
         sensor="camera",
         frame=view.frame,
@@ -122,7 +125,34 @@ def write_view(path, view) -> None:  # type: ignore[no-untyped-def]  # (Path, dr
         table_offset=float(view.table_offset),
         sensor_position=tuple(float(v) for v in view.sensor_position),  # type: ignore[arg-type]
     )
-    write_geometry(path, geometry)
+    write_geometry(path, geometry, overwrite=overwrite)
+
+
+def check_dataset_output(directory: str, labels: list[str], views: int, *, overwrite: bool) -> Path:
+    """Check, before any rendering, that ``directory/<label>/NNN.pcd`` and its sidecar ``NNN.json`` may be written.
+
+    An object that already has clouds in ``directory`` is refused unless ``overwrite``: replacing some of
+    them would silently mix two captures. With ``overwrite``, clouds beyond the ``views`` written stay
+    and are named in a note.
+    """
+    from drivers.sim.camera import _label_dir
+    from outputs import OutputExistsError, check_output_dir
+    from recognition.clouds import CLOUD_SUFFIXES
+
+    output = check_output_dir(directory)
+    for label in labels:
+        folder = output / _label_dir(label)
+        names = [f"{index:03d}.pcd" for index in range(views)]
+        sidecars = [f"{index:03d}.json" for index in range(views)]
+        check_output_dir(folder, names + sidecars, overwrite=True)  # no special file among them, whatever --force says
+        existing = sorted(p.name for p in folder.iterdir() if p.suffix.lower() in CLOUD_SUFFIXES) if folder.is_dir() else []
+        if existing and not overwrite:
+            raise OutputExistsError(f"{folder}: holds {len(existing)} clouds already (give --force to replace them)")
+        others = sorted(set(existing) - set(names))
+        if others:
+            print(f"vtac capture: note: {folder} keeps {len(others)} clouds this capture does not replace "
+                  f"({others[0]}{', ...' if len(others) > 1 else ''})", file=sys.stderr)
+    return output
 
 
 def run_objects(args: argparse.Namespace) -> int:

@@ -24,6 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-o", "--output", default=None, metavar="DIR",
                         help="report directory, new or empty (default ./vtac-demo/YYYYmmdd-HHMMSS)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty DIR, replacing its report files (never a recorded session)")
     parser.set_defaults(func=run)
 
 
@@ -74,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from exploration.demo import PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
     from exploration.report import comparison_rows
     from exploration.view import LiveView
+    from outputs import check_output_dir
     from vtac.cli import UsageError
 
     if args.workers is not None and args.workers < 1:
@@ -84,8 +87,14 @@ def run(args: argparse.Namespace) -> int:
         output = Path("vtac-demo") / time.strftime("%Y%m%d-%H%M%S")
     else:
         output = Path(args.output)
-    if output.exists() and any(output.iterdir()):
-        raise UsageError(f"{output}: directory is not empty; choose another -o DIR or remove it")
+    check_output_dir(output)
+    if output.is_dir() and any(output.iterdir()):
+        if not args.force:
+            raise UsageError(f"{output}: directory is not empty; choose another -o DIR or remove it (or give --force)")
+        # the demo records new sessions into DIR/sessions: a session is never replaced, not even with --force
+        recorded = next(output.glob("sessions/**/session*.mcap"), None)
+        if recorded is not None:
+            raise UsageError(f"{output}: holds the recorded session {recorded}, which is never replaced; choose another -o DIR")
     objects = resolve_objects(args.object, args.seed)
     settings = DemoSettings.defaults(objects, output, quick=args.quick, seed=args.seed, workers=args.workers)
     steps = _Steps(enabled=sys.stderr.isatty() and not args.json)

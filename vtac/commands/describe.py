@@ -41,6 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     equalize.add_argument("--upsampling-step", type=float, default=0.0003, help="lattice step, m (default 0.0003)")
     equalize.add_argument("--upsampling-radius", type=float, default=0.005, help="disc radius, m (default 0.005)")
     equalize.add_argument("--leaf", type=float, default=0.005, help="voxel size, m (default 0.005)")
+    equalize.add_argument("--force", action="store_true", help="replace OUT if it exists")
     equalize.set_defaults(func=run_equalize)
 
 
@@ -86,9 +87,10 @@ def run_describe(args: argparse.Namespace) -> int:
 
 
 def run_equalize(args: argparse.Namespace) -> int:
-    from recognition.clouds import load_points, write_cloud
+    from recognition.clouds import check_cloud_output, load_points, write_cloud
     from recognition.equalize import equalize
 
+    check_cloud_output(args.output, overwrite=args.force)  # before the equalization
     points = load_points(args.input)
     start = time.perf_counter()
     out = equalize(
@@ -100,6 +102,6 @@ def run_equalize(args: argparse.Namespace) -> int:
         leaf=args.leaf,
     )
     elapsed = time.perf_counter() - start
-    write_cloud(args.output, out)
+    write_cloud(args.output, out, overwrite=args.force)
     print(f"{args.input}: {len(points)} points -> {len(out)} points in {args.output} ({elapsed:.3f} s)")
     return 0

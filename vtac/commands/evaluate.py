@@ -50,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text report")
     parser.add_argument("--report", metavar="DIR",
                         help="write results.csv and the best cell's confusion matrix, CI and per-class accuracy (PNG, JSON)")
+    parser.add_argument("--force", action="store_true", help="replace the files of an earlier report in --report DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -57,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from recognition.cache import DescriptorCache
     from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
-    from recognition.evaluate import write_report
+    from recognition.evaluate import check_report_output, write_report
     from vtac.cli import UsageError
 
     if args.cv is not None and args.target is not None:
@@ -68,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--resamples must be at least 1, got {args.resamples}")
     if args.seed < 0:
         raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.report is not None:
+        check_report_output(args.report, overwrite=args.force)  # now, not after the evaluation
     common = {
         "workers": args.workers, "cache": None if args.no_cache else DescriptorCache(),
         "progress": not args.quiet and sys.stderr.isatty(),
@@ -95,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
             print(evaluation.table())
             print(f"best: {best.descriptor} + {best.transfer} + {best.classifier}: {100 * best.accuracy:.1f} % "
                   f"({best.ci_text()})")
-    if args.report:
-        for path in write_report(evaluation, args.report):
+    if args.report is not None:
+        for path in write_report(evaluation, args.report, overwrite=args.force):
             print(f"vtac evaluate: wrote {path}", file=sys.stderr)
     return 0
 

@@ -44,6 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         else:
             command.add_argument("-o", "--output", required=True, metavar="FILE",
                                  help=".vtskin for serial; a python-can log (.log candump, .blf, .asc) for CAN")
+            command.add_argument("--force", action="store_true", help="replace FILE if it exists")
             command.set_defaults(func=run_record)
 
 
@@ -116,12 +117,14 @@ def run_record(args: argparse.Namespace) -> int:
     from drivers.skin.config import make_skin
     from drivers.skin.monitor import run_monitor
     from drivers.skin.record import open_recorder, transport_of
+    from outputs import check_output
 
     config = _config(args)
     wanted = "serial" if config.type == "serial" else "can"
     if transport_of(args.output) != wanted:
         raise ConfigError(f"{args.output}: a {wanted} skin records to "
                           + ("a .vtskin file" if wanted == "serial" else "a python-can log (.log, .blf, .asc, ...)"))
+    check_output(args.output, overwrite=args.force)  # before the skin is opened
     with make_skin(config) as skin:
         metadata: dict[str, Any] = {"url": config.url, "interface": config.interface, "channel": config.channel}
         try:
@@ -130,7 +133,7 @@ def run_record(args: argparse.Namespace) -> int:
                                     "n_modules": identity.n_modules}
         except Exception:  # noqa: BLE001 - a device that cannot identify itself is still worth recording
             pass
-        recorder = open_recorder(args.output, metadata)
+        recorder = open_recorder(args.output, metadata, overwrite=args.force)
         skin.add_raw_listener(recorder)
         try:
             summary = run_monitor(skin, args.seconds)

@@ -39,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--dimension", type=int, default=None, metavar="D", help="transfer subspace dimension d (default 27)")
     train.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
     train.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
+    train.add_argument("--force", action="store_true", help="replace MODEL if it exists")
     _add_common(train)
     train.set_defaults(func=run_train)
 
@@ -59,11 +60,13 @@ def _cache(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from outputs import check_output
     from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
     from recognition.evaluate import load_dataset_clouds
     from recognition.model_io import save_model
     from recognition.pipeline import make_config, pipeline_entry, train
 
+    check_output(args.output, overwrite=args.force)  # before the clouds are read and described
     pipeline = args.pipeline
     if pipeline is None:
         # a transfer needs the unlabelled target clouds; without them (or without a transfer) the source-only CMR
@@ -91,7 +94,7 @@ def run_train(args: argparse.Namespace) -> int:
         source_clouds, source_labels, target_clouds, config=config, workers=args.workers, cache=_cache(args),
         progress=progress, source_names=source_paths, target_names=target_paths,
     )
-    path = save_model(recognizer, args.output)
+    path = save_model(recognizer, args.output, overwrite=args.force)
     n_target = 0 if recognizer.X_target is None else len(recognizer.X_target)
     print(
         f"{path}: {config.type} {config.descriptor} + {config.transfer} + {config.classifier}, "
