@@ -191,17 +191,17 @@ def test_capture_refuses_an_existing_dataset_unless_force(tmp_path: Path, capsys
     argv = ["capture", "--object", "cup_mat", "--views", "2", "--poses", "1", "-o", str(dataset)]
     assert main([*argv, "--seed", "1"]) == 0
     capsys.readouterr()
-    clouds = sorted((dataset / "cup_mat").iterdir())
-    before = snapshot(*clouds)
+    clouds = sorted((dataset / "cup_mat").glob("*.pcd"))
+    before = snapshot(*(dataset / "cup_mat").iterdir())  # the clouds and their geometry sidecars
     assert main([*argv, "--seed", "2"]) == 2
     assert error_line(capsys) == (
         f"vtac capture: error: {dataset / 'cup_mat'}: holds 2 clouds already (give --force to replace them)"
     )
-    assert snapshot(*clouds) == before
+    assert snapshot(*(dataset / "cup_mat").iterdir()) == before
     # another object into the same dataset is no overwrite
     assert main(["capture", "--object", "mouse", "--views", "1", "--poses", "1", "-o", str(dataset)]) == 0
     capsys.readouterr()
-    assert snapshot(*clouds) == before
+    assert snapshot(*(dataset / "cup_mat").iterdir()) == before
     # --force with fewer views: the first is replaced, the older second one stays and is named
     assert main(["capture", "--object", "cup_mat", "--views", "1", "--poses", "1", "--seed", "2", "-o", str(dataset),
                  "--force"]) == 0
@@ -227,29 +227,35 @@ def test_explore_never_replaces_a_session_even_with_force(session: Path, capsys:
 
 
 def test_replay_never_writes_over_the_session_files(session: Path, tmp_path: Path, capsys: Capture) -> None:
-    own = [session / "cloud.pcd", session / "contacts.npz", session / "session.mcap"]
+    own = [session / "cloud.pcd", session / "cloud.json", session / "contacts.npz", session / "session.mcap"]
     before = snapshot(*own)
-    for output in ("cloud.pcd", "cloud.xyz", "session.mcap"):  # cloud.xyz: its contacts would be contacts.npz
+    # cloud.xyz: its contacts would be contacts.npz, its geometry sidecar cloud.json
+    for output in ("cloud.pcd", "cloud.xyz", "session.mcap"):
         for force in ([], ["--force"]):
             assert main(["replay", str(session), "-o", str(session / output), "--beta", "3", *force]) == 2
             line = error_line(capsys)
             assert "a replay never replaces it" in line and "is the session's recorded" in line, line
     assert snapshot(*own) == before
-    assert sorted(p.name for p in session.iterdir()) == ["cloud.pcd", "contacts.npz", "session.mcap"]
+    assert sorted(p.name for p in session.iterdir()) == ["cloud.json", "cloud.pcd", "contacts.npz", "session.mcap"]
 
 
 def test_replay_refuses_an_existing_cloud_or_contacts_file_unless_force(
     session: Path, tmp_path: Path, capsys: Capture
 ) -> None:
-    out, contacts = tmp_path / "again.pcd", tmp_path / "again.contacts.npz"
-    contacts.write_bytes(b"contacts of an earlier replay")
-    assert main(["replay", str(session), "-o", str(out)]) == 2
-    assert error_line(capsys) == f"vtac replay: error: {contacts}: exists (give --force to replace it)"
-    assert contacts.read_bytes() == b"contacts of an earlier replay" and not out.exists()
+    out, contacts, sidecar = tmp_path / "again.pcd", tmp_path / "again.contacts.npz", tmp_path / "again.json"
+    for earlier in (contacts, sidecar):
+        earlier.write_bytes(b"of an earlier replay")
+        assert main(["replay", str(session), "-o", str(out)]) == 2
+        assert error_line(capsys) == f"vtac replay: error: {earlier}: exists (give --force to replace it)"
+        assert earlier.read_bytes() == b"of an earlier replay" and not out.exists()
+        earlier.unlink()
+    contacts.write_bytes(b"of an earlier replay")
+    sidecar.write_bytes(b"of an earlier replay")
     assert main(["replay", str(session), "-o", str(out), "--force", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["identical"] is True
     assert out.read_bytes() == (session / "cloud.pcd").read_bytes()
     assert set(np.load(contacts).files) >= {"points", "cloud"}
+    assert json.loads(sidecar.read_text())["sensor"] == "skin"
     assert main(["replay", str(session), "-o", str(out), "--beta", "3"]) == 2
     assert error_line(capsys) == f"vtac replay: error: {out}: exists (give --force to replace it)"
 
