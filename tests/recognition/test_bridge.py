@@ -21,7 +21,9 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Four views of three objects, and one 2 cm exploration of each, as the commands write them."""
     root = tmp_path_factory.mktemp("bridge")
     for name in OBJECTS:
-        assert main(["capture", "--object", name, "--views", "4", "--poses", "2", "--seed", "11", "-o", str(root / "visual")]) == 0
+        assert (
+            main(["capture", "--object", name, "--views", "4", "--poses", "2", "--seed", "11", "-o", str(root / "visual")]) == 0
+        )
         session = root / "sessions" / name.replace("/", "-")
         assert main(["explore", "--object", name, "--seed", "12", "--step", "0.02", "--json", "-o", str(session)]) == 0
         label = name.rpartition("/")[2]
@@ -45,10 +47,12 @@ def test_visual_and_tactile_touch_shapes_agree_on_size_and_height(cell: Path) ->
 
     camera, skin = TouchShape(sensor="camera", grid_step=0.02), TouchShape(sensor="skin")
     for label in ("tower", "large_plate", "narrow_bar"):
-        touched = skin.compute(load_points(cell / "tactile" / label / "12.pcd"), read_geometry(cell / "tactile" / label / "12.pcd"))
-        seen = np.array([
-            camera.compute(load_points(path), read_geometry(path)) for path in sorted((cell / "visual" / label).glob("*.pcd"))
-        ])
+        touched = skin.compute(
+            load_points(cell / "tactile" / label / "12.pcd"), read_geometry(cell / "tactile" / label / "12.pcd")
+        )
+        seen = np.array(
+            [camera.compute(load_points(path), read_geometry(path)) for path in sorted((cell / "visual" / label).glob("*.pcd"))]
+        )
         # log length, log width and log top height: the virtual exploration lands near what the skin felt. (Not the
         # area of a plate larger than the skin: where the whole skin rests on it, the press's 30 N spread over 36
         # modules leaves each near the threshold, and the skin reports a frame of its edges; docs/generalization.md.)
@@ -60,8 +64,25 @@ def test_touch_bridge_trains_recognises_and_evaluates_through_the_commands(
     cell: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     model = tmp_path / "model.npz"
-    assert main(["train", "--pipeline", "touch-bridge", "--source", str(cell / "visual"), "--target", str(cell / "tactile"),
-                 "--no-cache", "--workers", "1", "-o", str(model)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--pipeline",
+                "touch-bridge",
+                "--source",
+                str(cell / "visual"),
+                "--target",
+                str(cell / "tactile"),
+                "--no-cache",
+                "--workers",
+                "1",
+                "-o",
+                str(model),
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     assert "touch-bridge" in captured.out and "skin and grid" in captured.err
     from recognition.model_io import load_model
@@ -71,8 +92,24 @@ def test_touch_bridge_trains_recognises_and_evaluates_through_the_commands(
     assert main(["recognize", "--model", str(model), "--json", "--no-cache", *clouds]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert [row["label"] for row in rows] == [Path(c).parent.name for c in clouds]
-    assert main(["evaluate", "--pipeline", "touch-bridge", "--source", str(cell / "visual"), "--target", str(cell / "tactile"),
-                 "--no-cache", "--workers", "1", "--json"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--pipeline",
+                "touch-bridge",
+                "--source",
+                str(cell / "visual"),
+                "--target",
+                str(cell / "tactile"),
+                "--no-cache",
+                "--workers",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
     result = json.loads(capsys.readouterr().out)["results"][0]
     assert result["pipeline"] == "touch-bridge" and result["accuracy"] == 1.0
 
@@ -85,6 +122,22 @@ def test_touch_bridge_without_sidecars_still_recognises(cell: Path, tmp_path: Pa
             (bare / sub / path.parent.name).mkdir(parents=True, exist_ok=True)
             shutil.copyfile(path, bare / sub / path.parent.name / path.name)
     assert not list(bare.glob("*/*/*.json"))
-    assert main(["evaluate", "--pipeline", "touch-bridge", "--source", str(bare / "visual"), "--target", str(bare / "tactile"),
-                 "--no-cache", "--workers", "1", "--json"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--pipeline",
+                "touch-bridge",
+                "--source",
+                str(bare / "visual"),
+                "--target",
+                str(bare / "tactile"),
+                "--no-cache",
+                "--workers",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert json.loads(capsys.readouterr().out)["results"][0]["accuracy"] >= 2 / 3

@@ -27,7 +27,12 @@ def _box_top(size_x: float, size_y: float, height: float, spacing: float = 0.001
 
 def test_geometry_sidecar_round_trip_and_refusals(tmp_path: Path) -> None:
     geometry = CloudGeometry(
-        sensor="skin", frame="base", up=(0.0, 0.0, 1.0), table_offset=-0.01, skin=SkinGeometry(beta=1.2), grid_step=0.02,
+        sensor="skin",
+        frame="base",
+        up=(0.0, 0.0, 1.0),
+        table_offset=-0.01,
+        skin=SkinGeometry(beta=1.2),
+        grid_step=0.02,
         press=PressPolicy(total_force=None, module_force_max=37.0, extra_depth=0.015),
     )
     cloud = tmp_path / "cloud.pcd"
