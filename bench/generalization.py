@@ -368,6 +368,44 @@ def up_check(views: int, seed: int) -> list[dict]:
     return rows
 
 
+def speed(root: Path, bench: str) -> dict:
+    """The virtual exploration's time per visual cloud, and a cold ``vtac evaluate`` of touch-bridge beside tl-cmr-plus's.
+
+    Cold: ``--no-cache``, a new process, every descriptor computed; the reference is the previous default
+    pipeline on the same clouds in the same run.
+    """
+    import numpy as np
+
+    from recognition.clouds import list_dataset, load_points
+    from recognition.geometry import read_geometry
+    from recognition.touch import table_frame, virtual_exploration
+
+    visual, tactile = root / bench / "visual", root / bench / "tactile"
+    times = []
+    for _, path in list_dataset(visual):
+        local = table_frame(load_points(path), read_geometry(path))
+        start = time.perf_counter()
+        virtual_exploration(local, step=0.01)
+        times.append(time.perf_counter() - start)
+    result = {"clouds": len(times), "virtual_ms_median": 1e3 * float(np.median(times)),
+              "virtual_ms_p95": 1e3 * float(np.percentile(times, 95)), "virtual_ms_max": 1e3 * float(np.max(times))}
+    print(f"virtual exploration of {len(times)} visual clouds: median {result['virtual_ms_median']:.1f} ms, "
+          f"p95 {result['virtual_ms_p95']:.1f} ms, max {result['virtual_ms_max']:.1f} ms", flush=True)
+    n_visual, n_tactile = len(times), len(list_dataset(tactile))
+    for pipeline in ("touch-bridge", "tl-cmr-plus"):
+        start = time.monotonic()
+        proc = subprocess.run([_vtac(), "evaluate", "--pipeline", pipeline, "--source", str(visual), "--target", str(tactile),
+                               "--no-cache", "--quiet", "--json"], capture_output=True, text=True)
+        wall = time.monotonic() - start
+        accuracy = json.loads(proc.stdout)["results"][0]["accuracy"] if proc.returncode == 0 else None
+        result[f"cold_evaluate_s_{pipeline}"] = round(wall, 1)
+        print(f"cold vtac evaluate --pipeline {pipeline}: {n_visual} visual + {n_tactile} tactile clouds in {wall:.1f} s "
+              f"(accuracy {accuracy})", flush=True)
+    ratio = result["cold_evaluate_s_tl-cmr-plus"] / max(result["cold_evaluate_s_touch-bridge"], 1e-9)
+    print(f"touch-bridge is {ratio:.1f}x faster than tl-cmr-plus cold", flush=True)
+    return result
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -388,6 +426,9 @@ def main() -> int:
     u.add_argument("--views", type=int, default=20)
     u.add_argument("--seed", type=int, default=0)
     u.add_argument("--json", type=Path, default=None)
+    sp = sub.add_parser("speed", help="virtual exploration time and cold evaluate time against tl-cmr-plus")
+    sp.add_argument("--root", type=Path, required=True)
+    sp.add_argument("--bench", default="T", choices=list(BENCHES))
     args = parser.parse_args()
     if args.command == "build":
         build(args.root, args.bench, args.jobs)
@@ -397,6 +438,8 @@ def main() -> int:
         rows = up_check(args.views, args.seed)
         if args.json is not None:
             args.json.write_text(json.dumps(rows, indent=1))
+    elif args.command == "speed":
+        speed(args.root, args.bench)
     elif args.command == "evaluate":
         evaluate(args.root, args.bench, args.pipelines, args.workers, args.json)
     return 0

@@ -92,8 +92,10 @@ class TouchShape(CloudDescriptor):
 
     def compute(self, points: np.ndarray, geometry: CloudGeometry | None = None) -> np.ndarray:
         felt = self.touched(points, geometry)
-        if len(felt) < 3:
-            raise DescriptorError(f"touch-shape: fewer than 3 points above the table ({len(felt)})")
+        distinct = len(np.unique(np.round(felt[:, :2] / (self.pitch / 4)), axis=0))
+        if distinct < 3:
+            # Identical or coincident points (a corrupt or degenerate cloud): no outline to describe.
+            raise DescriptorError(f"touch-shape: fewer than 3 distinct touched places ({distinct} of {len(felt)} points)")
         try:
             return shape_features(felt, pitch=self.pitch, cell=self.cell)
         except TouchError as exc:

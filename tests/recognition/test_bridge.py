@@ -141,3 +141,16 @@ def test_touch_bridge_without_sidecars_still_recognises(cell: Path, tmp_path: Pa
         == 0
     )
     assert json.loads(capsys.readouterr().out)["results"][0]["accuracy"] >= 2 / 3
+
+
+def test_a_cloud_too_small_for_the_bridge_is_a_one_line_error_naming_it(
+    cell: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    target = tmp_path / "tactile"
+    shutil.copytree(cell / "tactile", target)
+    bad = target / "tower" / "bad.xyz"
+    bad.write_text("0.5 0.0 0.01\n" * 12)  # twelve identical points: nothing to explore, no outline
+    code = main(["evaluate", "--pipeline", "touch-bridge", "--source", str(cell / "visual"), "--target", str(target),
+                 "--no-cache", "--workers", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and str(bad) in err[0] and "touch-shape" in err[0]
