@@ -11,6 +11,13 @@ boundary (or inside the last record, which readers drop). The summary and footer
 are written by :meth:`SessionWriter.close`; a file without them (a crash) is read
 record by record from the start, which the readers here do always.
 
+Integrity (format 2): every vertex-completed marker carries the CRC-32 of the file's
+bytes from the end of the previous marker (the start of the file for the first) to the
+start of the marker's own record, so every byte a completed vertex depends on (the
+session's start, its raw skin stream, arm calls, contacts) is checked. A reader stops
+at the first damage (a record it cannot frame or decode, a checksum that does not
+match) and keeps what was verified before it; :class:`SessionDamage` says where.
+
 Log times are host ``time.monotonic_ns()``; device clocks are inside the payloads.
 Float values are written with Python's shortest round-trip repr, so every float64
 read back is bit-identical to the one written (replay depends on this).
@@ -19,25 +26,30 @@ read back is bit-identical to the one written (replay depends on this).
 from __future__ import annotations
 
 import base64
+import io
 import json
 import os
 import struct
 import threading
 import time
-from collections.abc import Iterator
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Footer, Message
+from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from exploration.errors import SessionFileError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: formats this version reads; 1 has no checksums (its damage is found only where records cannot be read)
+READABLE_FORMATS = (1, 2)
 PROFILE = "vtac-exploration"
+VERTEX_DONE = "/exploration/vertex_done"
 
 _MATRIX4 = {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}
 _VECTOR = {"type": "array", "items": {"type": "number"}}
@@ -165,8 +177,16 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
         {
             "type": "object",
             "description": "Vertex completed: its contacts are final and the arm is back at approach height.",
-            "properties": {"vertex": {"type": "integer"}, "contacts": {"type": "integer"}},
-            "required": ["vertex", "contacts"],
+            "properties": {
+                "vertex": {"type": "integer"},
+                "contacts": {"type": "integer"},
+                "crc32": {
+                    "type": "integer",
+                    "description": "CRC-32 (zlib) of the file's bytes from the end of the previous marker (or the "
+                    "start of the file) to the start of this marker's record",
+                },
+            },
+            "required": ["vertex", "contacts", "crc32"],
         },
     ),
     "/exploration/event": (
@@ -189,18 +209,25 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
 class _AppendBuffer:
     """The stream the MCAP writer writes into: bytes gather in memory until :meth:`drain`.
 
-    ``tell()`` counts every byte ever written, so the writer's offsets match the file.
+    ``tell()`` counts every byte ever written, so the writer's offsets match the file;
+    :meth:`take_crc` gives the CRC-32 of the bytes written since its previous call.
     """
 
     def __init__(self, fd: int) -> None:
         self._fd = fd
         self._pending = bytearray()
         self._position = 0
+        self._crc = 0
 
     def write(self, data: bytes) -> int:
         self._pending += data
         self._position += len(data)
+        self._crc = zlib.crc32(data, self._crc)
         return len(data)
+
+    def take_crc(self) -> int:
+        crc, self._crc = self._crc, 0
+        return crc
 
     def tell(self) -> int:
         return self._position
@@ -253,6 +280,10 @@ class SessionWriter:
         self._last_drain = time.monotonic()
         with self._lock:
             self._writer.start(profile=PROFILE, library="vtac")
+            # Every channel up front: a channel registered later would sit in the writer's record builder,
+            # outside the bytes a vertex marker's checksum covers, until the next message is written.
+            for topic in CHANNELS:
+                self._channel(topic)
             self._drain_locked()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="session-flusher", daemon=True)
@@ -275,15 +306,23 @@ class SessionWriter:
         return channel
 
     def write(self, topic: str, payload: dict[str, Any], log_time_ns: int | None = None, flush: bool = False) -> None:
-        """Append one JSON message on a known channel (log time: host monotonic ns, now by default)."""
+        """Append one JSON message on a known channel (log time: host monotonic ns, now by default).
+
+        A vertex-completed marker gets its ``crc32`` here (see the module docstring).
+        """
         if self._flush_error is not None:
             raise SessionFileError(f"{self.path}: cannot write the session file ({self._flush_error})")
-        data = json.dumps(payload, separators=(",", ":"), allow_nan=True).encode()
+        marker = topic == VERTEX_DONE
+        data = b"" if marker else json.dumps(payload, separators=(",", ":"), allow_nan=True).encode()
         now = time.monotonic_ns() if log_time_ns is None else log_time_ns
         with self._lock:
             if self._closed:
                 raise SessionFileError(f"{self.path}: session file is closed")
+            if marker:
+                data = json.dumps({**payload, "crc32": self._buffer.take_crc()}, separators=(",", ":")).encode()
             self._writer.add_message(self._channel(topic), log_time=now, data=data, publish_time=now)
+            if marker:
+                self._buffer.take_crc()  # the next marker covers the bytes after this one
             self.messages_written += 1
             # The flusher thread may be starved on a busy host: writers drain an overdue buffer themselves.
             if flush or time.monotonic() - self._last_drain >= self._flush_interval:
@@ -341,14 +380,42 @@ class LoggedMessage:
     payload: dict[str, Any]
 
 
+@dataclass(frozen=True)
+class SessionDamage:
+    """Where a session file stops being readable.
+
+    ``kind`` is ``"truncated"`` (the file ends inside or right after a record, as a crash or an
+    interrupted copy leaves it) or ``"corrupt"`` (bytes that are not what was written). ``offset``
+    is the first byte not trusted; ``vertex`` the vertex those bytes belong to (None when the
+    damage lies after the last planned vertex); ``recovered`` the vertices of this file verified
+    before it.
+    """
+
+    path: Path
+    kind: str
+    offset: int
+    detail: str
+    vertex: int | None
+    recovered: tuple[int, ...]
+
+    def __str__(self) -> str:
+        where = "after the last vertex" if self.vertex is None else f"in vertex {self.vertex}"
+        if self.recovered:
+            kept = f"vertices {self.recovered[0]}-{self.recovered[-1]} of this file recovered"
+        else:
+            kept = "no vertex of this file recovered"
+        return f"{self.path}: {self.kind} at byte {self.offset} {where} ({self.detail}); {kept}"
+
+
 @dataclass
 class SessionLog:
-    """All messages of one session file, in file order."""
+    """All messages of one session file, in file order (up to its first damage)."""
 
     path: Path
     messages: list[LoggedMessage] = field(default_factory=list)
     complete: bool = False  # footer read: the file was closed properly
-    truncated_tail: bool = False  # the last record was cut (a crash mid-write)
+    truncated_tail: bool = False  # the file ends inside a record or without its footer (a crash mid-write)
+    damage: SessionDamage | None = None  # where reading stopped early, if it did
 
     def topic(self, topic: str) -> list[dict[str, Any]]:
         return [m.payload for m in self.messages if m.topic == topic]
@@ -360,56 +427,154 @@ class SessionLog:
         raise SessionFileError(f"{self.path}: no {topic} message")
 
 
-def _records(path: Path) -> Iterator[object]:
-    with open(path, "rb") as handle:
-        reader = StreamReader(handle, record_size_limit=1 << 30)
-        yield from reader.records
+# What the MCAP stream reader raises on bytes it cannot frame (besides McapError).
+_FRAMING_ERRORS = (McapError, ValueError, UnicodeDecodeError, IndexError, EOFError, struct.error)
+_RECORD_HEADER = 9  # opcode (1 byte) and record length (8 bytes) before every record
+_MESSAGE_HEADER = 22  # channel id, sequence, log time, publish time before a message's data
 
 
-def read_session_file(path: str | os.PathLike[str]) -> SessionLog:
+class _Stop(Exception):
+    """Reading stops here: kind and detail of the damage at the current record."""
+
+    def __init__(self, kind: str, detail: str, offset: int) -> None:
+        super().__init__(detail)
+        self.kind, self.detail, self.offset = kind, detail, offset
+
+
+def _framing_stop(data: bytes, offset: int, exc: BaseException) -> _Stop:
+    """Tell a file cut inside (or at the end of) a record from bytes that cannot be a record."""
+    rest = len(data) - offset
+    if rest == 0:
+        return _Stop("truncated", "the file ends without its summary and footer", offset)
+    if rest < _RECORD_HEADER:
+        return _Stop("truncated", f"the file ends {rest} bytes into a record header", offset)
+    opcode = data[offset]
+    length = int.from_bytes(data[offset + 1 : offset + _RECORD_HEADER], "little")
+    if opcode in Opcode._value2member_map_ and _RECORD_HEADER + length > rest:
+        return _Stop("truncated", f"the last record is cut: {rest} of its {_RECORD_HEADER + length} bytes", offset)
+    return _Stop("corrupt", f"no readable record there: {type(exc).__name__}: {exc}", offset)
+
+
+class _Reading:
+    """State of one pass over a session file: channels, markers, the byte ranges they verify."""
+
+    def __init__(self, path: Path, data: bytes) -> None:
+        self.path, self.data = path, data
+        self.log = SessionLog(path)
+        self.channels: dict[int, Channel] = {}
+        self.checked = False  # format >= 2: markers carry checksums
+        self.covered_from = 0  # first byte the next marker's checksum covers
+        self.trusted = 0  # messages up to here are verified (or, format 1, read)
+        self.next_vertex: int | None = None
+        self.planned: int | None = None
+        self.recovered: list[int] = []
+
+    def message(self, record: Message, start: int, end: int) -> None:
+        channel = self.channels.get(record.channel_id)
+        if channel is None:
+            raise _Stop("corrupt", f"message on unknown channel {record.channel_id}", start)
+        try:
+            payload = json.loads(record.data)
+        except (ValueError, UnicodeDecodeError):
+            raise _Stop("corrupt", f"{channel.topic} message is not JSON", start) from None
+        if not isinstance(payload, dict):
+            raise _Stop("corrupt", f"{channel.topic} message is not a JSON object", start)
+        if channel.topic == "/session/config" and self.next_vertex is None:
+            self._start(payload, start)
+        elif self.next_vertex is None:
+            raise _Stop("corrupt", f"{channel.topic} message before the session's /session/config", start)
+        self.log.messages.append(LoggedMessage(channel.topic, record.log_time, payload))
+        if channel.topic == VERTEX_DONE:
+            self._marker(payload, start, end)
+        elif not self.checked:
+            self.trusted = len(self.log.messages)
+
+    def _start(self, payload: dict[str, Any], start: int) -> None:
+        version, first = payload.get("format_version"), payload.get("first_vertex")
+        if type(version) is not int or type(first) is not int or first < 0:
+            raise _Stop("corrupt", "/session/config has no valid format_version and first_vertex", start)
+        self.checked = version >= 2
+        self.next_vertex = first
+        plan = payload.get("plan")
+        vertices = plan.get("vertices") if isinstance(plan, dict) else None
+        self.planned = len(vertices) if isinstance(vertices, list) else None
+
+    def _marker(self, payload: dict[str, Any], start: int, end: int) -> None:
+        vertex = payload.get("vertex")
+        if self.checked:
+            actual = zlib.crc32(memoryview(self.data)[self.covered_from : start])
+            if payload.get("crc32") != actual:
+                raise _Stop("corrupt", f"checksum mismatch over bytes {self.covered_from}-{start}", self.covered_from)
+        if vertex != self.next_vertex:
+            raise _Stop("corrupt", f"vertex-completed marker of vertex {vertex}, expected {self.next_vertex}", start)
+        self.recovered.append(vertex)
+        self.next_vertex = vertex + 1
+        self.covered_from = end
+        self.trusted = len(self.log.messages)
+
+    def stop(self, reason: _Stop) -> None:
+        """Record the damage; corrupt bytes also discard the unverified messages read before them."""
+        vertex = self.next_vertex
+        if vertex is not None and self.planned is not None and vertex >= self.planned:
+            vertex = None
+        self.log.damage = SessionDamage(self.path, reason.kind, reason.offset, reason.detail, vertex, tuple(self.recovered))
+        self.log.truncated_tail = reason.kind == "truncated"
+        if reason.kind == "corrupt":
+            del self.log.messages[self.trusted :]
+
+
+def read_session_file(path: str | os.PathLike[str], *, strict: bool = True) -> SessionLog:
     """Read a session file record by record, without needing its summary or footer.
 
-    A file cut by a crash is read up to its last whole record.
+    Reading stops at the first damage (``SessionLog.damage``): a file cut by a crash is read up to
+    its last whole record; past corrupt bytes nothing is trusted that a checksum did not verify.
+    ``strict=False`` returns a file damaged before its first message as a log with no messages.
 
     Raises
     ------
     SessionFileError
-        If the file is missing, is not an MCAP file, or is not an exploration session.
+        If the file is missing, is not an MCAP file, is not an exploration session, or (``strict``)
+        is damaged before its first message.
     """
     path = Path(path)
     if not path.is_file():
         raise SessionFileError(f"{path}: no such session file")
-    log = SessionLog(path)
-    channels: dict[int, Channel] = {}
+    data = path.read_bytes()
+    stream = io.BytesIO(data)
+    # No record can be longer than the file: a corrupt length fails at once instead of allocating it.
+    records = StreamReader(stream, record_size_limit=max(len(data), 1)).records
+    reading = _Reading(path, data)
+    start = MAGIC_SIZE
     header_seen = False
     try:
-        for record in _records(path):
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except _FRAMING_ERRORS as exc:
+                if not header_seen:
+                    raise SessionFileError(f"{path}: not an MCAP file ({exc})") from None
+                raise _framing_stop(data, start, exc) from None
             header_seen = True
-            if isinstance(record, Schema):
-                continue
+            end = stream.tell()
             if isinstance(record, Channel):
-                channels[record.id] = record
+                reading.channels[record.id] = record
             elif isinstance(record, Message):
-                channel = channels.get(record.channel_id)
-                if channel is None:
-                    raise SessionFileError(f"{path}: message on unknown channel {record.channel_id}")
-                try:
-                    payload = json.loads(record.data)
-                except ValueError:
-                    log.truncated_tail = True
-                    break
-                log.messages.append(LoggedMessage(channel.topic, record.log_time, payload))
+                # From its own length: the reader skips records of unknown type without yielding them.
+                reading.message(record, end - _RECORD_HEADER - _MESSAGE_HEADER - len(record.data), end)
             elif isinstance(record, Footer):
-                log.complete = True
-    except McapError as exc:
-        if not header_seen:
-            raise SessionFileError(f"{path}: not an MCAP file ({exc})") from None
-        log.truncated_tail = True
-    except (ValueError, UnicodeDecodeError, IndexError, EOFError, struct.error) as exc:
-        if not header_seen:
-            raise SessionFileError(f"{path}: not an MCAP file ({exc})") from None
-        log.truncated_tail = True
+                reading.log.complete = True
+            start = end
+    except _Stop as reason:
+        reading.stop(reason)
+    log = reading.log
     if not any(m.topic == "/session/config" for m in log.messages):
+        if log.damage is not None:
+            if not strict:
+                log.messages.clear()
+                return log
+            raise SessionFileError(f"{log.damage}; nothing readable before it")
         raise SessionFileError(f"{path}: not an exploration session (no /session/config message)")
     return log
 

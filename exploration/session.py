@@ -35,6 +35,9 @@ from exploration.errors import ExplorationAborted, ExplorationError, PlanError, 
 from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
 from exploration.recording import (
     FORMAT_VERSION,
+    READABLE_FORMATS,
+    VERTEX_DONE,
+    SessionDamage,
     SessionLog,
     SessionWriter,
     next_segment_path,
@@ -84,6 +87,7 @@ class SessionResult:
     abort: ExplorationAborted | None = None
     identical: bool | None = None  # replay only: same contacts as recorded, bit for bit
     recognition: dict[str, Any] | None = None
+    damage: list[SessionDamage] = field(default_factory=list)  # replay only: where the session's files are damaged
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (``vtac explore --json``)."""
@@ -108,6 +112,11 @@ class SessionResult:
             out["identical"] = self.identical
         if self.recognition is not None:
             out["recognition"] = self.recognition
+        if self.damage:
+            out["damage"] = [
+                {"file": str(d.path), "kind": d.kind, "offset": d.offset, "vertex": d.vertex, "detail": d.detail}
+                for d in self.damage
+            ]
         return out
 
 
@@ -280,7 +289,11 @@ def check_replay_output(segments: list[Path], cloud_path: Path, *, overwrite: bo
 
 @dataclass
 class RecordedSession:
-    """A session read back: its start record, plan, and the contacts of the completed vertices."""
+    """A session read back: its start record, plan, and the contacts of the completed vertices.
+
+    ``damage`` lists where files of the session stop being readable (their verified vertices are
+    kept); ``lost`` the vertices below the last recovered one that no readable file holds.
+    """
 
     segments: list[Path]
     logs: list[SessionLog]
@@ -289,39 +302,63 @@ class RecordedSession:
     plan: GridPlan
     contacts: dict[int, Contacts]
     aborts: int
+    damage: list[SessionDamage] = field(default_factory=list)
 
     @property
     def completed(self) -> int:
         return len(self.contacts)
 
+    @property
+    def lost(self) -> list[int]:
+        return [v for v in range(max(self.contacts, default=-1)) if v not in self.contacts]
+
+
+def _recorded_contacts(log: SessionLog) -> dict[int, Contacts]:
+    """The contacts of every vertex of one file that has a vertex-completed marker."""
+    done = {p.get("vertex") for p in log.topic(VERTEX_DONE)}
+    contacts: dict[int, Contacts] = {}
+    for payload in log.topic("/exploration/contacts"):
+        if payload.get("vertex") in done:
+            try:
+                contacts[payload["vertex"]] = Contacts.from_dict(payload)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise SessionFileError(f"{log.path}: contacts of vertex {payload['vertex']} are unreadable ({exc})") from None
+    return contacts
+
 
 def read_recorded_session(session: str | Path) -> RecordedSession:
-    """Read every segment of a session; completed vertices are those with a vertex-completed marker."""
+    """Read every segment of a session; completed vertices are those with a vertex-completed marker.
+
+    A damaged file keeps the vertices verified before its damage (see
+    :func:`~exploration.recording.read_session_file`); a resumption file damaged before its
+    first message contributes nothing but its damage.
+    """
     segments = session_segments(session)
-    logs = [read_session_file(s) for s in segments]
+    logs = [read_session_file(s, strict=(i == 0)) for i, s in enumerate(segments)]
     start = logs[0].first("/session/config")
-    if start.get("format_version") != FORMAT_VERSION:
+    if start.get("format_version") not in READABLE_FORMATS:
         raise SessionFileError(
-            f"{segments[0]}: session format {start.get('format_version')} (this version reads {FORMAT_VERSION})"
+            f"{segments[0]}: session format {start.get('format_version')!r} "
+            f"(this version reads {', '.join(map(str, READABLE_FORMATS))})"
         )
+    try:
+        config, plan = config_from_dict(start["config"]), GridPlan.from_dict(start["plan"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SessionFileError(f"{segments[0]}: the session's configuration or plan is unreadable ({exc!r})") from None
     contacts: dict[int, Contacts] = {}
     aborts = 0
     for log in logs:
-        done = {p["vertex"] for p in log.topic("/exploration/vertex_done")}
-        for payload in log.topic("/exploration/contacts"):
-            if payload["vertex"] in done:
-                contacts[payload["vertex"]] = Contacts.from_dict(payload)
+        contacts.update(_recorded_contacts(log))
         aborts += sum(1 for e in log.topic("/exploration/event") if e.get("kind") == "abort")
         # A segment without an end or abort event was killed: it counts as an abort too.
         events = [e.get("kind") for e in log.topic("/exploration/event")]
         if "end" not in events and "abort" not in events:
             aborts += 1
-    expected = list(range(len(contacts)))
-    if sorted(contacts) != expected:
+    damage = [log.damage for log in logs if log.damage is not None]
+    recorded = RecordedSession(segments, logs, start, config, plan, contacts, aborts, damage)
+    if max(contacts, default=-1) >= len(plan) or (recorded.lost and not damage):
         raise SessionFileError(f"{segments[0]}: completed vertices are not a prefix of the plan: {sorted(contacts)[:10]}...")
-    return RecordedSession(
-        segments, logs, start, config_from_dict(start["config"]), GridPlan.from_dict(start["plan"]), contacts, aborts
-    )
+    return recorded
 
 
 # ------------------------------------------------------------------------------------------- live sessions
@@ -445,6 +482,12 @@ def run_session(
             )
         if previous.completed == len(plan):
             raise SessionFileError(f"{output_dir}: the session is complete ({len(plan)} vertices); nothing to resume")
+        if previous.lost:
+            lost = previous.lost
+            raise SessionFileError(
+                f"{output_dir}: vertices {lost[0]}-{lost[-1]} are lost to damage ({previous.damage[0]}) while later ones "
+                "are recorded; a resumption cannot fill them"
+            )
         path = next_segment_path(output_dir)
         first_vertex = previous.completed
     else:
@@ -641,10 +684,10 @@ def replay_session(
     total = len(recorded.plan)
     total_contacts = 0
     for log in recorded.logs:
-        start = log.first("/session/config")
-        done = [p["vertex"] for p in log.topic("/exploration/vertex_done")]
+        done = [p["vertex"] for p in log.topic(VERTEX_DONE)]
         if not done:
             continue
+        start = log.first("/session/config")
         skin_record = start.get("skin", {})
         identity = SkinIdentity(str(skin_record.get("serial_number", "")), str(skin_record.get("firmware_version", "")), 36)
         if calibration is not None:
@@ -693,6 +736,7 @@ def replay_session(
         cloud_points=cloud,
         table_method=fit.method,
         identical=identical if beta is None and calibration is None else None,
+        damage=recorded.damage,
     )
 
 

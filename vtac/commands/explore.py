@@ -6,6 +6,9 @@ import argparse
 import json
 import sys
 
+EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks vertices because of it
+EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     explore = subparsers.add_parser(
@@ -39,6 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="rerun a recorded session on replay devices and rebuild its cloud",
         description="Run the exploration controller on devices replayed from a session file; with the recorded "
         "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
+        epilog="Exit status: 0 every planned vertex replayed; 2 a session file is corrupt and the cloud holds only the "
+        "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it).",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
@@ -144,4 +149,24 @@ def run_replay(args: argparse.Namespace) -> int:
         print(json.dumps(summary), flush=True)
     else:
         _print_summary(summary)
-    return 0
+    return _replay_status(result, args.session)
+
+
+def _replay_status(result, session: str) -> int:  # result: SessionResult
+    """Exit code of a replay: 0 the whole plan, 2 a cloud cut short by damage, 3 an incomplete recording."""
+    corrupt = [d for d in result.damage if d.kind == "corrupt"]
+    if result.completed == result.vertices:
+        for damage in result.damage:
+            print(f"vtac replay: warning: {damage}", file=sys.stderr, flush=True)
+        return 0
+    if result.cloud is None:
+        cloud = f"no cloud written ({result.completed} of {result.vertices} vertices, no points)"
+    else:
+        cloud = f"the cloud {result.cloud} holds {result.completed} of {result.vertices} vertices"
+    if corrupt:
+        print(f"vtac replay: error: {corrupt[0]}; {cloud}", file=sys.stderr, flush=True)
+        return EXIT_DAMAGED
+    why = str(result.damage[0]) if result.damage else "the session was aborted"
+    print(f"vtac replay: incomplete session: {why}; {cloud}; vtac explore --resume {session} continues it",
+          file=sys.stderr, flush=True)  # fmt: skip
+    return EXIT_INCOMPLETE
