@@ -29,7 +29,7 @@ class ExplorationAborted(ExplorationError):
     Attributes
     ----------
     reason : str
-        ``"force"``, ``"skin"``, ``"arm"``, ``"interrupted"`` or ``"error"``.
+        ``"force"``, ``"skin"``, ``"arm"``, ``"interrupted"`` (Ctrl-C), ``"terminated"`` (SIGTERM) or ``"error"``.
     vertex : int or None
         Index of the vertex being explored when the abort happened.
     completed : int
@@ -56,3 +56,11 @@ class ExplorationAborted(ExplorationError):
         self.completed = completed
         self.session = session
         self.retracted = retracted
+
+
+class Terminated(KeyboardInterrupt):
+    """The process was asked to stop (SIGTERM, see :func:`exploration.termination.terminate_as_interrupt`).
+
+    A :class:`KeyboardInterrupt`, so that a session handles it as it handles Ctrl-C: the arm
+    retracted, the session file closed and resumable, the cloud of the completed vertices written.
+    """

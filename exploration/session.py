@@ -31,7 +31,7 @@ from exploration.config import ObjectConfig, SessionConfig, config_from_dict
 from exploration.contacts import Contacts, module_positions_ee
 from exploration.controller import Controller, DeviceClock, SafetyAbort
 from exploration.devices import Devices
-from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError
+from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError, Terminated
 from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
 from exploration.recording import (
     FORMAT_VERSION,
@@ -373,6 +373,8 @@ def _identity_dict(identity: SkinIdentity) -> dict[str, Any]:
 
 
 def _abort_reason(exc: BaseException) -> str:
+    if isinstance(exc, Terminated):
+        return "terminated"
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted"
     if isinstance(exc, SafetyAbort):
@@ -598,7 +600,9 @@ def run_session(
         if vertex is not None:
             x, y = plan.vertices[vertex]
             where += f" ({x:.3f}, {y:.3f}) m"
-        what = "interrupted (Ctrl-C)" if reason == "interrupted" else f"{type(exc).__name__}: {exc}"
+        what = {"interrupted": "interrupted (Ctrl-C)", "terminated": "terminated (SIGTERM)"}.get(
+            reason, f"{type(exc).__name__}: {exc}"
+        )
         message = (
             f"aborted at {where} after {len(contacts)} of {len(plan)} vertices: {what}; "
             f"arm {'retracted' if retracted else 'NOT retracted'}; session {path} (resume with --resume)"

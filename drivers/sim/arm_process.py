@@ -54,8 +54,10 @@ def _wait_for_call(connection: multiprocessing.connection.Connection, spin_s: fl
 
 def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: multiprocessing.connection.Connection) -> None:
     """The child: run the parent's calls on ``arm`` until told to stop or orphaned."""
-    # Ctrl-C reaches the whole process group: the host decides what an interrupt does (retract, then close).
+    # Ctrl-C (and a service manager's SIGTERM) reach the whole process group: the host decides what an
+    # interrupt does (retract, then close); orphaned, the child ends by itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     def listen_for_stop() -> None:
         while True:

@@ -138,8 +138,10 @@ def end_with_parent(cleanup: Callable[[], None] | None = None, poll_s: float = 0
 
 def _device_main(connection: multiprocessing.connection.Connection, board_path: str | None, options: dict[str, Any]) -> None:
     """The child: a SimulatedSkin on a pty, serving the parent's requests until told to stop or orphaned."""
-    # Ctrl-C reaches the whole process group: the host decides what an interrupt does (retract, then close).
+    # Ctrl-C (and a service manager's SIGTERM) reach the whole process group: the host decides what an
+    # interrupt does (retract, then close); orphaned, the child ends by itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     board = ForceBoard(board_path) if board_path is not None else None
     device = SimulatedSkin(board, **options)
 

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
+from collections.abc import Callable
 
 EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks vertices because of it
 EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -96,6 +100,25 @@ def _print_summary(summary: dict, stream=sys.stdout) -> None:
     print("\n".join(lines), file=stream, flush=True)
 
 
+def _terminated_as_interrupted(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """SIGTERM during ``run`` is handled as Ctrl-C (:func:`exploration.termination.terminate_as_interrupt`)."""
+
+    @functools.wraps(run)
+    def wrapped(args: argparse.Namespace) -> int:
+        from exploration.errors import Terminated
+        from exploration.termination import terminate_as_interrupt
+
+        with terminate_as_interrupt():
+            try:
+                return run(args)
+            except Terminated:  # before the session started or after it ended: nothing to retract
+                print("vtac explore: terminated (SIGTERM)", file=sys.stderr, flush=True)
+                return EXIT_TERMINATED
+
+    return wrapped
+
+
+@_terminated_as_interrupted
 def run_explore(args: argparse.Namespace) -> int:
     from exploration.devices import make_devices
     from exploration.errors import ConfigError
@@ -136,7 +159,7 @@ def run_explore(args: argparse.Namespace) -> int:
         _print_summary(summary)
     if result.abort is not None:
         print(f"vtac explore: {result.abort}", file=sys.stderr, flush=True)
-        return 130 if result.abort.reason == "interrupted" else 3
+        return {"interrupted": EXIT_INTERRUPTED, "terminated": EXIT_TERMINATED}.get(result.abort.reason, 3)
     return 0
 
 
