@@ -505,10 +505,11 @@ class _Reading:
             actual = zlib.crc32(memoryview(self.data)[self.covered_from : start])
             if payload.get("crc32") != actual:
                 raise _Stop("corrupt", f"checksum mismatch over bytes {self.covered_from}-{start}", self.covered_from)
-        if vertex != self.next_vertex:
-            raise _Stop("corrupt", f"vertex-completed marker of vertex {vertex}, expected {self.next_vertex}", start)
-        self.recovered.append(vertex)
-        self.next_vertex = vertex + 1
+        expected = self.next_vertex
+        if expected is None or vertex != expected:
+            raise _Stop("corrupt", f"vertex-completed marker of vertex {vertex}, expected {expected}", start)
+        self.recovered.append(expected)
+        self.next_vertex = expected + 1
         self.covered_from = end
         self.trusted = len(self.log.messages)
 

@@ -13,8 +13,14 @@ bytes), ``key`` the first 16 hex digits of the SHA-256 of the canonical JSON of
 class and parameters or null}. Changing any parameter or the software version
 therefore starts a fresh namespace; stale namespaces are never read. Files are
 written to a temporary name and renamed, so concurrent writers and interrupted
-runs leave no half-written entry; an unreadable entry counts as a miss.
-Arrays are read with ``allow_pickle=False``.
+runs leave no half-written entry. Arrays are read with ``allow_pickle=False``.
+
+Every entry is verified: after the ``.npy`` bytes (which ``np.load`` still reads
+alone) comes a trailer ``vtac-sha256:<64 hex digits>``, the SHA-256 of the entry's
+namespace, its name ``h`` and its ``.npy`` bytes. An entry whose values were
+replaced, whose bytes were damaged, or that was copied under another name fails
+the check: it counts as a miss (recomputed and rewritten) and is reported with a
+:class:`~recognition.errors.CacheWarning`.
 """
 
 from __future__ import annotations
@@ -23,15 +29,18 @@ import hashlib
 import io
 import json
 import os
+import warnings
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from recognition.errors import CacheError
+from recognition.errors import CacheError, CacheWarning
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: entries carry a SHA-256 trailer
+_TRAILER_TAG = b"vtac-sha256:"
+_TRAILER_SIZE = len(_TRAILER_TAG) + 64
 
 
 def software_version() -> str:
@@ -126,17 +135,38 @@ class DescriptorCache:
     def _entry(namespace: Path, digest: str) -> Path:
         return namespace / digest[:2] / f"{digest}.npy"
 
+    @staticmethod
+    def _seal(namespace: Path, digest: str, body: bytes) -> bytes:
+        """The trailer of an entry: what binds its bytes to its name."""
+        seal = hashlib.sha256(f"{namespace.name}/{digest}\0".encode())
+        seal.update(body)
+        return _TRAILER_TAG + seal.hexdigest().encode()
+
     def load(self, namespace: Path, digest: str) -> np.ndarray | None:
-        """The stored array, or ``None`` when absent or unreadable."""
+        """The stored array, or ``None`` when absent or when it fails verification (then with a :class:`CacheWarning`)."""
         path = self._entry(namespace, digest)
         try:
             with open(path, "rb") as handle:
-                array = np.load(handle, allow_pickle=False)
-        except (OSError, ValueError, EOFError):
+                data = handle.read()
+        except FileNotFoundError:
             return None
+        except OSError as exc:
+            return self._reject(path, f"unreadable ({exc.strerror or exc})")
+        body, trailer = data[:-_TRAILER_SIZE], data[-_TRAILER_SIZE:]
+        if len(data) <= _TRAILER_SIZE or trailer != self._seal(namespace, digest, body):
+            return self._reject(path, "its values do not match the hash stored with them (poisoned or damaged)")
+        try:
+            array = np.load(io.BytesIO(body), allow_pickle=False)
+        except (ValueError, EOFError) as exc:
+            return self._reject(path, f"not an array ({exc})")
         if not isinstance(array, np.ndarray) or array.dtype != np.float64 or not np.isfinite(array).all():
-            return None
+            return self._reject(path, "not a finite float64 array")
         return array
+
+    @staticmethod
+    def _reject(path: Path, why: str) -> None:
+        warnings.warn(CacheWarning(f"descriptor cache entry {path}: {why}; recomputed"), stacklevel=3)
+        return None
 
     def store(self, namespace: Path, digest: str, array: np.ndarray) -> None:
         path = self._entry(namespace, digest)
@@ -144,7 +174,8 @@ class DescriptorCache:
             path.parent.mkdir(parents=True, exist_ok=True)
             buffer = io.BytesIO()
             np.save(buffer, np.ascontiguousarray(array, dtype=np.float64), allow_pickle=False)
-            self._atomic_write(path, buffer.getvalue())
+            body = buffer.getvalue()
+            self._atomic_write(path, body + self._seal(namespace, digest, body))
         except OSError as exc:
             raise CacheError(f"cannot write to the descriptor cache at {self.root}: {exc}") from None
 

@@ -1,4 +1,4 @@
-"""Typed errors of the recognition layer."""
+"""Typed errors (and warnings) of the recognition layer."""
 
 from __future__ import annotations
 
@@ -41,3 +41,14 @@ class CacheError(RecognitionError):
 
 class WorkerError(RecognitionError):
     """Descriptor worker processes died or could not be started."""
+
+
+class RecognitionWarning(UserWarning):
+    """A result is still valid but a user should know how it was obtained (a cap applied, an entry recomputed).
+
+    ``vtac`` prints each as one line on stderr (``vtac CMD: warning: ...``).
+    """
+
+
+class CacheWarning(RecognitionWarning):
+    """A descriptor-cache entry failed verification (poisoned or damaged) and was recomputed."""

@@ -10,6 +10,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
+import warnings
 from collections.abc import Sequence
 
 import vtac.commands
@@ -51,6 +52,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_project_warnings(command: str) -> None:
+    """Inside ``warnings.catch_warnings()``: every project warning becomes one line ``vtac CMD: warning: ...``."""
+    from recognition.errors import RecognitionWarning
+
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):  # type: ignore[no-untyped-def]
+        if issubclass(category, RecognitionWarning):
+            print(f"vtac {command}: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    warnings.simplefilter("always", RecognitionWarning)  # each event once, even if the same text came before
+    warnings.showwarning = show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -58,7 +75,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            _show_project_warnings(args.command)
+            return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("vtac: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

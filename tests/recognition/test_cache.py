@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -11,6 +12,7 @@ import pytest
 from recognition.cache import DescriptorCache, cloud_digest, default_cache_dir
 from recognition.descriptors import make_descriptor
 from recognition.descriptors.base import CloudDescriptor, DescriptorError
+from recognition.errors import CacheWarning
 from recognition.features import compute_descriptors
 
 
@@ -113,9 +115,48 @@ def test_corrupt_entry_is_a_miss_and_is_rewritten(tmp_path: Path, clouds: list[n
     entries = sorted((tmp_path / "descriptors").rglob("*.npy"))
     assert len(entries) == len(clouds)
     entries[0].write_bytes(b"\x93NUMPY garbage")
-    again = compute_descriptors(clouds, {"extents": Extents()}, cache=cache)["extents"]
+    with pytest.warns(CacheWarning, match="poisoned or damaged"):
+        again = compute_descriptors(clouds, {"extents": Extents()}, cache=cache)["extents"]
     assert Extents.calls == len(clouds) + 1
     np.testing.assert_array_equal(again, expected)
+
+
+def _entry_of(cache: DescriptorCache, cloud: np.ndarray) -> Path:
+    namespace = cache.descriptor_namespace("extents", Extents(), None)
+    digest = cloud_digest(cloud)
+    return namespace / digest[:2] / f"{digest}.npy"
+
+
+@pytest.mark.parametrize("poison", ["zeros", "flipped byte", "copied from another cloud", "plain npy"])
+def test_a_poisoned_entry_is_detected_recomputed_and_reported(
+    tmp_path: Path, clouds: list[np.ndarray], poison: str
+) -> None:
+    cache = DescriptorCache(tmp_path)
+    expected = compute_descriptors(clouds, {"extents": Extents()}, cache=cache)["extents"]
+    target, other = _entry_of(cache, clouds[2]), _entry_of(cache, clouds[3])
+    assert np.array_equal(np.load(target), expected[2])  # still a .npy file that np.load reads
+    if poison == "zeros":  # the values replaced, the file otherwise as written
+        data = bytearray(target.read_bytes())
+        start = len(data) - 76 - 3 * 8
+        data[start : start + 24] = bytes(24)
+        target.write_bytes(bytes(data))
+    elif poison == "flipped byte":
+        data = bytearray(target.read_bytes())
+        data[len(data) - 76 - 5] ^= 0x01
+        target.write_bytes(bytes(data))
+    elif poison == "copied from another cloud":
+        target.write_bytes(other.read_bytes())
+    else:
+        np.save(target, np.zeros(3))
+    with pytest.warns(CacheWarning, match=rf"{target.name}: .*poisoned or damaged.*recomputed"):
+        again = compute_descriptors(clouds, {"extents": Extents()}, cache=cache)["extents"]
+    assert Extents.calls == len(clouds) + 1  # only the poisoned entry is recomputed
+    np.testing.assert_array_equal(again, expected)
+    # ... and rewritten: the next run reads it, verified, without a warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CacheWarning)
+        np.testing.assert_array_equal(compute_descriptors(clouds, {"extents": Extents()}, cache=cache)["extents"], expected)
+    assert Extents.calls == len(clouds) + 1
 
 
 def test_each_cloud_is_equalized_once_and_the_equalized_cloud_is_cached(tmp_path: Path, clouds: list[np.ndarray]) -> None:
