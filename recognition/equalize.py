@@ -42,10 +42,21 @@ the same result with far less work:
 
 Equivalence is checked against pclref on the golden fixtures by voxel IoU
 (``tests/recognition/test_equalize_parity.py``).
+
+Memory grows by about 10 KB per input point (the disc samples of every point), so a
+cloud of more than ``max_points`` (``MAX_POINTS``, 100,000: about 1 GB) is first
+reduced to the centroids of a voxel grid of ``leaf / 8`` (coarsened by halves up to
+``leaf`` until at most ``max_points`` remain), with a :class:`PreReductionWarning`;
+a cloud still above the cap at ``leaf`` is refused before MLS. The centroids pull
+the outline in by up to half a pre-reduction voxel: on a box's surface the occupied
+voxels keep an IoU of 0.97 with the unreduced result at ``leaf / 8``, 0.94 at
+``leaf / 4``, 0.91 at ``leaf / 2`` (the parity tests ask 0.9 of PCL). Clouds within
+the cap are equalized exactly as before.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -54,7 +65,7 @@ import numpy as np
 from scipy.spatial.distance import cdist
 from sklearn.base import BaseEstimator, TransformerMixin
 
-from recognition.errors import RecognitionError
+from recognition.errors import RecognitionError, RecognitionWarning
 
 MIN_PLANE_NEIGHBOURS = 3
 MIN_POLYNOMIAL_NEIGHBOURS = 6
@@ -73,10 +84,16 @@ MAX_SAMPLES = 300_000  # below this, every disc uses PCL's own lattice
 SAMPLE_SPACING = 0.25  # coarse lattice spacing on the lifted surface, in leaves
 RIM_WEIGHT = 1e-6  # rim samples mark occupancy; their area weight is negligible
 RIM_SPACING = 0.4  # largest spacing of rim samples, in disc radii (sagitta < 2 % of the radius)
+MAX_POINTS = 100_000  # points MLS takes at most (about 10 KB each: 1 GB); above, a voxel pre-reduction
+PRE_REDUCTION_CELLS = (0.125, 0.25, 0.5, 1.0)  # pre-reduction voxels tried in turn, in leaves (each nests in the final grid)
 
 
 class EqualizationError(RecognitionError):
-    """A cloud cannot be equalized (empty, non-finite, bad parameters, nothing left after MLS)."""
+    """A cloud cannot be equalized (empty, non-finite, bad parameters, nothing left after MLS, too big)."""
+
+
+class PreReductionWarning(RecognitionWarning):
+    """A cloud above ``max_points`` was voxel-reduced before MLS (see the module docstring)."""
 
 
 def _check_points(points: Any, what: str) -> np.ndarray:
@@ -147,6 +164,33 @@ def voxel_grid(points: np.ndarray, leaf: float = 0.005) -> np.ndarray:
     if not leaf > 0:
         raise EqualizationError(f"voxel grid: leaf must be positive, got {leaf}")
     return weighted_voxel_means(cloud, None, leaf)
+
+
+def pre_reduce(cloud: np.ndarray, leaf: float, max_points: int) -> np.ndarray:
+    """The cloud itself within ``max_points``; above, the centroids of the finest pre-reduction grid within it.
+
+    Raises
+    ------
+    EqualizationError
+        When even a grid of ``leaf`` leaves more than ``max_points`` points.
+    """
+    if len(cloud) <= max_points:
+        return cloud
+    for fraction in PRE_REDUCTION_CELLS:
+        reduced = weighted_voxel_means(cloud, None, fraction * leaf)
+        if len(reduced) <= max_points:
+            warnings.warn(
+                PreReductionWarning(
+                    f"equalize: {len(cloud)} points, above the cap of {max_points} (max_points): reduced to {len(reduced)} "
+                    f"voxel centroids of {fraction * leaf * 1000:g} mm before MLS"
+                ),
+                stacklevel=3,
+            )
+            return reduced
+    raise EqualizationError(
+        f"equalize: {len(cloud)} points still leave {len(reduced)} after a {leaf * 1000:g} mm voxel pre-reduction, "
+        f"above the cap of {max_points} points (max_points); crop the cloud or raise the cap"
+    )
 
 
 @dataclass(frozen=True)
@@ -472,6 +516,7 @@ def equalize(
     leaf: float = 0.005,
     *,
     max_samples: int = MAX_SAMPLES,
+    max_points: int = MAX_POINTS,
 ) -> np.ndarray:
     """MLS surface upsampling followed by a voxel grid, equivalent to PCL's (see the module docstring).
 
@@ -489,6 +534,8 @@ def equalize(
         Voxel size of the grid (anchored at the origin), metres.
     max_samples : int
         Budget of disc samples above which the lattice is coarsened (plus the disc rim).
+    max_points : int
+        Cap on the points MLS takes; a bigger cloud is voxel-reduced first (:func:`pre_reduce`).
 
     Returns
     -------
@@ -498,7 +545,8 @@ def equalize(
     Raises
     ------
     EqualizationError
-        On empty or non-finite input, bad parameters, or when no point has the 3 neighbours MLS needs.
+        On empty or non-finite input, bad parameters, when no point has the 3 neighbours MLS needs, or
+        when a voxel pre-reduction cannot bring the cloud within ``max_points``.
     """
     cloud = _check_points(points, "equalize")
     for name, value in (("search_radius", search_radius), ("upsampling_step", upsampling_step),
@@ -509,7 +557,10 @@ def equalize(
         raise EqualizationError(f"equalize: polynomial_order must be 0, 1 or 2, got {polynomial_order}")
     if upsampling_step > upsampling_radius:
         raise EqualizationError("equalize: upsampling_step must not exceed upsampling_radius")
+    if isinstance(max_points, bool) or not isinstance(max_points, int | np.integer) or max_points < 1:
+        raise EqualizationError(f"equalize: max_points must be a positive integer, got {max_points!r}")
 
+    cloud = pre_reduce(cloud, leaf, int(max_points))
     origin = cloud.mean(axis=0)
     rel = cloud - origin
     n = len(rel)
@@ -585,6 +636,7 @@ class Equalizer(TransformerMixin, BaseEstimator):
         upsampling_radius: float = 0.005,
         leaf: float = 0.005,
         enabled: bool = True,
+        max_points: int = MAX_POINTS,
     ) -> None:
         self.search_radius = search_radius
         self.polynomial_order = polynomial_order
@@ -592,6 +644,7 @@ class Equalizer(TransformerMixin, BaseEstimator):
         self.upsampling_radius = upsampling_radius
         self.leaf = leaf
         self.enabled = enabled
+        self.max_points = max_points
 
     def fit(self, X: Any = None, y: Any = None) -> Equalizer:
         """No-op."""
@@ -608,6 +661,7 @@ class Equalizer(TransformerMixin, BaseEstimator):
             upsampling_step=self.upsampling_step,
             upsampling_radius=self.upsampling_radius,
             leaf=self.leaf,
+            max_points=self.max_points,
         )
 
     def transform(self, X: Sequence[np.ndarray]) -> list[np.ndarray]:

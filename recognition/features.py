@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -22,13 +23,14 @@ from typing import Any
 import numpy as np
 
 from recognition.cache import DescriptorCache, cloud_digest
-from recognition.errors import RecognitionError, WorkerError
+from recognition.errors import RecognitionError, RecognitionWarning, WorkerError
 
 # Below this many clouds to compute, starting worker processes costs more than it saves.
 _MIN_PARALLEL_JOBS = 8
 
 _Job = tuple[int, np.ndarray, bool, tuple[str, ...], str, Any]
-_Outcome = tuple[int, "np.ndarray | None", dict[str, np.ndarray], "tuple[str, str] | None"]
+# index, equalized cloud, descriptors, error (type, message), the project warnings raised for it (type, message)
+_Outcome = tuple[int, "np.ndarray | None", dict[str, np.ndarray], "tuple[str, str] | None", list[tuple[type[Warning], str]]]
 
 
 def default_workers() -> int:
@@ -55,20 +57,35 @@ def _compute_chunk_unlimited(jobs: list[_Job], equalizer: Any | None, descriptor
     outcomes: list[_Outcome] = []
     for index, points, is_equalized, wanted, where, geometry in jobs:
         equalized: np.ndarray | None = None
-        try:
-            if equalizer is not None and not is_equalized:
-                equalized = _equalize(equalizer, points)
-                points = equalized
-            vectors = {name: np.asarray(_describe(descriptors[name], points, geometry), dtype=np.float64) for name in wanted}
-        except RecognitionError as exc:
-            outcomes.append((index, None, {}, (type(exc).__module__ + ":" + type(exc).__qualname__, str(exc))))
-            continue
-        except Exception as exc:
-            # Not an input problem but a defect: keep its type and traceback, say which cloud triggered it.
-            exc.add_note(f"while computing {', '.join(wanted)} for {where}")
-            raise
-        outcomes.append((index, equalized, vectors, None))
+        # Project warnings go back with the outcome: the caller says which cloud, in its own process.
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RecognitionWarning)
+            try:
+                if equalizer is not None and not is_equalized:
+                    equalized = _equalize(equalizer, points)
+                    points = equalized
+                vectors = {name: np.asarray(_describe(descriptors[name], points, geometry), dtype=np.float64) for name in wanted}
+            except RecognitionError as exc:
+                error = (type(exc).__module__ + ":" + type(exc).__qualname__, str(exc))
+                outcomes.append((index, None, {}, error, _forwarded(caught)))
+                continue
+            except Exception as exc:
+                # Not an input problem but a defect: keep its type and traceback, say which cloud triggered it.
+                exc.add_note(f"while computing {', '.join(wanted)} for {where}")
+                raise
+        outcomes.append((index, equalized, vectors, None, _forwarded(caught)))
     return outcomes
+
+
+def _forwarded(caught: list[warnings.WarningMessage]) -> list[tuple[type[Warning], str]]:
+    """The project warnings of ``caught``; any other warning is shown as it would have been."""
+    notes: list[tuple[type[Warning], str]] = []
+    for w in caught:
+        if issubclass(w.category, RecognitionWarning):
+            notes.append((w.category, str(w.message)))
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return notes
 
 
 def _describe(descriptor: Any, points: np.ndarray, geometry: Any) -> np.ndarray:
@@ -175,7 +192,9 @@ def compute_descriptors(
         jobs.append((index, source, is_equalized, tuple(missing), where(index), geometry_of[index]))
 
     def absorb(outcomes: list[_Outcome]) -> None:
-        for index, equalized, vectors, error in outcomes:
+        for index, equalized, vectors, error, notes in outcomes:
+            for category, note in notes:
+                warnings.warn(category(f"{where(index)}: {note}"), stacklevel=3)
             if error is not None:
                 _reraise(error, where(index))
             if cache is not None:

@@ -81,6 +81,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vtac: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except MemoryError as exc:
+        if args.debug:
+            raise
+        detail = f" ({str(exc).strip()})" if str(exc).strip() else ""
+        print(f"vtac {args.command}: error: out of memory{detail}; the input is too big for this machine's memory "
+              "(clouds: lower --max-points)", file=sys.stderr)  # fmt: skip
+        return EXIT_USAGE
     except _handled_errors() as exc:
         if args.debug:
             raise

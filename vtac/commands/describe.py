@@ -7,6 +7,11 @@ import json
 import time
 
 DESCRIPTOR_NAMES = ("esf", "shot", "clue", "concat", "pfh", "fpfh", "si")
+MAX_POINTS = 100_000  # recognition.equalize.MAX_POINTS, repeated so that --help needs no heavy import
+MAX_POINTS_HELP = (
+    f"cap on the points MLS takes (default {MAX_POINTS:,}, about 1 GB); a bigger cloud is voxel-reduced first, "
+    "with a warning, or refused when even a voxel grid of the leaf leaves more"
+)
 ORIENTATIONS = ("centroid", "viewpoint", "up")
 
 
@@ -19,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     describe.add_argument("clouds", nargs="+", metavar="CLOUD", help=".pcd, .ply, .xyz, .txt or .npy file (metres)")
     describe.add_argument("--descriptor", "-d", choices=DESCRIPTOR_NAMES, default="clue", help="descriptor (default clue)")
     describe.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
+    describe.add_argument("--max-points", type=int, default=MAX_POINTS, metavar="N", help=MAX_POINTS_HELP)
     describe.add_argument("--shot-radius", type=float, help="SHOT support radius, m (default: encloses the cloud)")
     describe.add_argument("--normal-radius", type=float, help="normal estimation radius, m (default 0.01)")
     describe.add_argument("--normal-orientation", choices=ORIENTATIONS, help="normal sign convention (default centroid)")
@@ -42,6 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     equalize.add_argument("--upsampling-radius", type=float, default=0.005, help="disc radius, m (default 0.005)")
     equalize.add_argument("--leaf", type=float, default=0.005, help="voxel size, m (default 0.005)")
     equalize.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    equalize.add_argument("--max-points", type=int, default=MAX_POINTS, metavar="N", help=MAX_POINTS_HELP)
     equalize.set_defaults(func=run_equalize)
 
 
@@ -66,13 +73,21 @@ def _descriptor_params(args: argparse.Namespace) -> dict[str, object]:
     return params
 
 
+def _check_max_points(value: int) -> None:
+    from recognition.equalize import EqualizationError
+
+    if value < 1:
+        raise EqualizationError(f"--max-points must be a positive number of points, got {value}")
+
+
 def run_describe(args: argparse.Namespace) -> int:
     from recognition.clouds import load_points
     from recognition.descriptors import make_descriptor
     from recognition.equalize import Equalizer
 
+    _check_max_points(args.max_points)
     descriptor = make_descriptor(args.descriptor, **_descriptor_params(args))
-    equalizer = Equalizer(enabled=not args.no_equalize)
+    equalizer = Equalizer(enabled=not args.no_equalize, max_points=args.max_points)
     for path in args.clouds:
         start = time.perf_counter()
         points = equalizer.transform_one(load_points(path))
@@ -90,6 +105,7 @@ def run_equalize(args: argparse.Namespace) -> int:
     from recognition.clouds import check_cloud_output, load_points, write_cloud
     from recognition.equalize import equalize
 
+    _check_max_points(args.max_points)
     check_cloud_output(args.output, overwrite=args.force)  # before the equalization
     points = load_points(args.input)
     start = time.perf_counter()
@@ -100,6 +116,7 @@ def run_equalize(args: argparse.Namespace) -> int:
         upsampling_step=args.upsampling_step,
         upsampling_radius=args.upsampling_radius,
         leaf=args.leaf,
+        max_points=args.max_points,
     )
     elapsed = time.perf_counter() - start
     write_cloud(args.output, out, overwrite=args.force)
