@@ -75,6 +75,9 @@ def test_describe_reports_the_pre_reduction_in_one_line(tmp_path: Path, capsys: 
     assert main(["describe", str(path), "--max-points", "10", "--json"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("vtac describe: error: equalize: 30000 points still leave")
+    assert main(["describe", str(path), "--no-equalize", "--max-points", "20000"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"vtac describe: error: {path}: 30000 points, above the cap of 20000")
     assert main(["equalize", str(path), str(tmp_path / "out.pcd"), "--max-points", "-3"]) == 2
     assert "--max-points must be a positive number" in capsys.readouterr().err and not (tmp_path / "out.pcd").exists()
 

@@ -90,7 +90,16 @@ def run_describe(args: argparse.Namespace) -> int:
     equalizer = Equalizer(enabled=not args.no_equalize, max_points=args.max_points)
     for path in args.clouds:
         start = time.perf_counter()
-        points = equalizer.transform_one(load_points(path))
+        raw = load_points(path)
+        if args.no_equalize and len(raw) > args.max_points:
+            from vtac.cli import UsageError
+
+            # Without equalization's pre-reduction, normals and SHOT take about 1 KB per point: refuse before them.
+            raise UsageError(
+                f"{path}: {len(raw)} points, above the cap of {args.max_points} (--max-points) for a descriptor of the raw "
+                "cloud; leave out --no-equalize (equalization voxel-reduces big clouds) or raise --max-points"
+            )
+        points = equalizer.transform_one(raw)
         values = descriptor.compute(points)
         if args.json:
             print(json.dumps({"path": path, "descriptor": args.descriptor, "values": values.tolist()}), flush=True)
