@@ -13,8 +13,9 @@ record by record from the start, which the readers here do always.
 
 Integrity (format 2): every vertex-completed marker carries the CRC-32 of the file's
 bytes from the end of the previous marker (the start of the file for the first) to the
-start of the marker's own record, so every byte a completed vertex depends on (the
-session's start, its raw skin stream, arm calls, contacts) is checked. A reader stops
+start of its own data (its record header included), and its contact count must match
+the vertex's contacts, so every byte a completed vertex depends on (the session's
+start, its raw skin stream, arm calls, contacts, the marker itself) is checked. A reader stops
 at the first damage (a record it cannot frame or decode, a checksum that does not
 match) and keeps what was verified before it; :class:`SessionDamage` says where.
 
@@ -50,6 +51,9 @@ FORMAT_VERSION = 2
 READABLE_FORMATS = (1, 2)
 PROFILE = "vtac-exploration"
 VERTEX_DONE = "/exploration/vertex_done"
+_RECORD_HEADER = 9  # opcode (1 byte) and record length (8 bytes) before every record
+_MESSAGE_HEADER = 22  # channel id, sequence, log time, publish time before a message's data
+_CRC_PLACEHOLDER = "0" * 8  # a marker's crc32: 8 lowercase hex digits
 
 _MATRIX4 = {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}
 _VECTOR = {"type": "array", "items": {"type": "number"}}
@@ -181,9 +185,10 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
                 "vertex": {"type": "integer"},
                 "contacts": {"type": "integer"},
                 "crc32": {
-                    "type": "integer",
-                    "description": "CRC-32 (zlib) of the file's bytes from the end of the previous marker (or the "
-                    "start of the file) to the start of this marker's record",
+                    "type": "string",
+                    "pattern": "^[0-9a-f]{8}$",
+                    "description": "CRC-32 (zlib, 8 hex digits) of the file's bytes from the end of the previous marker "
+                    "(or the start of the file) to the start of this marker's data (its own record header included)",
                 },
             },
             "required": ["vertex", "contacts", "crc32"],
@@ -318,15 +323,25 @@ class SessionWriter:
         with self._lock:
             if self._closed:
                 raise SessionFileError(f"{self.path}: session file is closed")
+            channel = self._channel(topic)
             if marker:
-                data = json.dumps({**payload, "crc32": self._buffer.take_crc()}, separators=(",", ":")).encode()
-            self._writer.add_message(self._channel(topic), log_time=now, data=data, publish_time=now)
+                data = self._sealed_marker(payload, channel, now)
+            self._writer.add_message(channel, log_time=now, data=data, publish_time=now, sequence=0)
             if marker:
                 self._buffer.take_crc()  # the next marker covers the bytes after this one
             self.messages_written += 1
             # The flusher thread may be starved on a busy host: writers drain an overdue buffer themselves.
             if flush or time.monotonic() - self._last_drain >= self._flush_interval:
                 self._drain_locked()
+
+    def _sealed_marker(self, payload: dict[str, Any], channel: int, log_time_ns: int) -> bytes:
+        """A marker's JSON with its ``crc32``: of the bytes since the previous marker and of its own record header."""
+        body = json.dumps({**payload, "crc32": _CRC_PLACEHOLDER}, separators=(",", ":")).encode()
+        # The header the MCAP writer puts before the data (opcode, length, channel, sequence 0, log and publish
+        # times): fixed-width crc digits keep the length known before the crc is.
+        header = struct.pack("<BQHIQQ", Opcode.MESSAGE, _MESSAGE_HEADER + len(body), channel, 0, log_time_ns, log_time_ns)
+        crc = zlib.crc32(header, self._buffer.take_crc())
+        return body.replace(f'"{_CRC_PLACEHOLDER}"'.encode(), f'"{crc:08x}"'.encode())
 
     def write_raw_skin(self, data: bytes, host_time_ns: int, transport: str) -> None:
         """Record a chunk of the skin's raw stream as read from its transport."""
@@ -429,8 +444,6 @@ class SessionLog:
 
 # What the MCAP stream reader raises on bytes it cannot frame (besides McapError).
 _FRAMING_ERRORS = (McapError, ValueError, UnicodeDecodeError, IndexError, EOFError, struct.error)
-_RECORD_HEADER = 9  # opcode (1 byte) and record length (8 bytes) before every record
-_MESSAGE_HEADER = 22  # channel id, sequence, log time, publish time before a message's data
 
 
 class _Stop(Exception):
@@ -466,6 +479,7 @@ class _Reading:
         self.covered_from = 0  # first byte the next marker's checksum covers
         self.trusted = 0  # messages up to here are verified (or, format 1, read)
         self.next_vertex: int | None = None
+        self.contact_counts: dict[Any, int | None] = {}  # modules of each vertex's contacts message
         self.planned: int | None = None
         self.recovered: list[int] = []
 
@@ -484,8 +498,11 @@ class _Reading:
         elif self.next_vertex is None:
             raise _Stop("corrupt", f"{channel.topic} message before the session's /session/config", start)
         self.log.messages.append(LoggedMessage(channel.topic, record.log_time, payload))
-        if channel.topic == VERTEX_DONE:
-            self._marker(payload, start, end)
+        if channel.topic == "/exploration/contacts":
+            modules = payload.get("modules")
+            self.contact_counts[payload.get("vertex")] = len(modules) if isinstance(modules, list) else None
+        elif channel.topic == VERTEX_DONE:
+            self._marker(payload, start, end - len(record.data), end)
         elif not self.checked:
             self.trusted = len(self.log.messages)
 
@@ -499,15 +516,18 @@ class _Reading:
         vertices = plan.get("vertices") if isinstance(plan, dict) else None
         self.planned = len(vertices) if isinstance(vertices, list) else None
 
-    def _marker(self, payload: dict[str, Any], start: int, end: int) -> None:
+    def _marker(self, payload: dict[str, Any], start: int, data_start: int, end: int) -> None:
         vertex = payload.get("vertex")
         if self.checked:
-            actual = zlib.crc32(memoryview(self.data)[self.covered_from : start])
+            actual = f"{zlib.crc32(memoryview(self.data)[self.covered_from : data_start]):08x}"
             if payload.get("crc32") != actual:
-                raise _Stop("corrupt", f"checksum mismatch over bytes {self.covered_from}-{start}", self.covered_from)
+                raise _Stop("corrupt", f"checksum mismatch over bytes {self.covered_from}-{data_start}", self.covered_from)
         expected = self.next_vertex
         if expected is None or vertex != expected:
             raise _Stop("corrupt", f"vertex-completed marker of vertex {vertex}, expected {expected}", start)
+        if self.checked and payload.get("contacts") != self.contact_counts.get(expected):
+            raise _Stop("corrupt", f"marker of vertex {expected} counts {payload.get('contacts')} contacts, the vertex has "
+                        f"{self.contact_counts.get(expected)}", start)  # fmt: skip
         self.recovered.append(expected)
         self.next_vertex = expected + 1
         self.covered_from = end

@@ -34,7 +34,7 @@ def _damaged_copy(tmp_path: Path, data: bytes) -> Path:
 
 def _marker_ends(data: bytes) -> list[int]:
     """Byte offset just past each vertex-completed marker's payload (markers are the only payloads with crc32)."""
-    return [m.end() for m in re.finditer(rb'\{"vertex":\d+,"contacts":\d+,"crc32":\d+\}', data)]
+    return [m.end() for m in re.finditer(rb'\{"vertex":\d+,"contacts":\d+,"crc32":"[0-9a-f]{8}"\}', data)]
 
 
 def _replay(directory: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, dict, str]:
@@ -48,7 +48,7 @@ def test_a_complete_session_reads_without_damage_and_replays_with_exit_0(
 ) -> None:
     log = read_session_file(recorded.session)
     assert log.complete and log.damage is None
-    assert all(isinstance(p["crc32"], int) for p in log.topic(VERTEX_DONE))
+    assert all(re.fullmatch("[0-9a-f]{8}", p["crc32"]) for p in log.topic(VERTEX_DONE))
     code, summary, err = _replay(recorded.session.parent, tmp_path, capsys)
     assert code == 0 and err == "" and summary["identical"] is True and "damage" not in summary
 
