@@ -168,3 +168,49 @@ def test_a_resumption_file_damaged_before_its_first_message_leaves_the_earlier_f
     session = read_recorded_session(directory)
     assert session.completed == recorded.vertices
     assert [d.path.name for d in session.damage] == ["session.resume-1.mcap"]
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A session interrupted after vertex 5 (closed, intact), kept as it was aborted."""
+    directory = tmp_path_factory.mktemp("interrupted")
+
+    def interrupt_after_vertex_5(progress: object) -> None:
+        if getattr(progress, "vertex", None) == 5:
+            raise KeyboardInterrupt
+
+    result = run_simulated(session_config("small_tape", grid__step=0.03), directory, progress=interrupt_after_vertex_5)
+    assert result.abort is not None and result.completed == 6
+    return directory
+
+
+def test_an_aborted_session_replays_its_vertices_and_exits_3(
+    interrupted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    directory = tmp_path / "session"
+    shutil.copytree(interrupted, directory)
+    code, summary, err = _replay(directory, tmp_path, capsys)
+    assert code == 3 and summary["completed"] == 6 and summary["identical"] is True and "damage" not in summary
+    assert err.startswith("vtac replay: incomplete session: the session was aborted") and err.count("\n") == 1
+
+
+def test_damage_that_leaves_a_hole_before_a_resumption_is_replayed_around_and_not_resumed(
+    interrupted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    directory = tmp_path / "session"
+    shutil.copytree(interrupted, directory)
+    config = read_recorded_session(directory).config
+    resumed = run_simulated(config, directory, resume=True)  # vertices 6.. in session.resume-1.mcap
+    assert resumed.completed == resumed.vertices
+    data = bytearray((directory / "session.mcap").read_bytes())
+    contacts_of_3 = data.index(b'{"vertex":3,"modules":')
+    data[data.index(b'"points":[[', contacts_of_3) + 14] ^= 1
+    (directory / "session.mcap").write_bytes(bytes(data))
+
+    session = read_recorded_session(directory)
+    assert session.lost == [3, 4, 5] and sorted(session.contacts) == [0, 1, 2, *range(6, resumed.vertices)]
+    code, summary, err = _replay(directory, tmp_path, capsys)
+    assert code == 2 and summary["completed"] == resumed.vertices - 3
+    assert "corrupt at byte" in err and "in vertex 3" in err
+    with pytest.raises(SessionFileError, match=r"vertices 3-5 are lost to damage .* a resumption cannot fill them"):
+        run_simulated(config, directory, resume=True)
