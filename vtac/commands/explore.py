@@ -80,7 +80,7 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
     return config.replace(**changes) if changes else config
 
 
-def _print_summary(summary: dict, stream=sys.stdout) -> None:
+def _print_summary(summary: dict, stream=None) -> None:
     lines = [
         f"vertices   {summary['completed']} of {summary['vertices']}",
         f"contacts   {summary['contacts']} ({summary['table_points']} on the table, {summary['table_method']} filter)",
@@ -97,7 +97,7 @@ def _print_summary(summary: dict, stream=sys.stdout) -> None:
         lines.append(f"object     {rec['label']}{score}")
     if "identical" in summary:
         lines.append(f"identical  {summary['identical']}")
-    print("\n".join(lines), file=stream, flush=True)
+    print("\n".join(lines), file=stream or sys.stdout, flush=True)  # sys.stdout now, not at import (it may be replaced)
 
 
 def _terminated_as_interrupted(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
