@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
+from collections.abc import Callable
+
+EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks vertices because of it
+EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,6 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="rerun a recorded session on replay devices and rebuild its cloud",
         description="Run the exploration controller on devices replayed from a session file; with the recorded "
         "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
+        epilog="Exit status: 0 every planned vertex replayed; 2 a session file is corrupt and the cloud holds only the "
+        "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it).",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
@@ -71,7 +80,7 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
     return config.replace(**changes) if changes else config
 
 
-def _print_summary(summary: dict, stream=sys.stdout) -> None:
+def _print_summary(summary: dict, stream=None) -> None:
     lines = [
         f"vertices   {summary['completed']} of {summary['vertices']}",
         f"contacts   {summary['contacts']} ({summary['table_points']} on the table, {summary['table_method']} filter)",
@@ -88,9 +97,28 @@ def _print_summary(summary: dict, stream=sys.stdout) -> None:
         lines.append(f"object     {rec['label']}{score}")
     if "identical" in summary:
         lines.append(f"identical  {summary['identical']}")
-    print("\n".join(lines), file=stream, flush=True)
+    print("\n".join(lines), file=stream or sys.stdout, flush=True)  # sys.stdout now, not at import (it may be replaced)
 
 
+def _terminated_as_interrupted(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """SIGTERM during ``run`` is handled as Ctrl-C (:func:`exploration.termination.terminate_as_interrupt`)."""
+
+    @functools.wraps(run)
+    def wrapped(args: argparse.Namespace) -> int:
+        from exploration.errors import Terminated
+        from exploration.termination import terminate_as_interrupt
+
+        with terminate_as_interrupt():
+            try:
+                return run(args)
+            except Terminated:  # before the session started or after it ended: nothing to retract
+                print("vtac explore: terminated (SIGTERM)", file=sys.stderr, flush=True)
+                return EXIT_TERMINATED
+
+    return wrapped
+
+
+@_terminated_as_interrupted
 def run_explore(args: argparse.Namespace) -> int:
     from exploration.devices import make_devices
     from exploration.errors import ConfigError
@@ -131,7 +159,7 @@ def run_explore(args: argparse.Namespace) -> int:
         _print_summary(summary)
     if result.abort is not None:
         print(f"vtac explore: {result.abort}", file=sys.stderr, flush=True)
-        return 130 if result.abort.reason == "interrupted" else 3
+        return {"interrupted": EXIT_INTERRUPTED, "terminated": EXIT_TERMINATED}.get(result.abort.reason, 3)
     return 0
 
 
@@ -144,4 +172,24 @@ def run_replay(args: argparse.Namespace) -> int:
         print(json.dumps(summary), flush=True)
     else:
         _print_summary(summary)
-    return 0
+    return _replay_status(result, args.session)
+
+
+def _replay_status(result, session: str) -> int:  # result: SessionResult
+    """Exit code of a replay: 0 the whole plan, 2 a cloud cut short by damage, 3 an incomplete recording."""
+    corrupt = [d for d in result.damage if d.kind == "corrupt"]
+    if result.completed == result.vertices:
+        for damage in result.damage:
+            print(f"vtac replay: warning: {damage}", file=sys.stderr, flush=True)
+        return 0
+    if result.cloud is None:
+        cloud = f"no cloud written ({result.completed} of {result.vertices} vertices, no points)"
+    else:
+        cloud = f"the cloud {result.cloud} holds {result.completed} of {result.vertices} vertices"
+    if corrupt:
+        print(f"vtac replay: error: {corrupt[0]}; {cloud}", file=sys.stderr, flush=True)
+        return EXIT_DAMAGED
+    why = str(result.damage[0]) if result.damage else "the session was aborted"
+    print(f"vtac replay: incomplete session: {why}; {cloud}; vtac explore --resume {session} continues it",
+          file=sys.stderr, flush=True)  # fmt: skip
+    return EXIT_INCOMPLETE
