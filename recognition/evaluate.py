@@ -56,7 +56,9 @@ from recognition.transfer import TRANSFERS, canonical_transfer_name
 from recognition.transfer._base import single_threaded_blas
 
 #: the pipeline ``vtac evaluate`` (without part flags) and ``vtac train`` (with target clouds) use by default
-DEFAULT_PIPELINE = "tl-cmr-plus"
+DEFAULT_PIPELINE = "touch-bridge"
+#: the best pipeline of the descriptor + transfer family (the previous default), what part flags build on
+SEED_FAMILY_PIPELINE = "tl-cmr-plus"
 #: bootstrap resamples of the confidence intervals
 BOOTSTRAP_RESAMPLES = 2000
 #: confidence level of the intervals
@@ -699,6 +701,7 @@ __all__ = [
     "BOOTSTRAP_RESAMPLES",
     "CONFIDENCE",
     "DEFAULT_PIPELINE",
+    "SEED_FAMILY_PIPELINE",
     "REPORT_FILES",
     "CellResult",
     "Evaluation",

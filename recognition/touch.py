@@ -41,16 +41,18 @@ class TouchError(RecognitionError):
 
 #: points lower than this above the table are the table's (m): the sessions' height filter keeps 0.3 mm + compression
 TABLE_BAND = 0.001
-#: minimum points of a cloud for the table frame and the virtual exploration
+#: minimum points of a camera cloud for the table frame and the virtual exploration
 MIN_POINTS = 10
+#: minimum points of a tactile cloud: a post narrower than the skin is felt by as few as 3 or 4 modules
+MIN_TACTILE_POINTS = 3
 
 
-def _checked(points: np.ndarray, what: str) -> np.ndarray:
+def _checked(points: np.ndarray, what: str, min_points: int = MIN_POINTS) -> np.ndarray:
     cloud = np.asarray(points, dtype=np.float64)
     if cloud.ndim != 2 or cloud.shape[1] != 3:
         raise TouchError(f"{what}: expected an (N, 3) cloud, got shape {cloud.shape}")
-    if len(cloud) < MIN_POINTS:
-        raise TouchError(f"{what}: needs at least {MIN_POINTS} points, got {len(cloud)}")
+    if len(cloud) < min_points:
+        raise TouchError(f"{what}: needs at least {min_points} points, got {len(cloud)}")
     if not np.isfinite(cloud).all():
         raise TouchError(f"{what}: cloud has non-finite points")
     return cloud
@@ -110,8 +112,8 @@ def table_frame(points: np.ndarray, geometry: CloudGeometry | None = None, senso
     a geometry's own sensor wins. Points more than 1 cm below the table are dropped (they are
     not on the object: noise or the table's edge).
     """
-    cloud = _checked(points, "table_frame")
     sensor = (geometry.sensor if geometry is not None and geometry.sensor else None) or sensor or "camera"
+    cloud = _checked(points, "table_frame", MIN_TACTILE_POINTS if sensor == "skin" else MIN_POINTS)
     if geometry is not None and geometry.has_table:
         up, offset = np.asarray(geometry.up, dtype=np.float64), float(geometry.table_offset)  # type: ignore[arg-type]
     elif sensor == "skin":
@@ -126,8 +128,9 @@ def table_frame(points: np.ndarray, geometry: CloudGeometry | None = None, senso
     local = cloud @ basis.T
     local[:, 2] += offset
     local = local[local[:, 2] > -0.01]
-    if len(local) < MIN_POINTS:
-        raise TouchError(f"table_frame: fewer than {MIN_POINTS} points above the table")
+    least = MIN_TACTILE_POINTS if sensor == "skin" else MIN_POINTS
+    if len(local) < least:
+        raise TouchError(f"table_frame: fewer than {least} points above the table")
     local[:, :2] -= local[:, :2].mean(axis=0)
     return local
 

@@ -64,12 +64,11 @@ def test_touch_bridge_trains_recognises_and_evaluates_through_the_commands(
     cell: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     model = tmp_path / "model.npz"
+    # touch-bridge is the default pipeline of vtac train and vtac evaluate: no --pipeline below
     assert (
         main(
             [
                 "train",
-                "--pipeline",
-                "touch-bridge",
                 "--source",
                 str(cell / "visual"),
                 "--target",
@@ -96,8 +95,6 @@ def test_touch_bridge_trains_recognises_and_evaluates_through_the_commands(
         main(
             [
                 "evaluate",
-                "--pipeline",
-                "touch-bridge",
                 "--source",
                 str(cell / "visual"),
                 "--target",

@@ -28,8 +28,8 @@ def cache_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 FAST = ["--descriptor", "esf", "--no-equalize", "--workers", "1", "--dimension", "5"]
-# no part flag: the default pipeline (its d = 27 needs 28 clouds per domain; the fixture has 24 and 20)
-DEFAULT = ["--no-equalize", "--workers", "1", "--dimension", "5"]
+# no part flag: one pipeline, tl-cmr-plus (its d = 27 needs 28 clouds per domain; the fixture has 24 and 20)
+DEFAULT = ["--pipeline", "tl-cmr-plus", "--no-equalize", "--workers", "1", "--dimension", "5"]
 
 
 def _check_cell(cell: dict) -> None:
@@ -43,7 +43,7 @@ def _check_cell(cell: dict) -> None:
     assert cell["per_class"] == {label: matrix[i, i] / rows[i] for i, label in enumerate(labels) if rows[i]}
 
 
-def test_default_is_the_one_tl_cmr_plus_pipeline_as_vtac_train_builds_it(
+def test_one_pipeline_is_one_cell_as_vtac_train_builds_it(
     tmp_path: Path, datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     visual, tactile = datasets

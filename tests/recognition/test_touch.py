@@ -101,7 +101,10 @@ def test_table_frame_uses_the_sidecar_plane_and_estimates_without_it() -> None:
     skin = table_frame(box + [0.5, 0.0, 0.0], sensor="skin")  # base frame, +z up, table at 0
     assert skin[:, 2].max() == pytest.approx(0.02) and abs(skin[:, 0].mean()) < 1e-9
     with pytest.raises(TouchError, match="at least"):
-        table_frame(box[:5], sensor="skin")
+        table_frame(box[:2], sensor="skin")
+    assert len(table_frame(box[:4], sensor="skin")) == 4  # a post narrower than the skin: four modules felt it
+    with pytest.raises(TouchError, match="at least 10"):
+        table_frame(box[:5], sensor="camera")
 
 
 def test_press_plane_follows_the_stop_conditions() -> None:

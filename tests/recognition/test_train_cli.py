@@ -50,13 +50,13 @@ def test_train_tl_cmr_then_recognize_json(tmp_path: Path, datasets: tuple[Path, 
     assert header["config"]["transfer_params"] == {"n_components": 5}
 
 
-def test_train_defaults_to_tl_cmr_plus_with_target(tmp_path: Path, capsys: Capture) -> None:
+def test_train_tl_cmr_plus_with_target(tmp_path: Path, capsys: Capture) -> None:
     # d = 27 (the pipeline's documented subspace dimension) needs 28 clouds per domain
     visual = write_dataset(tmp_path / "visual", "visual", 8, seed=0)
     tactile = write_dataset(tmp_path / "tactile", "tactile", 7, seed=1)
     model = tmp_path / "plus.npz"
-    assert main(["train", "--source", str(visual), "--target", str(tactile), "--no-equalize", "--workers", "1",
-                 "-o", str(model)]) == 0
+    assert main(["train", "--pipeline", "tl-cmr-plus", "--source", str(visual), "--target", str(tactile), "--no-equalize",
+                 "--workers", "1", "-o", str(model)]) == 0
     assert "tl-cmr-plus modal-clue + gfk + svm-rbf, 4 classes, 32 source / 28 target clouds" in capsys.readouterr().out
     loaded = load_model(model)
     assert loaded.config.type == "tl-cmr-plus" and loaded.feature_model.n_components_ == 27

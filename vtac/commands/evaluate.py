@@ -12,14 +12,14 @@ if TYPE_CHECKING:
 
 # Written out here so that building the parser imports no numerical library; equal to
 # recognition.evaluate.DEFAULT_PIPELINE and BOOTSTRAP_RESAMPLES (a test checks it).
-DEFAULT_PIPELINE = "tl-cmr-plus"
+DEFAULT_PIPELINE = "touch-bridge"
 BOOTSTRAP_RESAMPLES = 2000
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "evaluate",
-        help="cross-modal accuracy of the default pipeline (tl-cmr-plus), or accuracy tables (the seed's Tables II-VII)",
+        help=f"cross-modal accuracy of the default pipeline ({DEFAULT_PIPELINE}), or accuracy tables (the seed's Tables II-VII)",
         description=f"Train on labelled --source clouds (plus the unlabelled --target clouds for transfer methods) and score "
         f"on the --target labels. With a --target and none of --descriptor/--transfer/--classifier: one pipeline, "
         f"--pipeline (default {DEFAULT_PIPELINE}) with its own parts, reported with a 95 % bootstrap confidence interval, "

@@ -15,24 +15,26 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
 
 # Written out here so that building the parser imports no numerical library; equal to
 # recognition.evaluate.DEFAULT_PIPELINE (a test checks it).
-DEFAULT_PIPELINE = "tl-cmr-plus"
+DEFAULT_PIPELINE = "touch-bridge"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser(
         "train",
-        help=f"train a recognition model ({DEFAULT_PIPELINE} with --target, else CMR) from dataset directories",
+        help=f"train a recognition model (default {DEFAULT_PIPELINE}) from dataset directories",
         description="Train on labelled source clouds DIR/<label>/*.pcd (visual) and, for pipelines with a transfer, "
         "unlabelled target clouds (tactile; their folder names are not used). Default pipeline: "
-        f"{DEFAULT_PIPELINE} when --target is given (it fits its transfer on the target clouds), cmr without --target "
-        "or with --transfer none. --descriptor/--transfer/--classifier replace the pipeline's parts. "
+        f"{DEFAULT_PIPELINE} (source only; with --target it reads the cell's skin and grid from the tactile clouds' "
+        "geometry sidecars). With --descriptor or --transfer and no --pipeline, the seed's family: tl-cmr-plus when "
+        "--target is given (it fits its transfer on the target clouds), cmr without --target or with --transfer none. "
+        "--descriptor/--transfer/--classifier replace the pipeline's parts. "
         "Writes a model file (.npz + JSON header, no pickle).",
     )
     train.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset (visual clouds)")
     train.add_argument("--target", metavar="DIR", help="target dataset (tactile clouds), used unlabelled to fit the transfer")
     train.add_argument("--pipeline", default=None,
-                       help=f"named pipeline: cmr, tl-cmr, {DEFAULT_PIPELINE} (default: {DEFAULT_PIPELINE} with --target, "
-                       "cmr without --target or with --transfer none)")
+                       help=f"named pipeline: {DEFAULT_PIPELINE} (default), tl-cmr-plus, tl-cmr, cmr (with --descriptor or "
+                       "--transfer and no --pipeline: tl-cmr-plus with --target, cmr without it or with --transfer none)")
     train.add_argument("--descriptor", default=None, help="esf, shot, clue, ... (default: the pipeline's)")
     train.add_argument("--transfer", default=None, help="none, pca, tca, sa, gfk (default: the pipeline's)")
     train.add_argument("--classifier", default=None, help="1nn, 3nn, 5nn, svm-lin, svm-rbf (default: the pipeline's)")
@@ -62,15 +64,18 @@ def _cache(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 def run_train(args: argparse.Namespace) -> int:
     from outputs import check_output
     from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
-    from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
+    from recognition.evaluate import SEED_FAMILY_PIPELINE, load_dataset_clouds, load_dataset_geometries
     from recognition.model_io import save_model
     from recognition.pipeline import NamedPipeline, make_config, pipeline_entry, train
 
     check_output(args.output, overwrite=args.force)  # before the clouds are read and described
     pipeline = args.pipeline
-    if pipeline is None:
-        # a transfer needs the unlabelled target clouds; without them (or without a transfer) the source-only CMR
-        pipeline = "cmr" if args.target is None or args.transfer == "none" else default_pipeline
+    if pipeline is None and args.descriptor is None and args.transfer is None:
+        pipeline = default_pipeline
+    elif pipeline is None:
+        # the seed's family of parts: a transfer needs the unlabelled target clouds; without them (or without a
+        # transfer) the source-only CMR
+        pipeline = "cmr" if args.target is None or args.transfer == "none" else SEED_FAMILY_PIPELINE
     entry = pipeline_entry(pipeline)
     transfer_params = {"n_components": args.dimension} if args.dimension is not None and args.transfer != "none" else {}
     config = make_config(
