@@ -11,6 +11,8 @@ also has a *sidecar*, a small JSON file beside it with the same stem (``003.pcd`
   (camera) or as the session used it (skin): a point's height above the table is
   ``points @ up + table_offset`` (m);
 - ``sensor_position``: where the sensor was, in the cloud's frame (the camera's optical centre);
+  ``sensor_pose``: the sensor's full pose in the cloud's frame, a 4 x 4 row-major matrix
+  (the identity for a camera-frame cloud, ``T_base_camera`` for a base-frame one);
 - ``skin`` (tactile clouds): ``pitch`` (m), ``rows``, ``cols``, ``beta`` (N) of the skin that
   touched it; ``grid_step``: the exploration grid's step (m); ``press``: how each press ended
   (:class:`PressPolicy`).
@@ -91,6 +93,7 @@ class CloudGeometry:
     up: tuple[float, float, float] | None = None
     table_offset: float | None = None
     sensor_position: tuple[float, float, float] | None = None
+    sensor_pose: tuple[tuple[float, ...], ...] | None = None  # 4 x 4, the sensor's pose in the cloud's frame
     skin: SkinGeometry | None = None
     grid_step: float | None = None
     press: PressPolicy | None = None
@@ -106,6 +109,8 @@ class CloudGeometry:
             value = getattr(self, key)
             if value is not None:
                 data[key] = list(value) if isinstance(value, tuple) else value
+        if self.sensor_pose is not None:
+            data["sensor_pose"] = [list(row) for row in self.sensor_pose]
         if self.skin is not None:
             data["skin"] = self.skin.to_dict()
         if self.press is not None:
@@ -181,10 +186,23 @@ class CloudGeometry:
             up=up,
             table_offset=number("table_offset", -100.0, 100.0),
             sensor_position=vector("sensor_position"),
+            sensor_pose=_pose(data.get("sensor_pose"), where),
             skin=skin,
             grid_step=number("grid_step", 1e-4, 1.0),
             press=press,
         )
+
+
+def _pose(value: Any, where: str) -> tuple[tuple[float, ...], ...] | None:
+    if value is None:
+        return None
+    try:
+        matrix = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        matrix = np.zeros(0)
+    if matrix.shape != (4, 4) or not np.isfinite(matrix).all() or not np.allclose(matrix[3], [0, 0, 0, 1]):
+        raise CloudError(f"{where}: sensor_pose must be a finite 4 x 4 homogeneous matrix")
+    return tuple(tuple(float(v) for v in row) for row in matrix)
 
 
 def sidecar_path(cloud_path: str | os.PathLike[str]) -> Path:

@@ -106,8 +106,13 @@ def test_capture_writes_the_table_plane_and_camera_beside_each_cloud(tmp_path: P
         if frame == "base":
             assert np.allclose(up, [0.0, 0.0, 1.0], atol=0.02)  # the simulated table is level
             assert geometry.sensor_position is not None and geometry.sensor_position[2] > 0.2
+            pose = np.asarray(geometry.sensor_pose)
+            assert np.allclose(pose[:3, 3], geometry.sensor_position) and np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3))
+            # the camera looks at the object: its optical axis points from its centre toward the points
+            toward = points.mean(axis=0) - pose[:3, 3]
+            assert pose[:3, 2] @ toward / np.linalg.norm(toward) > 0.95
         else:
-            assert geometry.sensor_position == (0.0, 0.0, 0.0)
+            assert geometry.sensor_position == (0.0, 0.0, 0.0) and np.allclose(geometry.sensor_pose, np.eye(4))
 
 
 def test_capture_takes_object_sets_and_rig_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -114,6 +114,8 @@ def write_view(path, view, *, overwrite: bool = False) -> None:  # type: ignore[
 
     Module level: ``capture -j N`` calls it in worker processes. Existing files only with ``overwrite``.
     """
+    import numpy as np
+
     from recognition.clouds import write_cloud
     from recognition.geometry import CloudGeometry, write_geometry
 
@@ -124,6 +126,9 @@ def write_view(path, view, *, overwrite: bool = False) -> None:  # type: ignore[
         up=tuple(float(v) for v in view.table_normal),  # type: ignore[arg-type]
         table_offset=float(view.table_offset),
         sensor_position=tuple(float(v) for v in view.sensor_position),  # type: ignore[arg-type]
+        sensor_pose=tuple(
+            tuple(float(v) for v in row) for row in (np.eye(4) if view.frame == "camera" else view.T_base_camera)
+        ),
     )
     write_geometry(path, geometry, overwrite=overwrite)
 
