@@ -9,10 +9,12 @@ modality is then described by metric shape features both sensors measure alike
 source and an RBF SVM classify. No equalization: the touch-like clouds are on the module
 lattice already.
 
-The cell's parameters (the skin's module pitch and layout, the exploration grid's step) come
-from the geometry sidecars of the tactile clouds (``vtac explore`` writes them) when training
-sees them (:func:`adapt_to_targets`), else from the descriptor parameters (default: the
-seed's 6 x 6 skin, 5 x 5 cm, on a 1 cm grid). A transfer on top (``--transfer gfk``) is
+The cell's parameters (the skin's module pitch and layout, its contact threshold, the press
+policy, the exploration grid's step) come from the geometry sidecars of the tactile clouds
+(``vtac explore`` writes them) when training sees them (:func:`adapt_to_targets`), else from
+the descriptor parameters (default: the seed's 6 x 6 skin, 5 x 5 cm, 0.8 N, pressed to 30 N
+or 4 N on a module, on a 1 cm grid). The pads' stiffness is not a parameter a user must know:
+each visual cloud is explored with one drawn from x0.5 to x2 the nominal. A transfer on top (``--transfer gfk``) is
 allowed; the default is none, as measured in docs/generalization.md.
 """
 
@@ -45,7 +47,7 @@ class BridgeNamedPipeline(NamedPipeline):
 
 
 def adapt_to_targets(config: PipelineConfig, target_geometries: Sequence[CloudGeometry | None]) -> PipelineConfig:
-    """``config`` with the skin layout and grid step the tactile clouds' geometries agree on.
+    """``config`` with the skin layout, contact threshold, press policy and grid step the tactile clouds' geometries give.
 
     Parameters already given explicitly in ``config.descriptor_params`` are kept. When the
     tactile clouds disagree (several grids), the most common value is taken.
@@ -60,7 +62,24 @@ def adapt_to_targets(config: PipelineConfig, target_geometries: Sequence[CloudGe
     if skins and not {"pitch", "rows", "cols"} & set(params):
         pitch, rows, cols = skins.most_common(1)[0][0]
         params.update(pitch=float(pitch), rows=int(rows), cols=int(cols))
-    return config.replace(descriptor_params=params)
+    betas = Counter(round(g.skin.beta, 6) for g in target_geometries if g is not None and g.skin)
+    if betas and "beta" not in params:
+        params["beta"] = float(betas.most_common(1)[0][0])
+    presses = Counter(
+        (g.press.total_force, g.press.module_force_max, g.press.extra_depth, g.press.stiffness_z)
+        for g in target_geometries if g is not None and g.press is not None
+    )
+    if presses and not {"total_force", "module_force_max", "extra_depth", "stiffness_z"} & set(params):
+        total, module, depth, stiffness = presses.most_common(1)[0][0]
+        params.update(total_force=total, module_force_max=module, extra_depth=depth, stiffness_z=stiffness)
+    transfer_params = dict(config.transfer_params)
+    if config.transfer != "none" and "n_components" not in transfer_params:
+        transfer_params["n_components"] = max(2, min(GFK_DIMENSION, len(target_geometries) - 1))
+    return config.replace(descriptor_params=params, transfer_params=transfer_params)
+
+
+#: subspace dimension of a transfer on touch-shape features (44 values), bounded by the tactile clouds there are
+GFK_DIMENSION = 10
 
 
 BRIDGE = register_pipeline(
@@ -70,6 +89,17 @@ BRIDGE = register_pipeline(
         "source z-score -> classifier",
         uses_target=False,
         defaults={"descriptor": "touch-shape", "transfer": "none", "classifier": "svm-rbf", "equalize": False},
+        build_feature_model=build_transfer_classifier,
+    )
+)
+
+#: the same with a geodesic flow kernel fitted on the visual and the unlabelled tactile features (d = GFK_DIMENSION)
+BRIDGE_GFK = register_pipeline(
+    BridgeNamedPipeline(
+        name="touch-bridge-gfk",
+        summary="touch-bridge with a GFK transfer (d = 10) on top, fitted with the unlabelled tactile clouds",
+        uses_target=True,
+        defaults={"descriptor": "touch-shape", "transfer": "gfk", "classifier": "svm-rbf", "equalize": False},
         build_feature_model=build_transfer_classifier,
     )
 )

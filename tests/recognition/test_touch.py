@@ -157,3 +157,20 @@ def test_a_flat_contact_under_the_whole_skin_reports_no_module_at_the_margin() -
     assert not centre.any()
     felt_low_margin = virtual_exploration(big, step=0.02, report_margin=1.0)
     assert (np.abs(felt_low_margin[:, :2]).max(axis=1) < 0.05).any()
+
+
+def test_the_bridge_adapts_to_the_cell_its_tactile_clouds_describe() -> None:
+    from recognition.bridge import adapt_to_targets
+    from recognition.pipeline import make_config
+
+    soft = CloudGeometry(
+        sensor="skin", skin=SkinGeometry(beta=1.0), grid_step=0.02,
+        press=PressPolicy(total_force=37.9, module_force_max=37.0, extra_depth=0.015),
+    )
+    config = adapt_to_targets(make_config("touch-bridge"), [soft, soft, None, CloudGeometry(sensor="skin", grid_step=0.01)])
+    params = config.descriptor_params
+    assert params["grid_step"] == 0.02 and params["beta"] == 1.0 and params["extra_depth"] == 0.015
+    assert params["module_force_max"] == 37.0 and config.transfer_params == {}
+    given = adapt_to_targets(make_config("touch-bridge", descriptor_params={"grid_step": 0.01}), [soft])
+    assert given.descriptor_params["grid_step"] == 0.01  # what the user gave stays
+    assert adapt_to_targets(make_config("touch-bridge-gfk"), [soft] * 5).transfer_params == {"n_components": 4}
