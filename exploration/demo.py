@@ -6,19 +6,28 @@ simulated world, through the real drivers and protocols:
 1. the simulated RGB-D camera captures the visual dataset of the 15 built-in
    objects (views over two placements each, clouds in the camera's frame);
 2. the simulated arm and skin explore every object a few times, at random
-   poses, giving unlabelled tactile clouds; three models are trained: the
-   improved ``tl-cmr-plus`` (the demo's TL-CMR, :mod:`recognition.improved`), and
-   for the paper-style comparison the seed's CMR (visual clouds only) and the
-   seed's TL-CMR (CLUE + GFK, with the unlabelled tactile clouds);
+   poses, giving unlabelled tactile clouds; four models are trained:
+   ``touch-bridge`` (:mod:`recognition.bridge`: the visual clouds explored
+   virtually by the cell's skin on the live sessions' grid, metric touch-shape
+   features, RBF SVM; visual clouds only), the improved ``tl-cmr-plus``
+   (:mod:`recognition.improved`), and for the paper-style comparison the seed's
+   CMR (visual clouds only) and the seed's TL-CMR (CLUE + GFK, with the
+   unlabelled tactile clouds);
 3. the chosen object is put on the table at a new pose and explored once more as
-   a live session; every model recognises its cloud (``tl-cmr-plus`` is the answer);
+   a live session; every model recognises its cloud (``touch-bridge`` is the answer);
 4. a report (Markdown and HTML, PNG figures) is written.
 
+Every cloud carries its geometry (:class:`recognition.geometry.CloudGeometry`): a
+camera view the table plane its segmentation removed and the camera's position, a
+tactile cloud its session's table, skin, grid and press policy; touch-bridge's
+touch-shape descriptor reads it (the other descriptors read the points alone).
+
 Steps 1 and 2 share one pool of ``workers`` processes: every job describes the
-clouds it made (one equalization per cloud for all the models' descriptors)
-before it returns, so no cloud is equalized or described twice and no core waits
-for a step's last job while another step has work. Labels of the tactile clouds
-are used only to score, never to fit.
+clouds it made (one equalization per cloud for all the descriptors that equalize,
+the raw cloud and its geometry for touch-shape) before it returns, so no cloud is
+equalized or described twice and no core waits for a step's last job while
+another step has work. Labels of the tactile clouds are used only to score, never
+to fit.
 """
 
 from __future__ import annotations
@@ -47,7 +56,7 @@ SEED_FIGURES = {
 }
 
 #: the demo's models; the first is the one whose answer the live recognition gives
-MODELS = ("tl-cmr-plus", "cmr", "tl-cmr")
+MODELS = ("touch-bridge", "tl-cmr-plus", "cmr", "tl-cmr")
 PRIMARY_MODEL = MODELS[0]
 
 STEP_CAMERA = "camera: visual dataset"
@@ -140,51 +149,118 @@ def random_pose(seed: Sequence[int]) -> tuple[float, float, float]:
 # ------------------------------------------------------------------------------------ the models
 
 
-def model_configs(dimension: int = 27) -> dict[str, Any]:
-    """The demo's pipeline configurations by model name (:data:`MODELS`), GFK with subspace dimension ``dimension``."""
+def live_cell_geometry(step: float) -> Any:
+    """What a live session of the demo will know of its cloud's cell (:func:`exploration.session.cloud_geometry`):
+    the skin at the session's contact threshold, the grid ``step``, the press policy; no table plane yet."""
+    from exploration.session import cloud_geometry
+    from exploration.table import TableFit
+
+    config = SessionConfig().replace(grid__step=step)
+    return cloud_geometry(config, TableFit(np.zeros(0, dtype=bool), None, None, "none"))
+
+
+def bridge_config(step: float) -> Any:
+    """touch-bridge adapted to the cell of the clouds it recognises: the live sessions' skin and ``step`` grid.
+
+    The unlabelled touches may be on a coarser grid than the live session; the visual clouds are explored
+    virtually on the grid of the cloud to recognise, so ``grid_step`` is the live one, set explicitly (the
+    adaptation keeps an explicit parameter), and the skin's layout comes from the live session's geometry.
+    """
+    from recognition.pipeline import make_config, pipeline_entry
+
+    config = make_config("touch-bridge", descriptor_params={"grid_step": float(step)})
+    return pipeline_entry(config.type).adapt(config, [live_cell_geometry(step)])
+
+
+def model_configs(dimension: int = 27, step: float = 0.01) -> dict[str, Any]:
+    """The demo's pipeline configurations by model name (:data:`MODELS`), GFK with subspace dimension ``dimension``,
+    touch-bridge on the live sessions' grid ``step`` (m)."""
     from recognition.improved import plus_config
     from recognition.pipeline import make_config
 
     return {
+        "touch-bridge": bridge_config(step),
         "tl-cmr-plus": plus_config(transfer_params={"n_components": dimension}),
         "cmr": make_config("cmr"),
         "tl-cmr": make_config("tl-cmr", transfer_params={"n_components": dimension}),
     }
 
 
-def role_descriptors(configs: Mapping[str, Any], role: str) -> tuple[dict[str, Any], Any]:
-    """The descriptors the models need for clouds of ``role`` ("source": visual, "target": tactile), and their equalizer.
+@dataclass(frozen=True)
+class DescriptorGroup:
+    """Descriptors computed from the same cloud: equalized by ``equalizer`` (None: the raw cloud)."""
 
-    One descriptor per name: the seed's CMR and TL-CMR share CLUE. The models must share their
-    equalization, so that one equalized cloud serves every descriptor.
+    descriptors: dict[str, Any]
+    equalizer: Any | None
+    uses_geometry: bool  # whether a descriptor of the group reads the clouds' geometries
+
+
+def role_descriptors(configs: Mapping[str, Any], role: str) -> list[DescriptorGroup]:
+    """The descriptors the models need for clouds of ``role`` ("source": visual, "target": tactile), grouped by
+    equalization, in the models' order.
+
+    One descriptor per name: the seed's CMR and TL-CMR share CLUE. One equalized cloud serves every descriptor
+    of a group (CLUE and modal-clue share the MLS equalization; touch-shape takes the raw cloud).
     """
     from recognition.pipeline import make_equalizer, pipeline_entry
 
-    equalizations = {(c.equalize, tuple(sorted(c.equalizer_params.items()))) for c in configs.values()}
-    if len(equalizations) != 1:
-        raise ConfigError("the demo's models must share their equalization")
-    descriptors: dict[str, Any] = {}
+    groups: dict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = {}
+    owner: dict[str, tuple[Any, ...]] = {}
     for config in configs.values():
+        key = (config.equalize, tuple(sorted(config.equalizer_params.items())) if config.equalize else ())
         descriptor = pipeline_entry(config.type).make_descriptor(config, role)
+        if owner.setdefault(config.descriptor, key) != key:
+            raise ConfigError(f"the demo's models equalize {role} clouds for {config.descriptor!r} in two ways")
+        _, descriptors = groups.setdefault(key, (make_equalizer(config), {}))
         known = descriptors.setdefault(config.descriptor, descriptor)
         if known.get_params() != descriptor.get_params():
             raise ConfigError(f"the demo's models describe {role} clouds with two different {config.descriptor!r}")
-    return descriptors, make_equalizer(next(iter(configs.values())))
+    return [
+        DescriptorGroup(descriptors, equalizer, any(getattr(d, "uses_geometry", False) for d in descriptors.values()))
+        for equalizer, descriptors in groups.values()
+    ]
 
 
 def describe_clouds(
-    clouds: Sequence[np.ndarray], role: str, dimension: int = 27, cache: str | os.PathLike[str] | None = None
+    clouds: Sequence[np.ndarray],
+    role: str,
+    dimension: int = 27,
+    cache: str | os.PathLike[str] | None = None,
+    *,
+    step: float = 0.01,
+    geometries: Sequence[Any] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Every descriptor the demo's models need of raw clouds in ``role``, ``name -> (n, dim)``, in this process.
+    """Every descriptor the demo's models (:func:`model_configs` of ``dimension`` and ``step``) need of raw clouds in
+    ``role``, ``name -> (n, dim)``, in this process.
 
-    ``cache``: root of a :class:`recognition.cache.DescriptorCache` to read and fill, or None.
+    ``cache``: root of a :class:`recognition.cache.DescriptorCache` to read and fill, or None. ``geometries``: one
+    :class:`recognition.geometry.CloudGeometry` (or None) per cloud, given to the descriptors that read it, and so
+    part of their cache keys (:func:`recognition.features.compute_descriptors`); the others are described and
+    cached from the points alone, as before.
     """
     from recognition.cache import DescriptorCache
     from recognition.features import compute_descriptors
 
-    descriptors, equalizer = role_descriptors(model_configs(dimension), role)
-    return compute_descriptors(clouds, descriptors, equalizer, workers=1,
-                               cache=None if cache is None else DescriptorCache(cache))
+    store = None if cache is None else DescriptorCache(cache)
+    out: dict[str, np.ndarray] = {}
+    for group in role_descriptors(model_configs(dimension, step), role):
+        out.update(compute_descriptors(clouds, group.descriptors, group.equalizer, workers=1, cache=store,
+                                       geometries=geometries if group.uses_geometry else None))
+    return out
+
+
+def view_geometry(view: Any) -> Any:
+    """The :class:`recognition.geometry.CloudGeometry` of a :class:`drivers.sim.camera.CapturedView`: the camera, the
+    cloud's frame, the table plane the segmentation removed, the camera's position (as ``vtac capture`` writes it)."""
+    from recognition.geometry import CloudGeometry
+
+    return CloudGeometry(
+        sensor="camera",
+        frame=view.frame,
+        up=tuple(float(v) for v in view.table_normal),  # type: ignore[arg-type]
+        table_offset=float(view.table_offset),
+        sensor_position=tuple(float(v) for v in view.sensor_position),  # type: ignore[arg-type]
+    )
 
 
 # ------------------------------------------------------------------------------- worker processes
@@ -199,20 +275,26 @@ def _cpu_seconds() -> float:
 
 
 def _capture_job(
-    name: str, views: int, poses: int, seed: int, directory: str, dimension: int, cache: str | None
+    name: str, views: int, poses: int, seed: int, directory: str, dimension: int, cache: str | None, model_step: float
 ) -> dict[str, Any]:
-    """Capture one object's visual clouds, write them, describe them as source clouds."""
+    """Capture one object's visual clouds, write them with their geometry sidecars (as ``vtac capture`` does),
+    describe them as source clouds (touch-bridge's on the grid ``model_step``)."""
     from drivers.sim.camera import capture_object_views
     from recognition.clouds import write_cloud
+    from recognition.geometry import write_geometry
 
     started, cpu_started = time.monotonic(), _cpu_seconds()
-    clouds = []
+    clouds, geometries = [], []
     for view in capture_object_views(name, views, poses, seed, "camera"):
-        write_cloud(Path(directory) / name / f"{view.index:03d}.pcd", view.points)
+        path = Path(directory) / name / f"{view.index:03d}.pcd"
+        geometry = view_geometry(view)
+        write_cloud(path, view.points)
+        write_geometry(path, geometry)
         clouds.append(view.points)
+        geometries.append(geometry)
     captured, cpu_captured = time.monotonic(), _cpu_seconds()
-    features = describe_clouds(clouds, "source", dimension, cache)
-    return {"name": name, "clouds": clouds, "features": features,
+    features = describe_clouds(clouds, "source", dimension, cache, step=model_step, geometries=geometries)
+    return {"name": name, "clouds": clouds, "geometries": geometries, "features": features,
             "seconds": {"camera": captured - started, "descriptors": time.monotonic() - captured},
             "cpu_seconds": {"camera": cpu_captured - cpu_started, "descriptors": _cpu_seconds() - cpu_captured}}
 
@@ -222,9 +304,11 @@ def session_config(name: str, pose: tuple[float, float, float], seed: int, step:
 
 
 def _explore_job(
-    name: str, pose: tuple[float, float, float], seed: int, step: float, directory: str, dimension: int
+    name: str, pose: tuple[float, float, float], seed: int, step: float, directory: str, dimension: int,
+    model_step: float,
 ) -> dict[str, Any]:
-    """Explore one object (simulated arm and skin through the real drivers), describe the cloud as a target cloud."""
+    """Explore one object (simulated arm and skin through the real drivers) on a ``step`` grid, describe the cloud as a
+    target cloud with its session's geometry (touch-bridge's descriptor as the models of ``model_step`` take it)."""
     from exploration.devices import simulated_devices
     from exploration.session import run_session
 
@@ -237,8 +321,8 @@ def _explore_job(
     if len(result.cloud_points) == 0:
         raise ExplorationError(f"the exploration of {name} gave no contact point")
     explored, cpu_explored = time.monotonic(), _cpu_seconds()
-    features = describe_clouds([result.cloud_points], "target", dimension)
-    return {**result.summary(), "name": name, "cloud_points": result.cloud_points,
+    features = describe_clouds([result.cloud_points], "target", dimension, step=model_step, geometries=[result.geometry])
+    return {**result.summary(), "name": name, "cloud_points": result.cloud_points, "geometry": result.geometry,
             "features": {key: value[0] for key, value in features.items()},
             "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored},
             "cpu_seconds": {"arm + skin": cpu_explored - cpu_started, "descriptors": _cpu_seconds() - cpu_explored}}
@@ -304,10 +388,12 @@ def _run_jobs(jobs: Sequence[_Job], workers: int) -> Iterator[tuple[_Job, dict[s
 
 @dataclass
 class Dataset:
-    """Clouds of one modality by label, with every descriptor of each cloud (``features[label][k][name]``)."""
+    """Clouds of one modality by label, with every descriptor of each cloud (``features[label][k][name]``) and its
+    geometry (``geometries[label][k]``, a :class:`recognition.geometry.CloudGeometry`)."""
 
     clouds: dict[str, list[np.ndarray]]
     features: dict[str, list[dict[str, np.ndarray]]]
+    geometries: dict[str, list[Any]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return sum(len(v) for v in self.clouds.values())
@@ -327,6 +413,7 @@ class Trained:
     table: Any  # recognition.evaluate.Evaluation: the seed's CLUE, no transfer and GFK, every classifier
     plus: Any  # recognition.evaluate.Evaluation: tl-cmr-plus, one cell with its bootstrap CI
     monomodal: Any  # recognition.evaluate.Evaluation: k-fold on the visual clouds (CLUE)
+    bridge: Any = None  # recognition.evaluate.Evaluation: touch-bridge, one cell with its bootstrap CI
 
 
 @dataclass
@@ -341,6 +428,7 @@ class LiveResult:
     duration_s: float
     sim_duration_s: float | None
     predictions: dict[str, dict[str, Any]]  # model name -> {"label", "score", "scores"}
+    geometry: Any = None  # recognition.geometry.CloudGeometry of the live cloud (its session's)
 
 
 @dataclass
@@ -352,6 +440,7 @@ class DemoResult:
     table: Any  # recognition.evaluate.Evaluation: the seed's pipelines on the unlabelled tactile clouds
     monomodal: Any  # recognition.evaluate.Evaluation, k-fold on the visual clouds
     plus: Any = None  # recognition.evaluate.Evaluation: tl-cmr-plus on the unlabelled tactile clouds
+    bridge: Any = None  # recognition.evaluate.Evaluation: touch-bridge on the unlabelled tactile clouds
     timings: dict[str, float] = field(default_factory=dict)  # wall time of each step, seconds
     work: dict[str, float] = field(default_factory=dict)  # wall time spent in the worker processes by kind, seconds
     cpu: dict[str, float] = field(default_factory=dict)  # CPU time of the same work (with the simulators' processes), s
@@ -415,13 +504,15 @@ class Demo:
         """Capture the visual dataset and explore every object ``touches`` times; every cloud described."""
         from drivers.sim.objects import builtin_object_names
         from recognition.clouds import write_cloud
+        from recognition.geometry import write_geometry
 
         s = self.settings
         names = s.catalog_names()
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
         cache = None if s.cache is None else str(s.cache)
         captures = [_Job(STEP_CAMERA, (name,), _capture_job,
-                         (name, s.views, s.poses, s.seed, str(s.output / "visual"), s.dimension, cache)) for name in names]
+                         (name, s.views, s.poses, s.seed, str(s.output / "visual"), s.dimension, cache, s.step))
+                    for name in names]
         touches = []
         for name in names:
             number = numbers[name]
@@ -430,7 +521,7 @@ class Demo:
                 directory = s.output / "sessions" / "training" / f"{name}-{touch}"
                 touches.append(_Job(STEP_TOUCHES, (name, touch), _explore_job,
                                     (name, pose, s.seed * 1000 + number * 10 + touch, s.training_step, str(directory),
-                                     s.dimension)))
+                                     s.dimension, s.step)))
         # Longest first, so that the pool's last jobs are short: the captures (every view and its descriptors),
         # then the sessions by their planned vertices. Two jobs per core with both kinds mixed was measured
         # slower (docs/demo.md): a session's three processes (controller, arm, skin) exchange every control
@@ -454,15 +545,19 @@ class Demo:
             {name: captured[name]["clouds"] for name in names},
             {name: [{k: v[i] for k, v in captured[name]["features"].items()} for i in range(len(captured[name]["clouds"]))]
              for name in names},
+            {name: captured[name]["geometries"] for name in names},
         )
-        tactile = Dataset({}, {})
+        tactile = Dataset({}, {}, {})
         for name in names:
             for touch in range(s.touches):
                 summary = explored[(name, touch)]
                 cloud = summary["cloud_points"]
-                write_cloud(s.output / "tactile" / name / f"{touch:03d}.pcd", cloud)
+                path = s.output / "tactile" / name / f"{touch:03d}.pcd"
+                write_cloud(path, cloud)
+                write_geometry(path, summary["geometry"])
                 tactile.clouds.setdefault(name, []).append(cloud)
                 tactile.features.setdefault(name, []).append(summary["features"])
+                tactile.geometries.setdefault(name, []).append(summary["geometry"])
                 self.sessions.append({"object": name, "touch": touch, "vertices": summary["vertices"],
                                       "points": summary["points"], "duration_s": summary["duration_s"],
                                       "seconds": summary["seconds"], "cpu_seconds": summary["cpu_seconds"]})
@@ -470,14 +565,14 @@ class Demo:
 
     # -- 2. models
     def train(self, visual: Dataset, tactile: Dataset) -> Trained:
-        """Fit the three models on the descriptors, save them, and score them on the unlabelled tactile clouds."""
+        """Fit the four models on the descriptors, save them, and score them on the unlabelled tactile clouds."""
         from recognition.evaluate import cross_validate_features, evaluate_config, evaluate_features
         from recognition.improved import as_modal
         from recognition.model_io import save_model
         from recognition.pipeline import fit_recognizer, pipeline_entry
 
         s = self.settings
-        configs = model_configs(s.dimension)
+        configs = model_configs(s.dimension, s.step)
         X_source, y_source = visual.matrices()
         X_target, y_target = tactile.matrices()
         self._step(STEP_TRAINING, 0, 3)
@@ -501,12 +596,17 @@ class Demo:
         plus_config = configs["tl-cmr-plus"]
         plus = evaluate_config(plus_config, X_source[plus_config.descriptor], y_source, X_target[plus_config.descriptor],
                                y_target, seed=s.seed)
+        # touch-bridge, the demo's answer: fitted on the visual clouds alone (explored virtually on the live grid),
+        # scored on the unlabelled touches described with their sessions' geometries.
+        bridge_config = configs["touch-bridge"]
+        bridge = evaluate_config(bridge_config, X_source[bridge_config.descriptor], y_source,
+                                 X_target[bridge_config.descriptor], y_target, seed=s.seed)
         self._step(STEP_TRAINING, 2, 3)
         folds = min(s.cv_folds, min(len(v) for v in visual.clouds.values()))
         monomodal = cross_validate_features({clue: X_source[clue]}, y_source, folds=folds, equalize=seed_config.equalize,
                                             seed=s.seed)
         self._step(STEP_TRAINING, 3, 3)
-        return Trained(models, table, plus, monomodal)
+        return Trained(models, table, plus, monomodal, bridge)
 
     # -- 3. live sessions
     def live(self, models: Mapping[str, Any]) -> list[LiveResult]:
@@ -528,10 +628,10 @@ class Demo:
             pose = random_pose((s.seed, numbers[name], 99))
             seed = s.seed * 1000 + numbers[name] * 10 + 9
             jobs.append(_Job(STEP_LIVE, (name,), _explore_job,
-                             (name, pose, seed, s.step, str(s.output / "sessions" / "live" / name), s.dimension)))
+                             (name, pose, seed, s.step, str(s.output / "sessions" / "live" / name), s.dimension, s.step)))
         summaries: dict[str, dict[str, Any]] = {}
         if len(jobs) == 1:
-            name, pose, seed, step, directory, _ = jobs[0].args
+            name, pose, seed, step, directory, _, model_step = jobs[0].args
             self._step(f"live: exploring {name}", 0, 1)
             started = time.monotonic()
             config = session_config(name, pose, seed, step)
@@ -544,8 +644,9 @@ class Demo:
             if len(result.cloud_points) == 0:
                 raise ExplorationError(f"the live exploration of {name} gave no contact point")
             explored = time.monotonic()
-            features = describe_clouds([result.cloud_points], "target", s.dimension)
-            summaries[name] = {**result.summary(), "cloud_points": result.cloud_points,
+            features = describe_clouds([result.cloud_points], "target", s.dimension, step=model_step,
+                                       geometries=[result.geometry])
+            summaries[name] = {**result.summary(), "cloud_points": result.cloud_points, "geometry": result.geometry,
                                "features": {key: value[0] for key, value in features.items()},
                                "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored}}
             self._step(f"live: exploring {name}", 1, 1)
@@ -561,7 +662,7 @@ class Demo:
             pose = random_pose((s.seed, numbers[name], 99))
             results.append(LiveResult(name, pose, summary["cloud_points"], s.output / "sessions" / "live" / name,
                                       summary["vertices"], summary["duration_s"], summary["sim_duration_s"],
-                                      _predictions(models, summary["features"])))
+                                      _predictions(models, summary["features"]), summary["geometry"]))
         return results
 
     def run(self) -> DemoResult:
@@ -578,7 +679,8 @@ class Demo:
         live = self.live(trained.models)
         timings["live sessions"] = time.monotonic() - mark
         result = DemoResult(self.settings, visual.clouds, tactile.clouds, live, trained.table, trained.monomodal,
-                            trained.plus, timings, self.work, self.cpu, self.sessions)
+                            plus=trained.plus, bridge=trained.bridge, timings=timings, work=self.work, cpu=self.cpu,
+                            sessions=self.sessions)
         mark = time.monotonic()
         result.report = write_report(result)
         timings["report"] = time.monotonic() - mark

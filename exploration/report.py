@@ -111,28 +111,44 @@ def _ci(row: ComparisonRow) -> str:
     return "" if row.ci95 is None else f"{100 * row.ci95[0]:.1f}-{100 * row.ci95[1]:.1f} %"
 
 
+#: how the report names each model (:data:`exploration.demo.MODELS`)
+MODEL_TITLES = {
+    "touch-bridge": "touch-bridge",
+    "tl-cmr-plus": "tl-cmr-plus",
+    "cmr": "CMR (seed)",
+    "tl-cmr": "TL-CMR (seed)",
+}
+#: what each model is, in one line
+BRIDGE_WHAT = "touch-bridge: virtual touches, touch-shape, RBF SVM"
+PLUS_WHAT = "tl-cmr-plus: up frame, CLUE + footprint, GFK, RBF SVM"
+
+
+def _single(evaluation: Any) -> Any:
+    return evaluation.results[0] if evaluation is not None and evaluation.results else None
+
+
 def comparison_rows(result: DemoResult) -> list[ComparisonRow]:
-    """The summary table's rows: the seed's pipelines and tl-cmr-plus on the demo's tactile clouds, then the live sessions."""
-    from exploration.demo import SEED_FIGURES
+    """The summary table's rows: touch-bridge, tl-cmr-plus and the seed's pipelines on the demo's tactile clouds, the
+    monomodal visual accuracy, then the live sessions of every model (:data:`exploration.demo.MODELS` order)."""
+    from exploration.demo import MODELS, SEED_FIGURES
 
     mono = max((r.accuracy for r in result.monomodal.results), default=None)
-    plus = result.plus.results[0] if result.plus is not None and result.plus.results else None
+    plus = _single(result.plus)
+    bridge = _single(result.bridge)
     live = result.live_accuracy
     n_live = len(result.live)
     return [
+        ComparisonRow(BRIDGE_WHAT, _accuracy(bridge), SEED_FIGURES["tl_cmr_svm_rbf"], getattr(bridge, "ci95", None)),
+        ComparisonRow(PLUS_WHAT, _accuracy(plus), SEED_FIGURES["tl_cmr_svm_rbf"], getattr(plus, "ci95", None)),
         ComparisonRow("CMR (seed): CLUE, 5-NN, no transfer", _accuracy(_cell(result.table, "none", "5nn")),
                       SEED_FIGURES["cmr_5nn"], getattr(_cell(result.table, "none", "5nn"), "ci95", None)),
         ComparisonRow("TL-CMR (seed): CLUE + GFK, RBF SVM", _accuracy(_cell(result.table, "gfk", "svm-rbf")),
                       SEED_FIGURES["tl_cmr_svm_rbf"], getattr(_cell(result.table, "gfk", "svm-rbf"), "ci95", None)),
         ComparisonRow("TL-CMR (seed): CLUE + GFK, 3-NN", _accuracy(_cell(result.table, "gfk", "3nn")),
                       SEED_FIGURES["tl_cmr_3nn"], getattr(_cell(result.table, "gfk", "3nn"), "ci95", None)),
-        ComparisonRow("tl-cmr-plus: up frame, CLUE + footprint, GFK, RBF SVM", _accuracy(plus), SEED_FIGURES["tl_cmr_svm_rbf"],
-                      getattr(plus, "ci95", None)),
         ComparisonRow(f"monomodal visual: CLUE, best classifier ({result.monomodal.folds}-fold)", mono,
                       SEED_FIGURES["monomodal_visual"]),
-        ComparisonRow(f"live sessions ({n_live}): tl-cmr-plus", live["tl-cmr-plus"], None),
-        ComparisonRow(f"live sessions ({n_live}): CMR (seed)", live["cmr"], None),
-        ComparisonRow(f"live sessions ({n_live}): TL-CMR (seed)", live["tl-cmr"], None),
+        *[ComparisonRow(f"live sessions ({n_live}): {MODEL_TITLES[model]}", live[model], None) for model in MODELS],
     ]
 
 
@@ -142,6 +158,7 @@ def _mark(label: str, truth: str) -> str:
 
 #: confusion matrices in the report: (file stem, title)
 CONFUSIONS = (
+    ("touch-bridge", "touch-bridge (virtual touches of the visual clouds, touch-shape, RBF SVM)"),
     ("tl-cmr-plus", "tl-cmr-plus (up frame, CLUE + footprint, GFK, RBF SVM)"),
     ("cmr", "CMR, the seed's (CLUE, 5-NN)"),
     ("tl-cmr", "TL-CMR, the seed's (CLUE + GFK, RBF SVM)"),
@@ -149,10 +166,9 @@ CONFUSIONS = (
 
 
 def _confusion_cells(result: DemoResult) -> dict[str, Any]:
-    cells = {"cmr": _cell(result.table, "none", "5nn"), "tl-cmr": _cell(result.table, "gfk", "svm-rbf")}
-    if result.plus is not None and result.plus.results:
-        cells["tl-cmr-plus"] = result.plus.results[0]
-    return cells
+    cells = {"touch-bridge": _single(result.bridge), "tl-cmr-plus": _single(result.plus),
+             "cmr": _cell(result.table, "none", "5nn"), "tl-cmr": _cell(result.table, "gfk", "svm-rbf")}
+    return {name: cell for name, cell in cells.items() if cell is not None}
 
 
 def write_report(result: DemoResult) -> Path:
@@ -197,6 +213,15 @@ def write_report(result: DemoResult) -> Path:
     n_visual = sum(len(v) for v in result.visual.values())
     n_tactile = sum(len(v) for v in result.tactile.values())
     plus_cell = cells.get("tl-cmr-plus")
+    bridge_cell = cells.get("touch-bridge")
+    titles = [MODEL_TITLES[m] for m in MODELS]
+    note = (
+        "touch-bridge gives the demo's answer. It learns from the visual clouds alone, each explored virtually by "
+        f"the cell's skin on the live sessions' {s.step * 100:.1f} cm grid; the tactile clouds are the unlabelled "
+        "target of the transfers (tl-cmr-plus, TL-CMR) and are recognised by every trained model (transductive, as "
+        "in the seed); their labels only score. The seed's figure beside touch-bridge and tl-cmr-plus is its "
+        "TL-CMR's. The intervals are percentile bootstraps over the scored clouds."
+    )
     md = [
         "# vtac demo report",
         "",
@@ -210,14 +235,18 @@ def write_report(result: DemoResult) -> Path:
         "|---|---:|---:|---:|",
         *[f"| {r.what} | {_pct(r.ours)} | {_ci(r)} | {_pct(r.seed)} |" for r in rows],
         "",
-        "The tactile clouds are the unlabelled target of the transfer and are recognised by the trained models "
-        "(transductive, as in the seed); their labels only score. The seed's figure beside tl-cmr-plus is its TL-CMR's. "
-        "The intervals are percentile bootstraps over the scored clouds.",
+        note,
         "",
         "## Every classifier (the seed's CLUE descriptor, tactile clouds)",
         "",
         "```",
         result.table.table(),
+        "```",
+        "",
+        "## touch-bridge on the tactile clouds",
+        "",
+        "```",
+        bridge_cell.summary() if bridge_cell is not None else "-",
         "```",
         "",
         "## tl-cmr-plus on the tactile clouds",
@@ -228,14 +257,15 @@ def write_report(result: DemoResult) -> Path:
         "",
         "## Live recognitions",
         "",
-        "| object | tl-cmr-plus | score | CMR (seed) | TL-CMR (seed) | vertices | wall (s) | real time (s) |",
-        "|---|---|---:|---|---|---:|---:|---:|",
+        f"| object | {titles[0]} | score | {' | '.join(titles[1:])} | vertices | wall (s) | real time (s) |",
+        "|---|---|---:|" + "---|" * (len(titles) - 1) + "---:|---:|---:|",
     ]
     for r in result.live:
-        p, c, t = (r.predictions[m] for m in MODELS)
+        primary, *others = (r.predictions[m] for m in MODELS)
         md.append(
-            f"| {r.truth} | {_mark(p['label'], r.truth)} | {p['score']:.3f} | {_mark(c['label'], r.truth)} | "
-            f"{_mark(t['label'], r.truth)} | {r.vertices} | {r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
+            f"| {r.truth} | {_mark(primary['label'], r.truth)} | {primary['score']:.3f} | "
+            + "".join(f"{_mark(o['label'], r.truth)} | " for o in others)
+            + f"{r.vertices} | {r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
         )
     md += [
         "",
@@ -267,15 +297,20 @@ def write_report(result: DemoResult) -> Path:
     ]
     body += [f"<tr><td>{html.escape(r.what)}</td><td>{_pct(r.ours)}</td><td>{_ci(r)}</td><td>{_pct(r.seed)}</td></tr>"
              for r in rows]
-    body.append(f"</table><h2>Every classifier (the seed's CLUE)</h2><pre>{html.escape(result.table.table())}</pre>")
+    body.append(f"</table><p>{html.escape(note)}</p>")
+    body.append(f"<h2>Every classifier (the seed's CLUE)</h2><pre>{html.escape(result.table.table())}</pre>")
+    if bridge_cell is not None:
+        body.append(f"<h2>touch-bridge on the tactile clouds</h2><pre>{html.escape(bridge_cell.summary())}</pre>")
     if plus_cell is not None:
         body.append(f"<h2>tl-cmr-plus on the tactile clouds</h2><pre>{html.escape(plus_cell.summary())}</pre>")
     body.append("<h2>Live recognitions</h2><ul>")
     for r in result.live:
-        p, c, t = (r.predictions[m] for m in MODELS)
+        primary, *others = (r.predictions[m] for m in MODELS)
         body.append(
-            f"<li>{html.escape(r.truth)}: tl-cmr-plus {html.escape(p['label'])} (score {p['score']:.3f}), "
-            f"CMR {html.escape(c['label'])}, TL-CMR (seed) {html.escape(t['label'])}</li>"
+            f"<li>{html.escape(r.truth)}: {html.escape(titles[0])} {html.escape(primary['label'])} "
+            f"(score {primary['score']:.3f}), "
+            + ", ".join(f"{html.escape(t)} {html.escape(o['label'])}" for t, o in zip(titles[1:], others, strict=True))
+            + "</li>"
         )
     body.append("</ul><h2>Figures</h2>")
     body += [
@@ -295,8 +330,10 @@ def write_report(result: DemoResult) -> Path:
         "n_visual": n_visual,
         "n_tactile": n_tactile,
         "models": list(MODELS),
+        "primary": PRIMARY_MODEL,
         "table": result.table.to_json(),
         "plus": None if result.plus is None else result.plus.to_json(),
+        "bridge": None if result.bridge is None else result.bridge.to_json(),
         "monomodal": result.monomodal.to_json(),
         "comparison": [{"what": r.what, "ours": r.ours, "seed": r.seed, "ci95": None if r.ci95 is None else list(r.ci95)}
                        for r in rows],

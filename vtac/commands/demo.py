@@ -12,8 +12,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "demo",
         help="end-to-end demonstration on the simulated devices",
         description="Capture the visual dataset of the 15 built-in objects with the simulated camera, explore each "
-        "a few times with the simulated arm and skin, train the TL-CMR model tl-cmr-plus (and the seed's CMR and "
-        "TL-CMR for the comparison), explore the chosen object once more live and recognise it, and write a report. "
+        "a few times with the simulated arm and skin, train touch-bridge (the visual clouds explored virtually by the "
+        "cell's skin; the demo's answer) and for the comparison tl-cmr-plus and the seed's CMR and TL-CMR, explore the "
+        "chosen object once more live and recognise it, and write a report. "
         "Runs on the simulated devices through the real drivers and protocols.",
     )
     parser.add_argument("--object", default="random", metavar="NAME",
@@ -73,8 +74,8 @@ def run(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 
-    from exploration.demo import PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
-    from exploration.report import comparison_rows
+    from exploration.demo import MODELS, PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
+    from exploration.report import MODEL_TITLES, comparison_rows
     from exploration.view import LiveView
     from outputs import check_output_dir
     from vtac.cli import UsageError
@@ -108,10 +109,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     out = sys.stdout
     for r in result.live:
-        p, c, t = r.predictions[PRIMARY_MODEL], r.predictions["cmr"], r.predictions["tl-cmr"]
+        p = r.predictions[PRIMARY_MODEL]
         verdict = "correct" if p["label"] == r.truth else "wrong"
+        others = ", ".join(f"{MODEL_TITLES[m]}: {r.predictions[m]['label']}" for m in MODELS if m != PRIMARY_MODEL)
         print(f"touched {r.truth:<14} recognised {p['label']:<14} (score {p['score']:.3f}, {verdict}; {PRIMARY_MODEL})"
-              f"   seed's CMR: {c['label']}, TL-CMR: {t['label']}", file=out)
+              f"   {others}", file=out)
     print("", file=out)
     for row in comparison_rows(result):
         ours_text = "-" if row.ours is None else f"{100 * row.ours:5.1f} %"
