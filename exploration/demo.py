@@ -160,11 +160,12 @@ def live_cell_geometry(step: float) -> Any:
 
 
 def bridge_config(step: float) -> Any:
-    """touch-bridge adapted to the cell of the clouds it recognises: the live sessions' skin and ``step`` grid.
+    """touch-bridge adapted to the cell of the clouds it recognises: the live sessions' skin, press and ``step`` grid.
 
     The unlabelled touches may be on a coarser grid than the live session; the visual clouds are explored
     virtually on the grid of the cloud to recognise, so ``grid_step`` is the live one, set explicitly (the
-    adaptation keeps an explicit parameter), and the skin's layout comes from the live session's geometry.
+    adaptation keeps an explicit parameter), and the skin's layout, contact threshold and press policy come from
+    the live session's geometry (:func:`recognition.bridge.adapt_to_targets`).
     """
     from recognition.pipeline import make_config, pipeline_entry
 
@@ -251,7 +252,8 @@ def describe_clouds(
 
 def view_geometry(view: Any) -> Any:
     """The :class:`recognition.geometry.CloudGeometry` of a :class:`drivers.sim.camera.CapturedView`: the camera, the
-    cloud's frame, the table plane the segmentation removed, the camera's position (as ``vtac capture`` writes it)."""
+    cloud's frame, the table plane the segmentation removed, the camera's position and pose (as ``vtac capture``
+    writes it)."""
     from recognition.geometry import CloudGeometry
 
     return CloudGeometry(
@@ -260,6 +262,9 @@ def view_geometry(view: Any) -> Any:
         up=tuple(float(v) for v in view.table_normal),  # type: ignore[arg-type]
         table_offset=float(view.table_offset),
         sensor_position=tuple(float(v) for v in view.sensor_position),  # type: ignore[arg-type]
+        sensor_pose=tuple(
+            tuple(float(v) for v in row) for row in (np.eye(4) if view.frame == "camera" else view.T_base_camera)
+        ),
     )
 
 

@@ -72,6 +72,11 @@ def test_touch_bridge_is_adapted_to_the_live_grid_and_skin() -> None:
     assert bridge.descriptor_params["grid_step"] == pytest.approx(0.02)
     assert (bridge.descriptor_params["pitch"], bridge.descriptor_params["rows"], bridge.descriptor_params["cols"]) == (
         live.skin.pitch, live.skin.rows, live.skin.cols)
+    # the live session's contact threshold and press policy: the virtual press stops as the live one does
+    assert live.press is not None and bridge.descriptor_params["beta"] == pytest.approx(live.skin.beta)
+    assert (bridge.descriptor_params["total_force"], bridge.descriptor_params["module_force_max"],
+            bridge.descriptor_params["extra_depth"]) == (live.press.total_force, live.press.module_force_max,
+                                                         live.press.extra_depth)
     assert model_configs(27, 0.01)["touch-bridge"].descriptor_params["grid_step"] == pytest.approx(0.01)
     # adapting it again to coarser touches keeps the live grid
     coarse = CloudGeometry(sensor="skin", skin=live.skin, grid_step=0.03)
@@ -210,7 +215,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     for _, path in visual:
         geometry = read_geometry(path)
         assert geometry is not None and geometry.sensor == "camera" and geometry.has_table
-        assert geometry.sensor_position is not None
+        assert geometry.sensor_position == (0.0, 0.0, 0.0) and np.array_equal(geometry.sensor_pose, np.eye(4))
     for _, path in tactile:
         geometry = read_geometry(path)
         assert geometry is not None and geometry.sensor == "skin" and geometry.grid_step == pytest.approx(0.03)
