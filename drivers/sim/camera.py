@@ -284,6 +284,24 @@ class ViewRig:
             enabled=self.noise_scale > 0,
         )
 
+    def segmentation(self) -> SegmentationParams:
+        """Table removal for this sensor's noise: the margins that keep noisy table points out grow with it.
+
+        The default margins are about 2.5 sigma of the Xtion-like depth noise; a noisier sensor needs
+        them scaled, or at 1 m its table's noise survives the margin and is taken for a thin object.
+        A thin object below the grown margin is then not seen from far, and the view is retaken from
+        closer (:func:`capture_object_views`), as a person holding the camera would.
+        """
+        base = SegmentationParams()
+        if self.noise_scale <= 1.0:
+            return base
+        return replace(
+            base,
+            plane_threshold=base.plane_threshold * self.noise_scale,
+            above_margin=base.above_margin * self.noise_scale,
+            above_margin_per_depth2=base.above_margin_per_depth2 * self.noise_scale,
+        )
+
 
 def object_placements(
     n_poses: int, rng: np.random.Generator, centre: tuple[float, float] = (0.55, 0.0)
@@ -331,6 +349,8 @@ def capture_object_views(
     rig = rig or ViewRig()
     if noise is None and rig.noise_scale != 1.0:
         noise = rig.noise()
+    if segmentation is None:
+        segmentation = rig.segmentation()
     # Seeds per object: built-ins by their number, other objects by a stable hash of their label.
     object_number = list(BUILTIN_OBJECTS).index(label) if label in BUILTIN_OBJECTS else 1000 + zlib.crc32(label.encode()) % 100000
     rng = np.random.default_rng([seed, object_number])

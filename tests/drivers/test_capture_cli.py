@@ -122,3 +122,19 @@ def test_capture_takes_object_sets_and_rig_options(tmp_path: Path, capsys: pytes
     assert "unknown object set" in capsys.readouterr().err
     assert main(["capture", "--object", "mouse", "--elevation", "80", "20", "-o", str(tmp_path / "d")]) == 2
     assert "elevation" in capsys.readouterr().err
+
+
+def test_a_noisier_sensor_removes_its_table_and_keeps_thin_objects(tmp_path: Path) -> None:
+    """At 1.5x the depth noise, far and low, the table's noise must not be taken for a thin object."""
+    from recognition.geometry import read_geometry
+
+    out = tmp_path / "noisy"
+    assert main(["capture", "--object", "shapes-a/small_plate", "--views", "4", "--poses", "1", "--seed", "4",
+                 "--distance", "0.9", "1.1", "--elevation", "30", "45", "--depth-noise", "1.5", "-o", str(out)]) == 0
+    for path in sorted((out / "small_plate").glob("*.pcd")):
+        points, geometry = load_points(path), read_geometry(path)
+        assert geometry is not None
+        heights = points @ np.asarray(geometry.up) + geometry.table_offset
+        extent = np.ptp(points @ np.linalg.svd(points - points.mean(axis=0))[2][:2].T, axis=0)
+        assert extent.max() < 0.12  # the 80 x 60 mm plate, not a patch of table around it
+        assert np.percentile(heights, 95) > 0.0025  # its 4 mm top, not the table's noise
