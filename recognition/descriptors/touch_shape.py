@@ -81,7 +81,7 @@ class TouchShape(CloudDescriptor):
             digest = int.from_bytes(np.ascontiguousarray(local[:64]).tobytes()[:8].ljust(8, b"\0"), "little")
             rng = np.random.default_rng([len(local), digest % (2**63)])
             low, high = self.stiffness_range
-            return virtual_exploration(
+            felt = virtual_exploration(
                 local, skin=SkinGeometry(self.pitch, self.rows, self.cols, self.beta), step=self.grid_step,
                 policy=PressPolicy(self.total_force, self.module_force_max, self.extra_depth, self.stiffness_z),
                 stiffness=float(np.exp(rng.uniform(np.log(low), np.log(high)))), report_margin=self.report_margin,
@@ -89,10 +89,20 @@ class TouchShape(CloudDescriptor):
             )
         except TouchError as exc:
             raise DescriptorError(f"touch-shape: {exc}") from None
+        if self._distinct(felt) >= 3:
+            return felt
+        # A fragment of an object (a view the segmentation cut short) can be smaller than what one press of the
+        # skin resolves: its upper envelope on the module lattice stands in for the virtual presses.
+        top = local[local[:, 2] >= local[:, 2].max() - 0.003]
+        lattice = np.unique(np.round(top[:, :2] / self.pitch), axis=0) * self.pitch
+        return np.column_stack([lattice, np.full(len(lattice), float(np.median(top[:, 2])))])
+
+    def _distinct(self, felt: np.ndarray) -> int:
+        return len(np.unique(np.round(felt[:, :2] / (self.pitch / 4)), axis=0))
 
     def compute(self, points: np.ndarray, geometry: CloudGeometry | None = None) -> np.ndarray:
         felt = self.touched(points, geometry)
-        distinct = len(np.unique(np.round(felt[:, :2] / (self.pitch / 4)), axis=0))
+        distinct = self._distinct(felt)
         if distinct < 3:
             # Identical or coincident points (a corrupt or degenerate cloud): no outline to describe.
             raise DescriptorError(f"touch-shape: fewer than 3 distinct touched places ({distinct} of {len(felt)} points)")
