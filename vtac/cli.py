@@ -12,6 +12,7 @@ import pkgutil
 import sys
 import warnings
 from collections.abc import Sequence
+from typing import NoReturn
 
 import vtac.commands
 from vtac import __version__
@@ -38,8 +39,15 @@ def _handled_errors() -> tuple[type[BaseException], ...]:
     return (*_project_errors(), OSError)
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, like every other error of ``vtac`` (subcommands inherit it)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="vtac",
         description="Recognise objects by touch after having only seen them (visuo-tactile cross-modal recognition).",
     )

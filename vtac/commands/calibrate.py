@@ -5,6 +5,17 @@ from __future__ import annotations
 import argparse
 import json
 
+from vtac import argtypes
+
+# Written out here so that building the parser imports no numerical library (a test checks them):
+# the skin's 6 x 6 modules, a module's full-scale normal force (drivers.skin.optics.FULL_SCALE_NORMAL_N) and
+# the fewest frames a tare takes (calibration.tare.TareConfig.min_frames).
+N_MODULES = 36
+FULL_SCALE_NORMAL_N = 10.0
+MIN_TARE_FRAMES = 10
+# A simulated module displaced by half the 8.33 mm pitch would overlap its neighbour.
+MAX_MODULE_OFFSET_MM = 4.0
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -14,10 +25,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     record = sub.add_parser("record-force", help="record a force-calibration run on the simulated indenter rig")
     record.add_argument("-o", "--output", required=True, metavar="FILE", help="recording (.npz)")
-    record.add_argument("--seed", type=int, default=0, help="simulated skin (optics and serial number)")
-    record.add_argument("--trials", type=int, default=8, help="load trials per module")
-    record.add_argument("--steps", type=int, default=10, help="load steps per trial")
-    record.add_argument("--dead-modules", type=int, nargs="*", default=[], metavar="M", help="modules with their emitters off")
+    record.add_argument("--seed", type=argtypes.seed, default=0, help="simulated skin (optics and serial number)")
+    record.add_argument("--trials", type=argtypes.positive_int, default=8, help="load trials per module")
+    record.add_argument("--steps", type=argtypes.positive_int, default=10, help="load steps per trial")
+    record.add_argument("--dead-modules", type=argtypes.integer(0, N_MODULES - 1), nargs="*", default=[], metavar="M",
+                        help="modules with their emitters off")
     record.add_argument("--force", action="store_true", help="replace FILE if it exists")
     record.set_defaults(func=run_record_force)
 
@@ -38,12 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     geometry.add_argument("--sphere", metavar="X,Y,Z,R", help="real devices: the sphere's top (base frame, m) and radius (m)")
     geometry.add_argument("--plate", metavar="H,X,Y", help="real devices: the plate's top height and a point over its middle (m)")
-    geometry.add_argument("--seed", type=int, default=0, help="simulated skin (optics and serial number)")
-    geometry.add_argument("--perturbation-seed", type=int, default=1, help="seed of the simulated skin's true geometry")
+    geometry.add_argument("--seed", type=argtypes.seed, default=0, help="simulated skin (optics and serial number)")
+    geometry.add_argument("--perturbation-seed", type=argtypes.seed, default=1, help="seed of the simulated skin's true geometry")
     geometry.add_argument(
-        "--max-offset-mm", type=float, default=2.0, help="largest in-plane module displacement of the simulated skin"
+        "--max-offset-mm", type=argtypes.number(0.0, MAX_MODULE_OFFSET_MM, unit="mm"), default=2.0,
+        help="largest in-plane module displacement of the simulated skin"
     )
-    geometry.add_argument("--iterations", type=int, default=3, help="mirror-balance iterations per module")
+    geometry.add_argument("--iterations", type=argtypes.positive_int, default=3, help="mirror-balance iterations per module")
     geometry.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
     geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated (and simulated true) module positions")
     geometry.add_argument("--json", action="store_true", help="machine-readable summary")
@@ -56,12 +69,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--skin", default="sim", metavar="SKIN", help="sim (default, unloaded), serial:URL or can:INTERFACE:CHANNEL"
     )
     tare.add_argument("--arm", metavar="ARM", help="fri:HOST:PORT: also check the arm's measured wrench")
-    tare.add_argument("--seed", type=int, default=0, help="simulated skin")
+    tare.add_argument("--seed", type=argtypes.seed, default=0, help="simulated skin")
     tare.add_argument(
-        "--load-n", type=float, default=0.0, help="simulated skin: a steady normal load on module 14 (N), to see a rejection"
+        "--load-n", type=argtypes.number(0.0, FULL_SCALE_NORMAL_N, unit="N"), default=0.0,
+        help="simulated skin: a steady normal load on module 14 (N, up to its full scale), to see a rejection",
     )
     tare.add_argument("--calibration", metavar="CAL", help="calibration to update; nominal for the skin if omitted")
-    tare.add_argument("--frames", type=int, default=50)
+    tare.add_argument(
+        "--frames", type=argtypes.integer(MIN_TARE_FRAMES), default=50,
+        help=f"frames averaged (default 50, at least {MIN_TARE_FRAMES})",
+    )
     tare.add_argument("-o", "--output", metavar="CAL", help="where to write (default: --calibration in place)")
     tare.add_argument("--force", action="store_true", help="replace CAL if it exists and is not --calibration")
     tare.set_defaults(func=run_tare)
@@ -219,6 +236,7 @@ def run_geometry(args: argparse.Namespace) -> int:
 
 def run_tare(args: argparse.Namespace) -> int:
     import contextlib
+    import sys
 
     import numpy as np
 
@@ -226,16 +244,17 @@ def run_tare(args: argparse.Namespace) -> int:
     from calibration.sim import simulated_skin_config
     from calibration.tare import TareConfig, tare_skin
     from drivers.skin.config import make_skin
+    from vtac.cli import UsageError
 
     _check_outputs(args, args.output or args.calibration)
     if args.skin == "sim":
         if args.arm:
-            from vtac.cli import UsageError
-
             raise UsageError("the simulated skin is tared on its own (no arm): drop --arm")
         load = np.zeros((36, 3))
-        load[14, 2] = -abs(args.load_n)
+        load[14, 2] = -args.load_n  # pressing: along -z of the skin frame
         skin, arm = make_skin(simulated_skin_config(args.seed), force_source=lambda: load), None
+    elif args.load_n:
+        raise UsageError(f"--load-n loads the simulated skin only; {args.skin} carries whatever rests on it")
     else:
         skin, arm = _real_devices(args.skin, args.arm)
     with contextlib.ExitStack() as stack:
@@ -250,6 +269,11 @@ def run_tare(args: argparse.Namespace) -> int:
     output = args.output or args.calibration
     where = f"{updated.save(output, overwrite=_replaces(args, output))}: " if output else ""
     print(f"{where}tare of skin {serial} from {result.n_frames} frames, count noise max {result.std.max():.1f} rms")
+    if calibration.tare_counts is None:
+        # Only a previous zero (and force models) shows a steady load: the count spread sees load changes only.
+        print(f"vtac calibrate: note: {args.calibration or 'the nominal calibration'} has no previous zero, so a steady "
+              "load on the skin could not be detected; tare again with a force calibration (vtac calibrate force)",
+              file=sys.stderr)
     return 0
 
 

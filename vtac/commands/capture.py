@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+from vtac import argtypes
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     capture = subparsers.add_parser(
@@ -21,10 +23,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="built-in object name, 'all' (default: the seed's 15), set:SET (a procedural set, see 'vtac objects'), "
         "SET/NAME, or a mesh file (STL, OBJ, PLY)",
     )
-    capture.add_argument("--mesh-scale", type=float, default=1.0, metavar="S", help="mesh units to metres (0.001 for mm)")
-    capture.add_argument("--views", type=int, default=40, metavar="N", help="views per object (default 40)")
-    capture.add_argument("--poses", type=int, default=2, metavar="P", help="placements of each object on the table (default 2)")
-    capture.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    capture.add_argument("--mesh-scale", type=argtypes.positive, default=1.0, metavar="S",
+                         help="mesh units to metres (0.001 for mm)")
+    capture.add_argument("--views", type=argtypes.positive_int, default=40, metavar="N", help="views per object (default 40)")
+    capture.add_argument("--poses", type=argtypes.positive_int, default=2, metavar="P",
+                         help="placements of each object on the table (default 2)")
+    capture.add_argument("--seed", type=argtypes.seed, default=0, help="random seed (default 0)")
     capture.add_argument(
         "--frame",
         choices=("camera", "base"),
@@ -32,18 +36,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="frame of the written clouds: the camera's own (default) or the robot base",
     )
     capture.add_argument(
-        "--distance", type=float, nargs=2, default=(0.6, 1.0), metavar=("MIN", "MAX"),
+        "--distance", type=argtypes.positive, nargs=2, default=(0.6, 1.0), metavar=("MIN", "MAX"),
         help="camera distance to the object, metres (default 0.6 1.0)",
     )
     capture.add_argument(
-        "--elevation", type=float, nargs=2, default=(35.0, 75.0), metavar=("MIN", "MAX"),
+        "--elevation", type=argtypes.number(0.0, 90.0, unit="deg"), nargs=2, default=(35.0, 75.0), metavar=("MIN", "MAX"),
         help="camera elevation above the table, degrees (default 35 75)",
     )
     capture.add_argument(
-        "--depth-noise", type=float, default=1.0, metavar="SCALE",
+        "--depth-noise", type=argtypes.non_negative, default=1.0, metavar="SCALE",
         help="multiply the depth sensor's disparity and lateral noise (default 1: Xtion-like)",
     )
-    capture.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help="worker processes, one object each (default 1)")
+    capture.add_argument("-j", "--jobs", type=argtypes.positive_int, default=1, metavar="N",
+                         help="worker processes, one object each (default 1)")
     capture.add_argument("-o", "--output", required=True, metavar="DIR", help="dataset directory")
     capture.add_argument("--force", action="store_true",
                          help="replace the clouds of the captured objects if DIR already holds some")

@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from vtac import argtypes
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -20,8 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--object", default="random", metavar="NAME",
                         help="object to recognise live: a built-in name, 'random' (default) or 'all'")
     parser.add_argument("--quick", action="store_true", help="fewer views and touches, coarser grids (under a minute)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N", help="processes (default: all cores)")
+    parser.add_argument("--seed", type=argtypes.seed, default=0, help="random seed (default 0)")
+    parser.add_argument("--workers", type=argtypes.positive_int, default=None, metavar="N", help="processes (default: all cores)")
     parser.add_argument("-o", "--output", default=None, metavar="DIR",
                         help="report directory, new or empty (default ./vtac-demo/YYYYmmdd-HHMMSS)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")

@@ -6,6 +6,8 @@ import argparse
 import json
 import time
 
+from vtac import argtypes
+
 DESCRIPTOR_NAMES = ("esf", "shot", "clue", "concat", "pfh", "fpfh", "si")
 MAX_POINTS = 100_000  # recognition.equalize.MAX_POINTS, repeated so that --help needs no heavy import
 MAX_POINTS_HELP = (
@@ -25,13 +27,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     describe.add_argument("--descriptor", "-d", choices=DESCRIPTOR_NAMES, default="clue", help="descriptor (default clue)")
     describe.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
     describe.add_argument("--max-points", type=int, default=MAX_POINTS, metavar="N", help=MAX_POINTS_HELP)
-    describe.add_argument("--shot-radius", type=float, help="SHOT support radius, m (default: encloses the cloud)")
-    describe.add_argument("--normal-radius", type=float, help="normal estimation radius, m (default 0.01)")
+    describe.add_argument("--shot-radius", type=argtypes.positive, help="SHOT support radius, m (default: encloses the cloud)")
+    describe.add_argument("--normal-radius", type=argtypes.positive, help="normal estimation radius, m (default 0.01)")
     describe.add_argument("--normal-orientation", choices=ORIENTATIONS, help="normal sign convention (default centroid)")
     describe.add_argument(
-        "--viewpoint", type=float, nargs=3, metavar=("X", "Y", "Z"), help="viewpoint of --normal-orientation viewpoint, m"
+        "--viewpoint", type=argtypes.finite, nargs=3, metavar=("X", "Y", "Z"),
+        help="viewpoint of --normal-orientation viewpoint, m",
     )
-    describe.add_argument("--seed", type=int, help="sampler seed of ESF, CLUE, PFH, FPFH (default 0)")
+    describe.add_argument("--seed", type=argtypes.seed, help="sampler seed of ESF, CLUE, PFH, FPFH (default 0)")
     describe.add_argument("--json", action="store_true", help='one JSON object per line: {"path", "descriptor", "values"}')
     describe.set_defaults(func=run_describe)
 
@@ -42,11 +45,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     equalize.add_argument("input", metavar="IN", help="input cloud")
     equalize.add_argument("output", metavar="OUT", help="output cloud (format from the suffix)")
-    equalize.add_argument("--search-radius", type=float, default=0.06, help="MLS radius, m (default 0.06)")
+    equalize.add_argument("--search-radius", type=argtypes.positive, default=0.06, help="MLS radius, m (default 0.06)")
     equalize.add_argument("--polynomial-order", type=int, default=2, choices=(0, 1, 2), help="MLS order (default 2)")
-    equalize.add_argument("--upsampling-step", type=float, default=0.0003, help="lattice step, m (default 0.0003)")
-    equalize.add_argument("--upsampling-radius", type=float, default=0.005, help="disc radius, m (default 0.005)")
-    equalize.add_argument("--leaf", type=float, default=0.005, help="voxel size, m (default 0.005)")
+    equalize.add_argument("--upsampling-step", type=argtypes.positive, default=0.0003, help="lattice step, m (default 0.0003)")
+    equalize.add_argument("--upsampling-radius", type=argtypes.positive, default=0.005, help="disc radius, m (default 0.005)")
+    equalize.add_argument("--leaf", type=argtypes.positive, default=0.005, help="voxel size, m (default 0.005)")
     equalize.add_argument("--force", action="store_true", help="replace OUT if it exists")
     equalize.add_argument("--max-points", type=int, default=MAX_POINTS, metavar="N", help=MAX_POINTS_HELP)
     equalize.set_defaults(func=run_equalize)

@@ -7,6 +7,8 @@ import json
 import sys
 from typing import TYPE_CHECKING, Any
 
+from vtac import argtypes
+
 if TYPE_CHECKING:
     from recognition.evaluate import Evaluation
 
@@ -41,11 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "with them, the pipeline of every cell (default: cmr for none, else tl-cmr)")
     parser.add_argument("--dimension", type=int, default=None, metavar="D", help="transfer subspace dimension d (default 27)")
     parser.add_argument("--cv", type=int, default=None, metavar="K", help="K-fold cross-validation within --source")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap confidence intervals (default 0)")
+    parser.add_argument("--seed", type=argtypes.seed, default=0, help="seed of the bootstrap confidence intervals (default 0)")
     parser.add_argument("--resamples", type=int, default=BOOTSTRAP_RESAMPLES, metavar="N",
                         help=f"bootstrap resamples of the confidence intervals (default {BOOTSTRAP_RESAMPLES})")
     parser.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
-    parser.add_argument("--workers", type=int, default=None, metavar="N", help="descriptor processes (default: all cores)")
+    parser.add_argument("--workers", type=argtypes.positive_int, default=None, metavar="N",
+                        help="descriptor processes (default: all cores)")
     parser.add_argument("--no-cache", action="store_true", help="neither read nor write the descriptor cache")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the text report")
     parser.add_argument("--report", metavar="DIR",

@@ -8,6 +8,8 @@ import json
 import sys
 from collections.abc import Callable
 
+from vtac import argtypes
+
 EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks vertices because of it
 EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
@@ -26,15 +28,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--resume", metavar="SESSION", help="continue a session after its last completed vertex")
     explore.add_argument("--object", metavar="NAME", help="built-in object on the simulated table (random for the seed)")
     explore.add_argument(
-        "--pose", nargs=3, type=float, metavar=("X", "Y", "YAW"), help="object pose on the simulated table (m, m, rad)"
+        "--pose", nargs=3, type=argtypes.finite, metavar=("X", "Y", "YAW"), help="object pose on the simulated table (m, m, rad)"
     )
     explore.add_argument("--skin", metavar="SPEC", help="sim | serial:URL | can:INTERFACE:CHANNEL")
     explore.add_argument("--arm", metavar="SPEC", help="sim | fri:HOST:PORT")
-    explore.add_argument("--step", type=float, metavar="M", help="grid step in metres (default 0.01)")
-    explore.add_argument("--beta", type=float, metavar="N", help="contact threshold per module in newtons (default 0.8)")
+    explore.add_argument("--step", type=argtypes.positive, metavar="M", help="grid step in metres (default 0.01)")
+    explore.add_argument("--beta", type=argtypes.positive, metavar="N",
+                         help="contact threshold per module in newtons (default 0.8)")
     explore.add_argument("--calibration", metavar="CAL", help="skin calibration file")
     explore.add_argument("--model", metavar="MODEL", help="recognise the explored object with this trained model")
-    explore.add_argument("--seed", type=int, metavar="S", help="seed of the simulated object pose and devices")
+    explore.add_argument("--seed", type=argtypes.seed, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
     explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
     explore.add_argument("--force", action="store_true",
@@ -51,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
-    replay.add_argument("--beta", type=float, metavar="N", help="contact threshold in newtons")
+    replay.add_argument("--beta", type=argtypes.positive, metavar="N", help="contact threshold in newtons")
     replay.add_argument("--calibration", metavar="CAL", help="recompute forces with this calibration file")
     replay.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     replay.add_argument("--force", action="store_true",

@@ -7,6 +7,11 @@ import json
 import threading
 from typing import Any
 
+from vtac import argtypes
+
+# The devices' sample rates (drivers.skin.config.SkinConfig checks the same range; a test compares them).
+RATE_HZ = argtypes.integer(1, 2000, "Hz")
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("skin", help="tactile skin: simulate, monitor, record", description=__doc__)
@@ -18,10 +23,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     where.add_argument("--pty", action="store_true", help="on a pseudo-terminal (default); prints the tty path")
     where.add_argument("--can-channel", metavar="NAME", help="on a CAN channel (virtual buses only reach this process)")
     sim.add_argument("--can-interface", default="virtual", metavar="I", help="python-can interface for --can-channel")
-    sim.add_argument("--rate", type=int, metavar="HZ", help="sample rate at power-up (default from the link budget)")
-    sim.add_argument("--seed", type=int, default=0, help="manufacturing variation and noise seed")
-    sim.add_argument("--noise", type=float, default=2.0, metavar="COUNTS", help="count noise standard deviation")
-    sim.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds instead of waiting for Ctrl-C")
+    sim.add_argument("--rate", type=RATE_HZ, metavar="HZ", help="sample rate at power-up (default from the link budget)")
+    sim.add_argument("--seed", type=argtypes.seed, default=0, help="manufacturing variation and noise seed")
+    sim.add_argument("--noise", type=argtypes.non_negative, default=2.0, metavar="COUNTS", help="count noise standard deviation")
+    sim.add_argument("--seconds", type=argtypes.non_negative, metavar="S",
+                     help="stop after S seconds instead of waiting for Ctrl-C")
     sim.set_defaults(func=run_sim)
 
     for name, helptext in (("monitor", "live heatmap of module forces and link counters"),
@@ -33,11 +39,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         command.add_argument("--can-interface", metavar="I", help="python-can interface (socketcan, pcan, virtual, ...)")
         command.add_argument("--sim", action="store_true",
                              help="with --can-channel: start a simulated skin on that channel in this process")
-        command.add_argument("--rate", type=int, metavar="HZ", help="ask the device for this sample rate")
+        command.add_argument("--rate", type=RATE_HZ, metavar="HZ", help="ask the device for this sample rate")
         command.add_argument("--device-forces", action="store_true",
                              help="serial: ask for the device's calibrated forces beside the counts")
-        command.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
-        command.add_argument("--timeout", type=float, default=0.5, metavar="S", help="link supervision timeout")
+        command.add_argument("--seconds", type=argtypes.positive, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+        command.add_argument("--timeout", type=argtypes.positive, default=0.5, metavar="S", help="link supervision timeout")
         if name == "monitor":
             command.add_argument("--json", action="store_true", help="no heatmap; print a JSON summary at the end")
             command.set_defaults(func=run_monitor)

@@ -6,9 +6,12 @@ import argparse
 import json
 import sys
 
+from vtac import argtypes
+
 
 def _add_common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--workers", type=int, default=None, metavar="N", help="descriptor processes (default: all cores)")
+    parser.add_argument("--workers", type=argtypes.positive_int, default=None, metavar="N",
+                        help="descriptor processes (default: all cores)")
     parser.add_argument("--no-cache", action="store_true", help="neither read nor write the descriptor cache")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -38,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--descriptor", default=None, help="esf, shot, clue, ... (default: the pipeline's)")
     train.add_argument("--transfer", default=None, help="none, pca, tca, sa, gfk (default: the pipeline's)")
     train.add_argument("--classifier", default=None, help="1nn, 3nn, 5nn, svm-lin, svm-rbf (default: the pipeline's)")
-    train.add_argument("--dimension", type=int, default=None, metavar="D", help="transfer subspace dimension d (default 27)")
+    train.add_argument("--dimension", type=argtypes.positive_int, default=None, metavar="D",
+                       help="transfer subspace dimension d (default 27)")
     train.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
     train.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
     train.add_argument("--force", action="store_true", help="replace MODEL if it exists")
