@@ -430,7 +430,7 @@ def capture_dataset(
     ``jobs > 1``: it runs in worker processes). The views of an object depend only
     on the seed and its label, so the dataset is the same for any ``jobs``.
     ``on_progress(label, n)`` is told of ``n`` more views written (per view with
-    one job, per object with several).
+    one job, per object with several). ``jobs`` is capped to the number of objects.
 
     Returns the number of clouds written.
     """
@@ -438,9 +438,10 @@ def capture_dataset(
 
     if jobs < 1:
         raise ConfigError("jobs must be at least 1")
+    jobs = min(jobs, len(objects))  # one object per worker: more workers would only be forked to idle
     output = Path(output)
     total = 0
-    if jobs == 1:
+    if jobs <= 1:
         for label, model in objects.items():
             for view in capture_object_views(label, n_views, n_poses, seed, frame, model=model, rig=rig):
                 write(output / _label_dir(label) / f"{view.index:03d}.pcd", view)

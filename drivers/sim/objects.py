@@ -476,6 +476,8 @@ def load_object(path: str | os.PathLike[str], name: str | None = None, scale: fl
     import open3d as o3d
 
     path = Path(path)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ConfigError(f"{path}: mesh scale must be a finite number > 0, got {scale!r}")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise ConfigError(f"{path}: unknown mesh format {path.suffix!r}; expected one of {', '.join(MESH_SUFFIXES)}")
     if not path.is_file():

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import select
 import shutil
@@ -46,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from drivers.errors import ConfigError, DeviceError
+from drivers.errors import ConfigError, DeviceError, DeviceNotConnected
 from drivers.skin.base import COUNTS_MAX, N_MODULES, nominal_module_positions
 from drivers.skin.codec import (
     CAN_COMMAND_ID,
@@ -350,8 +351,17 @@ class SimulatedSkin:
         baudrate: int = DEFAULT_BAUDRATE,
         can_bitrate: int = DEFAULT_CAN_BITRATE,
     ) -> None:
-        if clock_scale <= 0:
-            raise ConfigError("clock_scale must be positive")
+        if not (math.isfinite(clock_scale) and clock_scale > 0):
+            raise ConfigError(f"clock_scale must be a finite number > 0, got {clock_scale!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+        for name, value in (("noise_counts", noise_counts), ("drift_counts", drift_counts)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0 counts, got {value!r}")
+        if not (math.isfinite(drift_period_s) and drift_period_s > 0):
+            raise ConfigError(f"drift_period_s must be a finite number > 0 s, got {drift_period_s!r}")
+        if rate_hz is not None and not 1 <= rate_hz <= 2000:
+            raise ConfigError(f"rate_hz must be in 1..2000 Hz, got {rate_hz!r}")
         if any(not 0 <= m < N_MODULES for m in dead_modules):
             raise ConfigError(f"dead modules must be in 0..{N_MODULES - 1}")
         self.force_source: ForceSource = force_source if force_source is not None else ScriptedLoad()
@@ -413,6 +423,7 @@ class SimulatedSkin:
         self._pty = _PtyLink()
         self._pty.open()
         self._power_up()
+        self._check_power_up_rate()
         self._start_thread()
         return self._pty.path
 
@@ -420,11 +431,30 @@ class SimulatedSkin:
         """Power the device up on a CAN channel (python-can ``interface``); returns the channel."""
         if self._thread is not None:
             raise DeviceError("simulated skin already running")
+        import can
+
         self._can = _CanLink(interface, channel, self.can_bitrate)
-        self._can.open()
+        try:
+            self._can.open()
+        except (can.CanError, OSError, ValueError) as exc:  # unknown interface, missing channel, bad bitrate
+            self._can.close()
+            self._can = None
+            raise DeviceNotConnected(f"cannot open CAN {interface}:{channel}: {exc}") from exc
         self._power_up()
+        self._check_power_up_rate()
         self._start_thread()
         return channel
+
+    def _check_power_up_rate(self) -> None:
+        """Refuse a power-up rate the link cannot carry (a rate command gets a NACK; a power-up has no one to answer)."""
+        if self._link_carries(self.rate_hz, self.content):
+            return
+        if self._can is not None:
+            link, maximum = f"a {self.can_bitrate} bit/s CAN bus", 1.0 / can_bus_load(1.0, self.can_bitrate, worst_case=True)
+        else:
+            link, maximum = f"a {self.baudrate} baud serial link", serial_max_rate_hz(self.baudrate, self.content)
+        self.close()
+        raise ConfigError(f"{self.rate_hz} Hz is more than {link} carries ({int(maximum)} Hz at most)")
 
     def close(self) -> None:
         self._stop.set()

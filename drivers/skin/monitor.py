@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.errors import DeviceError, DeviceTimeout
+from drivers.errors import DeviceError, DeviceTimeout, FrameError
 from drivers.skin.base import N_COLS, N_ROWS, SkinFrame
 from drivers.skin.stream import StreamingSkin
 
@@ -28,6 +28,25 @@ class MonitorSummary:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def require_frames(self, source: str) -> None:
+        """Raise unless at least one valid frame arrived: a run of only corrupted frames or silence is a failure.
+
+        Raises
+        ------
+        FrameError
+            Bytes arrived but no frame decoded (CRC errors, resyncs): a wrong baud rate, protocol or cable.
+        DeviceTimeout
+            Nothing arrived at all.
+        """
+        if self.frames:
+            return
+        if self.crc_errors or self.resyncs or self.link_errors:
+            raise FrameError(
+                f"{source}: no valid frame in {self.seconds:g} s ({self.crc_errors} CRC errors, {self.resyncs} resyncs, "
+                f"{self.link_errors} link errors): the stream is corrupted (baud rate, protocol or cable?)"
+            )
+        raise DeviceTimeout(f"{source}: no frame in {self.seconds:g} s; is the skin powered and streaming?")
 
 
 def module_activity(frame: SkinFrame, rest_counts: np.ndarray | None) -> tuple[np.ndarray, str]:

@@ -30,6 +30,8 @@ from outputs import PendingOutput
 
 RAW_MAGIC = b"VTSKINRAW 1\n"
 RAW_SUFFIX = ".vtskin"
+#: python-can log formats it both writes and reads back (a replay must be able to open the recording)
+CAN_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
 _RECORD = struct.Struct("<qI")
 _CAN_RECORD = struct.Struct("<IBB")  # arbitration id, flags, dlc; then dlc bytes
 _FLAG_EXTENDED, _FLAG_REMOTE, _FLAG_ERROR = 0x01, 0x02, 0x04
@@ -44,6 +46,23 @@ class RawRecorder(Protocol):
 def transport_of(path: str | Path) -> str:
     """``"serial"`` for ``.vtskin`` files, ``"can"`` for any other suffix (python-can log formats)."""
     return "serial" if Path(path).suffix.lower() == RAW_SUFFIX else "can"
+
+
+def check_recording_path(path: str | Path, transport: str) -> None:
+    """Refuse, before any device is opened, a file name that ``transport``'s recorder cannot write.
+
+    ``transport`` is ``"serial"`` (a ``.vtskin`` file) or ``"can"`` (a python-can log, optionally ``.gz``).
+    """
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    if suffixes[-1:] == [".gz"]:  # python-can compresses its logs by this suffix
+        suffixes = suffixes[:-1]
+    suffix = suffixes[-1] if suffixes else ""
+    given = suffix or "a file without suffix"
+    if transport == "serial":
+        if suffix != RAW_SUFFIX:
+            raise ConfigError(f"{path}: a serial skin records to a {RAW_SUFFIX} file, not {given}")
+    elif suffix not in CAN_LOG_SUFFIXES:
+        raise ConfigError(f"{path}: a CAN skin records to a python-can log ({', '.join(CAN_LOG_SUFFIXES)}), not {given}")
 
 
 class SerialRawWriter:

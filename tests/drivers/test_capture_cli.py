@@ -138,3 +138,24 @@ def test_a_noisier_sensor_removes_its_table_and_keeps_thin_objects(tmp_path: Pat
         extent = np.ptp(points @ np.linalg.svd(points - points.mean(axis=0))[2][:2].T, axis=0)
         assert extent.max() < 0.12  # the 80 x 60 mm plate, not a patch of table around it
         assert np.percentile(heights, 95) > 0.0025  # its 4 mm top, not the table's noise
+
+
+def test_jobs_are_capped_to_the_objects(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import concurrent.futures
+
+    from drivers.sim.camera import capture_dataset
+    from recognition.clouds import write_cloud
+
+    pools: list[int | None] = []
+
+    class CountingPool(concurrent.futures.ProcessPoolExecutor):
+        def __init__(self, max_workers: int | None = None, **kwargs: object) -> None:
+            pools.append(max_workers)
+            super().__init__(max_workers, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", CountingPool)
+    assert capture_dataset({"spanner": None}, tmp_path / "one", write_cloud, n_views=1, n_poses=1, jobs=300) == 1
+    assert pools == []  # one object: captured in this process
+    objects = {"spanner": None, "small_tape": None}
+    assert capture_dataset(objects, tmp_path / "two", write_cloud, n_views=1, n_poses=1, jobs=300) == 2
+    assert pools == [2]

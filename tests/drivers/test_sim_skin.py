@@ -123,3 +123,26 @@ def test_firmware_answers_commands_on_the_wire() -> None:
     finally:
         host.port.close()
         device.close()
+
+
+@pytest.mark.parametrize(("options", "fragment"), [
+    ({"seed": -5}, "seed"),
+    ({"seed": 1.5}, "seed"),
+    ({"noise_counts": -1.0}, "noise_counts"),
+    ({"noise_counts": float("nan")}, "noise_counts"),
+    ({"drift_counts": float("inf")}, "drift_counts"),
+    ({"drift_period_s": 0.0}, "drift_period_s"),
+    ({"rate_hz": -5}, "rate_hz"),
+    ({"rate_hz": 1_000_000}, "rate_hz"),
+    ({"clock_scale": float("nan")}, "clock_scale"),
+])
+def test_bad_device_parameters_are_config_errors(options: dict, fragment: str) -> None:
+    with pytest.raises(ConfigError, match=fragment):
+        SimulatedSkin(**options)
+
+
+def test_a_power_up_rate_the_link_cannot_carry_is_refused() -> None:
+    device = SimulatedSkin(rate_hz=1000)
+    with pytest.raises(ConfigError, match="at most"):
+        device.start_pty()
+    assert device.tty_path is None  # nothing left running

@@ -76,6 +76,10 @@ def _config(args: argparse.Namespace) -> Any:
                       timeout=args.timeout)
 
 
+def _source(args: argparse.Namespace) -> str:
+    return args.serial or f"CAN {args.can_interface or 'virtual'}:{args.can_channel}"
+
+
 def run_sim(args: argparse.Namespace) -> int:
     from drivers.sim.skin import SimulatedSkin
 
@@ -107,6 +111,7 @@ def run_monitor(args: argparse.Namespace) -> int:
         if args.json:
             summary = run_monitor(skin, args.seconds)
             print(json.dumps(summary.as_dict()), flush=True)
+            summary.require_frames(_source(args))
             return 0
         from rich.live import Live
 
@@ -115,21 +120,18 @@ def run_monitor(args: argparse.Namespace) -> int:
             summary = run_monitor(skin, args.seconds, on_frame=heatmap.update)
         print(f"\n{summary.frames} frames, {summary.rate} frames/s, crc errors {summary.crc_errors}, "
               f"gaps {summary.gaps}, resyncs {summary.resyncs}, reconnects {summary.reconnects}")
+    summary.require_frames(_source(args))
     return 0
 
 
 def run_record(args: argparse.Namespace) -> int:
-    from drivers.errors import ConfigError
     from drivers.skin.config import make_skin
     from drivers.skin.monitor import run_monitor
-    from drivers.skin.record import open_recorder, transport_of
+    from drivers.skin.record import check_recording_path, open_recorder
     from outputs import check_output
 
     config = _config(args)
-    wanted = "serial" if config.type == "serial" else "can"
-    if transport_of(args.output) != wanted:
-        raise ConfigError(f"{args.output}: a {wanted} skin records to "
-                          + ("a .vtskin file" if wanted == "serial" else "a python-can log (.log, .blf, .asc, ...)"))
+    check_recording_path(args.output, "serial" if config.type == "serial" else "can")
     check_output(args.output, overwrite=args.force)  # before the skin is opened
     with make_skin(config) as skin:
         metadata: dict[str, Any] = {"url": config.url, "interface": config.interface, "channel": config.channel}
@@ -147,4 +149,5 @@ def run_record(args: argparse.Namespace) -> int:
             skin.remove_raw_listener(recorder)
             recorder.close()
     print(json.dumps({"output": args.output, "chunks": recorder.chunks, **summary.as_dict()}), flush=True)
+    summary.require_frames(_source(args))
     return 0
