@@ -3,7 +3,8 @@
 A cloud is an ``(N, 3)`` float64 array of points in metres. Supported files:
 
 ``.pcd``, ``.ply``
-    through open3d (ASCII or binary).
+    ASCII or binary, read only once the body matches the header
+    (:mod:`recognition.pcd_ply`; binary bodies decoded by open3d).
 ``.xyz``, ``.txt``
     plain text, ``x y z`` per line (extra columns ignored, ``#`` comments allowed).
 ``.npy``
@@ -67,28 +68,10 @@ def _read_raw(path: Path, suffix: str) -> np.ndarray:
         if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
             raise CloudError(f"{path}: expected a numeric (N, 3) array, got shape {array.shape} of {array.dtype}")
         return array.astype(np.float64)
-    # .pcd / .ply through open3d; it prints warnings instead of raising, so check what comes back.
-    import open3d as o3d
+    # .pcd / .ply: the body is checked against the header first (open3d trusts the header blindly).
+    from recognition.pcd_ply import read_pcd, read_ply
 
-    _check_open3d_header(path, suffix)
-    cloud = o3d.io.read_point_cloud(path, format="auto", remove_nan_points=False, remove_infinite_points=False)
-    return np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)
-
-
-def _check_open3d_header(path: Path, suffix: str) -> None:
-    """Reject files whose header is not a PCD/PLY header: open3d only warns on them."""
-    with open(path, "rb") as handle:
-        head = handle.read(4096)
-    if suffix == ".ply":
-        if not head.startswith(b"ply"):
-            raise CloudError(f"{path}: not a PLY file (missing 'ply' magic)")
-        if b"element vertex" not in head:
-            raise CloudError(f"{path}: PLY file without a vertex element")
-    else:
-        text = head.decode("ascii", errors="replace")
-        fields = [line for line in text.splitlines() if line.upper().startswith("FIELDS")]
-        if not fields or not {"x", "y", "z"} <= set(fields[0].split()[1:]):
-            raise CloudError(f"{path}: not a PCD file with x y z fields")
+    return read_ply(path) if suffix == ".ply" else read_pcd(path)
 
 
 def read_cloud(path: str | os.PathLike[str]) -> LoadedCloud:
@@ -100,9 +83,13 @@ def read_cloud(path: str | os.PathLike[str]) -> LoadedCloud:
         If the file is missing, not a cloud, or holds no finite point.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CloudError(f"{path}: is a directory, not a cloud file")
     suffix = _suffix(path)
-    if not path.is_file():
+    if not path.exists():
         raise CloudError(f"{path}: no such file")
+    if not path.is_file():
+        raise CloudError(f"{path}: not a regular file (a device, pipe or socket), not a cloud file")
     try:
         raw = _read_raw(path, suffix)
     except CloudError:
