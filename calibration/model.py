@@ -431,9 +431,10 @@ class SkinCalibration:
                 else f"{source}: not a vtac skin calibration"
             )
         version = data.get("version")
-        if version not in SUPPORTED_VERSIONS:
+        if isinstance(version, bool) or not isinstance(version, int) or version not in SUPPORTED_VERSIONS:  # True == 1
+            given = f"{version!r} (a {type(version).__name__}, not an integer)" if not isinstance(version, int) else str(version)
             raise UnsupportedVersionError(
-                f"{source}: calibration format version {version!r} is not supported (this vtac reads {list(SUPPORTED_VERSIONS)})"
+                f"{source}: calibration format version {given} is not supported (this vtac reads {list(SUPPORTED_VERSIONS)})"
             )
         serial = data.get("serial_number")
         if not isinstance(serial, str):

@@ -759,17 +759,22 @@ def _same_contacts(a: dict[int, Contacts], b: dict[int, Contacts]) -> bool:
     return True
 
 
-def recognise(model_path: str | Path, cloud: np.ndarray, geometry: Any = None) -> dict[str, Any]:
-    """Label and score of a tactile cloud with a trained model (:func:`recognition.model_io.load_model`).
+def recognise(
+    model: str | Path | Any, cloud: np.ndarray, geometry: Any = None, name: str = "the tactile cloud"
+) -> dict[str, Any]:
+    """Label and score of a tactile cloud with a trained model: a model file or a loaded recognizer.
 
-    ``geometry`` is the session's :class:`~recognition.geometry.CloudGeometry` of the cloud (its table plane,
-    skin and grid), for the pipelines that use it.
+    Load the model before exploring (:func:`recognition.model_io.load_model`), so that a file that is
+    not a model is refused before the arm moves. ``geometry`` is the session's
+    :class:`~recognition.geometry.CloudGeometry` of the cloud (its table plane, skin and grid), for the
+    pipelines that use it.
     """
     from recognition.model_io import load_model
 
     if len(cloud) == 0:
         raise ExplorationError("the session produced no points to recognise")
-    predictions = load_model(model_path).predict([cloud], geometries=[geometry])
+    recognizer = load_model(model) if isinstance(model, str | Path) else model
+    predictions = recognizer.predict([cloud], names=[name], geometries=[geometry])
     result = predictions.per_cloud()[0]
     label = result["label"]
     return {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}

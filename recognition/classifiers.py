@@ -81,6 +81,13 @@ def make_classifier(name: str, **params: Any) -> Any:
         raise PipelineConfigError(f"classifier {name!r}: {exc}") from None
 
 
+def min_training_samples(name: str, params: dict[str, Any] | None = None) -> int:
+    """The fewest training samples the classifier ``name`` (with ``params``) can be fitted on: k for k-NN, else 1."""
+    entry = CLASSIFIERS[canonical_classifier_name(name)]
+    merged = {**entry.defaults, **(params or {})}
+    return max(1, int(merged.get("n_neighbors", 1))) if entry.factory is KNeighborsClassifier else 1
+
+
 def classify(classifier: ClassifierMixin, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Labels and per-class scores in one pass: the label is the class of the highest score.
 

@@ -11,6 +11,10 @@ class CloudError(RecognitionError):
     """A file is not a usable point cloud (unreadable, malformed, empty, unknown format)."""
 
 
+class DegenerateCloudError(CloudError):
+    """A cloud has no shape to recognise: too few points, all coincident or collinear, or spanning kilometres."""
+
+
 class DatasetError(RecognitionError):
     """A dataset directory does not follow ``DIR/<label>/<file>.<ext>``."""
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from recognition.cache import DescriptorCache, cloud_digest
+from recognition.cloud_checks import check_recognisable
 from recognition.errors import RecognitionError, RecognitionWarning, WorkerError
 
 # Below this many clouds to compute, starting worker processes costs more than it saves.
@@ -173,6 +174,8 @@ def compute_descriptors(
     def where(index: int) -> str:
         return str(names[index]) if names is not None else f"cloud {index}"
 
+    for index, points in enumerate(clouds):  # before any work: a degenerate cloud would still get a descriptor
+        check_recognisable(points, where(index))
     jobs: list[_Job] = []
     for index, points in enumerate(clouds):
         missing: list[str] = []

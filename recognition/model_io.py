@@ -129,10 +129,10 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
     """
     path = Path(path)
     meta, arrays = _read(path)
-    if meta.get("format_version") != MODEL_FORMAT_VERSION:
-        raise ModelVersionError(
-            f"{path}: model format version {meta.get('format_version')} is not the supported {MODEL_FORMAT_VERSION}"
-        )
+    version = meta.get("format_version")
+    if isinstance(version, bool) or version != MODEL_FORMAT_VERSION:  # True == 1 in Python
+        given = f"{version!r} (a {type(version).__name__}, not an integer)" if not isinstance(version, int) else str(version)
+        raise ModelVersionError(f"{path}: model format version {given} is not the supported {MODEL_FORMAT_VERSION}")
     if meta.get("software_version") != software_version():
         raise ModelVersionError(
             f"{path}: model written by vtac {meta.get('software_version')}, this is vtac {software_version()}; retrain it"

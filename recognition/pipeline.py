@@ -35,8 +35,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 
 from recognition.cache import DescriptorCache
-from recognition.classifiers import canonical_classifier_name, class_scores, classify, make_classifier
-from recognition.errors import PipelineConfigError, UnknownNameError
+from recognition.classifiers import canonical_classifier_name, class_scores, classify, make_classifier, min_training_samples
+from recognition.errors import InsufficientSamplesError, PipelineConfigError, UnknownNameError
 from recognition.features import compute_descriptors
 from recognition.transfer import canonical_transfer_name, make_transfer
 from recognition.transfer._base import single_threaded_blas
@@ -352,6 +352,27 @@ class Recognizer:
         return self.predict_features(self.describe(clouds, workers=workers, cache=cache, names=names, geometries=geometries))
 
 
+def check_training_set(config: PipelineConfig, labels: Sequence[str] | np.ndarray) -> None:
+    """Refuse, before any descriptor is computed, source labels the classifier cannot be trained on.
+
+    Raises
+    ------
+    PipelineConfigError
+        Fewer than two classes.
+    InsufficientSamplesError
+        Fewer source samples than the classifier needs (k-NN: k).
+    """
+    classes = sorted({str(v) for v in labels})
+    if len(classes) < 2:
+        raise PipelineConfigError(f"training needs at least two classes, got {classes}")
+    need = min_training_samples(config.classifier, config.classifier_params)
+    if len(labels) < need:
+        raise InsufficientSamplesError(
+            f"the {config.classifier} classifier needs at least {need} source clouds, got {len(labels)} "
+            "(add clouds or choose a classifier with fewer neighbours, e.g. --classifier 1nn)"
+        )
+
+
 def fit_recognizer(
     config: PipelineConfig, X_source: np.ndarray, y_source: Sequence[str] | np.ndarray, X_target: np.ndarray | None = None
 ) -> Recognizer:
@@ -362,6 +383,7 @@ def fit_recognizer(
     y = np.asarray([str(v) for v in y_source])
     if len(y) != len(X_source):
         raise PipelineConfigError(f"{len(X_source)} source descriptors but {len(y)} labels")
+    check_training_set(config, y)
     if entry.uses_target:
         if X_target is None or len(X_target) == 0:
             raise PipelineConfigError(f"pipeline {entry.name!r} needs target (tactile) clouds to fit its transfer")
@@ -408,6 +430,7 @@ def train(
         config = entry.adapt(config, target_geometries)
     if len(source_clouds) != len(source_labels):
         raise PipelineConfigError(f"{len(source_clouds)} source clouds but {len(source_labels)} labels")
+    check_training_set(config, source_labels)
     equalizer = make_equalizer(config)
     name = config.descriptor
     X_source = compute_descriptors(

@@ -78,7 +78,12 @@ def _show_project_warnings(command: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code == EXIT_USAGE:  # a refused argument, already reported on one line
+            return EXIT_USAGE
+        raise  # --help and --version
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE

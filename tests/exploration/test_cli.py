@@ -89,3 +89,14 @@ def test_resume_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixt
     assert len(summary["segments"]) == 2
     assert main(["explore", "--resume", str(tmp_path)]) == 2
     assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_explore_refuses_a_file_that_is_not_a_model_before_exploring(tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    model = tmp_path / "random.npz"
+    np.savez(model, weights=np.random.default_rng(0).normal(size=10))
+    out = tmp_path / "session"
+    assert main(["explore", "--object", "hairpin", "--model", str(model), "-o", str(out), "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(model) in err[0] and "not a vtac model" in err[0]
+    assert not out.exists()  # nothing explored, no session written

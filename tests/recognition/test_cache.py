@@ -186,7 +186,8 @@ def test_parallel_workers_match_serial(tmp_path: Path) -> None:
 def test_descriptor_errors_name_the_cloud(workers: int) -> None:
     rng = np.random.default_rng(2)
     clouds = [rng.random((200, 3)) for _ in range(9)]
-    clouds[5] = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0]])  # collinear: ESF is undefined
+    # 2 um off a 3.5 m line: a shape to recognition.cloud_checks, collinear to ESF's float32 grid (ESF is undefined)
+    clouds[5] = np.outer(np.linspace(0.0, 2.0, 50), [1.0, 1.0, 1.0]) + rng.normal(scale=2e-6, size=(50, 3))
     names = [f"dataset/mug/{i:03d}.pcd" for i in range(9)]
     with pytest.raises(DescriptorError, match=r"dataset/mug/005\.pcd"):
         compute_descriptors(clouds, {"esf": make_descriptor("esf", n_triples=500)}, workers=workers, names=names)

@@ -147,3 +147,13 @@ def test_inconsistent_shapes_are_detected(tmp_path: Path) -> None:
     rewrite(path, y_source=np.zeros(3, dtype=np.int64))
     with pytest.raises(ModelError, match="inconsistent"):
         load_model(path)
+
+
+@pytest.mark.parametrize(("version", "shown"), [("1", "'1' (a str, not an integer)"), (True, "True"), (1.5, "1.5 (a float")])
+def test_a_version_of_the_wrong_type_is_named(tmp_path: Path, version: object, shown: str) -> None:
+    recognizer, _ = trained()
+    path = save_model(recognizer, tmp_path / "model.npz")
+    rewrite(path, meta=header_bytes({**read_model_header(path), "format_version": version}))
+    with pytest.raises(ModelVersionError) as info:
+        load_model(path)
+    assert f"format version {shown}" in str(info.value)

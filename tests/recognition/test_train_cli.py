@@ -127,3 +127,43 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, datasets: tuple[Path, 
     (empty / "mug").mkdir()
     assert main(["train", "--source", str(empty), *FAST, "-o", str(tmp_path / "m.npz")]) == 2
     assert "mug: empty class folder" in capsys.readouterr().err
+
+
+def test_recognize_reports_every_cloud_of_a_batch(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
+    visual, tactile = datasets
+    model = tmp_path / "cmr.npz"  # with equalization, which a scattered cloud fails
+    assert main(["train", "--source", str(visual), "--classifier", "1nn", "--descriptor", "esf", "--workers", "1",
+                 "-o", str(model)]) == 0
+    capsys.readouterr()
+    good = [str(path) for _, path in list_dataset(tactile)][:2]
+    identical = tmp_path / "identical.npy"
+    np.save(identical, np.full((200, 3), 0.01))
+    short = tmp_path / "short.xyz"
+    short.write_text("0 0 0\n1 1 1\n")
+    scattered = tmp_path / "scattered.npy"  # passes the checks, fails inside the descriptor step (no 3 neighbours)
+    np.save(scattered, np.eye(4, 3) * 0.9)
+    argv = ["recognize", "--model", str(model), good[0], str(identical), str(short), str(tmp_path / "missing.pcd"),
+            str(scattered), good[1], "--workers", "1", "--no-cache"]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert [line.split("\t")[0] for line in captured.out.splitlines()] == good
+    errors = captured.err.strip().splitlines()
+    assert len(errors) == 4 and all(line.startswith("vtac recognize: error: ") for line in errors)
+    for path, line in zip([identical, short, tmp_path / "missing.pcd", scattered], errors, strict=True):
+        assert str(path) in line
+    assert main(["recognize", "--model", str(model), *good, "--workers", "1"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 2
+
+
+def test_train_with_fewer_clouds_than_the_classifier_needs(tmp_path: Path, capsys: Capture) -> None:
+    rng = np.random.default_rng(3)
+    for label, count in (("a", 2), ("b", 1)):
+        for i in range(count):
+            (tmp_path / "few" / label).mkdir(parents=True, exist_ok=True)
+            np.save(tmp_path / "few" / label / f"{i}.npy", rng.uniform(0, 0.05, (200, 3)))
+    argv = ["train", "--source", str(tmp_path / "few"), "-o", str(tmp_path / "m.npz"), *FAST]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs at least 5 source clouds, got 3" in err[0]
+    assert not (tmp_path / "m.npz").exists()
+    assert main([*argv, "--classifier", "3nn"]) == 0

@@ -10,14 +10,6 @@ import pytest
 from vtac import argtypes
 from vtac.cli import main
 
-
-def run(argv: list[str]) -> int:
-    try:
-        return main(argv)
-    except SystemExit as exc:  # argparse exits with the usage code
-        return int(exc.code or 0)
-
-
 BAD_OPTIONS = [
     (["explore", "--seed", "-5", "-o", "S"], "--seed", "-5"),
     (["explore", "--step", "inf", "-o", "S"], "--step", "inf"),
@@ -59,7 +51,7 @@ def test_bad_numeric_option_is_one_line_exit_2(
     argv: list[str], option: str, value: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.chdir(tmp_path)
-    assert run(argv) == 2
+    assert main(argv) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
     assert len(lines) == 1, err

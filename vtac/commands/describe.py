@@ -84,6 +84,7 @@ def _check_max_points(value: int) -> None:
 
 
 def run_describe(args: argparse.Namespace) -> int:
+    from recognition.cloud_checks import check_recognisable
     from recognition.clouds import load_points
     from recognition.descriptors import make_descriptor
     from recognition.equalize import Equalizer
@@ -102,6 +103,7 @@ def run_describe(args: argparse.Namespace) -> int:
                 f"{path}: {len(raw)} points, above the cap of {args.max_points} (--max-points) for a descriptor of the raw "
                 "cloud; leave out --no-equalize (equalization voxel-reduces big clouds) or raise --max-points"
             )
+        check_recognisable(raw, path)
         points = equalizer.transform_one(raw)
         values = descriptor.compute(points)
         if args.json:
@@ -114,12 +116,14 @@ def run_describe(args: argparse.Namespace) -> int:
 
 
 def run_equalize(args: argparse.Namespace) -> int:
+    from recognition.cloud_checks import check_recognisable
     from recognition.clouds import check_cloud_output, load_points, write_cloud
     from recognition.equalize import equalize
 
     _check_max_points(args.max_points)
     check_cloud_output(args.output, overwrite=args.force)  # before the equalization
     points = load_points(args.input)
+    check_recognisable(points, args.input)
     start = time.perf_counter()
     out = equalize(
         points,

@@ -147,14 +147,19 @@ def run_explore(args: argparse.Namespace) -> int:
         output = args.output
         config = _config(args)
         check_session_output(output, overwrite=args.force)  # before the devices are opened
+    recognizer = None
+    if args.model:  # refused before the arm moves, not after the whole exploration
+        from recognition.model_io import load_model
+
+        recognizer = load_model(args.model)
     with make_devices(config) as devices:
         with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
             result = run_session(
                 config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force
             )
     summary = result.summary()
-    if args.model and result.abort is None:
-        result.recognition = recognise(args.model, result.cloud_points, result.geometry)
+    if recognizer is not None and result.abort is None:
+        result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=str(result.cloud or output))
         summary = result.summary()
     if args.json:
         print(json.dumps(summary), flush=True)

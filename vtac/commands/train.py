@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 from vtac import argtypes
 
@@ -119,20 +120,58 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _recognise_each(
+    recognizer: Any, clouds: list[tuple[Any, Any]], paths: list[str], args: argparse.Namespace
+) -> list[dict | str]:
+    """Each cloud's result row, or the message of the error that stopped it; ``clouds`` holds (points, geometry)."""
+    from recognition.errors import RecognitionError
+
+    points, geometries = [c[0] for c in clouds], [c[1] for c in clouds]
+    try:
+        predictions = recognizer.predict(points, workers=args.workers, cache=_cache(args), names=paths, geometries=geometries)
+        return list(predictions.per_cloud())
+    except RecognitionError:
+        pass  # one cloud failed while being described: describe them one by one to know which
+    results: list[dict | str] = []
+    for path, cloud, geometry in zip(paths, points, geometries, strict=True):
+        try:
+            prediction = recognizer.predict([cloud], workers=1, cache=_cache(args), names=[path], geometries=[geometry])
+            results.append(prediction.per_cloud()[0])
+        except RecognitionError as exc:
+            results.append(str(exc))
+    return results
+
+
 def run_recognize(args: argparse.Namespace) -> int:
+    """Every cloud gets its line: a label and scores on stdout, or an error on stderr (exit 2 if any failed)."""
+    from recognition.cloud_checks import check_recognisable
     from recognition.clouds import load_points
+    from recognition.errors import RecognitionError
     from recognition.geometry import read_geometry
     from recognition.model_io import load_model
 
     recognizer = load_model(args.model)
-    clouds = [load_points(path) for path in args.clouds]
-    geometries = [read_geometry(path) for path in args.clouds]
-    predictions = recognizer.predict(clouds, workers=args.workers, cache=_cache(args), names=args.clouds, geometries=geometries)
-    for path, row in zip(args.clouds, predictions.per_cloud(), strict=True):
-        if args.json:
-            print(json.dumps({"path": path, **row}), flush=True)
-            continue
-        ranked = sorted(row["scores"].items(), key=lambda item: -item[1])
-        others = ", ".join(f"{label} {score:.3g}" for label, score in ranked[:3])
-        print(f"{path}\t{row['label']}\t({others})", flush=True)
-    return 0
+    results: list[dict | str | None] = [None] * len(args.clouds)
+    readable: dict[int, tuple[Any, Any]] = {}
+    for index, path in enumerate(args.clouds):
+        try:
+            points = load_points(path)
+            check_recognisable(points, path)
+            readable[index] = (points, read_geometry(path))
+        except RecognitionError as exc:
+            results[index] = str(exc)
+    if readable:
+        rows = _recognise_each(recognizer, list(readable.values()), [args.clouds[i] for i in readable], args)
+        for index, outcome in zip(readable, rows, strict=True):
+            results[index] = outcome
+    for path, row in zip(args.clouds, results, strict=True):
+        if isinstance(row, str):
+            message = row if row.startswith(path) else f"{path}: {row}"
+            print(f"vtac recognize: error: {message.splitlines()[0]}", file=sys.stderr, flush=True)
+        elif args.json:
+            print(json.dumps({"path": path, **(row or {})}), flush=True)
+        elif row is not None:
+            ranked = sorted(row["scores"].items(), key=lambda item: -item[1])
+            others = ", ".join(f"{label} {score:.3g}" for label, score in ranked[:3])
+            print(f"{path}\t{row['label']}\t({others})", flush=True)
+    return 2 if any(isinstance(row, str) for row in results) else 0
