@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,13 +53,13 @@ def _count(path: Path, key: str, text: str) -> int:
     return value
 
 
-def _ascii_rows(path: Path, body: bytes, n_rows: int, parse_row, what: str) -> list:  # type: ignore[no-untyped-def]
+def _ascii_rows(path: Path, body: bytes, n_rows: int, parse_row: Callable[[list[str], int], Any], what: str) -> list[Any]:
     """Apply ``parse_row(tokens, line_number)`` to the body's non-empty lines, which must number exactly ``n_rows``."""
     try:
         text = body.decode("ascii")
     except UnicodeDecodeError:
         raise CloudError(f"{path}: the ASCII body holds non-ASCII bytes") from None
-    rows = []
+    rows: list[Any] = []
     for line_number, line in enumerate(text.splitlines(), 1):
         tokens = line.split()
         if not tokens:
@@ -80,7 +82,7 @@ def _floats(path: Path, tokens: list[str], line_number: int) -> list[float]:
 def _read_open3d(path: Path, declared: int) -> np.ndarray:
     import open3d as o3d
 
-    cloud = o3d.io.read_point_cloud(str(path), format="auto", remove_nan_points=False, remove_infinite_points=False)
+    cloud = o3d.io.read_point_cloud(path, format="auto", remove_nan_points=False, remove_infinite_points=False)
     points = np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)
     if len(points) != declared:
         raise CloudError(f"{path}: the header declares {declared} points, the body decodes to {len(points)}")
