@@ -21,8 +21,11 @@ modules whose channels sit on a rail for much of the recording saturated; both r
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +51,11 @@ from outputs import atomic_output
 RECORDING_FORMAT = "vtac-force-recording"
 RECORDING_VERSION = 1
 UNLOADED = -1
+#: the recording's arrays and the kind of number each must hold
+_RECORDING_DTYPES: dict[str, type] = {
+    "counts": np.integer, "reference_forces": np.floating, "loaded_module": np.integer, "trial": np.integer,
+    "time_s": np.floating, "reference_wrench": np.floating,
+}
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -128,36 +136,55 @@ class ForceRecording:
     @classmethod
     def load(cls, path: str | os.PathLike[str], expected_serial: str | None = None) -> ForceRecording:
         """Read a recording written by :meth:`save`; raises on another format, version or skin."""
+        if not Path(path).is_file():
+            raise FileNotFoundError(errno.ENOENT, "no such force recording", str(path))
         try:
-            with np.load(path, allow_pickle=False) as data:
+            data = np.load(path, allow_pickle=False)
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise CalibrationFormatError(f"{path}: not a force recording (a bare array, not an archive)")
+            with data:
                 fields = {k: data[k] for k in data.files}
-        except (ValueError, OSError) as exc:
-            if isinstance(exc, FileNotFoundError):
-                raise
-            raise CalibrationFormatError(f"{path}: not a force recording ({exc})") from exc
-        if str(fields.get("format", "")) != RECORDING_FORMAT:
+        except CalibrationFormatError:
+            raise
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:  # truncated or not an archive
+            raise CalibrationFormatError(f"{path}: not a force recording, or a damaged one ({exc})") from exc
+        if fields.get("format", np.array("")).shape != () or str(fields.get("format")) != RECORDING_FORMAT:
             raise CalibrationFormatError(f"{path}: not a vtac force recording")
-        version = int(fields.get("version", -1))
-        if version != RECORDING_VERSION:
+        version = fields.get("version", np.array(-1))
+        if version.shape != () or not np.issubdtype(version.dtype, np.integer) or int(version) != RECORDING_VERSION:
             raise UnsupportedVersionError(
-                f"{path}: force recording version {version} is not supported (reads {RECORDING_VERSION})"
+                f"{path}: force recording version {version.tolist()!r} is not supported (reads {RECORDING_VERSION})"
             )
-        serial = str(fields["serial_number"])
-        if expected_serial is not None and serial != expected_serial:
-            raise SerialMismatchError(f"{path} is a recording of skin {serial!r}, not of skin {expected_serial!r}")
         try:
-            return cls(
-                serial_number=serial,
-                counts=fields["counts"],
-                reference_forces=fields["reference_forces"],
-                loaded_module=fields["loaded_module"].astype(int),
-                trial=fields["trial"].astype(int),
-                time_s=fields["time_s"],
-                reference_wrench=fields["reference_wrench"],
-                procedure=json.loads(str(fields["procedure"])),
-            )
+            serial = str(fields["serial_number"].item())
+            if expected_serial is not None and serial != expected_serial:
+                raise SerialMismatchError(f"{path} is a recording of skin {serial!r}, not of skin {expected_serial!r}")
+            arrays = {name: fields[name] for name in _RECORDING_DTYPES}
+            procedure = json.loads(str(fields["procedure"].item()))
         except KeyError as exc:
             raise CalibrationFormatError(f"{path}: force recording lacks {exc}") from exc
+        except (ValueError, json.JSONDecodeError) as exc:
+            raise CalibrationFormatError(f"{path}: damaged force recording ({exc})") from exc
+        for name, kind in _RECORDING_DTYPES.items():
+            if not np.issubdtype(arrays[name].dtype, kind):
+                raise CalibrationFormatError(f"{path}: force recording {name} is {arrays[name].dtype}, expected {kind.__name__}")
+            if kind is np.floating and not np.isfinite(arrays[name]).all():
+                raise CalibrationFormatError(f"{path}: force recording {name} holds non-finite values")
+        if not isinstance(procedure, dict):
+            raise CalibrationFormatError(f"{path}: force recording procedure is not a JSON object")
+        recording = cls(
+            serial_number=serial,
+            counts=arrays["counts"],
+            reference_forces=arrays["reference_forces"],
+            loaded_module=arrays["loaded_module"].astype(int),
+            trial=arrays["trial"].astype(int),
+            time_s=arrays["time_s"],
+            reference_wrench=arrays["reference_wrench"],
+            procedure=procedure,
+        )
+        if np.any((recording.loaded_module < UNLOADED) | (recording.loaded_module >= N_MODULES)):
+            raise CalibrationFormatError(f"{path}: force recording loaded_module outside {UNLOADED}..{N_MODULES - 1}")
+        return recording
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -239,7 +266,7 @@ def fit_force_calibration(
     SerialMismatchError
         ``base`` is for another skin.
     InsufficientDataError
-        No unloaded frames for the zero, or no module has load trials.
+        No unloaded frames for the zero, no module has load trials, or no module could be calibrated.
     """
     config = config or ForceFitConfig()
     if base is None:
@@ -252,6 +279,12 @@ def fit_force_calibration(
         raise InsufficientDataError("force recording has no loaded frames")
     models = tuple(_fit_module(recording, tare, m, config, rng) for m in range(N_MODULES))
     usable = [m for m in models if m.usable]
+    if not usable:  # such a calibration reports zero force everywhere: a session would find no contact
+        dead, saturated = sum(m.dead for m in models), sum(m.saturated for m in models)
+        raise InsufficientDataError(
+            f"no module could be calibrated ({dead} dead, {saturated} saturated, {N_MODULES - dead - saturated} without a "
+            f"usable fit from {recording.n_frames} frames); record more load trials and steps"
+        )
     details = {
         "recording_procedure": recording.procedure,
         "frames": recording.n_frames,

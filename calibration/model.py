@@ -91,6 +91,14 @@ class GridSpec:
     pitch_m: float = MODULE_PITCH_M
     origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    def __post_init__(self) -> None:
+        if self.rows < 1 or self.cols < 1:
+            raise CalibrationFormatError(f"grid must have at least one row and column, got {self.rows} x {self.cols}")
+        if not (math.isfinite(self.pitch_m) and self.pitch_m > 0):
+            raise CalibrationFormatError(f"grid pitch_m must be a finite length > 0 m, got {self.pitch_m!r}")
+        if len(self.origin_m) != 3 or not all(math.isfinite(v) for v in self.origin_m):
+            raise CalibrationFormatError(f"grid origin_m must be 3 finite coordinates (m), got {self.origin_m!r}")
+
     def module_positions(self) -> np.ndarray:
         """Nominal module centres in the skin frame, ``(rows*cols, 3)`` metres."""
         rows, cols = np.divmod(np.arange(self.rows * self.cols), self.cols)
@@ -355,6 +363,17 @@ class SkinCalibration:
     def has_force(self) -> bool:
         return self.force_models is not None and self.tare_counts is not None
 
+    def require_usable_forces(self, source: str = "calibration") -> None:
+        """Raise :class:`NotCalibratedError` if the file has force models but none of them is usable.
+
+        Such a calibration turns every frame into zero force: a session with it finds no contact.
+        """
+        if self.force_models is not None and not any(m.usable for m in self.force_models):
+            raise NotCalibratedError(
+                f"{source}: none of the {self.n_modules} modules of skin {self.serial_number} has a usable force model "
+                "(refit it with vtac calibrate force)"
+            )
+
     @property
     def usable_modules(self) -> np.ndarray:
         """``(36,)`` bool: modules whose forces are calibrated and trusted (all True without force models)."""
@@ -444,6 +463,8 @@ class SkinCalibration:
         try:
             g = data["grid"]
             grid = GridSpec(int(g["rows"]), int(g["cols"]), float(g["pitch_m"]), tuple(float(v) for v in g["origin_m"]))  # type: ignore[arg-type]
+            if (g["rows"], g["cols"]) != (N_ROWS, N_COLS) or isinstance(g["rows"], bool) or isinstance(g["cols"], bool):
+                raise CalibrationFormatError(f"grid is {g['rows']!r} x {g['cols']!r} modules; the skin has {N_ROWS} x {N_COLS}")
             models = data.get("force_models")
             tare = data.get("tare_counts")
             return cls(
@@ -462,7 +483,7 @@ class SkinCalibration:
             )
         except CalibrationFormatError as exc:
             raise CalibrationFormatError(f"{source}: {exc}") from exc
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise CalibrationFormatError(f"{source}: malformed calibration ({type(exc).__name__}: {exc})") from exc
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = True) -> Path:

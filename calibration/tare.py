@@ -143,6 +143,8 @@ def tare_skin(
     check as well as by the count spread.
     """
     config = config or TareConfig()
+    if config.n_frames < config.min_frames:  # refused before reading the skin
+        raise InsufficientDataError(f"tare needs at least {config.min_frames} frames, asked for {config.n_frames}")
     identity = skin.identify()
     if identity.serial_number != calibration.serial_number:
         raise SerialMismatchError(

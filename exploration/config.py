@@ -33,6 +33,7 @@ errors, never ignored. Example::
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import sys
 import types
@@ -146,7 +147,11 @@ class SessionConfig:
 
     def __post_init__(self) -> None:
         press, grid, table = self.press, self.grid, self.table
+        for where, value in _numbers(self):
+            if not math.isfinite(value):  # inf passes every range check below, NaN fails them with a wrong message
+                raise ConfigError(f"{where} must be a finite number, got {value!r}")
         checks = [
+            (isinstance(self.seed, int) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}"),
             (press.beta > 0, "press.beta must be > 0 N"),
             (press.force_limit > press.beta, "press.force_limit must exceed press.beta"),
             (press.extra_depth is None or press.extra_depth >= 0, "press.extra_depth must be >= 0 m"),
@@ -187,6 +192,21 @@ class SessionConfig:
         for section, values in sections.items():
             top[section] = dataclasses.replace(getattr(self, section), **values)
         return dataclasses.replace(self, **top)
+
+
+def _numbers(config: Any, prefix: str = "") -> list[tuple[str, float]]:
+    """Every float of a configuration (in tuples too), with its dotted name."""
+    found: list[tuple[str, float]] = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        where = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            found += _numbers(value, f"{where}.")
+        elif isinstance(value, float):
+            found.append((where, value))
+        elif isinstance(value, tuple):
+            found += [(f"{where}[{i}]", v) for i, v in enumerate(value) if isinstance(v, float)]
+    return found
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
@@ -267,6 +287,8 @@ def load_config(path: str | os.PathLike[str] | None) -> SessionConfig:
             data = tomllib.load(handle)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a TOML text file (byte {exc.start} is not UTF-8)") from None
     try:
         return config_from_dict(data)
     except ConfigError as exc:

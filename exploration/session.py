@@ -129,7 +129,9 @@ def load_calibration(path: str | None, serial_number: str | None) -> Any | None:
         return None
     from calibration.model import SkinCalibration
 
-    return SkinCalibration.load(path, expected_serial=serial_number)
+    calibration = SkinCalibration.load(path, expected_serial=serial_number)
+    calibration.require_usable_forces(str(path))  # before any motion: it would report no contact anywhere
+    return calibration
 
 
 def calibration_from_record(record: dict[str, Any]) -> Any | None:

@@ -7,11 +7,13 @@ code 2; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import pkgutil
 import sys
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 import vtac.commands
@@ -37,6 +39,27 @@ def _project_errors() -> tuple[type[BaseException], ...]:
 def _handled_errors() -> tuple[type[BaseException], ...]:
     # OSError: missing files, permissions, busy ports: input problems, not bugs.
     return (*_project_errors(), OSError)
+
+
+def os_error_message(exc: OSError) -> str:
+    """``PATH: what is wrong`` for an operating-system error, without Python's ``[Errno N]`` wording."""
+    if not exc.strerror:
+        return str(exc)
+    reason = exc.strerror[:1].lower() + exc.strerror[1:]
+    if exc.filename is None:
+        return reason
+    path = Path(exc.filename)
+    if exc.errno == errno.ENOTDIR:
+        # A component of the path exists as a file: name it, that is what the user has to move.
+        blocker = next((p for p in reversed(path.parents) if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            reason = f"{blocker} is a file, not a directory"
+    elif exc.errno == errno.EEXIST and path.exists() and not path.is_dir():
+        reason = "exists as a file where a directory is needed"
+    elif exc.errno == errno.EISDIR:
+        reason = "is a directory, not a file"
+    target = f" -> {exc.filename2}" if exc.filename2 is not None else ""
+    return f"{exc.filename}{target}: {reason}"
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -104,7 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _handled_errors() as exc:
         if args.debug:
             raise
-        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = os_error_message(exc) if isinstance(exc, OSError) else str(exc)
+        message = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
         print(f"vtac {args.command}: error: {message}", file=sys.stderr)
         return EXIT_USAGE
 

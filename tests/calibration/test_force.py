@@ -82,3 +82,38 @@ def test_fit_keeps_geometry_of_the_base(optics_model: OptoelectronicModel) -> No
     result = fit_force_calibration(optics_recording(plan, optics_model), moved)
     np.testing.assert_array_equal(result.calibration.module_positions_ee, moved.module_positions_ee)
     np.testing.assert_allclose(result.calibration.tare_counts, optics_model.rest_counts(), atol=2.0)
+
+
+def test_a_fit_without_any_usable_module_is_refused(optics_model: OptoelectronicModel) -> None:
+    from calibration.errors import InsufficientDataError
+
+    plan = indentation_plan(trials_per_module=2, steps_per_trial=3, seed=5)  # under ten loaded samples per module
+    with pytest.raises(InsufficientDataError, match="no module could be calibrated"):
+        fit_force_calibration(optics_recording(plan, optics_model))
+    everything_dead = indentation_plan(trials_per_module=4, steps_per_trial=8, seed=5)
+    with pytest.raises(InsufficientDataError, match="36 dead"):
+        fit_force_calibration(optics_recording(everything_dead, optics_model, dead=tuple(range(36))))
+
+
+def test_damaged_recordings_are_format_errors(tmp_path: Path, optics_model: OptoelectronicModel) -> None:
+    plan = indentation_plan(modules=[0, 1], trials_per_module=2, steps_per_trial=3, n_unloaded=10)
+    path = optics_recording(plan, optics_model).save(tmp_path / "rec.npz")
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    with np.load(path) as archive:
+        fields = dict(archive)
+    np.savez(tmp_path / "float_counts.npz", **{**fields, "counts": fields["counts"].astype(float)})
+    np.savez(tmp_path / "nan_forces.npz", **{**fields, "reference_forces": fields["reference_forces"] * np.nan})
+    np.savez(tmp_path / "bad_module.npz", **{**fields, "loaded_module": fields["loaded_module"] + 40})
+    np.savez(tmp_path / "no_time.npz", **{k: v for k, v in fields.items() if k != "time_s"})
+    np.savez(tmp_path / "string_version.npz", **{**fields, "version": np.array("1")})
+    np.savez(tmp_path / "bad_procedure.npz", **{**fields, "procedure": np.array("{not json")})
+    np.save(tmp_path / "bare.npy", np.zeros(3))
+    for name, fragment in [("cut.npz", "damaged"), ("float_counts.npz", "counts is float64"),
+                           ("nan_forces.npz", "non-finite"), ("bad_module.npz", "loaded_module outside"),
+                           ("no_time.npz", "lacks 'time_s'"), ("string_version.npz", "version '1'"),
+                           ("bad_procedure.npz", "damaged"), ("bare.npy", "bare array")]:
+        with pytest.raises(CalibrationFormatError, match=fragment):
+            ForceRecording.load(tmp_path / name)
+    with pytest.raises(FileNotFoundError):
+        ForceRecording.load(tmp_path / "missing.npz")

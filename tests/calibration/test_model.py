@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -109,3 +110,42 @@ def test_grid_spec_positions() -> None:
     grid = GridSpec(rows=2, cols=3, pitch_m=0.01, origin_m=(0.0, 0.0, 0.001))
     np.testing.assert_allclose(grid.module_positions()[0], [-0.01, -0.005, 0.001])
     np.testing.assert_allclose(grid.module_positions()[5], [0.01, 0.005, 0.001])
+
+
+def _rewritten(tmp_path: Path, change) -> Path:  # type: ignore[no-untyped-def]
+    data = nominal_calibration("SK-5C000000").to_dict()
+    change(data)
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        (lambda d: d["grid"].update(pitch_m=float("nan")), "pitch_m must be a finite length"),
+        (lambda d: d["grid"].update(pitch_m=-0.008), "pitch_m must be a finite length"),
+        (lambda d: d["grid"].update(origin_m=[0, 0, float("inf")]), "origin_m must be 3 finite"),
+        (lambda d: d["grid"].update(rows=2, cols=3), "grid is 2 x 3 modules"),
+        (lambda d: d["grid"].update(rows=float("inf")), "malformed"),
+        (lambda d: d.update(version="1"), "version '1' (a str, not an integer)"),
+        (lambda d: d.update(version=True), "version True is not supported"),
+        (lambda d: d.update(records=[1, 2]), "malformed"),
+        (lambda d: d.update(T_ee_skin=[[float("nan")] * 4] * 4), "non-finite"),
+    ],
+)
+def test_malformed_calibration_files_are_format_errors(tmp_path: Path, change, fragment: str) -> None:  # type: ignore[no-untyped-def]
+    path = _rewritten(tmp_path, change)
+    with pytest.raises(CalibrationFormatError, match=re.escape(fragment)) as info:
+        SkinCalibration.load(path)
+    assert str(path) in str(info.value)
+
+
+def test_a_calibration_without_usable_module_is_refused_for_use() -> None:
+    from calibration.model import ModuleForceModel, ProcedureRecord
+
+    base = nominal_calibration("SK-5C000000")
+    base.require_usable_forces()  # no force models: the device's own forces are used
+    dead = base.with_force([ModuleForceModel.uncalibrated()] * 36, np.zeros((36, 4)), ProcedureRecord("", "force-fit"))
+    with pytest.raises(NotCalibratedError, match="cal.json: none of the 36 modules"):
+        dead.require_usable_forces("cal.json")

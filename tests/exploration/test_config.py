@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -52,3 +53,21 @@ def test_replace_changes_sections() -> None:
     config = SessionConfig().replace(seed=3, press__beta=1.2, grid__step=0.02)
     assert (config.seed, config.press.beta, config.grid.step) == (3, 1.2, 0.02)
     assert config.press.force_limit == SessionConfig().press.force_limit
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (b"seed = -5\n", "seed must be a non-negative integer, got -5"),
+        (b"[grid]\nstep = inf\n", "grid.step must be a finite number, got inf"),
+        (b"[press]\nbeta = nan\n", "press.beta must be a finite number, got nan"),
+        (b"[object]\npose = [0.5, nan, 0.0]\n", "object.pose[1] must be a finite number"),
+        (bytes(range(128, 256)), "not a TOML text file"),
+    ],
+)
+def test_values_no_range_check_would_see_are_refused(tmp_path: Path, content: bytes, fragment: str) -> None:
+    path = tmp_path / "session.toml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=re.escape(fragment)) as info:
+        load_config(path)
+    assert str(path) in str(info.value)

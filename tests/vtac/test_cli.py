@@ -76,3 +76,16 @@ def test_missing_file_exit_2(tmp_path: Path) -> None:
     result = run_vtac("info", str(tmp_path / "nope.pcd"))
     assert result.returncode == 2
     assert "no such file" in result.stderr
+
+
+def test_os_errors_name_the_path_without_errno_wording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cloud = write_cloud(tmp_path / "c.npy", np.random.default_rng(0).uniform(0, 0.05, (200, 3)))
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    assert main(["equalize", str(cloud), str(blocker / "out.pcd")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"vtac equalize: error: {blocker}: exists as a file where a directory is needed"
+    assert main(["equalize", str(cloud), str(blocker / "sub" / "out.pcd")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"vtac equalize: error: {blocker / 'sub'}: {blocker} is a file, not a directory"
+    assert "Errno" not in err and blocker.read_text() == "x"
