@@ -146,7 +146,9 @@ class ForceRecording:
                 fields = {k: data[k] for k in data.files}
         except CalibrationFormatError:
             raise
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:  # truncated or not an archive
+        # A damaged archive fails in zipfile or zlib: BadZipFile, an unknown compression method
+        # (NotImplementedError), a flag read as encryption (RuntimeError), a cut stream (EOFError, zlib.error).
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError) as exc:
             raise CalibrationFormatError(f"{path}: not a force recording, or a damaged one ({exc})") from exc
         if fields.get("format", np.array("")).shape != () or str(fields.get("format")) != RECORDING_FORMAT:
             raise CalibrationFormatError(f"{path}: not a vtac force recording")
@@ -172,16 +174,19 @@ class ForceRecording:
                 raise CalibrationFormatError(f"{path}: force recording {name} holds non-finite values")
         if not isinstance(procedure, dict):
             raise CalibrationFormatError(f"{path}: force recording procedure is not a JSON object")
-        recording = cls(
-            serial_number=serial,
-            counts=arrays["counts"],
-            reference_forces=arrays["reference_forces"],
-            loaded_module=arrays["loaded_module"].astype(int),
-            trial=arrays["trial"].astype(int),
-            time_s=arrays["time_s"],
-            reference_wrench=arrays["reference_wrench"],
-            procedure=procedure,
-        )
+        try:
+            recording = cls(
+                serial_number=serial,
+                counts=arrays["counts"],
+                reference_forces=arrays["reference_forces"],
+                loaded_module=arrays["loaded_module"].astype(int),
+                trial=arrays["trial"].astype(int),
+                time_s=arrays["time_s"],
+                reference_wrench=arrays["reference_wrench"],
+                procedure=procedure,
+            )
+        except CalibrationFormatError as exc:
+            raise CalibrationFormatError(f"{path}: {exc}") from exc
         if np.any((recording.loaded_module < UNLOADED) | (recording.loaded_module >= N_MODULES)):
             raise CalibrationFormatError(f"{path}: force recording loaded_module outside {UNLOADED}..{N_MODULES - 1}")
         return recording

@@ -637,8 +637,14 @@ def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
     )
     if model.kind not in MODEL_KINDS:
         raise CalibrationFormatError(f"unknown force model kind {model.kind!r}")
+    for name in ("coefficients", "input_offset", "input_scale", "input_min", "input_max"):
+        values = getattr(model, name)
+        if values is not None and not np.isfinite(values).all():  # JSON null or NaN: the forces would be NaN
+            raise CalibrationFormatError(f"force model {name} has non-finite values")
     if np.any(model.input_scale == 0):
         raise CalibrationFormatError("force model input_scale has zeros")
+    if model.input_min is not None and model.input_max is not None and np.any(model.input_min > model.input_max):
+        raise CalibrationFormatError("force model input_min exceeds input_max")
     return model
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from tokenize import TokenError
 
 import numpy as np
 
@@ -62,9 +63,15 @@ def _read_raw(path: Path, suffix: str) -> np.ndarray:
         return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     if suffix == ".npy":
         try:
-            array = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise CloudError(f"{path}: not a NumPy array file ({exc})") from None
+            with open(path, "rb") as handle:
+                array = np.load(handle, allow_pickle=False)
+                trailing = len(handle.read(1))
+        except (ValueError, OSError, EOFError, SyntaxError, TokenError) as exc:  # numpy parses the header as Python
+            raise CloudError(f"{path}: not a NumPy array file ({type(exc).__name__}: {exc})") from None
+        if not isinstance(array, np.ndarray):
+            raise CloudError(f"{path}: not a NumPy array file (an archive of several arrays)")
+        if trailing:  # np.load ignores them: a file written over, or two files joined
+            raise CloudError(f"{path}: bytes follow the array the header declares")
         if array.ndim != 2 or array.shape[1] != 3 or not np.issubdtype(array.dtype, np.number):
             raise CloudError(f"{path}: expected a numeric (N, 3) array, got shape {array.shape} of {array.dtype}")
         return array.astype(np.float64)

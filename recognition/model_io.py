@@ -32,6 +32,7 @@ import io
 import json
 import os
 import zipfile
+import zlib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -41,7 +42,7 @@ import numpy as np
 from outputs import atomic_write_bytes
 from recognition.cache import software_version
 from recognition.errors import ModelError, ModelVersionError, RecognitionError
-from recognition.pipeline import PipelineConfig, Recognizer, fit_recognizer
+from recognition.pipeline import PipelineConfig, Recognizer, fit_recognizer, make_config_descriptor, make_equalizer
 
 MODEL_FORMAT = "vtac-model"
 MODEL_FORMAT_VERSION = 1
@@ -105,15 +106,35 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             arrays = {key: archive[key] for key in _REQUIRED}
     except ModelError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+    # A damaged archive fails in zipfile or zlib: BadZipFile, an unknown compression method
+    # (NotImplementedError), a flag read as encryption (RuntimeError), a cut stream (EOFError, zlib.error).
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error, NotImplementedError, RuntimeError) as exc:
         raise ModelError(f"{path}: corrupt or not a vtac model file ({exc})") from None
+    if arrays["meta"].dtype != np.uint8 or arrays["meta"].ndim != 1:
+        raise ModelError(f"{path}: corrupt model header (an array of {arrays['meta'].dtype}, not of UTF-8 bytes)")
     try:
-        meta = json.loads(arrays["meta"].astype(np.uint8).tobytes().decode("utf-8"))
+        meta = json.loads(arrays["meta"].tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{path}: corrupt model header ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
         raise ModelError(f"{path}: not a vtac model file")
     return meta, arrays
+
+
+def _config(data: Any) -> PipelineConfig:
+    """The header's pipeline configuration, its field types checked (the file is not trusted)."""
+    if not isinstance(data, dict):
+        raise ModelError(f"the pipeline configuration is a {type(data).__name__}, not an object")
+    config = PipelineConfig.from_dict(data)
+    for name in ("type", "descriptor", "transfer", "classifier"):
+        if not isinstance(getattr(config, name), str):
+            raise ModelError(f"pipeline {name} is {getattr(config, name)!r}, not a name")
+    if not isinstance(config.equalize, bool):
+        raise ModelError(f"pipeline equalize is {config.equalize!r}, not true or false")
+    for name in ("equalizer_params", "descriptor_params", "transfer_params", "classifier_params"):
+        if not isinstance(getattr(config, name), dict):
+            raise ModelError(f"pipeline {name} is {getattr(config, name)!r}, not an object")
+    return config
 
 
 def load_model(path: str | os.PathLike[str]) -> Recognizer:
@@ -138,8 +159,11 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
             f"{path}: model written by vtac {meta.get('software_version')}, this is vtac {software_version()}; retrain it"
         )
     try:
-        config = PipelineConfig.from_dict(meta["config"])
+        config = _config(meta["config"])
         classes = [str(c) for c in meta["classes"]]
+        for name in ("X_source", "X_target", "check_X", "check_scores"):
+            if not np.issubdtype(arrays[name].dtype, np.floating):  # complex or text values would be cast silently
+                raise ModelError(f"{name} holds {arrays[name].dtype} values, not real numbers")
         X_source = np.asarray(arrays["X_source"], dtype=np.float64)
         y_index = np.asarray(arrays["y_source"])
         X_target = np.asarray(arrays["X_target"], dtype=np.float64)
@@ -154,18 +178,23 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
             and (len(y_index) == 0 or (0 <= y_index.min() and y_index.max() < len(classes)))
             and check_X.ndim == 2
             and check_X.shape[1] == X_source.shape[1]
+            and check_scores.ndim == 2
             and check_scores.shape[0] == check_X.shape[0]
             and np.isfinite(X_source).all()
             and np.isfinite(X_target).all()
+            and np.isfinite(check_X).all()
         )
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, RecognitionError) as exc:
         raise ModelError(f"{path}: inconsistent model file ({exc})") from None
     if not consistent:
         raise ModelError(f"{path}: inconsistent model file (array shapes do not match the header)")
     y_source = np.asarray(classes)[y_index]
     try:
         recognizer = fit_recognizer(config, X_source, y_source, X_target if len(X_target) else None)
-    except RecognitionError as exc:
+        # What recognition will build from the file: refused now rather than at the first cloud.
+        make_equalizer(config)
+        make_config_descriptor(config)
+    except (RecognitionError, ValueError, TypeError) as exc:  # scikit-learn refuses bad parameters with both
         raise ModelError(f"{path}: cannot rebuild the model ({exc})") from None
     if list(recognizer.classes) != classes:
         raise ModelError(f"{path}: rebuilt classes {list(recognizer.classes)} differ from the recorded {classes}")

@@ -9,7 +9,7 @@ is parsed here and the body measured against it:
   open3d write exactly that); ``binary_compressed`` PCD must hold the compressed size it records and
   decompress to the size the header gives;
 - ASCII bodies are parsed here, one line per point with one token per field, and must hold exactly
-  the declared number of points.
+  the declared number of points, the last line ended (a file cut inside a number is refused).
 
 Every mismatch is a :class:`~recognition.errors.CloudError` naming the file, what the header
 declares and what the body holds. Binary bodies are then decoded by open3d, and the number of
@@ -59,6 +59,8 @@ def _ascii_rows(path: Path, body: bytes, n_rows: int, parse_row: Callable[[list[
         text = body.decode("ascii")
     except UnicodeDecodeError:
         raise CloudError(f"{path}: the ASCII body holds non-ASCII bytes") from None
+    if text.strip() and not text.endswith(("\n", "\r")):  # every writer ends its last row: the file was cut
+        raise CloudError(f"{path}: the ASCII body ends inside a line (the file is cut)")
     rows: list[Any] = []
     for line_number, line in enumerate(text.splitlines(), 1):
         tokens = line.split()
