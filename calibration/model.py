@@ -291,6 +291,11 @@ class SkinCalibration:
     def __post_init__(self) -> None:
         n = self.grid.rows * self.grid.cols
         _check_shape("T_ee_skin", self.T_ee_skin, (4, 4))
+        rotation = self.T_ee_skin[:3, :3]
+        # A mounting is a rigid motion: anything else (a singular matrix) would scale or fold the module positions.
+        if not (np.allclose(self.T_ee_skin[3], [0.0, 0.0, 0.0, 1.0]) and np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6)
+                and np.linalg.det(rotation) > 0):
+            raise CalibrationFormatError("T_ee_skin is not a rigid transform (a rotation and a translation)")
         _check_shape("module_positions_ee", self.module_positions_ee, (n, 3))
         _check_shape("module_normals_ee", self.module_normals_ee, (n, 3))
         if self.tare_counts is not None:
@@ -510,9 +515,11 @@ class SkinCalibration:
         """
         path = Path(path)
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = json.loads(path.read_text(encoding="utf-8"), parse_constant=_no_constant, parse_float=_finite_float)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise CalibrationFormatError(f"{path}: not JSON ({exc})") from exc
+        except ValueError as exc:  # NaN, Infinity or 1e999: Python's json reads them, the file's writer never writes them
+            raise CalibrationFormatError(f"{path}: {exc}") from exc
         return cls.from_dict(data, expected_serial=expected_serial, source=str(path))
 
 
@@ -556,6 +563,17 @@ def _check_shape(name: str, array: np.ndarray, shape: tuple[int, ...]) -> None:
         raise CalibrationFormatError(f"{name} must have shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
         raise CalibrationFormatError(f"{name} has non-finite values")
+
+
+def _no_constant(token: str) -> float:
+    raise ValueError(f"{token} is not a JSON number")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text} is beyond the range of a float")
+    return value
 
 
 def _array(value: Any) -> np.ndarray:

@@ -123,15 +123,16 @@ def _rewritten(tmp_path: Path, change) -> Path:  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize(
     ("change", "fragment"),
     [
-        (lambda d: d["grid"].update(pitch_m=float("nan")), "pitch_m must be a finite length"),
+        (lambda d: d["grid"].update(pitch_m=float("nan")), "NaN is not a JSON number"),
+        (lambda d: d["grid"].update(pitch_m=0.0), "pitch_m must be a finite length"),
         (lambda d: d["grid"].update(pitch_m=-0.008), "pitch_m must be a finite length"),
-        (lambda d: d["grid"].update(origin_m=[0, 0, float("inf")]), "origin_m must be 3 finite"),
+        (lambda d: d["grid"].update(origin_m=[0, 0]), "origin_m must be 3 finite"),
         (lambda d: d["grid"].update(rows=2, cols=3), "grid is 2 x 3 modules"),
         (lambda d: d["grid"].update(rows=float("inf")), "malformed"),
         (lambda d: d.update(version="1"), "version '1' (a str, not an integer)"),
         (lambda d: d.update(version=True), "version True is not supported"),
         (lambda d: d.update(records=[1, 2]), "malformed"),
-        (lambda d: d.update(T_ee_skin=[[float("nan")] * 4] * 4), "non-finite"),
+        (lambda d: d.update(T_ee_skin=[[float("inf")] * 4] * 4), "Infinity is not a JSON number"),
     ],
 )
 def test_malformed_calibration_files_are_format_errors(tmp_path: Path, change, fragment: str) -> None:  # type: ignore[no-untyped-def]
@@ -149,3 +150,21 @@ def test_a_calibration_without_usable_module_is_refused_for_use() -> None:
     dead = base.with_force([ModuleForceModel.uncalibrated()] * 36, np.zeros((36, 4)), ProcedureRecord("", "force-fit"))
     with pytest.raises(NotCalibratedError, match="cal.json: none of the 36 modules"):
         dead.require_usable_forces("cal.json")
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e999"])
+def test_numbers_json_does_not_have_are_refused(tmp_path: Path, token: str) -> None:
+    path = tmp_path / "cal.json"
+    text = json.dumps(nominal_calibration("SK-5C000000").to_dict())
+    path.write_text(text.replace('"pitch_m": 0.008333333333333333', f'"pitch_m": {token}'))
+    assert token in path.read_text()
+    with pytest.raises(CalibrationFormatError, match=re.escape(token)):
+        SkinCalibration.load(path)
+
+
+@pytest.mark.parametrize("matrix", [np.zeros((4, 4)), np.diag([2.0, 1.0, 1.0, 1.0]), np.diag([1.0, 1.0, -1.0, 1.0])],
+                         ids=["singular", "scaling", "mirror"])
+def test_a_mounting_that_is_not_rigid_is_refused(tmp_path: Path, matrix: np.ndarray) -> None:
+    path = _rewritten(tmp_path, lambda d: d.update(T_ee_skin=matrix.tolist()))
+    with pytest.raises(CalibrationFormatError, match="not a rigid transform"):
+        SkinCalibration.load(path)
