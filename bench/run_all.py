@@ -28,6 +28,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "recognition": [],
     "exploration": [],
     "calibration": [],
+    "fuzz_files": ["--examples", "200"],
 }
 
 
