@@ -36,8 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     force = sub.add_parser("force", help="fit per-module force models from a recording")
     force.add_argument("--recording", required=True, metavar="FILE", help="force recording (.npz from record-force)")
     force.add_argument("--calibration", metavar="CAL", help="calibration to update (geometry kept); nominal if omitted")
-    force.add_argument("-o", "--output", required=True, metavar="CAL",
-                       help="calibration file to write (.json)")
+    force.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
     force.add_argument("--table", action="store_true", help="print the per-module table")
     force.add_argument("--force", action="store_true",
                        help="replace CAL if it exists (updating --calibration in place needs none)")
@@ -58,8 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="largest in-plane module displacement of the simulated skin"
     )
     geometry.add_argument("--iterations", type=argtypes.positive_int, default=3, help="mirror-balance iterations per module")
-    geometry.add_argument("-o", "--output", required=True, metavar="CAL",
-                          help="calibration file to write (.json)")
+    geometry.add_argument("-o", "--output", required=True, metavar="CAL", help="calibration file to write (.json)")
     geometry.add_argument("--png", metavar="PATH", help="figure of nominal, calibrated (and simulated true) module positions")
     geometry.add_argument("--json", action="store_true", help="machine-readable summary")
     geometry.add_argument("--force", action="store_true",

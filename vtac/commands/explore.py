@@ -23,8 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Press the tactile skin on a grid over the object (Falco et al. 2019, Algorithm 3). "
         "Defaults run on the simulated arm and skin, through the real drivers.",
     )
-    explore.add_argument("-o", "--output", metavar="DIR",
-                         help="session directory (cloud.pcd, contacts.npz, session.mcap)")
+    explore.add_argument("-o", "--output", metavar="DIR", help="session directory (cloud.pcd, contacts.npz, session.mcap)")
     explore.add_argument("--config", metavar="TOML", help="session.toml (see docs/exploration.md)")
     explore.add_argument("--resume", metavar="SESSION", help="continue a session after its last completed vertex")
     explore.add_argument("--object", metavar="NAME", help="built-in object on the simulated table (random for the seed)")
@@ -54,8 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it).",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
-    replay.add_argument("-o", "--output", metavar="CLOUD",
-                        help="cloud file to write (default SESSION/replay.pcd)")
+    replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
     replay.add_argument("--beta", type=argtypes.positive, metavar="N", help="contact threshold in newtons")
     replay.add_argument("--calibration", metavar="CAL", help="recompute forces with this calibration file")
     replay.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
