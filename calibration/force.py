@@ -28,6 +28,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from tokenize import TokenError
 from typing import Any
 
 import numpy as np
@@ -147,8 +148,10 @@ class ForceRecording:
         except CalibrationFormatError:
             raise
         # A damaged archive fails in zipfile or zlib: BadZipFile, an unknown compression method
-        # (NotImplementedError), a flag read as encryption (RuntimeError), a cut stream (EOFError, zlib.error).
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError) as exc:
+        # (NotImplementedError), a flag read as encryption (RuntimeError), a cut stream (EOFError, zlib.error);
+        # a damaged member header in numpy's parser of it as Python (SyntaxError, TokenError).
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError,
+                SyntaxError, TokenError) as exc:
             raise CalibrationFormatError(f"{path}: not a force recording, or a damaged one ({exc})") from exc
         if fields.get("format", np.array("")).shape != () or str(fields.get("format")) != RECORDING_FORMAT:
             raise CalibrationFormatError(f"{path}: not a vtac force recording")

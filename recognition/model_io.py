@@ -35,6 +35,7 @@ import zipfile
 import zlib
 from datetime import datetime, timezone
 from pathlib import Path
+from tokenize import TokenError
 from typing import Any
 
 import numpy as np
@@ -107,8 +108,10 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     except ModelError:
         raise
     # A damaged archive fails in zipfile or zlib: BadZipFile, an unknown compression method
-    # (NotImplementedError), a flag read as encryption (RuntimeError), a cut stream (EOFError, zlib.error).
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error, NotImplementedError, RuntimeError) as exc:
+    # (NotImplementedError), a flag read as encryption (RuntimeError), a cut stream (EOFError, zlib.error);
+    # a damaged member header in numpy's parser of it as Python (SyntaxError, TokenError).
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error, NotImplementedError, RuntimeError,
+            SyntaxError, TokenError) as exc:
         raise ModelError(f"{path}: corrupt or not a vtac model file ({exc})") from None
     if arrays["meta"].dtype != np.uint8 or arrays["meta"].ndim != 1:
         raise ModelError(f"{path}: corrupt model header (an array of {arrays['meta'].dtype}, not of UTF-8 bytes)")

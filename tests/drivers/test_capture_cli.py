@@ -144,7 +144,7 @@ def test_jobs_are_capped_to_the_objects(tmp_path: Path, monkeypatch: pytest.Monk
     import concurrent.futures
 
     from drivers.sim.camera import capture_dataset
-    from recognition.clouds import write_cloud
+    from vtac.commands.capture import write_view
 
     pools: list[int | None] = []
 
@@ -154,8 +154,8 @@ def test_jobs_are_capped_to_the_objects(tmp_path: Path, monkeypatch: pytest.Monk
             super().__init__(max_workers, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", CountingPool)
-    assert capture_dataset({"spanner": None}, tmp_path / "one", write_cloud, n_views=1, n_poses=1, jobs=300) == 1
+    assert capture_dataset({"spanner": None}, tmp_path / "one", write_view, n_views=1, n_poses=1, jobs=300) == 1
     assert pools == []  # one object: captured in this process
     objects = {"spanner": None, "small_tape": None}
-    assert capture_dataset(objects, tmp_path / "two", write_cloud, n_views=1, n_poses=1, jobs=300) == 2
+    assert capture_dataset(objects, tmp_path / "two", write_view, n_views=1, n_poses=1, jobs=300) == 2
     assert pools == [2]

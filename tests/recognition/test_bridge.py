@@ -146,7 +146,8 @@ def test_a_cloud_too_small_for_the_bridge_is_a_one_line_error_naming_it(
     target = tmp_path / "tactile"
     shutil.copytree(cell / "tactile", target)
     bad = target / "tower" / "bad.xyz"
-    bad.write_text("0.5 0.0 0.01\n" * 12)  # twelve identical points: nothing to explore, no outline
+    # twelve points within half a millimetre: a shape to recognition.cloud_checks, one touched place to touch-shape
+    bad.write_text("".join(f"{0.5 + 0.0002 * (i % 3)} {0.0002 * (i // 3)} 0.01\n" for i in range(12)))
     code = main(["evaluate", "--pipeline", "touch-bridge", "--source", str(cell / "visual"), "--target", str(target),
                  "--no-cache", "--workers", "1"])
     err = capsys.readouterr().err.strip().splitlines()

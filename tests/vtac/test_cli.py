@@ -79,13 +79,27 @@ def test_missing_file_exit_2(tmp_path: Path) -> None:
 
 
 def test_os_errors_name_the_path_without_errno_wording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    cloud = write_cloud(tmp_path / "c.npy", np.random.default_rng(0).uniform(0, 0.05, (200, 3)))
     blocker = tmp_path / "afile"
     blocker.write_text("x")
-    assert main(["equalize", str(cloud), str(blocker / "out.pcd")]) == 2
+    assert main(["calibrate", "show", str(blocker / "cal.json")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"vtac equalize: error: {blocker}: exists as a file where a directory is needed"
-    assert main(["equalize", str(cloud), str(blocker / "sub" / "out.pcd")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err == f"vtac equalize: error: {blocker / 'sub'}: {blocker} is a file, not a directory"
-    assert "Errno" not in err and blocker.read_text() == "x"
+    assert err == f"vtac calibrate: error: {blocker / 'cal.json'}: {blocker} is a file, not a directory"
+    assert main(["calibrate", "show", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == f"vtac calibrate: error: {tmp_path}: is a directory, not a file"
+    assert main(["calibrate", "show", str(tmp_path / "missing.json")]) == 2
+    assert capsys.readouterr().err.strip() == f"vtac calibrate: error: {tmp_path / 'missing.json'}: no such file or directory"
+
+
+def test_os_error_messages(tmp_path: Path) -> None:
+    import errno
+    import os
+
+    from vtac.cli import os_error_message
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    exists = FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(blocker))
+    assert os_error_message(exists) == f"{blocker}: exists as a file where a directory is needed"
+    moved = OSError(errno.EXDEV, os.strerror(errno.EXDEV), "a", None, "b")
+    assert os_error_message(moved) == "a -> b: invalid cross-device link"
+    assert os_error_message(OSError("plain")) == "plain"
