@@ -87,3 +87,17 @@ def test_parser_constants_match_the_libraries() -> None:
     assert calibrate.FULL_SCALE_NORMAL_N == FULL_SCALE_NORMAL_N
     assert calibrate.MIN_TARE_FRAMES == TareConfig().min_frames
     assert calibrate.N_MODULES == N_MODULES
+
+
+def test_the_rate_range_is_the_skin_configs() -> None:
+    from drivers.errors import ConfigError
+    from drivers.skin.config import SkinConfig
+    from vtac.commands.skin import RATE_HZ
+
+    for rate in (1, 2000):
+        assert RATE_HZ(str(rate)) == SkinConfig(type="sim", rate_hz=rate).rate_hz
+    for rate in (0, 2001):
+        with pytest.raises(argparse.ArgumentTypeError):
+            RATE_HZ(str(rate))
+        with pytest.raises(ConfigError):
+            SkinConfig(type="sim", rate_hz=rate)
