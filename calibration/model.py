@@ -630,6 +630,9 @@ def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
     stats = None
     s = data.get("stats")
     if s is not None:
+        for name in ("rmse_n", "r2", "heldout_rmse_n", "full_scale_n"):
+            if not isinstance(s[name], list) or len(s[name]) != len(FORCE_AXES):
+                raise CalibrationFormatError(f"force model stats {name} must hold one value per axis {FORCE_AXES}")
         stats = FitStatistics(
             rmse_n=_unfinite(s["rmse_n"]),  # type: ignore[arg-type]
             r2=_unfinite(s["r2"]),  # type: ignore[arg-type]

@@ -168,3 +168,12 @@ def test_a_mounting_that_is_not_rigid_is_refused(tmp_path: Path, matrix: np.ndar
     path = _rewritten(tmp_path, lambda d: d.update(T_ee_skin=matrix.tolist()))
     with pytest.raises(CalibrationFormatError, match="not a rigid transform"):
         SkinCalibration.load(path)
+
+
+def test_force_statistics_of_the_wrong_length_are_refused(tmp_path: Path, fitted: SkinCalibration) -> None:
+    data = fitted.to_dict()
+    data["force_models"][3]["stats"]["r2"] = []
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(CalibrationFormatError, match="stats r2 must hold one value per axis"):
+        SkinCalibration.load(path)
