@@ -39,6 +39,7 @@ from calibration.errors import (
     UnsupportedVersionError,
 )
 from drivers.skin.base import (
+    COUNTS_MAX,
     DEFAULT_T_EE_SKIN,
     MODULE_PITCH_M,
     N_CHANNELS,
@@ -53,6 +54,7 @@ FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 CALIBRATION_DIR_ENV = "VTAC_CALIBRATION_DIR"
 FORCE_AXES = ("Fx", "Fy", "Fz")
+_MAX_REACH_M = 1.0  # metres from the flange: the skin's modules and its mounting lie within centimetres of it
 
 
 def utc_now() -> str:
@@ -298,8 +300,16 @@ class SkinCalibration:
             raise CalibrationFormatError("T_ee_skin is not a rigid transform (a rotation and a translation)")
         _check_shape("module_positions_ee", self.module_positions_ee, (n, 3))
         _check_shape("module_normals_ee", self.module_normals_ee, (n, 3))
+        # The skin sits on the flange: a module or mounting a metre away is a damaged file, not a calibration.
+        reach = max(float(np.abs(self.module_positions_ee).max()), float(np.abs(self.T_ee_skin[:3, 3]).max()))
+        if reach > _MAX_REACH_M:
+            raise CalibrationFormatError(f"module positions or mounting {reach:.3g} m from the flange (at most {_MAX_REACH_M} m)")
+        if not np.allclose(np.linalg.norm(self.module_normals_ee, axis=1), 1.0, atol=1e-6):
+            raise CalibrationFormatError("module_normals_ee are not unit vectors")
         if self.tare_counts is not None:
             _check_shape("tare_counts", self.tare_counts, (n, N_CHANNELS))
+            if np.any((self.tare_counts < 0) | (self.tare_counts > COUNTS_MAX)):
+                raise CalibrationFormatError(f"tare_counts outside the ADC's 0..{COUNTS_MAX} counts")
         if self.force_models is not None and len(self.force_models) != n:
             raise CalibrationFormatError(f"force_models has {len(self.force_models)} entries, expected {n}")
         if not self.serial_number:

@@ -133,6 +133,9 @@ def _rewritten(tmp_path: Path, change) -> Path:  # type: ignore[no-untyped-def]
         (lambda d: d.update(version=True), "version True is not supported"),
         (lambda d: d.update(records=[1, 2]), "malformed"),
         (lambda d: d.update(T_ee_skin=[[float("inf")] * 4] * 4), "Infinity is not a JSON number"),
+        (lambda d: d["module_positions_ee"].__setitem__(5, [1e308, 0.0, 0.0]), "1e+308 m from the flange"),
+        (lambda d: d["module_normals_ee"].__setitem__(5, [0.0, 0.0, 2.0]), "not unit vectors"),
+        (lambda d: d.update(tare_counts=[[-1.0] * 4] * 36), "tare_counts outside"),
     ],
 )
 def test_malformed_calibration_files_are_format_errors(tmp_path: Path, change, fragment: str) -> None:  # type: ignore[no-untyped-def]
