@@ -54,6 +54,7 @@ FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
 CALIBRATION_DIR_ENV = "VTAC_CALIBRATION_DIR"
 FORCE_AXES = ("Fx", "Fy", "Fz")
+_MAX_MODEL_DEGREE = 6  # the fit's families go to degree 4 (calibration.force.ForceFitConfig)
 _MAX_REACH_M = 1.0  # metres from the flange: the skin's modules and its mounting lie within centimetres of it
 
 
@@ -668,6 +669,14 @@ def _model_from_dict(data: Mapping[str, Any]) -> ModuleForceModel:
     )
     if model.kind not in MODEL_KINDS:
         raise CalibrationFormatError(f"unknown force model kind {model.kind!r}")
+    # The monomials must be those of the model's family: a stray exponent of 10,000 would overflow every force to NaN.
+    if model.kind == "none":
+        if np.any(exponents != 0):
+            raise CalibrationFormatError("an uncalibrated force model has only the constant term")
+    elif model.degree > _MAX_MODEL_DEGREE or not np.array_equal(exponents, model_exponents(model.kind, model.degree)):
+        raise CalibrationFormatError(
+            f"force model exponents are not those of a {model.kind} model of degree <= {_MAX_MODEL_DEGREE}"
+        )
     for name in ("coefficients", "input_offset", "input_scale", "input_min", "input_max"):
         values = getattr(model, name)
         if values is not None and not np.isfinite(values).all():  # JSON null or NaN: the forces would be NaN

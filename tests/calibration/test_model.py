@@ -180,3 +180,14 @@ def test_force_statistics_of_the_wrong_length_are_refused(tmp_path: Path, fitted
     path.write_text(json.dumps(data))
     with pytest.raises(CalibrationFormatError, match="stats r2 must hold one value per axis"):
         SkinCalibration.load(path)
+
+
+@pytest.mark.parametrize(("exponent", "model"), [(10360, 0), (1, 0), (3, 35)])
+def test_force_model_exponents_must_be_their_familys(tmp_path: Path, fitted: SkinCalibration, exponent: int,
+                                                    model: int) -> None:
+    data = fitted.to_dict()
+    data["force_models"][model]["exponents"][1][0] += exponent  # 10,360 overflowed every force of the frame to NaN
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(CalibrationFormatError, match="exponents are not those of"):
+        SkinCalibration.load(path)
