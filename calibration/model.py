@@ -296,8 +296,9 @@ class SkinCalibration:
         _check_shape("T_ee_skin", self.T_ee_skin, (4, 4))
         rotation = self.T_ee_skin[:3, :3]
         # A mounting is a rigid motion: anything else (a singular matrix) would scale or fold the module positions.
-        if not (np.allclose(self.T_ee_skin[3], [0.0, 0.0, 0.0, 1.0]) and np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6)
-                and np.linalg.det(rotation) > 0):
+        with np.errstate(over="ignore", invalid="ignore"):  # entries near the float limit: simply not a rotation
+            orthonormal = np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6)
+        if not (np.allclose(self.T_ee_skin[3], [0.0, 0.0, 0.0, 1.0]) and orthonormal and np.linalg.det(rotation) > 0):
             raise CalibrationFormatError("T_ee_skin is not a rigid transform (a rotation and a translation)")
         _check_shape("module_positions_ee", self.module_positions_ee, (n, 3))
         _check_shape("module_normals_ee", self.module_normals_ee, (n, 3))
