@@ -7,14 +7,14 @@ simulated world, through the real drivers and protocols:
    objects (views over two placements each, clouds in the camera's frame);
 2. the simulated arm and skin explore every object a few times, at random
    poses, giving unlabelled tactile clouds; four models are trained:
-   ``touch-bridge`` (:mod:`recognition.bridge`: the visual clouds explored
+   ``touch-bridge-gfk`` (:mod:`recognition.bridge`: the visual clouds explored
    virtually by the cell's skin on the live sessions' grid, metric touch-shape
-   features, RBF SVM; visual clouds only), the improved ``tl-cmr-plus``
+   features, a GFK fitted with the unlabelled touches, RBF SVM), the improved ``tl-cmr-plus``
    (:mod:`recognition.improved`), and for the paper-style comparison the seed's
    CMR (visual clouds only) and the seed's TL-CMR (CLUE + GFK, with the
    unlabelled tactile clouds);
 3. the chosen object is put on the table at a new pose and explored once more as
-   a live session; every model recognises its cloud (``touch-bridge`` is the answer);
+   a live session; every model recognises its cloud (``touch-bridge-gfk`` is the answer);
 4. a report (Markdown and HTML, PNG figures) is written.
 
 Every cloud carries its geometry (:class:`recognition.geometry.CloudGeometry`): a
@@ -56,7 +56,7 @@ SEED_FIGURES = {
 }
 
 #: the demo's models; the first is the one whose answer the live recognition gives
-MODELS = ("touch-bridge", "tl-cmr-plus", "cmr", "tl-cmr")
+MODELS = ("touch-bridge-gfk", "tl-cmr-plus", "cmr", "tl-cmr")
 PRIMARY_MODEL = MODELS[0]
 
 STEP_CAMERA = "camera: visual dataset"
@@ -159,17 +159,22 @@ def live_cell_geometry(step: float) -> Any:
     return cloud_geometry(config, TableFit(np.zeros(0, dtype=bool), None, None, "none"))
 
 
-def bridge_config(step: float) -> Any:
+def bridge_config(step: float, dimension: int | None = None) -> Any:
     """touch-bridge adapted to the cell of the clouds it recognises: the live sessions' skin, press and ``step`` grid.
 
     The unlabelled touches may be on a coarser grid than the live session; the visual clouds are explored
     virtually on the grid of the cloud to recognise, so ``grid_step`` is the live one, set explicitly (the
     adaptation keeps an explicit parameter), and the skin's layout, contact threshold and press policy come from
-    the live session's geometry (:func:`recognition.bridge.adapt_to_targets`).
+    the live session's geometry (:func:`recognition.bridge.adapt_to_targets`). The GFK's subspace dimension is
+    :data:`recognition.bridge.GFK_DIMENSION`, or the demo's ``dimension`` when smaller.
     """
+    from recognition.bridge import GFK_DIMENSION
     from recognition.pipeline import make_config, pipeline_entry
 
-    config = make_config("touch-bridge", descriptor_params={"grid_step": float(step)})
+    config = make_config(
+        "touch-bridge-gfk", descriptor_params={"grid_step": float(step)},
+        transfer_params={"n_components": min(GFK_DIMENSION, dimension or GFK_DIMENSION)},
+    )
     return pipeline_entry(config.type).adapt(config, [live_cell_geometry(step)])
 
 
@@ -180,7 +185,7 @@ def model_configs(dimension: int = 27, step: float = 0.01) -> dict[str, Any]:
     from recognition.pipeline import make_config
 
     return {
-        "touch-bridge": bridge_config(step),
+        "touch-bridge-gfk": bridge_config(step, dimension),
         "tl-cmr-plus": plus_config(transfer_params={"n_components": dimension}),
         "cmr": make_config("cmr"),
         "tl-cmr": make_config("tl-cmr", transfer_params={"n_components": dimension}),
@@ -601,9 +606,10 @@ class Demo:
         plus_config = configs["tl-cmr-plus"]
         plus = evaluate_config(plus_config, X_source[plus_config.descriptor], y_source, X_target[plus_config.descriptor],
                                y_target, seed=s.seed)
-        # touch-bridge, the demo's answer: fitted on the visual clouds alone (explored virtually on the live grid),
+        # touch-bridge-gfk, the demo's answer: the visual clouds explored virtually on the live grid, a GFK fitted with
+        # the unlabelled touches' features (their labels only score),
         # scored on the unlabelled touches described with their sessions' geometries.
-        bridge_config = configs["touch-bridge"]
+        bridge_config = configs["touch-bridge-gfk"]
         bridge = evaluate_config(bridge_config, X_source[bridge_config.descriptor], y_source,
                                  X_target[bridge_config.descriptor], y_target, seed=s.seed)
         self._step(STEP_TRAINING, 2, 3)

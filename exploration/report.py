@@ -113,13 +113,13 @@ def _ci(row: ComparisonRow) -> str:
 
 #: how the report names each model (:data:`exploration.demo.MODELS`)
 MODEL_TITLES = {
-    "touch-bridge": "touch-bridge",
+    "touch-bridge-gfk": "touch-bridge-gfk",
     "tl-cmr-plus": "tl-cmr-plus",
     "cmr": "CMR (seed)",
     "tl-cmr": "TL-CMR (seed)",
 }
 #: what each model is, in one line
-BRIDGE_WHAT = "touch-bridge: virtual touches, touch-shape, RBF SVM"
+BRIDGE_WHAT = "touch-bridge-gfk: virtual touches, touch-shape, GFK, RBF SVM"
 PLUS_WHAT = "tl-cmr-plus: up frame, CLUE + footprint, GFK, RBF SVM"
 
 
@@ -158,7 +158,7 @@ def _mark(label: str, truth: str) -> str:
 
 #: confusion matrices in the report: (file stem, title)
 CONFUSIONS = (
-    ("touch-bridge", "touch-bridge (virtual touches of the visual clouds, touch-shape, RBF SVM)"),
+    ("touch-bridge-gfk", "touch-bridge-gfk (virtual touches of the visual clouds, touch-shape, GFK d = 10, RBF SVM)"),
     ("tl-cmr-plus", "tl-cmr-plus (up frame, CLUE + footprint, GFK, RBF SVM)"),
     ("cmr", "CMR, the seed's (CLUE, 5-NN)"),
     ("tl-cmr", "TL-CMR, the seed's (CLUE + GFK, RBF SVM)"),
@@ -166,7 +166,7 @@ CONFUSIONS = (
 
 
 def _confusion_cells(result: DemoResult) -> dict[str, Any]:
-    cells = {"touch-bridge": _single(result.bridge), "tl-cmr-plus": _single(result.plus),
+    cells = {"touch-bridge-gfk": _single(result.bridge), "tl-cmr-plus": _single(result.plus),
              "cmr": _cell(result.table, "none", "5nn"), "tl-cmr": _cell(result.table, "gfk", "svm-rbf")}
     return {name: cell for name, cell in cells.items() if cell is not None}
 
@@ -213,13 +213,14 @@ def write_report(result: DemoResult) -> Path:
     n_visual = sum(len(v) for v in result.visual.values())
     n_tactile = sum(len(v) for v in result.tactile.values())
     plus_cell = cells.get("tl-cmr-plus")
-    bridge_cell = cells.get("touch-bridge")
+    bridge_cell = cells.get("touch-bridge-gfk")
     titles = [MODEL_TITLES[m] for m in MODELS]
     note = (
-        "touch-bridge gives the demo's answer. It learns from the visual clouds alone, each explored virtually by "
+        "touch-bridge-gfk gives the demo's answer. It learns from the visual clouds, each explored virtually by "
         f"the cell's skin on the live sessions' {s.step * 100:.1f} cm grid; the tactile clouds are the unlabelled "
-        "target of the transfers (tl-cmr-plus, TL-CMR) and are recognised by every trained model (transductive, as "
-        "in the seed); their labels only score. The seed's figure beside touch-bridge and tl-cmr-plus is its "
+        "target of the transfers (touch-bridge-gfk, tl-cmr-plus, TL-CMR) and are recognised by every trained model "
+        "(transductive, as "
+        "in the seed); their labels only score. The seed's figure beside touch-bridge-gfk and tl-cmr-plus is its "
         "TL-CMR's. The intervals are percentile bootstraps over the scored clouds."
     )
     md = [
@@ -243,7 +244,7 @@ def write_report(result: DemoResult) -> Path:
         result.table.table(),
         "```",
         "",
-        "## touch-bridge on the tactile clouds",
+        "## touch-bridge-gfk on the tactile clouds",
         "",
         "```",
         bridge_cell.summary() if bridge_cell is not None else "-",
@@ -300,7 +301,7 @@ def write_report(result: DemoResult) -> Path:
     body.append(f"</table><p>{html.escape(note)}</p>")
     body.append(f"<h2>Every classifier (the seed's CLUE)</h2><pre>{html.escape(result.table.table())}</pre>")
     if bridge_cell is not None:
-        body.append(f"<h2>touch-bridge on the tactile clouds</h2><pre>{html.escape(bridge_cell.summary())}</pre>")
+        body.append(f"<h2>touch-bridge-gfk on the tactile clouds</h2><pre>{html.escape(bridge_cell.summary())}</pre>")
     if plus_cell is not None:
         body.append(f"<h2>tl-cmr-plus on the tactile clouds</h2><pre>{html.escape(plus_cell.summary())}</pre>")
     body.append("<h2>Live recognitions</h2><ul>")

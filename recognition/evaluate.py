@@ -56,7 +56,7 @@ from recognition.transfer import TRANSFERS, canonical_transfer_name
 from recognition.transfer._base import single_threaded_blas
 
 #: the pipeline ``vtac evaluate`` (without part flags) and ``vtac train`` (with target clouds) use by default
-DEFAULT_PIPELINE = "touch-bridge"
+DEFAULT_PIPELINE = "touch-bridge-gfk"
 #: the best pipeline of the descriptor + transfer family (the previous default), what part flags build on
 SEED_FAMILY_PIPELINE = "tl-cmr-plus"
 #: bootstrap resamples of the confidence intervals

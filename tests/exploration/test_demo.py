@@ -55,7 +55,7 @@ def test_defaults_follow_the_seed_and_quick_does_less(tmp_path: Path) -> None:
 
 
 def test_touch_bridge_is_the_primary_model_beside_the_three_others() -> None:
-    assert MODELS == ("touch-bridge", "tl-cmr-plus", "cmr", "tl-cmr") and PRIMARY_MODEL == "touch-bridge"
+    assert MODELS == ("touch-bridge-gfk", "tl-cmr-plus", "cmr", "tl-cmr") and PRIMARY_MODEL == "touch-bridge-gfk"
 
 
 def test_touch_bridge_is_adapted_to_the_live_grid_and_skin() -> None:
@@ -63,9 +63,10 @@ def test_touch_bridge_is_adapted_to_the_live_grid_and_skin() -> None:
 
     configs = model_configs(27, 0.02)
     assert list(configs) == list(MODELS)
-    bridge = configs["touch-bridge"]
-    assert bridge.type == "touch-bridge" and bridge.descriptor == "touch-shape" and not bridge.equalize
-    assert not pipeline_entry(bridge.type).uses_target  # visual clouds only: the unlabelled touches only score it
+    bridge = configs["touch-bridge-gfk"]
+    assert bridge.type == "touch-bridge-gfk" and bridge.descriptor == "touch-shape" and not bridge.equalize
+    # a GFK fitted with the unlabelled touches' features, d = 10 whatever the one live geometry it is adapted to
+    assert pipeline_entry(bridge.type).uses_target and bridge.transfer == "gfk" and bridge.transfer_params == {"n_components": 10}
     # the live sessions' grid, not the unlabelled touches' coarser one, and the skin the live session reports
     live = live_cell_geometry(0.02)
     assert live.sensor == "skin" and live.grid_step == pytest.approx(0.02) and live.skin is not None
@@ -77,10 +78,10 @@ def test_touch_bridge_is_adapted_to_the_live_grid_and_skin() -> None:
     assert (bridge.descriptor_params["total_force"], bridge.descriptor_params["module_force_max"],
             bridge.descriptor_params["extra_depth"]) == (live.press.total_force, live.press.module_force_max,
                                                          live.press.extra_depth)
-    assert model_configs(27, 0.01)["touch-bridge"].descriptor_params["grid_step"] == pytest.approx(0.01)
+    assert model_configs(27, 0.01)["touch-bridge-gfk"].descriptor_params["grid_step"] == pytest.approx(0.01)
     # adapting it again to coarser touches keeps the live grid
     coarse = CloudGeometry(sensor="skin", skin=live.skin, grid_step=0.03)
-    assert pipeline_entry("touch-bridge").adapt(bridge, [coarse]).descriptor_params["grid_step"] == pytest.approx(0.02)
+    assert pipeline_entry("touch-bridge-gfk").adapt(bridge, [coarse]).descriptor_params["grid_step"] == pytest.approx(0.02)
 
 
 def test_the_models_share_clue_and_describe_each_modality_in_its_frame() -> None:
@@ -227,7 +228,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
 
     [live] = result.live
     assert live.truth == "small_tape" and len(live.cloud) > 0
-    assert set(live.predictions) == {"touch-bridge", "tl-cmr-plus", "cmr", "tl-cmr"}
+    assert set(live.predictions) == {"touch-bridge-gfk", "tl-cmr-plus", "cmr", "tl-cmr"}
     assert live.geometry is not None and live.geometry.sensor == "skin" and live.geometry.grid_step == pytest.approx(0.02)
     for prediction in live.predictions.values():
         assert prediction["label"] in catalog
@@ -247,11 +248,12 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     assert np.isclose(max(again.scores[0]), live.predictions["tl-cmr-plus"]["score"])
     cmr = load_model(tmp_path / "demo" / "models" / "cmr.npz")
     assert cmr.predict([live.cloud]).labels[0] == live.predictions["cmr"]["label"]
-    # touch-bridge: the visual clouds only, explored virtually on the live 2 cm grid; its live answer is what the
-    # saved model recognises from the live cloud and the live session's geometry
-    bridge = load_model(tmp_path / "demo" / "models" / "touch-bridge.npz")
-    assert bridge.config.type == "touch-bridge" and bridge.config.descriptor_params["grid_step"] == pytest.approx(0.02)
-    assert bridge.X_source.shape == (12, SHAPE_DIM) and bridge.X_target is None
+    # touch-bridge-gfk: the visual clouds explored virtually on the live 2 cm grid, a GFK fitted with the unlabelled
+    # touches; its live answer is what the saved model recognises from the live cloud and the live session's geometry
+    bridge = load_model(tmp_path / "demo" / "models" / "touch-bridge-gfk.npz")
+    assert bridge.config.type == "touch-bridge-gfk" and bridge.config.descriptor_params["grid_step"] == pytest.approx(0.02)
+    n_touches = sum(len(v) for v in result.tactile.values())
+    assert bridge.X_source.shape == (12, SHAPE_DIM) and bridge.X_target.shape == (n_touches, SHAPE_DIM)
     # the descriptors computed in the capture jobs are the camera clouds' with the geometries of their sidecars
     from recognition.features import compute_descriptors
     from recognition.pipeline import pipeline_entry
@@ -259,19 +261,19 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     seen = [cloud for name in catalog for cloud in result.visual[name]]
     sidecars = [read_geometry(tmp_path / "demo" / "visual" / name / f"{k:03d}.pcd")
                 for name in catalog for k in range(len(result.visual[name]))]
-    source = pipeline_entry("touch-bridge").make_descriptor(bridge.config, "source")
+    source = pipeline_entry("touch-bridge-gfk").make_descriptor(bridge.config, "source")
     assert source.sensor == "camera" and source.grid_step == pytest.approx(0.02)
     assert np.allclose(compute_descriptors(seen, {"touch-shape": source}, geometries=sidecars)["touch-shape"],
                        bridge.X_source)
     again_bridge = bridge.predict([live.cloud], geometries=[live.geometry])
-    assert again_bridge.labels[0] == live.predictions["touch-bridge"]["label"]
-    assert np.isclose(max(again_bridge.scores[0]), live.predictions["touch-bridge"]["score"])
+    assert again_bridge.labels[0] == live.predictions["touch-bridge-gfk"]["label"]
+    assert np.isclose(max(again_bridge.scores[0]), live.predictions["touch-bridge-gfk"]["score"])
 
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert summary["n_visual"] == 12 and summary["n_tactile"] == 6
-    assert summary["models"] == ["touch-bridge", "tl-cmr-plus", "cmr", "tl-cmr"] and summary["primary"] == "touch-bridge"
+    assert summary["models"] == ["touch-bridge-gfk", "tl-cmr-plus", "cmr", "tl-cmr"] and summary["primary"] == "touch-bridge-gfk"
     [bridge_cell] = summary["bridge"]["results"]
-    assert bridge_cell["pipeline"] == "touch-bridge" and bridge_cell["n_scored"] == 6
+    assert bridge_cell["pipeline"] == "touch-bridge-gfk" and bridge_cell["n_scored"] == 6
     assert bridge_cell["ci95"][0] <= bridge_cell["accuracy"] <= bridge_cell["ci95"][1]
     cells = summary["table"]["results"]
     assert {(c["transfer"], c["classifier"]) for c in cells} >= {("none", "5nn"), ("gfk", "svm-rbf"), ("gfk", "3nn")}
@@ -283,27 +285,27 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     seed_rows = [row for row in summary["comparison"] if row["seed"] is not None]
     assert [row["seed"] for row in seed_rows] == [0.947, 0.947, 0.773, 0.947, 0.893, 0.987]
     # touch-bridge first, then tl-cmr-plus, then the seed's
-    assert seed_rows[0]["what"].startswith("touch-bridge") and seed_rows[0]["ours"] == bridge_cell["accuracy"]
+    assert seed_rows[0]["what"].startswith("touch-bridge-gfk") and seed_rows[0]["ours"] == bridge_cell["accuracy"]
     assert seed_rows[1]["what"].startswith("tl-cmr-plus") and seed_rows[1]["ours"] == plus_cell["accuracy"]
     assert seed_rows[2]["what"].startswith("CMR (seed)") and seed_rows[3]["what"].startswith("TL-CMR (seed)")
     live_rows = [row["what"] for row in summary["comparison"] if row["what"].startswith("live sessions")]
-    assert live_rows == [f"live sessions (1): {m}" for m in ("touch-bridge", "tl-cmr-plus", "CMR (seed)", "TL-CMR (seed)")]
+    assert live_rows == [f"live sessions (1): {m}" for m in ("touch-bridge-gfk", "tl-cmr-plus", "CMR (seed)", "TL-CMR (seed)")]
     for model in MODELS:
         assert summary["live"][0][model]["label"] == live.predictions[model]["label"]
         assert summary["live_accuracy"][model] == float(live.predictions[model]["label"] == "small_tape")
     assert len(summary["training_sessions"]) == 6 and all(t["vertices"] > 0 for t in summary["training_sessions"])
     md = (tmp_path / "demo" / "summary.md").read_text()
     assert "77.3 %" in md and "small_tape" in md and "tl-cmr-plus" in md
-    assert "| object | touch-bridge | score | tl-cmr-plus | CMR (seed) | TL-CMR (seed) | vertices |" in md
-    assert md.index("## touch-bridge on the tactile clouds") < md.index("## tl-cmr-plus on the tactile clouds")
+    assert "| object | touch-bridge-gfk | score | tl-cmr-plus | CMR (seed) | TL-CMR (seed) | vertices |" in md
+    assert md.index("## touch-bridge-gfk on the tactile clouds") < md.index("## tl-cmr-plus on the tactile clouds")
     live_line = next(line for line in md.splitlines() if line.startswith("| small_tape |"))
-    assert live_line.split(" | ")[1].startswith(live.predictions["touch-bridge"]["label"])
-    assert f"{live.predictions['touch-bridge']['score']:.3f}" in live_line
+    assert live_line.split(" | ")[1].startswith(live.predictions["touch-bridge-gfk"]["label"])
+    assert f"{live.predictions['touch-bridge-gfk']['score']:.3f}" in live_line
     page = (tmp_path / "demo" / "summary.html").read_text()
-    assert page.index("touch-bridge on the tactile clouds") < page.index("tl-cmr-plus on the tactile clouds")
-    assert f"small_tape: touch-bridge {live.predictions['touch-bridge']['label']}" in page
+    assert page.index("touch-bridge-gfk on the tactile clouds") < page.index("tl-cmr-plus on the tactile clouds")
+    assert f"small_tape: touch-bridge-gfk {live.predictions['touch-bridge-gfk']['label']}" in page
     for png in ("overview.png", "visual-small_tape.png", "tactile-small_tape.png", "confusion-cmr.png", "confusion-tl-cmr.png",
-                "confusion-tl-cmr-plus.png", "confusion-touch-bridge.png"):
+                "confusion-tl-cmr-plus.png", "confusion-touch-bridge-gfk.png"):
         data = (tmp_path / "demo" / "figures" / png).read_bytes()
         assert data.startswith(b"\x89PNG") and len(data) > 5000
     for model in MODELS:
@@ -340,7 +342,7 @@ def test_the_printed_result_gives_touch_bridges_answer_with_the_others_beside(
     def cell(transfer: str, classifier: str, accuracy: float) -> SimpleNamespace:
         return SimpleNamespace(transfer=transfer, classifier=classifier, accuracy=accuracy, ci95=(0.5, 1.0))
 
-    answers = {"touch-bridge": "mouse", "tl-cmr-plus": "tape", "cmr": "ruler", "tl-cmr": "holder"}
+    answers = {"touch-bridge-gfk": "mouse", "tl-cmr-plus": "tape", "cmr": "ruler", "tl-cmr": "holder"}
     live = LiveResult("mouse", (0.55, 0.0, 0.0), np.zeros((3, 3)), tmp_path / "live", 12, 1.0, 2.0,
                       {m: {"label": label, "score": 0.25 + k, "scores": {label: 0.25 + k}}
                        for k, (m, label) in enumerate(answers.items())})
@@ -351,7 +353,7 @@ def test_the_printed_result_gives_touch_bridges_answer_with_the_others_beside(
             table=SimpleNamespace(results=[cell("none", "5nn", 0.4), cell("gfk", "svm-rbf", 0.5), cell("gfk", "3nn", 0.6)]),
             monomodal=SimpleNamespace(results=[cell("none", "svm-rbf", 0.9)], folds=4),
             plus=SimpleNamespace(results=[cell("gfk", "svm-rbf", 0.7)]),
-            bridge=SimpleNamespace(results=[cell("none", "svm-rbf", 0.8)]),
+            bridge=SimpleNamespace(results=[cell("gfk", "svm-rbf", 0.8)]),
             timings={"total": 1.0},
         )
         result.report = self.settings.output / "summary.md"
@@ -360,12 +362,12 @@ def test_the_printed_result_gives_touch_bridges_answer_with_the_others_beside(
     monkeypatch.setattr(Demo, "run", run)
     assert main(["demo", "--object", "mouse", "--quick", "-o", str(tmp_path / "out")]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].split() == ["touched", "mouse", "recognised", "mouse", "(score", "0.250,", "correct;", "touch-bridge)",
+    assert lines[0].split() == ["touched", "mouse", "recognised", "mouse", "(score", "0.250,", "correct;", "touch-bridge-gfk)",
                                 "tl-cmr-plus:", "tape,", "CMR", "(seed):", "ruler,", "TL-CMR", "(seed):", "holder"]
     rows = [line for line in lines[2:] if line and not line.startswith("report:")]
-    assert rows[0].startswith("touch-bridge:") and "80.0 %" in rows[0]
+    assert rows[0].startswith("touch-bridge-gfk:") and "80.0 %" in rows[0]
     assert rows[1].startswith("tl-cmr-plus:") and "70.0 %" in rows[1]
     assert rows[2].startswith("CMR (seed)") and "40.0 %" in rows[2]
     assert [row.split(":")[1].split()[0] for row in rows if row.startswith("live sessions")] == [
-        "touch-bridge", "tl-cmr-plus", "CMR", "TL-CMR"]
+        "touch-bridge-gfk", "tl-cmr-plus", "CMR", "TL-CMR"]
     assert "100.0 %" in rows[-4] and rows[-3].rstrip().endswith("0.0 %")

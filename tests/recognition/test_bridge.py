@@ -83,7 +83,7 @@ def test_touch_bridge_trains_recognises_and_evaluates_through_the_commands(
         == 0
     )
     captured = capsys.readouterr()
-    assert "touch-bridge" in captured.out and "skin and grid" in captured.err
+    assert "touch-bridge-gfk touch-shape + gfk + svm-rbf, 3 classes, 12 source / 3 target clouds" in captured.out
     from recognition.model_io import load_model
 
     assert load_model(model).config.descriptor_params["grid_step"] == pytest.approx(0.02)  # adapted to the cell
@@ -108,7 +108,7 @@ def test_touch_bridge_trains_recognises_and_evaluates_through_the_commands(
         == 0
     )
     result = json.loads(capsys.readouterr().out)["results"][0]
-    assert result["pipeline"] == "touch-bridge" and result["accuracy"] == 1.0
+    assert result["pipeline"] == "touch-bridge-gfk" and result["accuracy"] == 1.0
 
 
 def test_touch_bridge_without_sidecars_still_recognises(cell: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

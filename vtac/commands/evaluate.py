@@ -14,7 +14,7 @@ if TYPE_CHECKING:
 
 # Written out here so that building the parser imports no numerical library; equal to
 # recognition.evaluate.DEFAULT_PIPELINE and BOOTSTRAP_RESAMPLES (a test checks it).
-DEFAULT_PIPELINE = "touch-bridge"
+DEFAULT_PIPELINE = "touch-bridge-gfk"
 BOOTSTRAP_RESAMPLES = 2000
 
 

@@ -19,7 +19,9 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
 
 # Written out here so that building the parser imports no numerical library; equal to
 # recognition.evaluate.DEFAULT_PIPELINE (a test checks it).
-DEFAULT_PIPELINE = "touch-bridge"
+DEFAULT_PIPELINE = "touch-bridge-gfk"
+#: the default without target clouds: the same bridge, source only
+SOURCE_ONLY_PIPELINE = "touch-bridge"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -28,8 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"train a recognition model (default {DEFAULT_PIPELINE}) from dataset directories",
         description="Train on labelled source clouds DIR/<label>/*.pcd (visual) and, for pipelines with a transfer, "
         "unlabelled target clouds (tactile; their folder names are not used). Default pipeline: "
-        f"{DEFAULT_PIPELINE} (source only; with --target it reads the cell's skin and grid from the tactile clouds' "
-        "geometry sidecars). With --descriptor or --transfer and no --pipeline, the seed's family: tl-cmr-plus when "
+        f"{DEFAULT_PIPELINE} with --target (the cell's skin, press and grid read from the tactile clouds' geometry "
+        f"sidecars, a GFK fitted with them), {SOURCE_ONLY_PIPELINE} without (source only, the nominal cell). With --descriptor or --transfer and no --pipeline, the seed's family: tl-cmr-plus when "
         "--target is given (it fits its transfer on the target clouds), cmr without --target or with --transfer none. "
         "--descriptor/--transfer/--classifier replace the pipeline's parts. "
         "Writes a model file (.npz + JSON header, no pickle).",
@@ -37,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset (visual clouds)")
     train.add_argument("--target", metavar="DIR", help="target dataset (tactile clouds), used unlabelled to fit the transfer")
     train.add_argument("--pipeline", default=None,
-                       help=f"named pipeline: {DEFAULT_PIPELINE} (default), tl-cmr-plus, tl-cmr, cmr (with --descriptor or "
+                       help=f"named pipeline: {DEFAULT_PIPELINE} (default with --target), {SOURCE_ONLY_PIPELINE} (default "
+                       "without), tl-cmr-plus, tl-cmr, cmr (with --descriptor or "
                        "--transfer and no --pipeline: tl-cmr-plus with --target, cmr without it or with --transfer none)")
     train.add_argument("--descriptor", default=None, help="esf, shot, clue, ... (default: the pipeline's)")
     train.add_argument("--transfer", default=None, help="none, pca, tca, sa, gfk (default: the pipeline's)")
@@ -76,7 +79,7 @@ def run_train(args: argparse.Namespace) -> int:
     check_output(args.output, overwrite=args.force)  # before the clouds are read and described
     pipeline = args.pipeline
     if pipeline is None and args.descriptor is None and args.transfer is None:
-        pipeline = default_pipeline
+        pipeline = default_pipeline if args.target is not None else SOURCE_ONLY_PIPELINE
     elif pipeline is None:
         # the seed's family of parts: a transfer needs the unlabelled target clouds; without them (or without a
         # transfer) the source-only CMR
