@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Train on labelled source clouds DIR/<label>/*.pcd (visual) and, for pipelines with a transfer, "
         "unlabelled target clouds (tactile; their folder names are not used). Default pipeline: "
         f"{DEFAULT_PIPELINE} with --target (the cell's skin, press and grid read from the tactile clouds' geometry "
-        f"sidecars, a GFK fitted with them), {SOURCE_ONLY_PIPELINE} without (source only, the nominal cell). With --descriptor or --transfer and no --pipeline, the seed's family: tl-cmr-plus when "
+        f"sidecars, a GFK fitted with them), {SOURCE_ONLY_PIPELINE} without (source only, the nominal cell). "
+        "With --descriptor or --transfer and no --pipeline, the seed's family: tl-cmr-plus when "
         "--target is given (it fits its transfer on the target clouds), cmr without --target or with --transfer none. "
         "--descriptor/--transfer/--classifier replace the pipeline's parts. "
         "Writes a model file (.npz + JSON header, no pickle).",
