@@ -99,6 +99,19 @@ class CloudGeometry:
     press: PressPolicy | None = None
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
+    @classmethod
+    def of_camera_view(
+        cls, frame: str, table_normal: Any, table_offset: float, T_frame_camera: Any
+    ) -> CloudGeometry:
+        """A camera cloud's geometry: its frame, the table plane removed from it (unit normal toward the camera, offset)
+        and the camera's pose in that frame (4 x 4; the identity for a camera-frame cloud)."""
+        pose = np.asarray(T_frame_camera, dtype=np.float64)
+        return cls(
+            sensor="camera", frame=frame, up=tuple(float(v) for v in table_normal),  # type: ignore[arg-type]
+            table_offset=float(table_offset), sensor_position=tuple(float(v) for v in pose[:3, 3]),  # type: ignore[arg-type]
+            sensor_pose=tuple(tuple(float(v) for v in row) for row in pose),
+        )
+
     @property
     def has_table(self) -> bool:
         return self.up is not None and self.table_offset is not None

@@ -107,6 +107,11 @@ def estimate_up(
     normals = normals[np.isfinite(normals).all(axis=1)]
     if len(normals) == 0:
         return up
+    return refine_by_cone(normals, up, cone_deg, iterations)
+
+
+def refine_by_cone(normals: np.ndarray, up: np.ndarray, cone_deg: float, iterations: int) -> np.ndarray:
+    """The mean of the unit ``normals`` within ``cone_deg`` of ``up``, recentred ``iterations`` times (a mode finder)."""
     cos_cone = np.cos(np.radians(cone_deg))
     for _ in range(iterations):
         inside = normals @ up >= cos_cone

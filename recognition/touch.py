@@ -32,6 +32,7 @@ from scipy import ndimage
 
 from recognition.errors import RecognitionError
 from recognition.geometry import CloudGeometry, PressPolicy, SkinGeometry
+from recognition.modality import refine_by_cone
 from recognition.normals import estimate_normals
 
 
@@ -85,15 +86,7 @@ def estimate_up_robust(
         up = np.linalg.svd(centred, full_matrices=False)[2][-1]
         return up if up @ toward_sensor >= 0 else -up
     up = candidates.mean(axis=0)
-    up /= np.linalg.norm(up)
-    cos_cone = math.cos(math.radians(cone_deg))
-    for _ in range(iterations):
-        inside = candidates @ up >= cos_cone
-        if inside.sum() < 3:
-            break
-        mean = candidates[inside].sum(axis=0)
-        up = mean / np.linalg.norm(mean)
-    return up
+    return refine_by_cone(candidates, up / np.linalg.norm(up), cone_deg, iterations)
 
 
 def _plane_basis(up: np.ndarray) -> np.ndarray:

@@ -125,16 +125,8 @@ def write_view(path, view, *, overwrite: bool = False) -> None:  # type: ignore[
     from recognition.geometry import CloudGeometry, write_geometry
 
     write_cloud(path, view.points, overwrite=overwrite)
-    geometry = CloudGeometry(
-        sensor="camera",
-        frame=view.frame,
-        up=tuple(float(v) for v in view.table_normal),  # type: ignore[arg-type]
-        table_offset=float(view.table_offset),
-        sensor_position=tuple(float(v) for v in view.sensor_position),  # type: ignore[arg-type]
-        sensor_pose=tuple(
-            tuple(float(v) for v in row) for row in (np.eye(4) if view.frame == "camera" else view.T_base_camera)
-        ),
-    )
+    pose = np.eye(4) if view.frame == "camera" else view.T_base_camera
+    geometry = CloudGeometry.of_camera_view(view.frame, view.table_normal, view.table_offset, pose)
     write_geometry(path, geometry, overwrite=overwrite)
 
 
