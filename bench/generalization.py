@@ -392,7 +392,7 @@ def speed(root: Path, bench: str) -> dict:
     print(f"virtual exploration of {len(times)} visual clouds: median {result['virtual_ms_median']:.1f} ms, "
           f"p95 {result['virtual_ms_p95']:.1f} ms, max {result['virtual_ms_max']:.1f} ms", flush=True)
     n_visual, n_tactile = len(times), len(list_dataset(tactile))
-    for pipeline in ("touch-bridge", "tl-cmr-plus"):
+    for pipeline in ("touch-bridge-gfk", "touch-bridge", "tl-cmr-plus"):
         start = time.monotonic()
         proc = subprocess.run([_vtac(), "evaluate", "--pipeline", pipeline, "--source", str(visual), "--target", str(tactile),
                                "--no-cache", "--quiet", "--json"], capture_output=True, text=True)
@@ -401,8 +401,8 @@ def speed(root: Path, bench: str) -> dict:
         result[f"cold_evaluate_s_{pipeline}"] = round(wall, 1)
         print(f"cold vtac evaluate --pipeline {pipeline}: {n_visual} visual + {n_tactile} tactile clouds in {wall:.1f} s "
               f"(accuracy {accuracy})", flush=True)
-    ratio = result["cold_evaluate_s_tl-cmr-plus"] / max(result["cold_evaluate_s_touch-bridge"], 1e-9)
-    print(f"touch-bridge is {ratio:.1f}x faster than tl-cmr-plus cold", flush=True)
+    ratio = result["cold_evaluate_s_tl-cmr-plus"] / max(result["cold_evaluate_s_touch-bridge-gfk"], 1e-9)
+    print(f"touch-bridge-gfk (the default) is {ratio:.1f}x faster than tl-cmr-plus cold", flush=True)
     return result
 
 
