@@ -39,10 +39,14 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
-from _figures import figure
 
-# This script is named like the package it measures: keep its own folder off the import path.
+# This script is named like the package it measures: keep its own folder off the import path. Its descriptor
+# workers (forkserver) re-run it as their main module with that path, so _figures is imported from its folder
+# explicitly rather than through the path the first run had.
 _HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(_HERE))
+from _figures import figure  # noqa: E402
+
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 PITCH = 0.05 / 6  # skin module pitch (m)
