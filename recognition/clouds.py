@@ -194,8 +194,6 @@ def list_dataset(directory: str | os.PathLike[str]) -> list[tuple[str, Path]]:
     if not root.is_dir():
         raise DatasetError(f"{root}: no such dataset directory")
     pairs: list[tuple[str, Path]] = []
-    from recognition.geometry import is_sidecar
-
     label_dirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not label_dirs:
         raise DatasetError(f"{root}: no label folders (expected {root}/<label>/<cloud>.pcd)")
@@ -203,9 +201,10 @@ def list_dataset(directory: str | os.PathLike[str]) -> list[tuple[str, Path]]:
         files = sorted(p for p in label_dir.iterdir() if p.is_file() and not p.name.startswith("."))
         if not files:
             raise DatasetError(f"{label_dir}: empty class folder")
+        names = {file.name for file in files}
         for file in files:
-            if file.suffix.lower() == ".json" and is_sidecar(file):
-                continue  # the geometry of the cloud beside it (recognition.geometry)
+            if file.suffix.lower() == ".json" and any(f"{file.stem}{suffix}" in names for suffix in CLOUD_SUFFIXES):
+                continue  # the geometry sidecar of the cloud beside it (recognition.geometry)
             if file.suffix.lower() not in CLOUD_SUFFIXES:
                 raise DatasetError(
                     f"{file}: unknown extension {file.suffix!r} in dataset (expected {', '.join(CLOUD_SUFFIXES)})"

@@ -249,11 +249,3 @@ def read_geometry(cloud_path: str | os.PathLike[str]) -> CloudGeometry | None:
         raise CloudError(f"{path}: a cloud geometry file holds one JSON object")
     return CloudGeometry.from_dict(data, str(path))
 
-
-def is_sidecar(path: Path) -> bool:
-    """Whether ``path`` is the geometry sidecar of a cloud beside it (so datasets skip it)."""
-    if path.suffix.lower() != ".json":
-        return False
-    from recognition.clouds import CLOUD_SUFFIXES
-
-    return any(path.with_suffix(suffix).is_file() for suffix in CLOUD_SUFFIXES)
