@@ -80,7 +80,9 @@ def main() -> None:
     from exploration.devices import simulated_devices
     from exploration.session import replay_session, run_session
 
-    config = SessionConfig(seed=args.seed).replace(object__name=args.object, object__pose=(0.55, 0.0, 0.3), grid__step=args.step)
+    config = SessionConfig(seed=args.seed).replace(
+        object__name=args.object, object__pose=(0.55, 0.0, 0.3), grid__step=args.step, table__height=0.0
+    )
     with tempfile.TemporaryDirectory() as directory:
         output = Path(directory) / "session"
         arm_options = None

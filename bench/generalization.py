@@ -116,12 +116,16 @@ def _toml(sections: dict[str, dict[str, float | None]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _session_config(root: Path, spec: BenchSpec) -> Path | None:
-    """The benchmark's session.toml (its press policy and skin), or ``None`` for the defaults."""
-    if not spec.session_toml:
-        return None
+# The benchmarks' cell has its table at a configured height (its sessions were recorded so; a session
+# without a known table finds it by RANSAC instead).
+KNOWN_TABLE: dict[str, dict[str, float | None]] = {"table": {"height": 0.0}}
+
+
+def _session_config(root: Path, spec: BenchSpec) -> Path:
+    """The benchmark's session.toml: the configured table, its press policy and skin."""
     path = root / spec.name / "session.toml"
-    path.write_text(_toml(spec.session_toml))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(_toml({**KNOWN_TABLE, **spec.session_toml}))
     return path
 
 

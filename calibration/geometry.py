@@ -116,28 +116,28 @@ def levelling_rotation(normal_ee: np.ndarray) -> np.ndarray:
     return TOOL_DOWN @ align
 
 
-def fit_plate_heights(
-    poses: np.ndarray, forces: np.ndarray, plate: PlateReference, positions_ee: np.ndarray, config: GeometryConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Module z coordinates (end-effector frame) from plate descents.
+def hertz_zero_crossings(
+    heights: np.ndarray, normal_forces: np.ndarray, fit_force_n: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each module's force would vanish, from a descent onto a rigid flat surface.
 
-    Returns z (36,), fully fitted (36,) bool (own line; the others used the median slope or kept their
-    previous z) and the line fit's residual rms (36,, NaN where not fully fitted).
+    ``heights`` ``(M, K)`` are the modules' estimated points along the pressing axis at the K steps
+    (metres, any origin), ``normal_forces`` ``(M, K)`` their normal forces (N). A Hertzian pad gives
+    ``F^(2/3) = a (c - h)``: fitted by least squares on the readings within ``fit_force_n``, the zero
+    crossing ``c`` is the height at which the module's pad meets the surface unloaded. Modules with fewer
+    than three usable readings (the last to touch a tilted skin) use the median slope of the others.
 
-    For module ``i`` at step ``j`` the height of its estimated point above the plate is
-    ``h_ij = (T_j p_i)_z - plate``; ``F_ij^(2/3) = a_i (c_i - h_ij)`` by least squares, and the zero
-    crossing ``h = c_i`` means the true point is ``c_i`` further along the pressing direction. Modules
-    with fewer than three usable steps (the last to touch a tilted skin) use the median slope of the others.
+    Returns the crossings ``(M,)`` (NaN where a module never read a usable force) and the line fit's
+    residual rms ``(M,)`` in N^(2/3) (NaN where not fitted on its own line).
     """
-    z = positions_ee[:, 2].copy()
-    residual = np.full(N_MODULES, np.nan)
-    lo, hi = config.plate_fit_force_n
-    heights = np.einsum("jk,ik->ij", poses[:, 2, :3], positions_ee) + poses[None, :, 2, 3] - plate.height_m  # (36, K)
-    response = normal_force(forces).T ** (2.0 / 3.0)  # (36, K)
+    n_modules = heights.shape[0]
+    residual = np.full(n_modules, np.nan)
+    lo, hi = fit_force_n
+    response = np.clip(normal_forces, 0.0, None) ** (2.0 / 3.0)
     usable = (response >= lo ** (2.0 / 3.0)) & (response <= hi ** (2.0 / 3.0))
-    slopes = np.full(N_MODULES, np.nan)
-    crossings = np.full(N_MODULES, np.nan)
-    for i in range(N_MODULES):
+    slopes = np.full(n_modules, np.nan)
+    crossings = np.full(n_modules, np.nan)
+    for i in range(n_modules):
         use = usable[i].copy()
         for _ in range(2):  # fit, drop readings far off the line (a disturbed frame), refit
             if use.sum() < 3:
@@ -160,6 +160,25 @@ def fit_plate_heights(
         for k in np.flatnonzero(~np.isfinite(crossings) & usable.any(axis=1)):
             use = usable[k]
             crossings[k] = float(np.mean(heights[k, use] - response[k, use] / common))
+    return crossings, residual
+
+
+def fit_plate_heights(
+    poses: np.ndarray, forces: np.ndarray, plate: PlateReference, positions_ee: np.ndarray, config: GeometryConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Module z coordinates (end-effector frame) from plate descents.
+
+    Returns z (36,), fully fitted (36,) bool (own line; the others used the median slope or kept their
+    previous z) and the line fit's residual rms (36,, NaN where not fully fitted).
+
+    For module ``i`` at step ``j`` the height of its estimated point above the plate is
+    ``h_ij = (T_j p_i)_z - plate``; ``F_ij^(2/3) = a_i (c_i - h_ij)`` by least squares, and the zero
+    crossing ``h = c_i`` means the true point is ``c_i`` further along the pressing direction. Modules
+    with fewer than three usable steps (the last to touch a tilted skin) use the median slope of the others.
+    """
+    z = positions_ee[:, 2].copy()
+    heights = np.einsum("jk,ik->ij", poses[:, 2, :3], positions_ee) + poses[None, :, 2, 3] - plate.height_m  # (36, K)
+    crossings, residual = hertz_zero_crossings(heights, normal_force(forces).T, config.plate_fit_force_n)
     R22 = float(np.mean(poses[:, 2, 2]))
     fitted = np.isfinite(crossings)
     fully_fitted = np.isfinite(residual)

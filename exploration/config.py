@@ -8,6 +8,7 @@ errors, never ignored. Example::
     skin = "sim"                    # sim | serial:URL | can:INTERFACE:CHANNEL
     arm = "sim"                     # sim | fri:HOST:PORT
     calibration = "skin-cal.json"   # optional; nominal module grid and device forces if absent
+    cell_calibration = "cell.json"  # optional; the table plane measured by `vtac calibrate table`
 
     [object]                        # simulated devices only
     name = "spanner"
@@ -27,7 +28,7 @@ errors, never ignored. Example::
     force_limit = 38.0              # abort above this measured force (N)
 
     [table]
-    height = 0.0                    # known table height (m); RANSAC plane if absent
+    height = 0.0                    # known table height (m); else cell_calibration's plane, else RANSAC
 """
 
 from __future__ import annotations
@@ -111,7 +112,10 @@ class PressConfig:
 class TableConfig:
     """The table plane filter: known height, else a RANSAC plane fitted to the tactile points."""
 
-    height: float | None = None  # metres, base frame; the devices' table if known, else RANSAC
+    height: float | None = None  # metres, base frame; else the cell calibration's plane, else RANSAC
+    # The table plane ``n . p + d = 0`` as (nx, ny, nz, d), normal up, metres: what a cell calibration
+    # measured (recorded here by the session, so a replay filters with the same plane).
+    plane: tuple[float, float, float, float] | None = None
     # A module pressed on the table sits below its top by its pad's compression (0.38 mm at beta =
     # 0.8 N, 1.1 mm at 4 N), so with a known height only points this little above it count as table:
     # a 2.5 mm hair clip pressed 1.7 mm into its pads still lies above. Metres.
@@ -136,6 +140,7 @@ class SessionConfig:
     skin: str = "sim"  # sim | serial:URL | can:INTERFACE:CHANNEL
     arm: str = "sim"  # sim | fri:HOST:PORT
     calibration: str | None = None  # calibration file of the skin
+    cell_calibration: str | None = None  # the cell's calibration file (table plane), `vtac calibrate table`
     seed: int = 0
     pacing: bool = False  # simulated arm at real-time pace
     home: tuple[float, float, float] | None = None  # where the end effector waits before and after, metres
@@ -169,6 +174,7 @@ class SessionConfig:
             ((grid.bbox_min is None) == (grid.bbox_max is None), "give both grid.bbox_min and grid.bbox_max, or neither"),
             (table.tolerance > 0, "table.tolerance must be > 0 m"),
             (table.height_tolerance >= 0, "table.height_tolerance must be >= 0 m"),
+            (table.plane is None or _upward_plane(table.plane), "table.plane must be (nx, ny, nz, d) with an upward unit normal"),
             (0.1 <= self.sim.pad_stiffness_scale <= 10.0, "sim.pad_stiffness_scale must be in [0.1, 10]"),
         ]
         for ok, message in checks:
@@ -192,6 +198,11 @@ class SessionConfig:
         for section, values in sections.items():
             top[section] = dataclasses.replace(getattr(self, section), **values)
         return dataclasses.replace(self, **top)
+
+
+def _upward_plane(plane: tuple[float, float, float, float]) -> bool:
+    nx, ny, nz, _ = plane
+    return abs(math.sqrt(nx * nx + ny * ny + nz * nz) - 1.0) < 1e-6 and nz > math.cos(math.radians(45.0))
 
 
 def _numbers(config: Any, prefix: str = "") -> list[tuple[str, float]]:

@@ -302,7 +302,8 @@ def _capture_job(
 
 
 def session_config(name: str, pose: tuple[float, float, float], seed: int, step: float) -> SessionConfig:
-    return SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(grid__step=step)
+    # The demo's cell has its table at a configured height, z = 0 (without one a session finds it by RANSAC).
+    return SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(grid__step=step, table__height=0.0)
 
 
 def _explore_job(

@@ -49,8 +49,9 @@ class Devices:
         and evaluates its own pad model, since it outruns the skin stream's wall-clock rate.
     object_box : Box or None
         The object's region when the devices know it (simulated world), for planning without a box.
-    table_height : float or None
-        Known table height (simulated world), metres.
+    cell : str
+        The cell's name, which a cell calibration file must carry: ``sim`` for the simulated cell, the
+        arm's specification (``fri:HOST:PORT``) for a real one.
     description : dict
         What the session file records about the devices (types, world set-up).
     sim_time : callable or None
@@ -65,7 +66,7 @@ class Devices:
     skin_transport: str = "serial"
     press_measure: SkinMeasure | None = None
     object_box: Box | None = None
-    table_height: float | None = None
+    cell: str = "sim"
     description: dict[str, Any] = field(default_factory=dict)
     sim_time: Callable[[], float] | None = None
     skin_clock_scale: float = 1.0
@@ -218,7 +219,7 @@ def simulated_devices(
     separate = bool(options.get("sim_process"))
     sim_arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)
     arm: Any = sim_arm
-    devices = Devices(arm=arm, skin=None, world=world, table_height=world.table_height, description=description)  # type: ignore[arg-type]
+    devices = Devices(arm=arm, skin=None, world=world, description=description)  # type: ignore[arg-type]
     try:
         force_source: Any = sim_arm.module_forces
         if separate:
@@ -279,7 +280,7 @@ def make_devices(config: SessionConfig) -> Devices:
     from drivers.skin.config import SkinConfig, make_skin
 
     arm = make_arm(ArmConfig(**arm_spec))
-    devices = Devices(arm=arm, skin=None, description={"arm": arm_spec, "skin": skin_spec})  # type: ignore[arg-type]
+    devices = Devices(arm=arm, skin=None, cell=config.arm, description={"arm": arm_spec, "skin": skin_spec})  # type: ignore[arg-type]
     try:
         arm.connect()
         devices._closers.append(arm.close)
@@ -291,5 +292,4 @@ def make_devices(config: SessionConfig) -> Devices:
         raise
     devices.skin = skin
     devices.skin_transport = skin_spec["type"]
-    devices.table_height = config.table.height
     return devices

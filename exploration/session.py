@@ -17,13 +17,14 @@ from __future__ import annotations
 import datetime
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from drivers.arm.base import TOOL_DOWN
 from drivers.errors import DeviceError, SafetyLimitExceeded
 from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
 from exploration.armlog import RecordingArm, ReplayArm, limits_from_dict, limits_to_dict
@@ -106,6 +107,8 @@ class SessionResult:
             "segments": [str(s) for s in self.segments],
             "table_method": self.table_method,
         }
+        if self.table_method in TABLE_NOTES:
+            out["table_note"] = TABLE_NOTES[self.table_method]
         if self.abort is not None:
             out["abort"] = {"reason": self.abort.reason, "vertex": self.abort.vertex, "message": str(self.abort)}
         if self.identical is not None:
@@ -144,6 +147,54 @@ def calibration_from_record(record: dict[str, Any]) -> Any | None:
     return SkinCalibration.from_dict(json.loads(content), source=record.get("source") or "session")
 
 
+def load_cell_table(config: SessionConfig, cell: str, skin_serial: str | None) -> SessionConfig:
+    """The configuration with the cell calibration's table plane recorded in ``table.plane``.
+
+    Unchanged when the configuration already knows the table (``table.height`` or ``table.plane``) or
+    names no cell calibration. A cell calibration of another cell or skin, or one without a table, is an
+    error before any motion.
+    """
+    if config.cell_calibration is None or config.table.height is not None or config.table.plane is not None:
+        return config
+    from calibration.cell import CellCalibration
+    from calibration.errors import NotCalibratedError
+
+    cell_calibration = CellCalibration.load(config.cell_calibration, expected_cell=cell, expected_skin=skin_serial)
+    plane = cell_calibration.table
+    if plane is None:
+        raise NotCalibratedError(f"{config.cell_calibration}: no table plane (run `vtac calibrate table` first)")
+    return config.replace(table__plane=(*(float(v) for v in plane.normal), float(plane.offset)))
+
+
+def skin_mounting(calibration: Any | None) -> np.ndarray:
+    """``T_ee_skin`` (4, 4): the calibration's mounting, else the nominal one."""
+    return np.asarray(getattr(calibration, "T_ee_skin", DEFAULT_T_EE_SKIN), dtype=np.float64)
+
+
+def table_method(config: SessionConfig) -> str:
+    """Where the table filter's plane comes from: ``calibration``, ``config`` or ``ransac``."""
+    if config.table.plane is not None and config.cell_calibration is not None:
+        return "calibration"
+    if config.table.plane is not None or config.table.height is not None:
+        return "config"
+    return "ransac"
+
+
+TABLE_NOTES = {
+    "ransac": "no table calibration and no table.height: the table plane was fitted to the contacts by RANSAC",
+}
+
+
+def table_height_under(config: SessionConfig, xy_min: Sequence[float], xy_max: Sequence[float]) -> float | None:
+    """The highest table z over a base-frame rectangle (m), from ``table.plane`` or ``table.height``."""
+    table = config.table
+    if table.plane is not None:
+        nx, ny, nz, d = table.plane
+        corners = [(x, y) for x in (xy_min[0], xy_max[0]) for y in (xy_min[1], xy_max[1])]
+        return max(-(d + nx * x + ny * y) / nz for x, y in corners)
+    return table.height
+
+
 def resolve_box(config: SessionConfig, devices: Devices | None) -> Box:
     """The object's region: the configured box, else from the visual cloud, else what the devices know."""
     grid = config.grid
@@ -158,16 +209,24 @@ def resolve_box(config: SessionConfig, devices: Devices | None) -> Box:
     if grid.visual_cloud is not None:
         from recognition.clouds import load_points
 
-        table = config.table.height if config.table.height is not None else (devices.table_height if devices else None)
-        box = box_from_cloud(load_points(grid.visual_cloud), margin=grid.margin, table_height=table)
+        points = load_points(grid.visual_cloud)
+        table = table_height_under(config, points[:, :2].min(axis=0), points[:, :2].max(axis=0)) if len(points) else None
+        box = box_from_cloud(points, margin=grid.margin, table_height=table)
         return box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)
     if devices is not None and devices.object_box is not None:
         return devices.object_box.grown(grid.margin)
     raise PlanError("no object box: give grid.bbox_min/bbox_max (and top_z) or grid.visual_cloud")
 
 
-def make_plan(config: SessionConfig, box: Box, table_height: float | None) -> GridPlan:
-    floor = None if table_height is None else table_height - FLOOR_BELOW_TABLE
+def workspace_floor(limits: Any, T_ee_skin: np.ndarray) -> float:
+    """The lowest skin height (base z, m) at which the end effector stays inside the workspace, tool down."""
+    ee_above_skin = -float((TOOL_DOWN @ T_ee_skin[:3, 3])[2])
+    return float(limits.workspace_min[2]) + 0.001 - ee_above_skin
+
+
+def make_plan(config: SessionConfig, box: Box, table_height: float | None, floor_z: float | None = None) -> GridPlan:
+    """The grid over ``box``; presses end ``FLOOR_BELOW_TABLE`` below a known table, else at ``floor_z``."""
+    floor = floor_z if table_height is None else table_height - FLOOR_BELOW_TABLE
     g = config.grid
     return plan_grid(box, step=g.step, clearance=g.clearance, max_depth=config.press.max_depth, order=g.order, floor_z=floor)
 
@@ -497,18 +556,20 @@ def run_session(
     else:
         check_session_output(output_dir, overwrite=overwrite, cloud_name=cloud_name)
         calibration = load_calibration(config.calibration, identity.serial_number)
-        if config.table.height is None and devices.table_height is not None:
-            # The devices know where the table is (the simulated world, or a real rig's configuration):
-            # record it, so the table filter, a replay and a resumption all use this one known plane
-            # instead of a RANSAC guess that takes the lower level of a two-level object for the table.
-            config = config.replace(table__height=float(devices.table_height))
-        plan = make_plan(config, resolve_box(config, devices), config.table.height)
+        # The table as the cell measured it, recorded in the configuration so that the table filter, a
+        # replay and a resumption all use this one plane instead of a RANSAC guess that takes the lower
+        # level of a two-level object for the table.
+        config = load_cell_table(config, devices.cell, identity.serial_number)
+        box = resolve_box(config, devices)
+        # Without a known table, presses may go as deep as the workspace lets the arm (the press stops on force).
+        floor = workspace_floor(devices.arm.limits, skin_mounting(calibration))
+        plan = make_plan(config, box, table_height_under(config, box.xy_min, box.xy_max), floor)
         path = output_dir / "session.mcap"
         first_vertex = 0
         world = devices.description.get("world")
         if world and "object" in world:  # record the resolved object so a resumption rebuilds the same world
             config = config.replace(object=ObjectConfig(world["object"], tuple(world["pose"])))  # type: ignore[arg-type]
-    T_ee_skin = np.asarray(getattr(calibration, "T_ee_skin", DEFAULT_T_EE_SKIN), dtype=np.float64)
+    T_ee_skin = skin_mounting(calibration)
     positions = module_positions_ee(calibration, T_ee_skin)
     check_workspace(plan, devices.arm.limits, T_ee_skin)
     if calibration is not None and getattr(calibration, "has_force", False):
@@ -642,7 +703,7 @@ def run_session(
         segments=session_segments(output_dir),
         cloud_points=cloud,
         geometry=geometry,
-        table_method=fit.method,
+        table_method=table_method(config),
         abort=abort,
     )
 
@@ -740,7 +801,7 @@ def replay_session(
         session=recorded.segments[0],
         segments=recorded.segments,
         cloud_points=cloud,
-        table_method=fit.method,
+        table_method=table_method(config),
         identical=identical if beta is None and calibration is None else None,
         damage=recorded.damage,
     )

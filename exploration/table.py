@@ -1,9 +1,9 @@
 """The table plane filter: tactile points pressed on the table are not the object.
 
-With a known table height (configuration, or the devices' own table), every point
-below that height or at most ``height_tolerance`` above it is table: a module pressed
-on the table reads its contact below the table top, by its pad's compression.
-Without one, the table is found as a plane by RANSAC: the lowest near-horizontal
+With a known table plane (a cell calibration's, :mod:`calibration.table`) or height
+(configuration), every point below it or at most ``height_tolerance`` above it is
+table: a module pressed on the table reads its contact below the table top, by its
+pad's compression. Without either, the table is found as a plane by RANSAC: the lowest near-horizontal
 plane that holds a sizeable share of the points. The lowest, because the top of a
 flat object is a horizontal plane too, and often the larger one.
 """
@@ -28,7 +28,7 @@ class TableFit:
     keep: np.ndarray
     normal: np.ndarray | None
     offset: float | None
-    method: str  # "height", "ransac" or "none"
+    method: str  # "plane", "height", "ransac" or "none" (RANSAC found no table)
 
 
 def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -88,6 +88,9 @@ def remove_table(points: np.ndarray, config: TableConfig, seed: int = 0) -> Tabl
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) == 0:
         return TableFit(np.zeros(0, dtype=bool), None, None, "none")
+    if config.plane is not None:
+        normal, offset = np.asarray(config.plane[:3], dtype=np.float64), float(config.plane[3])
+        return TableFit(points @ normal + offset > config.height_tolerance, normal, offset, "plane")
     if config.height is not None:
         keep = points[:, 2] > config.height + config.height_tolerance
         return TableFit(keep, np.array([0.0, 0.0, 1.0]), -float(config.height), "height")

@@ -16,7 +16,10 @@ POSES = {"hairpin": (0.55, 0.02, 0.3), "allen_key": (0.52, -0.03, 1.2), "small_t
 
 
 def session_config(name: str, seed: int = 5, **changes: object) -> SessionConfig:
-    config = SessionConfig(seed=seed).replace(object__name=name, object__pose=POSES[name], grid__step=0.02)
+    # The table height is configured, as on a rig whose table is known (the simulated table is at z = 0).
+    config = SessionConfig(seed=seed).replace(
+        object__name=name, object__pose=POSES[name], grid__step=0.02, table__height=0.0
+    )
     return config.replace(**changes) if changes else config
 
 

@@ -40,12 +40,11 @@ def test_session_through_the_fri_driver(tmp_path: Path) -> None:
                 arm=fri,
                 skin=skin,
                 object_box=Box((low[0], low[1]), (high[0], high[1]), high[2]),
-                table_height=0.0,
                 description={"arm": {"type": "fri"}, "skin": {"type": "sim"}},
                 sim_time=lambda: sim.time_s,
             )
             # The FRI arm evaluates the skin stop conditions on the skin driver's frames, as with a real robot.
-            result = run_session(SessionConfig(seed=1).replace(grid__step=0.03), devices, tmp_path)
+            result = run_session(SessionConfig(seed=1).replace(grid__step=0.03, table__height=0.0), devices, tmp_path)
     finally:
         fri.close()
         krc.stop()

@@ -162,8 +162,8 @@ def test_table_contacts_are_filtered_by_a_known_height_and_by_ransac(tmp_path: P
     # A light beta and a grid reaching past the tape: presses beside it end on the table with contacts.
     config = session_config("small_tape", grid__step=0.03, grid__margin=0.02, press__beta=0.12)
     result = run_simulated(config, tmp_path)
-    # The simulated devices know their table: the session records and uses its height.
-    assert result.abort is None and result.table_method == "height" and result.table_points > 20
+    # The configured table height: the session records and uses it.
+    assert result.abort is None and result.table_method == "config" and result.table_points > 20
     recorded = read_recorded_session(tmp_path)
     assert recorded.config.table.height == 0.0
     arrays = np.load(result.contacts_file)  # type: ignore[arg-type]

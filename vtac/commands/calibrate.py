@@ -83,6 +83,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tare.add_argument("--force", action="store_true", help="replace CAL if it exists and is not --calibration")
     tare.set_defaults(func=run_tare)
 
+    table = sub.add_parser(
+        "table", help="touch the bare table at three or more points and fit its plane (a cell calibration)",
+        description="Touch the bare table with the skin at each --at point (default: four corners around the "
+        "exploration area), fit the table plane to where the modules met it, and write the cell calibration.",
+    )
+    table.add_argument("-o", "--output", required=True, metavar="CELL", help="cell calibration file to write (.json)")
+    table.add_argument("--arm", default="sim", metavar="ARM", help="sim (default: a bare simulated table) or fri:HOST:PORT")
+    table.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
+    table.add_argument("--calibration", metavar="CAL", help="skin calibration (module positions, force models)")
+    table.add_argument(
+        "--at", nargs=2, type=argtypes.finite, action="append", metavar=("X", "Y"),
+        help="a touch point (base frame, m), given three or more times; the table there must be clear",
+    )
+    table.add_argument(
+        "--expected-height", type=argtypes.finite, default=0.0, metavar="M",
+        help="roughly where the table top is (base z, m): touches search within 20 mm of it (default 0)",
+    )
+    table.add_argument("--seed", type=argtypes.seed, default=0, help="simulated skin and arm")
+    table.add_argument(
+        "--sim-table-height", type=argtypes.number(-0.01, 0.1, unit="m"), default=0.0, metavar="M",
+        help="simulated cell: the true table height (m), unknown to the procedure",
+    )
+    table.add_argument("--json", action="store_true", help="machine-readable summary")
+    table.add_argument("--force", action="store_true", help="replace CELL if it exists")
+    table.set_defaults(func=run_table)
+
     show = sub.add_parser("show", help="summarise a calibration file")
     show.add_argument("calibration", metavar="CAL")
     show.add_argument("--png", metavar="PATH", help="figure of module positions, nominal vs calibrated")
@@ -180,6 +206,76 @@ def _print_geometry(args: argparse.Namespace, summary: dict) -> None:
     else:
         line += f"; modules moved {summary['shift_rms_mm']:.3f} mm rms from the previous calibration"
     print(line)
+
+
+def run_table(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from calibration.cell import CellCalibration
+    from calibration.model import SkinCalibration
+    from calibration.table import calibrate_table, default_touch_points
+    from vtac.cli import UsageError
+
+    points = [(float(x), float(y)) for x, y in args.at] if args.at else default_touch_points()
+    if len(points) < 3:
+        raise UsageError(f"--at: a plane needs three or more touch points, got {len(points)}")
+    _check_outputs(args, args.output)
+    base = SkinCalibration.load(args.calibration) if args.calibration else None
+    simulated = args.skin == "sim" and args.arm == "sim"
+    if simulated:
+        from drivers.sim.world import World
+        from exploration.devices import simulated_devices
+
+        # The bare table, as a user clears it before calibrating: its height is the simulator's alone.
+        devices = simulated_devices(world=World(table_height=args.sim_table_height), seed=args.seed)
+        arm, skin, cell = devices.arm, devices.skin, devices.cell
+        closing = devices
+    else:
+        skin, arm = _real_devices(args.skin, args.arm)
+        if arm is None:
+            raise UsageError("real devices need --arm fri:HOST:PORT")
+        arm.connect()
+        skin.connect()
+        cell = args.arm
+        closing = None
+    try:
+        result = calibrate_table(arm, skin, base, points, args.expected_height, frames_per_reading=8)
+        serial = skin.identify().serial_number
+    finally:
+        if closing is not None:
+            closing.close()
+        else:
+            skin.close()
+            arm.close()
+    path = CellCalibration(cell, serial).with_table(result.plane).save(args.output, overwrite=args.force)
+    plane = result.plane
+    centre_height = float(plane.height_at(*np.mean(points, axis=0)))
+    summary: dict[str, object] = {
+        "cell_calibration": str(path),
+        "cell": cell,
+        "skin_serial": serial,
+        "touches": len(result.touches),
+        "points": int(len(plane.points)),
+        "presses": result.presses,
+        "height_at_centre_m": centre_height,
+        "tilt_deg": plane.tilt_deg,
+        "residual_rms_mm": plane.residual_rms_m * 1e3,
+        "residual_max_mm": plane.residual_max_m * 1e3,
+    }
+    if simulated:  # scoring against the simulator's truth, which the procedure never read
+        summary["height_error_mm"] = (centre_height - args.sim_table_height) * 1e3
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        line = (
+            f"{path}: table plane from {summary['touches']} touches ({summary['points']} module points, "
+            f"{result.presses} steps): z = {centre_height * 1e3:.3f} mm at the centre, tilt {plane.tilt_deg:.4f} deg, "
+            f"residuals rms {plane.residual_rms_m * 1e3:.4f} mm, max {plane.residual_max_m * 1e3:.4f} mm"
+        )
+        if simulated:
+            line += f"; error vs the simulated table {(centre_height - args.sim_table_height) * 1e3:+.4f} mm"
+        print(line)
+    return 0
 
 
 def run_geometry(args: argparse.Namespace) -> int:

@@ -36,6 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--beta", type=argtypes.positive, metavar="N",
                          help="contact threshold per module in newtons (default 0.8)")
     explore.add_argument("--calibration", metavar="CAL", help="skin calibration file")
+    explore.add_argument("--cell-calibration", metavar="CELL",
+                         help="cell calibration (table plane, `vtac calibrate table`); RANSAC finds the table without one")
     explore.add_argument("--model", metavar="MODEL", help="recognise the explored object with this trained model")
     explore.add_argument("--seed", type=argtypes.seed, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
@@ -67,9 +69,9 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
 
     config = load_config(args.config)
     changes = {}
-    for name, key in [("skin", "skin"), ("arm", "arm"), ("seed", "seed"), ("calibration", "calibration")]:
+    for name in ("skin", "arm", "seed", "calibration", "cell_calibration"):
         if getattr(args, name) is not None:
-            changes[key] = getattr(args, name)
+            changes[name] = getattr(args, name)
     if args.object is not None:
         changes["object__name"] = args.object
     if args.pose is not None:
@@ -94,6 +96,8 @@ def _print_summary(summary: dict, stream=None) -> None:
         f"cloud      {summary['cloud']}",
         f"session    {summary['session']}",
     ]
+    if "table_note" in summary:
+        lines.append(f"table      {summary['table_note']}")
     if "recognition" in summary:
         rec = summary["recognition"]
         score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
@@ -132,7 +136,9 @@ def run_explore(args: argparse.Namespace) -> int:
         if args.output and args.output != args.resume:
             raise ConfigError("--resume continues the session in its own directory; leave out -o")
         fixed = [
-            f"--{n}" for n in ("config", "object", "pose", "step", "beta", "calibration", "seed") if getattr(args, n) is not None
+            f"--{n.replace('_', '-')}"
+            for n in ("config", "object", "pose", "step", "beta", "calibration", "cell_calibration", "seed")
+            if getattr(args, n) is not None
         ]
         if fixed or args.pacing:
             raise ConfigError(f"a resumed session keeps its recorded settings; leave out {' '.join(fixed) or '--pacing'}")
