@@ -23,9 +23,14 @@ from drivers.arm.base import Arm, SkinMeasure
 from drivers.skin.base import Skin
 from exploration.config import ObjectConfig, SessionConfig
 from exploration.errors import ConfigError, ExplorationError
-from exploration.grid import Box
 
 RawListener = Callable[[int, Any], None]
+
+
+# The simulated cell's camera: 0.45 m in front of the exploration area's centre and 0.55 m up (about 0.7 m
+# away, 50 degrees of elevation), a fixed RGB-D camera's usual place on a tabletop cell. Metres, base frame.
+CELL_CAMERA_EYE = (0.55, -0.45, 0.55)
+CELL_CAMERA_TARGET = (0.55, 0.0, 0.0)
 log = logging.getLogger(__name__)
 
 # Unpaced simulated sessions: the simulated skin's clock runs this many times faster than the wall clock.
@@ -47,8 +52,10 @@ class Devices:
         Module forces ``(36, 3)`` N for the press's skin stop conditions; ``None``: the skin's latest
         frame (refused once older than the frame timeout). The simulated arm without pacing ignores it
         and evaluates its own pad model, since it outruns the skin stream's wall-clock rate.
-    object_box : Box or None
-        The object's region when the devices know it (simulated world), for planning without a box.
+    camera : Camera or None
+        The cell's fixed depth camera, which plans the grid when no box or visual cloud is given.
+    T_base_camera : (4, 4) array or None
+        The camera's pose in the base frame as the cell knows it (its mounting, or a calibration), metres.
     cell : str
         The cell's name, which a cell calibration file must carry: ``sim`` for the simulated cell, the
         arm's specification (``fri:HOST:PORT``) for a real one.
@@ -65,7 +72,8 @@ class Devices:
     skin: Skin
     skin_transport: str = "serial"
     press_measure: SkinMeasure | None = None
-    object_box: Box | None = None
+    camera: Any = None
+    T_base_camera: np.ndarray | None = None
     cell: str = "sim"
     description: dict[str, Any] = field(default_factory=dict)
     sim_time: Callable[[], float] | None = None
@@ -247,10 +255,16 @@ def simulated_devices(
     devices.skin_transport = "can" if skin_transport == "can" else "serial"
     devices.sim_time = lambda: float(arm.state().time_s)
     devices.skin_clock_scale = float(options.get("sim_clock_scale", 1.0))
-    if world.objects:
-        lows, highs = zip(*(o.world_bounds() for o in world.objects), strict=True)
-        low, high = np.min(lows, axis=0), np.max(highs, axis=0)
-        devices.object_box = Box((float(low[0]), float(low[1])), (float(high[0]), float(high[1])), float(high[2]))
+    from drivers.sim.camera import SimCamera, look_at
+
+    # The cell's depth camera, fixed in front of the table, looking down at the exploration area: it plans
+    # the grid when no box is given, as a real cell's would (the world's own bounds are never read).
+    camera = SimCamera(world, seed=seed)
+    T_base_camera = look_at(np.asarray(CELL_CAMERA_EYE), np.asarray(CELL_CAMERA_TARGET))
+    camera.set_pose(T_base_camera)
+    camera.connect()
+    devices.camera, devices.T_base_camera = camera, T_base_camera
+    devices._closers.append(camera.close)
     return devices
 
 

@@ -85,6 +85,7 @@ class SessionResult:
     cloud_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     geometry: Any = None  # recognition.geometry.CloudGeometry of the cloud (base frame, table, skin, grid)
     table_method: str = "none"
+    plan_source: str | None = None  # where the grid's box came from: camera, box or cloud
     abort: ExplorationAborted | None = None
     identical: bool | None = None  # replay only: same contacts as recorded, bit for bit
     recognition: dict[str, Any] | None = None
@@ -106,6 +107,7 @@ class SessionResult:
             "session": str(self.session),
             "segments": [str(s) for s in self.segments],
             "table_method": self.table_method,
+            "plan": self.plan_source,
         }
         if self.table_method in TABLE_NOTES:
             out["table_note"] = TABLE_NOTES[self.table_method]
@@ -195,26 +197,51 @@ def table_height_under(config: SessionConfig, xy_min: Sequence[float], xy_max: S
     return table.height
 
 
-def resolve_box(config: SessionConfig, devices: Devices | None) -> Box:
-    """The object's region: the configured box, else from the visual cloud, else what the devices know."""
+# A camera sees less of an object than is there (its lowest rim merges into the table's noise margin, and
+# the far side may be hidden): a camera-planned box is grown by this much on every side, metres.
+CAMERA_PLAN_MARGIN = 0.005
+
+
+def camera_object_points(devices: Devices, seed: int = 0) -> np.ndarray:
+    """The object's points in the base frame from one frame of the cell's camera (table removed)."""
+    from drivers.camera.segmentation import SegmentationError, segment_object
+
+    assert devices.camera is not None and devices.T_base_camera is not None
+    frame = devices.camera.capture()
+    try:
+        points, _ = segment_object(frame.points, seed=seed)
+    except SegmentationError as exc:
+        raise PlanError(f"the cell's camera sees no object to plan over ({exc}); give grid.bbox_min/bbox_max") from None
+    T = devices.T_base_camera
+    return np.asarray(points @ T[:3, :3].T + T[:3, 3])
+
+
+def resolve_box(config: SessionConfig, devices: Devices | None) -> tuple[Box, str]:
+    """The object's region and where it came from: the configured box (``box``), the visual cloud
+    (``cloud``), else what the cell's camera sees (``camera``)."""
     grid = config.grid
+    camera = devices is not None and devices.camera is not None and devices.T_base_camera is not None
     if grid.bbox_min is not None and grid.bbox_max is not None:
         top = grid.top_z
         if top is None:
-            if devices is not None and devices.object_box is not None:
-                top = devices.object_box.top_z
-            else:
+            if not camera:
                 raise PlanError("grid.top_z is needed with a user box (the object's highest point, metres)")
-        return Box(grid.bbox_min, grid.bbox_max, float(top)).grown(grid.margin)
+            assert devices is not None
+            top = box_from_cloud(camera_object_points(devices, config.seed)).top_z
+        return Box(grid.bbox_min, grid.bbox_max, float(top)).grown(grid.margin), "box"
     if grid.visual_cloud is not None:
         from recognition.clouds import load_points
 
         points = load_points(grid.visual_cloud)
         table = table_height_under(config, points[:, :2].min(axis=0), points[:, :2].max(axis=0)) if len(points) else None
         box = box_from_cloud(points, margin=grid.margin, table_height=table)
-        return box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)
-    if devices is not None and devices.object_box is not None:
-        return devices.object_box.grown(grid.margin)
+        return (box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)), "cloud"
+    if camera:
+        assert devices is not None
+        points = camera_object_points(devices, config.seed)
+        table = table_height_under(config, points[:, :2].min(axis=0), points[:, :2].max(axis=0))
+        box = box_from_cloud(points, margin=grid.margin + CAMERA_PLAN_MARGIN, table_height=table)
+        return (box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)), "camera"
     raise PlanError("no object box: give grid.bbox_min/bbox_max (and top_z) or grid.visual_cloud")
 
 
@@ -538,6 +565,7 @@ def run_session(
         previous = read_recorded_session(output_dir)
         config = previous.config
         plan = previous.plan
+        plan_source = previous.logs[0].first("/session/config").get("plan_source")
         calibration = calibration_from_record(previous.logs[0].first("/session/calibration"))
         if calibration is not None and calibration.serial_number != identity.serial_number:
             raise SessionFileError(
@@ -560,7 +588,7 @@ def run_session(
         # replay and a resumption all use this one plane instead of a RANSAC guess that takes the lower
         # level of a two-level object for the table.
         config = load_cell_table(config, devices.cell, identity.serial_number)
-        box = resolve_box(config, devices)
+        box, plan_source = resolve_box(config, devices)
         # Without a known table, presses may go as deep as the workspace lets the arm (the press stops on force).
         floor = workspace_floor(devices.arm.limits, skin_mounting(calibration))
         plan = make_plan(config, box, table_height_under(config, box.xy_min, box.xy_max), floor)
@@ -588,6 +616,7 @@ def run_session(
             "wall_time": datetime.datetime.now(datetime.timezone.utc).isoformat(),
             "config": config.to_dict(),
             "plan": plan.to_dict(),
+            "plan_source": plan_source,
             "T_ee_skin": T_ee_skin.tolist(),
             "skin": {**_identity_dict(identity), "transport": devices.skin_transport, **devices.description.get("skin", {})},
             "arm": {"limits": limits_to_dict(devices.arm.limits), **devices.description.get("arm", {})},
@@ -704,6 +733,7 @@ def run_session(
         cloud_points=cloud,
         geometry=geometry,
         table_method=table_method(config),
+        plan_source=plan_source,
         abort=abort,
     )
 
@@ -802,6 +832,7 @@ def replay_session(
         segments=recorded.segments,
         cloud_points=cloud,
         table_method=table_method(config),
+        plan_source=recorded.logs[0].first("/session/config").get("plan_source"),
         identical=identical if beta is None and calibration is None else None,
         damage=recorded.damage,
     )

@@ -76,3 +76,38 @@ def test_explore_cli_names_both_serials_in_one_line(cell_file: Path, tmp_path: P
     )
     assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
     assert "SK-5C000005" in run.stderr and "SK-5C000009" in run.stderr and not (out / "session.mcap").exists()
+
+
+def test_without_a_box_the_cells_camera_plans_the_grid_and_the_world_is_not_read(tmp_path: Path) -> None:
+    """The plan covers the object the camera saw (its true footprint within the camera margin), and only the
+    simulator itself asks the world for its objects' bounds (its height raster), never the session."""
+    import inspect
+
+    from drivers.sim.objects import builtin_object
+    from drivers.sim.world import PlacedObject, World
+
+    world = World(table_height=0.0)
+    placed = world.add(builtin_object("small_tape"), (0.56, 0.02), 0.4)
+    asked: list[str] = []
+    original = PlacedObject.world_bounds
+
+    def spy(self: PlacedObject):  # type: ignore[no-untyped-def]
+        caller = inspect.stack()[1].frame.f_globals.get("__name__", "")
+        if not caller.startswith("drivers.sim."):
+            asked.append(caller)
+        return original(self)
+
+    low, high = original(placed)
+    PlacedObject.world_bounds = spy  # type: ignore[method-assign]
+    try:
+        config = session_config("small_tape", grid__step=0.03)
+        result = run_simulated(config, tmp_path, world=world)
+    finally:
+        PlacedObject.world_bounds = original  # type: ignore[method-assign]
+    assert not asked and result.plan_source == "camera" and result.summary()["plan"] == "camera"
+    plan = read_recorded_session(tmp_path).plan
+    vertices = np.asarray(plan.vertices)
+    # The grid spans the camera's box: the tape's footprint, give or take the camera's few millimetres.
+    assert np.all(vertices.min(axis=0) <= low[:2] + 0.004) and np.all(vertices.max(axis=0) >= high[:2] - 0.004)
+    assert np.all(vertices.min(axis=0) >= low[:2] - 0.012) and np.all(vertices.max(axis=0) <= high[:2] + 0.012)
+    assert len(result.cloud_points) > 0 and np.all(result.cloud_points[:, 2] > 0.005)

@@ -15,7 +15,6 @@ from drivers.sim.world import World
 from drivers.skin.config import SkinConfig, make_skin
 from exploration.config import SessionConfig
 from exploration.devices import Devices
-from exploration.grid import Box
 from exploration.session import replay_session, run_session
 from tests.exploration.conftest import POSES, top_surface_errors
 
@@ -39,12 +38,15 @@ def test_session_through_the_fri_driver(tmp_path: Path) -> None:
             devices = Devices(
                 arm=fri,
                 skin=skin,
-                object_box=Box((low[0], low[1]), (high[0], high[1]), high[2]),
                 description={"arm": {"type": "fri"}, "skin": {"type": "sim"}},
                 sim_time=lambda: sim.time_s,
             )
             # The FRI arm evaluates the skin stop conditions on the skin driver's frames, as with a real robot.
-            result = run_session(SessionConfig(seed=1).replace(grid__step=0.03, table__height=0.0), devices, tmp_path)
+            config = SessionConfig(seed=1).replace(
+                grid__step=0.03, table__height=0.0, grid__bbox_min=(low[0], low[1]), grid__bbox_max=(high[0], high[1]),
+                grid__top_z=high[2],
+            )
+            result = run_session(config, devices, tmp_path)
     finally:
         fri.close()
         krc.stop()

@@ -90,7 +90,8 @@ def test_box_from_a_simulated_camera_view_of_the_object(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     points, _ = segment_object(SimCamera(world).render(T, rng).points, None, rng)
     path = write_cloud(tmp_path / "visual.pcd", points @ T[:3, :3].T + T[:3, 3])  # the object in the base frame
-    box = resolve_box(SessionConfig().replace(grid__visual_cloud=str(path), table__height=0.0), None)
+    box, source = resolve_box(SessionConfig().replace(grid__visual_cloud=str(path), table__height=0.0), None)
+    assert source == "cloud"
     low, high = placed.world_bounds()
     np.testing.assert_allclose(box.xy_min, low[:2], atol=0.004)
     np.testing.assert_allclose(box.xy_max, high[:2], atol=0.004)
