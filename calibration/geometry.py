@@ -187,17 +187,22 @@ def fit_plate_heights(
     return z, fully_fitted, residual
 
 
-def fit_mounting(nominal_skin: np.ndarray, positions_ee: np.ndarray) -> np.ndarray:
-    """Rigid ``T_ee_skin`` minimising ``sum |T p_nominal - p_ee|^2`` (Kabsch; SVD of the cross-covariance)."""
-    a = nominal_skin - nominal_skin.mean(axis=0)
-    b = positions_ee - positions_ee.mean(axis=0)
+def rigid_fit(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Rigid ``T`` (4, 4) minimising ``sum |T source_i - target_i|^2`` (Kabsch; SVD of the cross-covariance)."""
+    a = source - source.mean(axis=0)
+    b = target - target.mean(axis=0)
     U, _, Vt = np.linalg.svd(a.T @ b)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
     T = np.eye(4)
     T[:3, :3] = R
-    T[:3, 3] = positions_ee.mean(axis=0) - R @ nominal_skin.mean(axis=0)
+    T[:3, 3] = target.mean(axis=0) - R @ source.mean(axis=0)
     return T
+
+
+def fit_mounting(nominal_skin: np.ndarray, positions_ee: np.ndarray) -> np.ndarray:
+    """Rigid ``T_ee_skin`` that best maps the nominal grid onto the measured module positions (least squares)."""
+    return rigid_fit(nominal_skin, positions_ee)
 
 
 def fit_plane_normal(positions_ee: np.ndarray, reference: np.ndarray) -> np.ndarray:
