@@ -1,8 +1,10 @@
-"""The cell's calibration: where the table is (and later the camera), as the robot measured it.
+"""The cell's calibration: where the table and the camera are, as the robot measured them.
 
 A skin calibration (:mod:`calibration.model`) describes the skin; a *cell* calibration describes the
 robot cell the skin works in: the table plane in the arm's base frame, measured by touching the bare
-table (:mod:`calibration.table`). Sessions read it instead of a configured height or a RANSAC guess.
+table (:mod:`calibration.table`), and the depth camera's pose, measured by seeing and touching a ball
+(:mod:`calibration.camera`). Sessions read them instead of a configured height or a RANSAC guess, and
+instead of the camera's nominal mounting.
 
 The file is versioned JSON (``vtac-cell-calibration``, version 1), written atomically. It names the
 cell and the skin it was measured with; :meth:`CellCalibration.load` refuses a file of another cell or
@@ -99,12 +101,45 @@ class TablePlane:
 
 
 @dataclass(frozen=True, eq=False)
+class CameraPose:
+    """The depth camera's pose ``T_base_camera`` (4, 4; metres) and how it was measured."""
+
+    T_base_camera: np.ndarray
+    residual_rms_m: float  # ball centres, camera (mapped) against skin
+    places: int
+    created: str = field(default_factory=utc_now)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "T_base_camera": self.T_base_camera.tolist(),
+            "residual_rms_m": float(self.residual_rms_m),
+            "places": int(self.places),
+            "created": self.created,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str) -> CameraPose:
+        try:
+            T = np.asarray(data["T_base_camera"], dtype=np.float64)
+            rms, places = float(data["residual_rms_m"]), int(data["places"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationFormatError(f"{source}: malformed camera pose ({exc})") from None
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise CalibrationFormatError(f"{source}: T_base_camera must be a finite 4 x 4 matrix")
+        R = T[:3, :3]
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise CalibrationFormatError(f"{source}: T_base_camera is not a rigid transform")
+        return cls(T, rms, places, str(data.get("created", "")))
+
+
+@dataclass(frozen=True, eq=False)
 class CellCalibration:
-    """What a cell calibration file holds: the cell and skin it is for, and the table plane."""
+    """What a cell calibration file holds: the cell and skin it is for, the table plane, the camera pose."""
 
     cell: str  # the cell's name (the arm's controller, e.g. ``sim`` or an FRI address the lab names)
-    skin_serial: str  # the skin the table was touched with
+    skin_serial: str  # the skin the table and the ball were touched with
     table: TablePlane | None = None
+    camera: CameraPose | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -113,6 +148,7 @@ class CellCalibration:
             "cell": self.cell,
             "skin_serial": self.skin_serial,
             "table": None if self.table is None else self.table.to_dict(),
+            "camera": None if self.camera is None else self.camera.to_dict(),
         }
 
     @classmethod
@@ -136,11 +172,19 @@ class CellCalibration:
             raise CellMismatchError(f"{source} is for cell {cell!r}, not for cell {expected_cell!r}")
         if expected_skin is not None and skin != expected_skin:
             raise SerialMismatchError(f"{source} was measured with skin {skin!r}, the connected skin is {expected_skin!r}")
-        table = data.get("table")
-        return cls(cell, skin, None if table is None else TablePlane.from_dict(table, source))
+        table, camera = data.get("table"), data.get("camera")
+        return cls(
+            cell,
+            skin,
+            None if table is None else TablePlane.from_dict(table, source),
+            None if camera is None else CameraPose.from_dict(camera, source),
+        )
 
     def with_table(self, table: TablePlane) -> CellCalibration:
-        return CellCalibration(self.cell, self.skin_serial, table)
+        return CellCalibration(self.cell, self.skin_serial, table, self.camera)
+
+    def with_camera(self, camera: CameraPose) -> CellCalibration:
+        return CellCalibration(self.cell, self.skin_serial, self.table, camera)
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write atomically; an existing file is replaced only with ``overwrite``."""

@@ -131,6 +131,10 @@ class SimConfig:
     """The simulated cell's physical variations (ignored on hardware)."""
 
     pad_stiffness_scale: float = 1.0  # multiplies the modules' pad (Hertz) stiffness: 0.5 a softer skin, 2 a firmer one
+    # The cell camera's true mounting off its nominal one (a direction fixed for the cell): a session plans
+    # through the nominal pose unless a cell calibration measured the camera (`vtac calibrate camera`).
+    camera_error_mm: float = 10.0
+    camera_error_deg: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -176,6 +180,8 @@ class SessionConfig:
             (table.height_tolerance >= 0, "table.height_tolerance must be >= 0 m"),
             (table.plane is None or _upward_plane(table.plane), "table.plane must be (nx, ny, nz, d) with an upward unit normal"),
             (0.1 <= self.sim.pad_stiffness_scale <= 10.0, "sim.pad_stiffness_scale must be in [0.1, 10]"),
+            (0.0 <= self.sim.camera_error_mm <= 50.0, "sim.camera_error_mm must be in [0, 50] mm"),
+            (0.0 <= self.sim.camera_error_deg <= 5.0, "sim.camera_error_deg must be in [0, 5] degrees"),
         ]
         for ok, message in checks:
             if not ok:

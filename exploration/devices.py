@@ -30,6 +30,7 @@ RawListener = Callable[[int, Any], None]
 # The simulated cell's camera: 0.45 m in front of the exploration area's centre and 0.55 m up (about 0.7 m
 # away, 50 degrees of elevation), a fixed RGB-D camera's usual place on a tabletop cell. Metres, base frame.
 CELL_CAMERA_EYE = (0.55, -0.45, 0.55)
+CELL_MOUNTING_SEED = 4  # the direction of the simulated camera's mounting error, the same in every session
 CELL_CAMERA_TARGET = (0.55, 0.0, 0.0)
 log = logging.getLogger(__name__)
 
@@ -167,6 +168,7 @@ def simulated_devices(
     arm_options: dict[str, Any] | None = None,
     world: Any = None,
     arm_process: bool | None = None,
+    camera_error: tuple[float, float] = (0.0, 0.0),
 ) -> Devices:
     """The embedded default devices: a simulated world, arm and skin (through the real skin driver).
 
@@ -187,7 +189,12 @@ def simulated_devices(
         A ready :class:`~drivers.sim.world.World` (e.g. with extra obstacles) instead of one object.
     arm_process
         Run the simulated arm in a child process (:class:`~drivers.sim.arm_process.SimArmProcess`);
-        default: when unpaced with the skin device in its own process.
+        default: when unpaced with the skin device in its own process. The child keeps the world it was
+        started with: a procedure that moves objects during the run needs ``arm_process=False``.
+    camera_error
+        The cell camera's true pose off its nominal one, (translation m, rotation degrees), in a direction
+        fixed for the cell (not the session's seed: one mounting); the devices report the nominal pose,
+        which a camera calibration corrects.
     """
     from drivers.arm.config import ArmConfig, make_arm  # type: ignore[import-not-found]
     from drivers.sim.world import World
@@ -255,13 +262,13 @@ def simulated_devices(
     devices.skin_transport = "can" if skin_transport == "can" else "serial"
     devices.sim_time = lambda: float(arm.state().time_s)
     devices.skin_clock_scale = float(options.get("sim_clock_scale", 1.0))
-    from drivers.sim.camera import SimCamera, look_at
+    from drivers.sim.camera import SimCamera, look_at, perturbed_pose
 
     # The cell's depth camera, fixed in front of the table, looking down at the exploration area: it plans
     # the grid when no box is given, as a real cell's would (the world's own bounds are never read).
     camera = SimCamera(world, seed=seed)
     T_base_camera = look_at(np.asarray(CELL_CAMERA_EYE), np.asarray(CELL_CAMERA_TARGET))
-    camera.set_pose(T_base_camera)
+    camera.set_pose(perturbed_pose(T_base_camera, *camera_error, seed=CELL_MOUNTING_SEED) if any(camera_error) else T_base_camera)
     camera.connect()
     devices.camera, devices.T_base_camera = camera, T_base_camera
     devices._closers.append(camera.close)
@@ -284,7 +291,8 @@ def make_devices(config: SessionConfig) -> Devices:
                 backing_stiffness=base.backing_stiffness * config.sim.pad_stiffness_scale,
             )
         return simulated_devices(
-            obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options
+            obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options,
+            camera_error=(config.sim.camera_error_mm * 1e-3, config.sim.camera_error_deg),
         )
     if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
         raise ConfigError(

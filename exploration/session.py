@@ -149,23 +149,28 @@ def calibration_from_record(record: dict[str, Any]) -> Any | None:
     return SkinCalibration.from_dict(json.loads(content), source=record.get("source") or "session")
 
 
-def load_cell_table(config: SessionConfig, cell: str, skin_serial: str | None) -> SessionConfig:
-    """The configuration with the cell calibration's table plane recorded in ``table.plane``.
+def load_cell(config: SessionConfig, cell: str, skin_serial: str | None) -> tuple[SessionConfig, Any | None]:
+    """The configuration with the cell calibration's table plane recorded in ``table.plane``, and the cell
+    calibration (:class:`calibration.cell.CellCalibration`, None without ``cell_calibration``).
 
-    Unchanged when the configuration already knows the table (``table.height`` or ``table.plane``) or
-    names no cell calibration. A cell calibration of another cell or skin, or one without a table, is an
-    error before any motion.
+    The plane is not taken when the configuration already knows the table (``table.height`` or
+    ``table.plane``). A cell calibration of another cell or skin, or one with neither a table plane nor a
+    camera pose, is an error before any motion.
     """
-    if config.cell_calibration is None or config.table.height is not None or config.table.plane is not None:
-        return config
+    if config.cell_calibration is None:
+        return config, None
     from calibration.cell import CellCalibration
     from calibration.errors import NotCalibratedError
 
-    cell_calibration = CellCalibration.load(config.cell_calibration, expected_cell=cell, expected_skin=skin_serial)
-    plane = cell_calibration.table
-    if plane is None:
-        raise NotCalibratedError(f"{config.cell_calibration}: no table plane (run `vtac calibrate table` first)")
-    return config.replace(table__plane=(*(float(v) for v in plane.normal), float(plane.offset)))
+    calibration = CellCalibration.load(config.cell_calibration, expected_cell=cell, expected_skin=skin_serial)
+    if calibration.table is None and calibration.camera is None:
+        raise NotCalibratedError(
+            f"{config.cell_calibration}: neither a table plane nor a camera pose (run `vtac calibrate table` first)"
+        )
+    plane = calibration.table
+    if plane is not None and config.table.height is None and config.table.plane is None:
+        config = config.replace(table__plane=(*(float(v) for v in plane.normal), float(plane.offset)))
+    return config, calibration
 
 
 def skin_mounting(calibration: Any | None) -> np.ndarray:
@@ -202,32 +207,36 @@ def table_height_under(config: SessionConfig, xy_min: Sequence[float], xy_max: S
 CAMERA_PLAN_MARGIN = 0.005
 
 
-def camera_object_points(devices: Devices, seed: int = 0) -> np.ndarray:
-    """The object's points in the base frame from one frame of the cell's camera (table removed)."""
+def camera_object_points(devices: Devices, T_base_camera: np.ndarray, seed: int = 0) -> np.ndarray:
+    """The object's points in the base frame from one frame of the cell's camera (table removed), mapped
+    through the camera pose the cell knows (calibrated, else its nominal mounting)."""
     from drivers.camera.segmentation import SegmentationError, segment_object
 
-    assert devices.camera is not None and devices.T_base_camera is not None
+    assert devices.camera is not None
     frame = devices.camera.capture()
     try:
         points, _ = segment_object(frame.points, seed=seed)
     except SegmentationError as exc:
         raise PlanError(f"the cell's camera sees no object to plan over ({exc}); give grid.bbox_min/bbox_max") from None
-    T = devices.T_base_camera
+    T = T_base_camera
     return np.asarray(points @ T[:3, :3].T + T[:3, 3])
 
 
-def resolve_box(config: SessionConfig, devices: Devices | None) -> tuple[Box, str]:
+def resolve_box(config: SessionConfig, devices: Devices | None, T_base_camera: np.ndarray | None = None) -> tuple[Box, str]:
     """The object's region and where it came from: the configured box (``box``), the visual cloud
-    (``cloud``), else what the cell's camera sees (``camera``)."""
+    (``cloud``), else what the cell's camera sees (``camera``) through ``T_base_camera`` (default: the
+    devices' nominal camera pose)."""
     grid = config.grid
-    camera = devices is not None and devices.camera is not None and devices.T_base_camera is not None
+    if T_base_camera is None and devices is not None:
+        T_base_camera = devices.T_base_camera
+    camera = devices is not None and devices.camera is not None and T_base_camera is not None
     if grid.bbox_min is not None and grid.bbox_max is not None:
         top = grid.top_z
         if top is None:
             if not camera:
                 raise PlanError("grid.top_z is needed with a user box (the object's highest point, metres)")
-            assert devices is not None
-            top = box_from_cloud(camera_object_points(devices, config.seed)).top_z
+            assert devices is not None and T_base_camera is not None
+            top = box_from_cloud(camera_object_points(devices, T_base_camera, config.seed)).top_z
         return Box(grid.bbox_min, grid.bbox_max, float(top)).grown(grid.margin), "box"
     if grid.visual_cloud is not None:
         from recognition.clouds import load_points
@@ -237,8 +246,8 @@ def resolve_box(config: SessionConfig, devices: Devices | None) -> tuple[Box, st
         box = box_from_cloud(points, margin=grid.margin, table_height=table)
         return (box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)), "cloud"
     if camera:
-        assert devices is not None
-        points = camera_object_points(devices, config.seed)
+        assert devices is not None and T_base_camera is not None
+        points = camera_object_points(devices, T_base_camera, config.seed)
         table = table_height_under(config, points[:, :2].min(axis=0), points[:, :2].max(axis=0))
         box = box_from_cloud(points, margin=grid.margin + CAMERA_PLAN_MARGIN, table_height=table)
         return (box if grid.top_z is None else Box(box.xy_min, box.xy_max, grid.top_z)), "camera"
@@ -587,8 +596,9 @@ def run_session(
         # The table as the cell measured it, recorded in the configuration so that the table filter, a
         # replay and a resumption all use this one plane instead of a RANSAC guess that takes the lower
         # level of a two-level object for the table.
-        config = load_cell_table(config, devices.cell, identity.serial_number)
-        box, plan_source = resolve_box(config, devices)
+        config, cell_calibration = load_cell(config, devices.cell, identity.serial_number)
+        camera_pose = getattr(getattr(cell_calibration, "camera", None), "T_base_camera", None)
+        box, plan_source = resolve_box(config, devices, camera_pose)
         # Without a known table, presses may go as deep as the workspace lets the arm (the press stops on force).
         floor = workspace_floor(devices.arm.limits, skin_mounting(calibration))
         plan = make_plan(config, box, table_height_under(config, box.xy_min, box.xy_max), floor)

@@ -86,6 +86,22 @@ def look_at(
     return T
 
 
+def perturbed_pose(T: np.ndarray, translation_m: float, rotation_deg: float, seed: int = 0) -> np.ndarray:
+    """``T`` moved by ``translation_m`` along a random direction and turned by ``rotation_deg`` about a
+    random axis through its origin (seeded): a camera mounted off its nominal pose."""
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = math.radians(rotation_deg)
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    rotation = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+    direction = rng.normal(size=3)
+    out = np.array(T, dtype=np.float64)
+    out[:3, :3] = rotation @ out[:3, :3]
+    out[:3, 3] += translation_m * direction / np.linalg.norm(direction)
+    return out
+
+
 def handheld_views(
     n_views: int,
     target: np.ndarray,
@@ -151,6 +167,11 @@ class SimCamera:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def pose(self) -> np.ndarray:
+        """The camera's true pose ``T_base_camera`` (the simulator's; a cell knows it only by calibration)."""
+        return self._T_base_camera.copy()
 
     def set_pose(self, T_base_camera: np.ndarray) -> None:
         T = np.asarray(T_base_camera, dtype=np.float64)

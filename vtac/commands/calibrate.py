@@ -88,7 +88,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Touch the bare table with the skin at each --at point (default: four corners around the "
         "exploration area), fit the table plane to where the modules met it, and write the cell calibration.",
     )
-    table.add_argument("-o", "--output", required=True, metavar="CELL", help="cell calibration file to write (.json)")
+    table.add_argument("-o", "--output", required=True, metavar="CELL",
+                       help="cell calibration file (.json); an existing one of this cell and skin is updated")
     table.add_argument("--arm", default="sim", metavar="ARM", help="sim (default: a bare simulated table) or fri:HOST:PORT")
     table.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
     table.add_argument("--calibration", metavar="CAL", help="skin calibration (module positions, force models)")
@@ -106,8 +107,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulated cell: the true table height (m), unknown to the procedure",
     )
     table.add_argument("--json", action="store_true", help="machine-readable summary")
-    table.add_argument("--force", action="store_true", help="replace CELL if it exists")
+    table.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
     table.set_defaults(func=run_table)
+
+    camera = sub.add_parser(
+        "camera", help="find the depth camera's pose: a ball seen by the camera and touched by the skin",
+        description="Put a ball at three to six places; at each the camera sees it and the skin touches it, and the "
+        "rigid transform between the two sets of centres is the camera's pose in the base frame (a cell calibration).",
+    )
+    camera.add_argument("-o", "--output", required=True, metavar="CELL",
+                        help="cell calibration file (.json); an existing one of this cell and skin is updated")
+    camera.add_argument("--arm", default="sim", metavar="ARM", help="sim (default)")
+    camera.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default)")
+    camera.add_argument("--calibration", metavar="CAL", help="skin calibration (module positions, force models)")
+    camera.add_argument("--places", type=argtypes.integer(3, 6), default=6, help="ball places (3 to 6, default 6)")
+    camera.add_argument("--ball-radius", type=argtypes.number(0.01, 0.1, unit="m"), default=0.04, metavar="M",
+                        help="the ball's radius (m, default 0.04)")
+    camera.add_argument("--seed", type=argtypes.seed, default=0, help="simulated skin, arm and camera noise")
+    # exploration.config.SimConfig's defaults, written out so that building the parser imports nothing more.
+    camera.add_argument("--sim-camera-error-mm", type=argtypes.number(0.0, 50.0, unit="mm"), default=10.0, metavar="MM",
+                        help="simulated cell: how far the camera is off its nominal mounting (default 10 mm, as sessions')")
+    camera.add_argument("--sim-camera-error-deg", type=argtypes.number(0.0, 5.0, unit="deg"), default=1.0, metavar="DEG",
+                        help="simulated cell: how far it is turned off its nominal mounting (default 1 degree, as sessions')")
+    camera.add_argument("--json", action="store_true", help="machine-readable summary")
+    camera.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
+    camera.set_defaults(func=run_camera)
 
     show = sub.add_parser("show", help="summarise a calibration file")
     show.add_argument("calibration", metavar="CAL")
@@ -208,46 +232,82 @@ def _print_geometry(args: argparse.Namespace, summary: dict) -> None:
     print(line)
 
 
+def _cell_file(args: argparse.Namespace):  # -> CellCalibration | None: the file -o updates, checked before any motion
+    """The cell calibration ``-o`` names, to be updated (its other parts kept), or None for a new file.
+
+    A file that is not a cell calibration is replaced only with --force.
+    """
+    from pathlib import Path
+
+    from calibration.cell import CellCalibration
+    from calibration.errors import CalibrationFormatError
+    from outputs import check_output
+    from vtac.cli import UsageError
+
+    path = Path(args.output)
+    if not path.exists() or args.force:
+        check_output(path, overwrite=True)
+        return None
+    check_output(path, overwrite=True)  # a regular file we may write, not a device or a symlink to one
+    try:
+        return CellCalibration.load(path)
+    except CalibrationFormatError as exc:
+        raise UsageError(f"{exc}; give --force to replace it") from None
+
+
+def _cell_devices(args: argparse.Namespace, world, **sim_options):  # -> (Devices, cell name), connected
+    from vtac.cli import UsageError
+
+    if args.skin == "sim" and args.arm == "sim":
+        from exploration.devices import simulated_devices
+
+        devices = simulated_devices(world=world, seed=args.seed, **sim_options)
+        return devices, devices.cell
+    skin, arm = _real_devices(args.skin, args.arm)
+    if arm is None:
+        raise UsageError("real devices need --arm fri:HOST:PORT")
+    from exploration.devices import Devices
+
+    devices = Devices(arm=arm, skin=skin, cell=args.arm)
+    arm.connect()
+    devices._closers.append(arm.close)
+    skin.connect()
+    devices._closers.insert(0, skin.close)
+    return devices, args.arm
+
+
+def _updated_cell(args: argparse.Namespace, previous, cell: str, serial: str):  # -> CellCalibration
+    """The calibration to update: ``previous`` when it is this cell's and skin's (else refused, or replaced
+    with --force), or a new one."""
+    from calibration.cell import CellCalibration
+
+    if previous is None:
+        return CellCalibration(cell, serial)
+    CellCalibration.from_dict(previous.to_dict(), source=str(args.output), expected_cell=cell, expected_skin=serial)
+    return previous
+
+
 def run_table(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from calibration.cell import CellCalibration
     from calibration.model import SkinCalibration
     from calibration.table import calibrate_table, default_touch_points
+    from drivers.sim.world import World
     from vtac.cli import UsageError
 
     points = [(float(x), float(y)) for x, y in args.at] if args.at else default_touch_points()
     if len(points) < 3:
         raise UsageError(f"--at: a plane needs three or more touch points, got {len(points)}")
-    _check_outputs(args, args.output)
+    previous = _cell_file(args)
     base = SkinCalibration.load(args.calibration) if args.calibration else None
     simulated = args.skin == "sim" and args.arm == "sim"
-    if simulated:
-        from drivers.sim.world import World
-        from exploration.devices import simulated_devices
-
-        # The bare table, as a user clears it before calibrating: its height is the simulator's alone.
-        devices = simulated_devices(world=World(table_height=args.sim_table_height), seed=args.seed)
-        arm, skin, cell = devices.arm, devices.skin, devices.cell
-        closing = devices
-    else:
-        skin, arm = _real_devices(args.skin, args.arm)
-        if arm is None:
-            raise UsageError("real devices need --arm fri:HOST:PORT")
-        arm.connect()
-        skin.connect()
-        cell = args.arm
-        closing = None
-    try:
-        result = calibrate_table(arm, skin, base, points, args.expected_height, frames_per_reading=8)
-        serial = skin.identify().serial_number
-    finally:
-        if closing is not None:
-            closing.close()
-        else:
-            skin.close()
-            arm.close()
-    path = CellCalibration(cell, serial).with_table(result.plane).save(args.output, overwrite=args.force)
+    # The simulated cell: the bare table, as a user clears it before calibrating; its height is the simulator's alone.
+    devices, cell = _cell_devices(args, World(table_height=args.sim_table_height))
+    with devices:
+        serial = devices.skin.identify().serial_number
+        calibration = _updated_cell(args, previous, cell, serial)
+        result = calibrate_table(devices.arm, devices.skin, base, points, args.expected_height, frames_per_reading=8)
+    path = calibration.with_table(result.plane).save(args.output, overwrite=True)
     plane = result.plane
     centre_height = float(plane.height_at(*np.mean(points, axis=0)))
     summary: dict[str, object] = {
@@ -275,6 +335,82 @@ def run_table(args: argparse.Namespace) -> int:
         if simulated:
             line += f"; error vs the simulated table {(centre_height - args.sim_table_height) * 1e3:+.4f} mm"
         print(line)
+    return 0
+
+
+def run_camera(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from calibration.camera import CameraCalibration, CameraCalibrationConfig, default_ball_places, pose_difference
+    from calibration.cell import CameraPose
+    from calibration.model import SkinCalibration
+    from calibration.sampling import SkinForceReader
+    from drivers.camera.segmentation import segment_object
+    from drivers.sim.objects import sphere_fixture
+    from drivers.sim.world import World
+    from exploration.contacts import module_positions_ee
+    from vtac.cli import UsageError
+
+    if args.skin != "sim" or args.arm != "sim":
+        raise UsageError(
+            "vtac calibrate camera runs on the simulated cell only: vtac has no live depth-camera driver yet "
+            "(docs/calibration.md gives the procedure for a real cell)"
+        )
+    places = default_ball_places()[: args.places] if args.places <= 6 else None
+    if places is None or len(places) < 3:
+        raise UsageError("--places: the ball goes to 3 to 6 places")
+    previous = _cell_file(args)
+    base = SkinCalibration.load(args.calibration) if args.calibration else None
+    world = World(table_height=0.0, raster_resolution=0.0002)  # a fine raster: the ball's curvature is the measurement
+    # The arm in this process: the ball moves between places, and an arm process would keep the first world.
+    devices, cell = _cell_devices(
+        args, world, arm_process=False, camera_error=(args.sim_camera_error_mm * 1e-3, args.sim_camera_error_deg)
+    )
+    ball = sphere_fixture(args.ball_radius)
+
+    def place(k: int) -> None:  # the simulator moves the ball (on a real cell, a person)
+        for placed in list(world.objects):
+            world.remove(placed.name)
+        world.add(ball, places[k], 0.0, name="ball")
+
+    with devices:
+        serial = devices.skin.identify().serial_number
+        calibration = _updated_cell(args, previous, cell, serial)
+        if base is not None and base.has_force:
+            devices.skin.set_calibration(base)
+
+        def ball_points() -> np.ndarray:
+            points, _ = segment_object(devices.camera.capture().points, seed=args.seed)
+            return points
+
+        reader = SkinForceReader(devices.skin, n_frames=8)
+        settle = getattr(devices.arm, "settle", None)
+        procedure = CameraCalibration(
+            devices.arm, reader, module_positions_ee(base), ball_points, devices.T_base_camera,
+            CameraCalibrationConfig(ball_radius_m=args.ball_radius), settle if callable(settle) else None,
+        )
+        result = procedure.run(place, len(places))
+        true_pose = devices.camera.pose  # scoring only: the simulator's truth
+        assumed = devices.T_base_camera
+    residuals = result.residuals_m
+    camera = CameraPose(result.T_base_camera, float(np.sqrt(np.mean(residuals**2))), len(places))
+    path = calibration.with_camera(camera).save(args.output, overwrite=True)
+    error_mm, error_deg = pose_difference(result.T_base_camera, true_pose)
+    before_mm, before_deg = pose_difference(assumed, true_pose)
+    summary = {
+        "cell_calibration": str(path), "cell": cell, "skin_serial": serial, "places": len(places),
+        "presses": result.presses, "residual_rms_mm": camera.residual_rms_m * 1e3,
+        "residual_max_mm": float(residuals.max()) * 1e3,
+        "error_mm": error_mm * 1e3, "error_deg": error_deg, "nominal_error_mm": before_mm * 1e3, "nominal_error_deg": before_deg,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"{path}: camera pose from the ball at {len(places)} places ({result.presses} steps): residuals rms "
+            f"{summary['residual_rms_mm']:.3f} mm, max {summary['residual_max_mm']:.3f} mm; vs the simulated camera "
+            f"{error_mm * 1e3:.2f} mm, {error_deg:.3f} deg (its nominal mounting: {before_mm * 1e3:.1f} mm, {before_deg:.2f} deg)"
+        )
     return 0
 
 
