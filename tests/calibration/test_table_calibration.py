@@ -124,6 +124,11 @@ def test_cli_writes_the_cell_calibration_and_refuses_bad_input(tmp_path: Path) -
     summary = json.loads(done.stdout)
     assert summary["touches"] == 3 and abs(summary["height_error_mm"]) < 0.2 and summary["tilt_deg"] < 0.05
     assert CellCalibration.load(out).table is not None
+    # Again on the same cell and skin: the file is updated in place (its other parts would be kept).
+    again = subprocess.run([*vtac, "-o", str(out), *two, "--at", "0.55", "0.14", "--json"], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    # With another skin (the simulated skin of another seed): refused before any motion, naming both, file kept.
     before = out.read_bytes()
-    again = subprocess.run([*vtac, "-o", str(out), *two, "--at", "0.55", "0.14"], capture_output=True, text=True)
-    assert again.returncode == 2 and "--force" in again.stderr and out.read_bytes() == before
+    other = subprocess.run([*vtac, "-o", str(out), "--seed", "1"], capture_output=True, text=True)
+    assert other.returncode == 2 and "SK-5C000000" in other.stderr and "SK-5C000001" in other.stderr
+    assert out.read_bytes() == before
