@@ -47,6 +47,18 @@ class WorkerError(RecognitionError):
     """Descriptor worker processes died or could not be started."""
 
 
+class StoreError(RecognitionError):
+    """A feature store cannot be read or written, or does not hold what was asked for."""
+
+
+class StoreVersionError(StoreError):
+    """A feature store's values were computed by another descriptor (software) or store-format version."""
+
+
+class ClusterError(WorkerError):
+    """A Dask scheduler cannot be reached, or the cluster lost the work it was given."""
+
+
 class RecognitionWarning(UserWarning):
     """A result is still valid but a user should know how it was obtained (a cap applied, an entry recomputed).
 

@@ -14,9 +14,10 @@ from __future__ import annotations
 import multiprocessing
 import os
 import warnings
-from collections.abc import Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -135,6 +136,7 @@ def compute_descriptors(
     names: Sequence[str | Path] | None = None,
     description: str = "descriptors",
     geometries: Sequence[Any] | None = None,
+    executor: Executor | None = None,
 ) -> dict[str, np.ndarray]:
     """Descriptor matrices of ``clouds``, one ``(len(clouds), dim)`` array per descriptor name.
 
@@ -158,6 +160,10 @@ def compute_descriptors(
     geometries : sequence of CloudGeometry or None, optional
         What is known of each cloud's frame (:mod:`recognition.geometry`), for descriptors that
         declare ``uses_geometry``; the others ignore it.
+    executor : concurrent.futures.Executor, optional
+        Where the misses are computed instead of a local process pool of ``workers`` (e.g. a Dask
+        ``Client.get_executor()``); the same function runs per chunk of clouds either way, so the
+        values are the same.
     """
     n = len(clouds)
     if geometries is not None and len(geometries) != n:
@@ -211,37 +217,17 @@ def compute_descriptors(
     n_workers = default_workers() if workers is None else max(1, int(workers))
     with _progress_bar(progress, description, n) as advance:
         advance(n - len(jobs))
-        if n_workers == 1 or len(jobs) < _MIN_PARALLEL_JOBS:
+        if executor is None and (n_workers == 1 or len(jobs) < _MIN_PARALLEL_JOBS):
             for job in jobs:
                 absorb(_compute_chunk([job], equalizer, descriptors))
                 advance(1)
         else:
             chunk = max(1, min(16, len(jobs) // (n_workers * 4)))
             chunks = [jobs[i : i + chunk] for i in range(0, len(jobs), chunk)]
-            context = multiprocessing.get_context("forkserver")
-            # Import the heavy modules once in the fork server, not once per worker.
-            context.set_forkserver_preload(["recognition.features", "recognition.descriptors", *_equalizer_module(equalizer)])
-            with ProcessPoolExecutor(max_workers=min(n_workers, len(chunks)), mp_context=context) as pool:
-                pending: dict[Future[list[_Outcome]], int] = {
-                    pool.submit(_compute_chunk, c, equalizer, dict(descriptors)): len(c) for c in chunks
-                }
-                try:
-                    while pending:
-                        done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                        for future in done:
-                            size = pending.pop(future)
-                            absorb(future.result())
-                            advance(size)
-                except BrokenProcessPool as exc:
-                    raise WorkerError(
-                        "descriptor worker processes died or could not start (a script that computes descriptors with "
-                        "workers > 1 must guard its entry point with `if __name__ == \"__main__\":`; workers=1 computes "
-                        "in-process)"
-                    ) from exc
-                except BaseException:
-                    for future in pending:
-                        future.cancel()
-                    raise
+            with _given_or_local(executor, n_workers, len(chunks), equalizer) as pool:
+                for done, outcomes in run_chunks(pool, _compute_chunk, chunks, equalizer, dict(descriptors)):
+                    absorb(outcomes)
+                    advance(len(done))
 
     matrices: dict[str, np.ndarray] = {}
     for name in wanted_names:
@@ -249,6 +235,66 @@ def compute_descriptors(
         dim = getattr(descriptors[name], "dim", 0)
         matrices[name] = np.vstack([r for r in rows if r is not None]) if n else np.zeros((0, dim))
     return matrices
+
+
+def local_executor(workers: int, equalizer: Any | None = None) -> ProcessPoolExecutor:
+    """The local process pool descriptors are computed in (``forkserver``: no fork of a process running BLAS threads)."""
+    context = multiprocessing.get_context("forkserver")
+    # Import the heavy modules once in the fork server, not once per worker.
+    context.set_forkserver_preload(["recognition.features", "recognition.descriptors", *_equalizer_module(equalizer)])
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context)
+
+
+def _given_or_local(
+    executor: Executor | None, workers: int, n_chunks: int, equalizer: Any | None
+) -> AbstractContextManager[Executor]:
+    if executor is not None:
+        return nullcontext(executor)  # the caller's: not shut down here
+    return local_executor(min(workers, n_chunks), equalizer)
+
+
+def run_chunks(
+    executor: Executor, function: Callable[..., Any], chunks: Sequence[Sequence[Any]], *args: Any, in_flight: int | None = None
+) -> Iterator[tuple[Sequence[Any], Any]]:
+    """``(chunk, function(chunk, *args))`` for every chunk, in the order they finish.
+
+    At most ``in_flight`` chunks (default: all) are submitted at a time, so a long run holds
+    only those chunks' inputs and results, not the whole dataset's. Pending chunks are
+    cancelled if the consumer stops or an error is raised.
+
+    Raises
+    ------
+    WorkerError
+        If the local process pool broke (a worker died or could not start).
+    """
+    limit = len(chunks) if in_flight is None else max(1, in_flight)
+    queue = iter(chunks)
+    pending: dict[Future[Any], Sequence[Any]] = {}
+
+    def submit_next() -> None:
+        for chunk in queue:
+            pending[executor.submit(function, chunk, *args)] = chunk
+            return
+
+    for _ in range(limit):
+        submit_next()
+    try:
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                chunk = pending.pop(future)
+                result = future.result()
+                submit_next()
+                yield chunk, result
+    except BrokenProcessPool as exc:
+        raise WorkerError(
+            "descriptor worker processes died or could not start (a script that computes descriptors with "
+            "workers > 1 must guard its entry point with `if __name__ == \"__main__\":`; workers=1 computes "
+            "in-process)"
+        ) from exc
+    finally:
+        for future in pending:
+            future.cancel()
 
 
 class _progress_bar:
