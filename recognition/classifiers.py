@@ -8,7 +8,15 @@ name     estimator                                               per-class score
 5nn      k-NN, k = 5                                             fraction of the k neighbours
 svm-lin  SVC(kernel="linear", C=1)                               one-vs-rest score
 svm-rbf  SVC(kernel="rbf", C=10, gamma="scale")                  one-vs-rest score
+nystroem RBF kernel approximated (Nystroem, 1000 landmarks) + ridge  one-vs-rest ridge score
+ann-1nn  k-NN, k = 1, on an approximate (HNSW) index             fraction of the k neighbours
+ann-3nn  k-NN, k = 3, on an approximate (HNSW) index             fraction of the k neighbours
+ann-5nn  k-NN, k = 5, on an approximate (HNSW) index             fraction of the k neighbours
 ======== ======================================================= ============================
+
+The last four are for large libraries (:mod:`recognition.scalable`, :data:`LARGE_LIBRARY_CLASSIFIERS`,
+not part of the seed's tables); :func:`for_library_size`
+names the one that replaces an exact classifier past :data:`EXACT_LIMITS`.
 
 The classifiers see the output of the transfer step, which already holds the
 feature scaling (see :mod:`recognition.transfer`): with GFK that output is
@@ -31,6 +39,7 @@ from sklearn.neighbors import KNeighborsClassifier
 from sklearn.svm import SVC
 
 from recognition.errors import PipelineConfigError, UnknownNameError
+from recognition.scalable import HNSWNeighborsClassifier, NystroemRidgeClassifier
 
 
 @dataclass(frozen=True)
@@ -51,6 +60,18 @@ CLASSIFIERS: dict[str, ClassifierEntry] = {
     "svm-rbf": ClassifierEntry(SVC, {"kernel": "rbf", "C": 10.0, "gamma": "scale", "decision_function_shape": "ovo"}, "SVM RBF"),
 }
 
+#: the classifiers of large libraries, by name (not in the seed's tables, so not in an evaluation's "all")
+LARGE_LIBRARY_CLASSIFIERS: dict[str, ClassifierEntry] = {
+    "nystroem": ClassifierEntry(NystroemRidgeClassifier, {"n_components": 1000}, "Nystroem RBF ridge"),
+    "ann-1nn": ClassifierEntry(HNSWNeighborsClassifier, {"n_neighbors": 1}, "1-NN HNSW"),
+    "ann-3nn": ClassifierEntry(HNSWNeighborsClassifier, {"n_neighbors": 3}, "3-NN HNSW"),
+    "ann-5nn": ClassifierEntry(HNSWNeighborsClassifier, {"n_neighbors": 5}, "5-NN HNSW"),
+}
+
+
+def _entry(key: str) -> ClassifierEntry:
+    return CLASSIFIERS[key] if key in CLASSIFIERS else LARGE_LIBRARY_CLASSIFIERS[key]
+
 _ALIASES = {
     "1-nn": "1nn",
     "3-nn": "3nn",
@@ -67,14 +88,14 @@ def canonical_classifier_name(name: str) -> str:
     """Registry key of ``name`` (case-insensitive; "1-NN", "linear-svm", "rbf-svm" accepted)."""
     key = name.strip().lower().replace("_", "-").replace(" ", "-")
     key = _ALIASES.get(key, key)
-    if key not in CLASSIFIERS:
-        raise UnknownNameError(f"unknown classifier {name!r}; choose from {', '.join(CLASSIFIERS)}")
+    if key not in CLASSIFIERS and key not in LARGE_LIBRARY_CLASSIFIERS:
+        raise UnknownNameError(f"unknown classifier {name!r}; choose from {', '.join([*CLASSIFIERS, *LARGE_LIBRARY_CLASSIFIERS])}")
     return key
 
 
 def make_classifier(name: str, **params: Any) -> Any:
     """Unfitted classifier by registry name; ``params`` override the defaults."""
-    entry = CLASSIFIERS[canonical_classifier_name(name)]
+    entry = _entry(canonical_classifier_name(name))
     try:
         return entry.factory(**{**entry.defaults, **params})
     except TypeError as exc:
@@ -83,9 +104,10 @@ def make_classifier(name: str, **params: Any) -> Any:
 
 def min_training_samples(name: str, params: dict[str, Any] | None = None) -> int:
     """The fewest training samples the classifier ``name`` (with ``params``) can be fitted on: k for k-NN, else 1."""
-    entry = CLASSIFIERS[canonical_classifier_name(name)]
+    entry = _entry(canonical_classifier_name(name))
     merged = {**entry.defaults, **(params or {})}
-    return max(1, int(merged.get("n_neighbors", 1))) if entry.factory is KNeighborsClassifier else 1
+    neighbours = entry.factory in (KNeighborsClassifier, HNSWNeighborsClassifier)
+    return max(1, int(merged.get("n_neighbors", 1))) if neighbours else 1
 
 
 def classify(classifier: ClassifierMixin, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,3 +160,25 @@ def ovo_to_ovr(decision: np.ndarray, n_classes: int) -> np.ndarray:
     votes = wins @ to_first + (1.0 - wins) @ to_second
     confidence = decision @ to_first - decision @ to_second
     return votes + confidence / (3.0 * (np.abs(confidence) + 1.0))
+
+
+#: Past these sizes an exact classifier is replaced by its scalable counterpart (:func:`for_library_size`).
+#: The SVMs' one-vs-one machines grow as K^2 / 2 in the number of classes K, and so does their prediction's
+#: memory (n x K (K - 1) / 2 decision values): at 500 classes, 500 clouds took 20 s to predict, the Nystroem
+#: ridge 0.16 s (docs/scale.md). k-NN's brute-force distances grow as n_train x n_query.
+EXACT_LIMITS = {"svm_classes": 100, "svm_samples": 5000, "knn_samples": 50_000}
+_SCALABLE = {"svm-lin": "nystroem", "svm-rbf": "nystroem", "1nn": "ann-1nn", "3nn": "ann-3nn", "5nn": "ann-5nn"}
+
+
+def for_library_size(name: str, n_samples: int, n_classes: int) -> str:
+    """The classifier to train instead of ``name`` on ``n_samples`` source samples of ``n_classes`` classes.
+
+    ``name`` itself up to :data:`EXACT_LIMITS`; past them the SVMs become ``nystroem`` (more than
+    100 classes or 5,000 samples) and k-NN its HNSW counterpart (more than 50,000 samples).
+    """
+    key = canonical_classifier_name(name)
+    if key.startswith("svm"):
+        large = n_classes > EXACT_LIMITS["svm_classes"] or n_samples > EXACT_LIMITS["svm_samples"]
+    else:
+        large = key in _SCALABLE and n_samples > EXACT_LIMITS["knn_samples"]
+    return _SCALABLE[key] if large and key in _SCALABLE else key
