@@ -214,15 +214,31 @@ class DomainTransfer(TransformerMixin, BaseEstimator):
         raise NotImplementedError
 
 
-def pca_basis(Z: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+#: Past this many values (rows x features: 2^25 float64 = 256 MB), :func:`pca_basis` fits an incremental PCA
+#: in batches of :data:`INCREMENTAL_PCA_BATCH` rows instead of a full SVD, which would hold two more copies of ``Z``.
+INCREMENTAL_PCA_VALUES = 2**25
+INCREMENTAL_PCA_BATCH = 20_000
+
+
+def pca_basis(Z: np.ndarray, d: int, *, incremental_above: int = INCREMENTAL_PCA_VALUES) -> tuple[np.ndarray, np.ndarray]:
     """Mean and the first ``d`` principal directions (columns, orthonormal) of the rows of ``Z``.
 
     The sign of each direction is fixed (largest-magnitude loading positive) so
-    that results do not depend on the LAPACK build.
+    that results do not depend on the LAPACK build. A ``Z`` of more than
+    ``incremental_above`` values is decomposed by scikit-learn's ``IncrementalPCA``
+    (Ross et al. 2008), batch by batch: memory of one batch, not of ``Z`` twice more; its subspace
+    is within milliradians of the exact one where the spectrum has a gap (tests/recognition/test_incremental_pca.py).
     """
-    mean = Z.mean(axis=0)
-    _, _, vt = np.linalg.svd(Z - mean, full_matrices=False)
-    basis = vt[:d].T.copy()
+    if Z.size > incremental_above:
+        from sklearn.decomposition import IncrementalPCA
+
+        batch = max(INCREMENTAL_PCA_BATCH, d)
+        ipca = IncrementalPCA(n_components=d, batch_size=batch).fit(Z)
+        mean, basis = ipca.mean_.copy(), ipca.components_.T.copy()
+    else:
+        mean = Z.mean(axis=0)
+        _, _, vt = np.linalg.svd(Z - mean, full_matrices=False)
+        basis = vt[:d].T.copy()
     pivot = np.argmax(np.abs(basis), axis=0)
     signs = np.sign(basis[pivot, np.arange(basis.shape[1])])
     signs[signs == 0] = 1.0
