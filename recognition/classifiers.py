@@ -89,7 +89,8 @@ def canonical_classifier_name(name: str) -> str:
     key = name.strip().lower().replace("_", "-").replace(" ", "-")
     key = _ALIASES.get(key, key)
     if key not in CLASSIFIERS and key not in LARGE_LIBRARY_CLASSIFIERS:
-        raise UnknownNameError(f"unknown classifier {name!r}; choose from {', '.join([*CLASSIFIERS, *LARGE_LIBRARY_CLASSIFIERS])}")
+        every = ", ".join([*CLASSIFIERS, *LARGE_LIBRARY_CLASSIFIERS])
+        raise UnknownNameError(f"unknown classifier {name!r}; choose from {every}")
     return key
 
 

@@ -184,9 +184,9 @@ def featurize_dataset(
         slots = n_workers if executor is None else _executor_slots(executor, n_workers)
         try:
             # two batches per slot in flight: workers never wait for the next, the client holds few results
-            for batch, outcomes in run_chunks(pool, describe_files, batches, *args, in_flight=2 * slots):
+            for done, outcomes in run_chunks(pool, describe_files, batches, *args, in_flight=2 * slots):
                 commit(outcomes)
-                advance(len(batch))
+                advance(len(done))
         finally:
             if executor is None:
                 pool.shutdown(wait=True, cancel_futures=True)

@@ -47,7 +47,9 @@ class NystroemRidgeClassifier(ClassifierMixin, BaseEstimator):
         Seed of the landmark draw.
     """
 
-    def __init__(self, n_components: int = 1000, gamma: float | str = "scale", alpha: float = 1e-3, random_state: int = 0) -> None:
+    def __init__(
+        self, n_components: int = 1000, gamma: float | str = "scale", alpha: float = 1e-3, random_state: int = 0
+    ) -> None:
         self.n_components = n_components
         self.gamma = gamma
         self.alpha = alpha

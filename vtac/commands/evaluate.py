@@ -30,8 +30,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"--target: the monomodal K-fold table within --source (the seed's descriptors esf, shot, clue, no transfer, "
         f"every classifier, unless given).",
     )
-    parser.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset DIR/<label>/*.pcd")
+    parser.add_argument("--source", metavar="DIR", help="labelled source dataset DIR/<label>/*.pcd")
     parser.add_argument("--target", metavar="DIR", help="target dataset; labels used only to score")
+    parser.add_argument("--features", metavar="STORE",
+                        help="instead of --source: a feature store of the visual clouds (vtac featurize); one pipeline "
+                        "(the store's, or --pipeline) whose --transfer/--classifier may be replaced, or --cv K")
+    parser.add_argument("--target-features", metavar="STORE",
+                        help="instead of --target: a feature store of the tactile clouds (vtac featurize --role target)")
     parser.add_argument("--descriptor", default=None,
                         help="esf, shot, clue, ... or all (the seed's: esf, shot, clue); selects the table")
     parser.add_argument("--transfer", default=None,
@@ -64,9 +69,19 @@ def run(args: argparse.Namespace) -> int:
     from recognition.evaluate import check_report_output, write_report
     from vtac.cli import UsageError
 
-    if args.cv is not None and args.target is not None:
+    if args.features is not None or args.target_features is not None:
+        if args.source is not None or args.target is not None or args.features is None:
+            raise UsageError("--features and --target-features replace --source and --target: give stores or clouds, not both")
+        if args.descriptor is not None or args.no_equalize:
+            raise UsageError(
+                "the store's descriptor and equalization are fixed when it is featurized (--descriptor, --no-equalize)"
+            )
+    elif args.source is None:
+        raise UsageError("give --source DIR (clouds) or --features STORE (vtac featurize)")
+    target_given = args.target is not None or args.target_features is not None
+    if args.cv is not None and target_given:
         raise UsageError("--cv evaluates one dataset: give --source only")
-    if args.cv is None and args.target is None:
+    if args.cv is None and not target_given:
         raise UsageError("give --target DIR for a cross-modal evaluation, or --cv K for k-fold accuracy within --source")
     if args.resamples < 1:
         raise UsageError(f"--resamples must be at least 1, got {args.resamples}")
@@ -80,7 +95,10 @@ def run(args: argparse.Namespace) -> int:
     }
     bootstrap = {"seed": args.seed, "resamples": args.resamples}
     one_pipeline = args.cv is None and args.descriptor is None and args.transfer is None and args.classifier is None
-    if one_pipeline:
+    if args.features is not None:
+        one_pipeline = args.cv is None
+        evaluation = _evaluate_stores(args, bootstrap)
+    elif one_pipeline:
         evaluation = _evaluate_pipeline(args, args.pipeline or default_pipeline, common, bootstrap)
     else:
         evaluation = _evaluate_table(args, common, bootstrap)
@@ -111,13 +129,42 @@ def _evaluate_pipeline(args: argparse.Namespace, pipeline: str, common: dict[str
     """One named pipeline with its own parts, source and target described in their roles."""
     from recognition.evaluate import adapt_config_to_target, describe_config_dataset, evaluate_config
     from recognition.pipeline import make_config
+    from recognition.store_training import sized_classifier
 
     config = adapt_config_to_target(make_config(pipeline, equalize=not args.no_equalize), args.target)
     if args.dimension is not None and config.transfer != "none":
         config = config.replace(transfer_params={**config.transfer_params, "n_components": args.dimension})
     X_source, y_source = describe_config_dataset(config, args.source, "source", **common)
     X_target, y_target = describe_config_dataset(config, args.target, "target", **common)
+    config, note = sized_classifier(config, len(y_source), len(set(y_source)))
+    if note is not None:
+        print(f"vtac evaluate: note: {note}", file=sys.stderr)
     return evaluate_config(config, X_source, y_source, X_target, y_target, **bootstrap)
+
+
+def _evaluate_stores(args: argparse.Namespace, bootstrap: dict[str, int]) -> Evaluation:
+    """One pipeline (or its k-fold table) on the descriptors of feature stores."""
+    from recognition.evaluate import cross_validate_features, evaluate_config
+    from recognition.store import read_features
+    from recognition.store_training import config_for_stores, sized_classifier
+
+    source = read_features(args.features)
+    target = read_features(args.target_features) if args.target_features is not None else None
+    config = config_for_stores(source, target, pipeline=args.pipeline, transfer=args.transfer, classifier=args.classifier,
+                               dimension=args.dimension)
+    if args.classifier is None:
+        config, note = sized_classifier(config, len(source.labels), len(set(source.labels)))
+        if note is not None:
+            print(f"vtac evaluate: note: {note}", file=sys.stderr)
+    if target is None:  # --cv K within the source store
+        return cross_validate_features(
+            {config.descriptor: source.X}, source.labels, folds=args.cv, transfers=[config.transfer],
+            classifiers=[config.classifier], equalize=config.equalize, pipeline=config.type,
+            transfer_params={config.transfer: config.transfer_params},
+            classifier_params={config.classifier: config.classifier_params},
+            **bootstrap,
+        )
+    return evaluate_config(config, source.X, source.labels, target.X, target.labels, **bootstrap)
 
 
 def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap: dict[str, int]) -> Evaluation:

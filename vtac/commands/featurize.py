@@ -26,7 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("dataset", metavar="DATASET", help="dataset directory DATASET/<label>/*.pcd")
     parser.add_argument("-o", "--output", required=True, metavar="STORE", help="feature store directory (created or resumed)")
-    parser.add_argument("--pipeline", default=DEFAULT_PIPELINE, help=f"named pipeline whose descriptor to compute (default {DEFAULT_PIPELINE})")
+    parser.add_argument("--pipeline", default=DEFAULT_PIPELINE,
+                        help=f"named pipeline whose descriptor to compute (default {DEFAULT_PIPELINE})")
     parser.add_argument("--role", choices=("source", "target"), default="source",
                         help="source: labelled visual clouds (default); target: tactile clouds")
     parser.add_argument("--cell", metavar="DIR",
@@ -44,7 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from contextlib import nullcontext
+    from concurrent.futures import Executor
+    from contextlib import AbstractContextManager, nullcontext
 
     from recognition.clouds import list_dataset
     from recognition.errors import RecognitionError
@@ -60,12 +62,11 @@ def run(args: argparse.Namespace) -> int:
     geometries = load_dataset_geometries([path for _, path in list_dataset(cell_dir)]) if cell_dir is not None else None
     featurizer = make_featurizer(args.pipeline, args.role, equalize=not args.no_equalize, cell_geometries=geometries)
     check_store(args.output, featurizer, args.dataset, overwrite=args.force)
+    context: AbstractContextManager[Executor | None] = nullcontext(None)
     if args.scheduler is not None:
         from recognition.cluster import dask_executor
 
         context = dask_executor(args.scheduler)
-    else:
-        context = nullcontext(None)
     with context as executor:
         report = featurize_dataset(
             args.dataset, args.output, featurizer, executor=executor, workers=args.workers, batch_size=args.batch_size,

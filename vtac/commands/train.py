@@ -37,8 +37,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--descriptor/--transfer/--classifier replace the pipeline's parts. "
         "Writes a model file (.npz + JSON header, no pickle).",
     )
-    train.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset (visual clouds)")
+    train.add_argument("--source", metavar="DIR", help="labelled source dataset (visual clouds)")
     train.add_argument("--target", metavar="DIR", help="target dataset (tactile clouds), used unlabelled to fit the transfer")
+    train.add_argument("--features", metavar="STORE",
+                       help="instead of --source: a feature store of the labelled visual clouds (vtac featurize); "
+                       "see docs/scale.md")
+    train.add_argument("--target-features", metavar="STORE",
+                       help="instead of --target: a feature store of the tactile clouds (vtac featurize --role target)")
     train.add_argument("--pipeline", default=None,
                        help=f"named pipeline: {DEFAULT_PIPELINE} (default with --target), {SOURCE_ONLY_PIPELINE} (default "
                        "without), tl-cmr-plus, tl-cmr, cmr (with --descriptor or "
@@ -78,6 +83,8 @@ def run_train(args: argparse.Namespace) -> int:
     from recognition.pipeline import NamedPipeline, make_config, pipeline_entry, train
 
     check_output(args.output, overwrite=args.force)  # before the clouds are read and described
+    if _from_stores(args):
+        return _train_from_stores(args)
     pipeline = args.pipeline
     if pipeline is None and args.descriptor is None and args.transfer is None:
         pipeline = default_pipeline if args.target is not None else SOURCE_ONLY_PIPELINE
@@ -102,6 +109,7 @@ def run_train(args: argparse.Namespace) -> int:
         use = "only the cell's skin and grid are read from its clouds' sidecars" if adapts else "--target is not used"
         print(f"vtac train: note: pipeline {entry.name!r} trains on the source only; {use}", file=sys.stderr)
     source_clouds, source_labels, source_paths = load_dataset_clouds(args.source)
+    config = _sized(config, source_labels, args)
     source_geometries = load_dataset_geometries(source_paths)
     target_clouds, target_paths, target_geometries = None, None, None
     if args.target is not None and (entry.uses_target or adapts):
@@ -120,6 +128,55 @@ def run_train(args: argparse.Namespace) -> int:
     print(
         f"{path}: {config.type} {config.descriptor} + {config.transfer} + {config.classifier}, "
         f"{len(recognizer.classes)} classes, {len(source_clouds)} source / {n_target} target clouds"
+    )
+    return 0
+
+
+def _from_stores(args: argparse.Namespace) -> bool:
+    """Whether to train on feature stores; refuses a mix of stores and clouds, or neither."""
+    from vtac.cli import UsageError
+
+    if args.features is None and args.target_features is None:
+        if args.source is None:
+            raise UsageError("give --source DIR (clouds) or --features STORE (vtac featurize)")
+        return False
+    if args.source is not None or args.target is not None or args.features is None:
+        raise UsageError("--features and --target-features replace --source and --target: give stores or clouds, not both")
+    if args.descriptor is not None or args.no_equalize:
+        raise UsageError("the store's descriptor and equalization are fixed when it is featurized (--descriptor, --no-equalize)")
+    return True
+
+
+def _sized(config: Any, labels: Any, args: argparse.Namespace) -> Any:
+    """``config`` with a classifier for the library's size unless --classifier chose one (a note says so)."""
+    from recognition.store_training import sized_classifier
+
+    if args.classifier is not None:
+        return config
+    config, note = sized_classifier(config, len(labels), len(set(labels)))
+    if note is not None:
+        print(f"vtac {args.command}: note: {note}", file=sys.stderr)
+    return config
+
+
+def _train_from_stores(args: argparse.Namespace) -> int:
+    from recognition.model_io import save_model
+    from recognition.pipeline import fit_recognizer
+    from recognition.store import read_features
+    from recognition.store_training import config_for_stores
+
+    source = read_features(args.features)
+    target = read_features(args.target_features) if args.target_features is not None else None
+    config = config_for_stores(source, target, pipeline=args.pipeline, transfer=args.transfer, classifier=args.classifier,
+                               dimension=args.dimension)
+    config = _sized(config, source.labels, args)
+    X_target = target.X if target is not None else None
+    recognizer = fit_recognizer(config, source.X, source.labels, X_target)
+    path = save_model(recognizer, args.output, overwrite=args.force)
+    n_target = 0 if recognizer.X_target is None else len(recognizer.X_target)
+    print(
+        f"{path}: {config.type} {config.descriptor} + {config.transfer} + {config.classifier}, "
+        f"{len(recognizer.classes)} classes, {len(source.paths)} source / {n_target} target rows from feature stores"
     )
     return 0
 
