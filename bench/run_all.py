@@ -29,6 +29,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "exploration": [],
     "calibration": [],
     "fuzz_files": ["--examples", "200"],
+    "scale": ["--quick"],
 }
 
 
