@@ -268,8 +268,8 @@ def stage_accuracy(library: Path, class_counts: list[int]) -> None:
                 predicted = model.predict(features.X[test])
                 scores[name] = (float(np.mean(predicted == labels[test])), time.perf_counter() - start)
             print(f"{classes} classes, {int(train.sum())} train / {int(test.sum())} test views: {exact} "
-                  f"{100 * scores[exact][0]:.1f} % ({scores[exact][1]:.2f} s), {approximate} {100 * scores[approximate][0]:.1f} % "
-                  f"({scores[approximate][1]:.2f} s)", flush=True)
+                  f"{100 * scores[exact][0]:.1f} % ({scores[exact][1]:.2f} s), "
+                  f"{approximate} {100 * scores[approximate][0]:.1f} % ({scores[approximate][1]:.2f} s)", flush=True)
             figure(BENCH, f"accuracy {approximate} vs {exact}, {classes} classes", 100 * scores[approximate][0], "%",
                    reference=100 * scores[exact][0], reference_name=exact)
 
