@@ -142,3 +142,15 @@ def test_a_dask_worker_killed_mid_run_is_replaced_and_the_store_completes(
     store = read_features(tmp_path / "s")
     np.testing.assert_array_equal(store.X, reference.X)
     assert len(FeatureStore(tmp_path / "s").parts()) == 32
+
+
+def test_compute_descriptors_takes_the_cluster_as_it_takes_the_local_pool(dataset: Path, reference, dask_client) -> None:
+    from recognition.evaluate import load_dataset_clouds
+    from recognition.features import compute_descriptors
+
+    clouds, _, paths = load_dataset_clouds(dataset)
+    featurizer = make_featurizer("touch-bridge-gfk", "source")
+    with dask_client.get_executor(pure=False) as executor:
+        on_dask = compute_descriptors(clouds, {featurizer.name: featurizer.descriptor}, None, executor=executor, names=paths,
+                                      geometries=[None] * len(clouds))[featurizer.name]
+    np.testing.assert_array_equal(on_dask, reference.X)
