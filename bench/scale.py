@@ -85,6 +85,16 @@ def _timed_featurize(library: Path, executor, workers: int, batch: int) -> tuple
         return time.perf_counter() - start, report.written
 
 
+def _subset(library: Path, classes: int | None, into: Path) -> Path:
+    """The first ``classes`` objects of the library (symbolic links in ``into``), or the whole library."""
+    if classes is None:
+        return library
+    into.mkdir(parents=True, exist_ok=True)
+    for label_dir in sorted(library.iterdir())[:classes]:
+        (into / label_dir.name).symlink_to(label_dir.resolve(), target_is_directory=True)
+    return into
+
+
 def stage_featurize(library: Path, batch: int) -> None:
     from distributed import Client, LocalCluster
 
@@ -289,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--predict", type=int, default=1000, help="clouds predicted (and GFK target rows) per size")
     parser.add_argument("--exact-up-to", type=int, default=1000, help="also time the exact svm-rbf up to this size")
     parser.add_argument("--batch", type=int, default=16, help="clouds per featurize task")
+    parser.add_argument("--featurize-classes", type=int, default=None, metavar="K",
+                        help="featurize stage on the first K objects only (default: the whole library)")
     parser.add_argument("--stages", nargs="+", default=["featurize", "cpu", "train", "accuracy"],
                         choices=["featurize", "cpu", "train", "accuracy"])
     parser.add_argument("--jobs", type=int, default=2, help="processes rendering the library")
@@ -303,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         if made:
             print(f"rendered {made} clouds in {time.perf_counter() - start:.0f} s", flush=True)
         if "featurize" in args.stages:
-            stage_featurize(library, args.batch)
+            stage_featurize(_subset(library, args.featurize_classes, Path(tmp) / "subset"), args.batch)
         if "cpu" in args.stages:
             stage_cpu()
         if "train" in args.stages:
