@@ -261,6 +261,7 @@ def stage_train(library: Path, sizes: list[int], classes: int, predict: int, exa
 
 def stage_accuracy(library: Path, class_counts: list[int]) -> None:
     from recognition.pipeline import build_transfer_classifier, make_config
+    from recognition.transfer._base import single_threaded_blas
 
     features = library_features(library)
     labels = np.asarray(features.labels)
@@ -274,8 +275,9 @@ def stage_accuracy(library: Path, class_counts: list[int]) -> None:
             for name in (exact, approximate):
                 model = build_transfer_classifier(make_config("touch-bridge", classifier=name))
                 start = time.perf_counter()
-                model.fit(features.X[train], labels[train])
-                predicted = model.predict(features.X[test])
+                with single_threaded_blas():  # as fit_recognizer and Recognizer.predict_features run them
+                    model.fit(features.X[train], labels[train])
+                    predicted = model.predict(features.X[test])
                 scores[name] = (float(np.mean(predicted == labels[test])), time.perf_counter() - start)
             print(f"{classes} classes, {int(train.sum())} train / {int(test.sum())} test views: {exact} "
                   f"{100 * scores[exact][0]:.1f} % ({scores[exact][1]:.2f} s), "

@@ -43,6 +43,9 @@ def dask_executor(address: str, *, timeout: float = CONNECT_TIMEOUT) -> Iterator
         with client.get_executor(pure=False) as executor:
             try:
                 yield executor
+            except ImportError as exc:  # raised on a worker that unpickled a batch: vtac is not installed there
+                raise ClusterError(f"a worker of the Dask cluster at {address} cannot import the project ({exc}); "
+                                   "install vtac on every worker") from None
             except Exception as exc:
                 if _is_cluster_failure(exc):
                     raise ClusterError(f"the Dask cluster at {address} lost the work: {_first_line(exc)}") from None

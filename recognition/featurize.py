@@ -153,7 +153,8 @@ def featurize_dataset(
         manifest = store.manifest()
     report = FeaturizeReport(total=len(todo) + skipped, skipped=skipped)
     batches = [todo[i : i + max(1, batch_size)] for i in range(0, len(todo), max(1, batch_size))]
-    args = (str(root), featurizer.name, featurizer.descriptor, featurizer.equalizer)
+    # absolute: a cluster's workers do not run in this process's working directory
+    args = (str(root.resolve()), featurizer.name, featurizer.descriptor, featurizer.equalizer)
     n_workers = default_workers() if workers is None else max(1, workers)
 
     def commit(outcomes: list[_FileOutcome]) -> None:
