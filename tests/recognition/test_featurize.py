@@ -154,3 +154,16 @@ def test_compute_descriptors_takes_the_cluster_as_it_takes_the_local_pool(datase
         on_dask = compute_descriptors(clouds, {featurizer.name: featurizer.descriptor}, None, executor=executor, names=paths,
                                       geometries=[None] * len(clouds))[featurizer.name]
     np.testing.assert_array_equal(on_dask, reference.X)
+
+
+def test_vtac_featurize_on_the_scheduler_of_a_running_cluster(
+    dataset: Path, reference, tmp_path: Path, dask_client, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from vtac.cli import main
+
+    address = dask_client.scheduler.address
+    assert main(["featurize", str(dataset), "-o", str(tmp_path / "s"), "--scheduler", address, "--batch-size", "4", "--quiet"]) == 0
+    assert "32 of 32 clouds (32 added now" in capsys.readouterr().out
+    np.testing.assert_array_equal(read_features(tmp_path / "s").X, reference.X)
+    assert main(["featurize", str(dataset), "-o", str(tmp_path / "s"), "--scheduler", address, "--workers", "2"]) == 2
+    assert "--workers sets local processes" in capsys.readouterr().err
