@@ -162,7 +162,8 @@ def test_vtac_featurize_on_the_scheduler_of_a_running_cluster(
     from vtac.cli import main
 
     address = dask_client.scheduler.address
-    assert main(["featurize", str(dataset), "-o", str(tmp_path / "s"), "--scheduler", address, "--batch-size", "4", "--quiet"]) == 0
+    on_cluster = ["--scheduler", address, "--batch-size", "4", "--quiet"]
+    assert main(["featurize", str(dataset), "-o", str(tmp_path / "s"), *on_cluster]) == 0
     assert "32 of 32 clouds (32 added now" in capsys.readouterr().out
     np.testing.assert_array_equal(read_features(tmp_path / "s").X, reference.X)
     assert main(["featurize", str(dataset), "-o", str(tmp_path / "s"), "--scheduler", address, "--workers", "2"]) == 2
