@@ -3,7 +3,9 @@
 :func:`compute_descriptors` is what training, recognition and evaluation call.
 Cache look-ups happen in the calling process; only the misses go to a process
 pool (``forkserver`` start method: no fork of a process that already runs
-BLAS or open3d threads). Each cloud is equalized at most once per call (and
+BLAS or open3d threads), or to any :class:`concurrent.futures.Executor` given
+(a Dask cluster's ``Client.get_executor()``; :func:`run_chunks` is the one submission
+loop of both). Each cloud is equalized at most once per call (and
 its equalized form is cached too), then every descriptor missing for it is
 computed from the same equalized cloud. Results do not depend on the number of
 workers: descriptors are deterministic functions of cloud and parameters.
