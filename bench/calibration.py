@@ -49,7 +49,7 @@ def explore(object_name: str, pose: tuple[float, float, float], calibration: Pat
     )
     arm_options = {"true_module_positions": truth.module_positions_skin, "T_ee_skin": truth.T_ee_skin}
     t0 = time.perf_counter()
-    with simulated_devices(object_name, pose, seed=seed, arm_options=arm_options) as devices:
+    with simulated_devices(object_name, pose, seed=seed, arm_options=arm_options, skin_seed=seed) as devices:
         result = run_session(config, devices, out)
         signed = surface_distance(devices.world, result.cloud_points)
     distance = np.abs(signed)

@@ -133,6 +133,7 @@ class SimConfig:
     pad_stiffness_scale: float = 1.0  # multiplies the modules' pad (Hertz) stiffness: 0.5 a softer skin, 2 a firmer one
     # The cell camera's true mounting off its nominal one (a direction fixed for the cell): a session plans
     # through the nominal pose unless a cell calibration measured the camera (`vtac calibrate camera`).
+    skin_seed: int = 0  # which simulated skin the cell carries (serial number SK-5C0000xx, optics); the seed drives noise
     camera_error_mm: float = 10.0
     camera_error_deg: float = 1.0
 

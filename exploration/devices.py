@@ -169,6 +169,7 @@ def simulated_devices(
     world: Any = None,
     arm_process: bool | None = None,
     camera_error: tuple[float, float] = (0.0, 0.0),
+    skin_seed: int = 0,
 ) -> Devices:
     """The embedded default devices: a simulated world, arm and skin (through the real skin driver).
 
@@ -179,6 +180,9 @@ def simulated_devices(
         Ignored when ``world`` is given.
     seed
         Seeds the object pose, the skin's noise and the arm.
+    skin_seed
+        Which simulated skin the cell carries (its serial number and optics): one skin for sessions of any
+        seed, so that its calibrations and the cell's apply to all of them.
     pacing
         Run the simulated arm at real-time pace.
     skin_transport
@@ -218,7 +222,9 @@ def simulated_devices(
     # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
     # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
     # must not read as a silent device during the connection handshake.
-    options: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "sim_seed": seed, "timeout": 2.0}
+    options: dict[str, Any] = {
+        "content": "counts+forces", "rate_hz": 150, "sim_seed": skin_seed, "sim_noise_seed": seed, "timeout": 2.0
+    }
     if not pacing and skin_transport == "pty":
         # Faster than real time, the skin device runs in a process of its own, and so does the arm's 1 kHz
         # loop (as a real arm's runs on its controller): in one interpreter the skin's threads take its lock
@@ -292,7 +298,7 @@ def make_devices(config: SessionConfig) -> Devices:
             )
         return simulated_devices(
             obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options,
-            camera_error=(config.sim.camera_error_mm * 1e-3, config.sim.camera_error_deg),
+            camera_error=(config.sim.camera_error_mm * 1e-3, config.sim.camera_error_deg), skin_seed=config.sim.skin_seed,
         )
     if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
         raise ConfigError(

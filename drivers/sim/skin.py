@@ -346,6 +346,7 @@ class SimulatedSkin:
         rate_hz: int | None = None,
         content: StreamContent = StreamContent.COUNTS,
         serial_number: int | None = None,
+        noise_seed: int | None = None,
         clock_scale: float = 1.0,
         autostart: bool = True,
         baudrate: int = DEFAULT_BAUDRATE,
@@ -378,8 +379,11 @@ class SimulatedSkin:
         self.counters = SimCounters()
         self._requested_rate = rate_hz
         self._power_up_content = content
-        self._rng = np.random.default_rng(seed + 1)
-        drift_rng = np.random.default_rng(seed + 2)
+        # The noise's seed: the device's own (its seed makes its identity and optics) unless given apart, so
+        # that one simulated skin can be read in sessions of different seeds.
+        noise = seed if noise_seed is None else noise_seed
+        self._rng = np.random.default_rng(noise + 1)
+        drift_rng = np.random.default_rng(noise + 2)
         self._drift_phase = drift_rng.uniform(0, 2 * np.pi, (N_MODULES, 4))
         self._dead_mask = np.zeros(N_MODULES, dtype=bool)
         self._dead_mask[list(self.dead_modules)] = True
@@ -754,6 +758,7 @@ def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None
     """
     options: dict[str, Any] = {
         "seed": config.sim_seed,
+        "noise_seed": config.sim_noise_seed,
         "noise_counts": config.sim_noise_counts,
         "drift_counts": config.sim_drift_counts,
         "dead_modules": config.sim_dead_modules,

@@ -54,7 +54,8 @@ class SkinConfig:
     replay_transport: Literal["serial", "can"] | None = None  # for a source of chunks; a path's suffix decides otherwise
     # simulated device (type="sim")
     sim_transport: Literal["pty", "can"] = "pty"
-    sim_seed: int = 0
+    sim_seed: int = 0  # the simulated device's identity, optics and (without sim_noise_seed) noise
+    sim_noise_seed: int | None = None  # the noise's seed, apart from the device's
     sim_noise_counts: float = 2.0
     sim_drift_counts: float = 0.0
     sim_dead_modules: tuple[int, ...] = ()

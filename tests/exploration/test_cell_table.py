@@ -15,7 +15,7 @@ from calibration.errors import SerialMismatchError
 from exploration.session import read_recorded_session, replay_session
 from tests.exploration.conftest import run_simulated, session_config
 
-SEED = 5  # session_config's seed: the simulated skin of that seed touched the table
+SEED = 5  # session_config's seed (the noise); the cell's skin is the simulated skin 0 whatever the seed
 
 
 @pytest.fixture(scope="module")
@@ -61,21 +61,23 @@ def test_without_a_known_table_a_session_falls_back_to_ransac_and_says_so(tmp_pa
 
 def test_a_cell_calibration_of_another_skin_is_refused_before_any_motion(cell_file: Path, tmp_path: Path) -> None:
     serial = json.loads(cell_file.read_text())["skin_serial"]
-    other = _tape_config(cell_calibration=str(cell_file)).replace(seed=SEED + 1)  # another simulated skin
+    config = _tape_config(cell_calibration=str(cell_file))
     with pytest.raises(SerialMismatchError, match=f"{serial}.*SK-5C000006"):
-        run_simulated(other, tmp_path / "other")
+        run_simulated(config, tmp_path / "other", skin_options={"sim_seed": 6})  # another simulated skin mounted
     assert not (tmp_path / "other" / "session.mcap").exists()
 
 
 def test_explore_cli_names_both_serials_in_one_line(cell_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "s"
+    toml = tmp_path / "session.toml"
+    toml.write_text("[sim]\nskin_seed = 9\n")  # the cell carries another simulated skin than the calibrated one
     run = subprocess.run(
-        [sys.executable, "-m", "vtac", "explore", "--object", "small_tape", "--seed", "9", "--cell-calibration",
-         str(cell_file), "-o", str(out)],
+        [sys.executable, "-m", "vtac", "explore", "--object", "small_tape", "--seed", "3", "--config", str(toml),
+         "--cell-calibration", str(cell_file), "-o", str(out)],
         capture_output=True, text=True,
     )
     assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
-    assert "SK-5C000005" in run.stderr and "SK-5C000009" in run.stderr and not (out / "session.mcap").exists()
+    assert "SK-5C000000" in run.stderr and "SK-5C000009" in run.stderr and not (out / "session.mcap").exists()
 
 
 def test_without_a_box_the_cells_camera_plans_the_grid_and_the_world_is_not_read(tmp_path: Path) -> None:

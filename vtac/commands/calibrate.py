@@ -261,7 +261,7 @@ def _cell_devices(args: argparse.Namespace, world, **sim_options):  # -> (Device
     if args.skin == "sim" and args.arm == "sim":
         from exploration.devices import simulated_devices
 
-        devices = simulated_devices(world=world, seed=args.seed, **sim_options)
+        devices = simulated_devices(world=world, seed=args.seed, skin_seed=args.seed, **sim_options)
         return devices, devices.cell
     skin, arm = _real_devices(args.skin, args.arm)
     if arm is None:
