@@ -360,7 +360,8 @@ class SerialStreamDecoder:
 
     Never raises on bad input: every defect is counted and the decoder resynchronises
     at the next 0x00 delimiter, so an intact frame after a corruption is always
-    recovered. Bytes beyond :data:`MAX_ENCODED_SIZE` without a delimiter are dropped.
+    recovered and none before it is lost, however the bytes are chunked. Bytes beyond
+    :data:`MAX_ENCODED_SIZE` without a delimiter are dropped.
     """
 
     def __init__(self) -> None:
@@ -381,21 +382,18 @@ class SerialStreamDecoder:
         buffer = self._pending + bytes(data) if self._pending else bytes(data)
         segments = buffer.split(FRAME_DELIMITER)
         tail = segments.pop()
-        if len(tail) > MAX_ENCODED_SIZE:
-            # No delimiter for longer than the longest frame: drop the bytes, count one resync per stretch.
-            if not self._discarding:
-                counters.resyncs += 1
-                counters.malformed += 1
-            self._discarding = True
-            tail = b""
-        self._pending = tail
         messages: list[Message] = []
+        # The complete segments come before the tail in the stream: decode them before the tail may start a
+        # discarded stretch, or the flag would swallow the first intact frame of this very chunk.
         for segment in segments:
-            if not segment:
-                continue  # idle delimiters between frames are allowed
             if self._discarding:
+                # The bytes up to this delimiter end a stretch already dropped from an earlier chunk. Checked before
+                # the idle-delimiter case: when the chunk opens with that delimiter the segment is empty, and
+                # skipping it as idle would leave the flag set to swallow the next intact frame instead.
                 self._discarding = False
                 continue
+            if not segment:
+                continue  # idle delimiters between frames are allowed
             try:
                 message = decode_frame(segment)
             except CrcError:
@@ -418,6 +416,15 @@ class SerialStreamDecoder:
             else:
                 counters.packets += 1
             messages.append(message)
+        if len(tail) > MAX_ENCODED_SIZE:
+            # No delimiter for longer than the longest frame (e.g. a corrupted delimiter merged two frames): drop
+            # the bytes, count one resync per stretch, and drop the rest of the stretch at the next delimiter.
+            if not self._discarding:
+                counters.resyncs += 1
+                counters.malformed += 1
+            self._discarding = True
+            tail = b""
+        self._pending = tail
         return messages
 
 

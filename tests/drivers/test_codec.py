@@ -187,15 +187,44 @@ def test_random_bytes_never_raise_nor_decode(data: bytes, cuts: list[int]) -> No
 def test_bit_flips_are_rejected_and_neighbours_recovered(data: st.DataObject) -> None:
     stream, spans, counts = make_stream(6)
     n_flips = data.draw(st.integers(1, 3))
-    corrupted = bytearray(stream)
     positions = data.draw(st.lists(st.integers(0, len(stream) - 1), min_size=n_flips, max_size=n_flips, unique=True))
+    flips = [(position, data.draw(st.integers(0, 7))) for position in positions]
+    # Cuts just before and after delimiters too: a chunk that opens with the delimiter ending a dropped stretch is
+    # a case of its own, and uniform cuts almost never land there.
+    boundaries = [b - 1 for _, b in spans] + [b for _, b in spans]
+    cut = st.one_of(st.integers(0, len(stream)), st.sampled_from(boundaries))
+    cuts = data.draw(st.lists(cut, max_size=5))
+    check_bit_flips(flips, cuts)
+
+
+def check_bit_flips(flips: list[tuple[int, int]], cuts: list[int], n_frames: int = 6) -> None:
+    """Flip ``(byte position, bit)`` pairs in ``make_stream(n_frames)``, decode in chunks, check only touched frames are lost."""
+    stream, spans, counts = make_stream(n_frames)
+    corrupted = bytearray(stream)
     touched: set[int] = set()
-    for position in positions:
-        corrupted[position] ^= 1 << data.draw(st.integers(0, 7))
+    for position, bit in flips:
+        corrupted[position] ^= 1 << bit
         touched |= frames_touching(spans, position, position + 1)
-    cuts = data.draw(st.lists(st.integers(0, len(stream)), max_size=5))
     out, _ = decode_in_chunks(bytes(corrupted), cuts)
     assert_only_intact(out, spans, counts, touched)
+
+
+def test_corrupted_last_delimiters_keep_earlier_frames() -> None:
+    # Found by hypothesis: the delimiters of frames 4 and 5 flipped, so the stream ends in a 604-byte merged frame
+    # with no delimiter after it. That tail is longer than any frame and is dropped, but frames 0-3 came in the
+    # same chunk and must still decode.
+    check_bit_flips([(1509, 0), (1811, 0)], [])
+
+
+@pytest.mark.parametrize("cuts", [[], [302], [850], [302, 905], [400, 700, 905], [905, 906], list(range(1812))],
+                         ids=["whole", "after-frame-0", "inside-merge", "merge-alone", "merge-in-pieces",
+                              "delimiter-alone", "byte-by-byte"])
+def test_corrupted_delimiter_mid_stream(cuts: list[int]) -> None:
+    # Frame 1's delimiter (byte 603) flipped: frames 1 and 2 merge into 603 bytes, longer than any frame (519, a
+    # COUNTS_FORCES frame), while the stream goes on. Only 1 and 2 may be lost, whether the merged bytes are dropped
+    # as one oversized segment or as an undelimited tail over several chunks, before or after intact frames in the
+    # same chunk, and whether or not a chunk opens with the delimiter that ends them.
+    check_bit_flips([(603, 0)], cuts)
 
 
 @stream_settings
