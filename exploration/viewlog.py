@@ -1,0 +1,281 @@
+"""A session's standard messages (``view.mcap``): what Foxglove, ``ros2 bag play`` and Rerun show of it.
+
+:class:`ViewBuilder` turns a session's records (the messages of ``session.mcap``, as written or
+as read back) and its decoded skin frames into ROS 2 messages (:mod:`exploration.rosmsgs`) and
+hands them to sinks: :class:`McapSink` writes a chunked, indexed, zstd-compressed MCAP file, the
+live sinks (:mod:`exploration.live`) serve them while the session runs. One builder serves both,
+so the live view, the file a session leaves and ``vtac export`` of an older session carry the
+same channels (docs/visualization.md):
+
+=========================== =============================== ====================================
+topic                       type                            content
+=========================== =============================== ====================================
+``/tf_static``              ``tf2_msgs/msg/TFMessage``      flange -> skin (``T_ee_skin``)
+``/tf``                     ``tf2_msgs/msg/TFMessage``      base -> flange, every measured arm state
+``/arm/pose``               ``geometry_msgs/msg/PoseStamped`` measured flange pose (base frame)
+``/arm/wrench``             ``geometry_msgs/msg/WrenchStamped`` measured external wrench (base frame, N, N m)
+``/skin/forces``            ``sensor_msgs/msg/Image``       6 x 6 module force norms, ``32FC1``, N
+``/exploration/contacts``   ``sensor_msgs/msg/PointCloud2`` one press's contacts: x y z (base), fx fy fz (skin), force, module, vertex
+``/exploration/cloud``      ``sensor_msgs/msg/PointCloud2`` the tactile cloud (table removed): ``cloud.pcd``
+``/exploration/vertices``   ``visualization_msgs/msg/MarkerArray`` planned vertices (grey), then each completed one
+=========================== =============================== ====================================
+
+Log times and header stamps are wall-clock nanoseconds (the session's monotonic log times shifted
+by the offset its start record gives: ``wall_time`` against the start message's log time); device
+clocks stay in ``session.mcap``, which remains the source of truth for replay.
+"""
+
+from __future__ import annotations
+
+import datetime
+import heapq
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Protocol
+
+import numpy as np
+
+from exploration import rosmsgs
+from exploration.rosmsgs import BASE, FLANGE, SKIN, Standard
+
+VIEW_NAME = "view.mcap"
+PROFILE = "ros2"
+CHUNK_SIZE = 1 << 20  # bytes of messages per chunk before compression: about 1 s of a session's messages
+_PLANNED_RGBA = (0.6, 0.6, 0.6, 0.5)
+_CONTACT_RGBA = (0.1, 0.8, 0.2, 1.0)
+_EMPTY_RGBA = (0.9, 0.2, 0.1, 1.0)  # a press that found nothing >= beta
+
+
+class Sink(Protocol):
+    def emit(self, message: Standard) -> None: ...
+
+
+def wall_offset_ns(start: dict[str, Any], start_log_time_ns: int) -> int:
+    """Wall-clock minus log-time nanoseconds of a session file, from its start record's ``wall_time``."""
+    text = start.get("wall_time")
+    if not isinstance(text, str):
+        raise ValueError("the session's start record has no wall_time")
+    wall = datetime.datetime.fromisoformat(text)
+    if wall.tzinfo is None:
+        wall = wall.replace(tzinfo=datetime.timezone.utc)
+    seconds = int(wall.timestamp())
+    wall_ns = seconds * 1_000_000_000 + wall.microsecond * 1000
+    return wall_ns - int(start_log_time_ns)
+
+
+class ViewBuilder:
+    """Session records and skin frames in, standard messages out to every sink (thread-safe per call order)."""
+
+    def __init__(self, sinks: Sequence[Sink]) -> None:
+        self.sinks = list(sinks)
+        self.offset_ns: int | None = None
+        self.messages = 0
+        self._plan_top: float = 0.0
+        self._vertices: np.ndarray = np.zeros((0, 2))
+        self._contacts: dict[int, int] = {}
+
+    def _emit(self, topic: str, typename: str, message: Any, log_time_ns: int) -> None:
+        standard = Standard(topic, typename, message, log_time_ns)
+        for sink in self.sinks:
+            sink.emit(standard)
+        self.messages += 1
+
+    def record(self, topic: str, payload: dict[str, Any], log_time_ns: int) -> None:
+        """One message of the session file (``session.mcap`` topic, JSON payload, monotonic log time)."""
+        if topic == "/session/config":
+            self._start(payload, log_time_ns)
+            return
+        if self.offset_ns is None:
+            return  # nothing is placed on the wall clock before the session's start record
+        now = log_time_ns + self.offset_ns
+        if topic == "/arm/state":
+            T = np.asarray(payload["T_base_ee"], dtype=np.float64)
+            self._emit("/tf", rosmsgs.TF_MESSAGE, rosmsgs.tf_message([rosmsgs.transform_stamped(T, BASE, FLANGE, now)]), now)
+            self._emit("/arm/pose", rosmsgs.POSE_STAMPED, rosmsgs.pose_stamped(T, now), now)
+            self._emit("/arm/wrench", rosmsgs.WRENCH_STAMPED, rosmsgs.wrench_stamped(np.asarray(payload["wrench"]), now), now)
+        elif topic == "/exploration/contacts":
+            self.contacts(payload, now)
+        elif topic == "/exploration/vertex_done":
+            vertex = int(payload["vertex"])
+            if 0 <= vertex < len(self._vertices):
+                found = self._contacts.get(vertex, 0)
+                centre = np.array([[*self._vertices[vertex], self._plan_top]])
+                rgba = np.array([_CONTACT_RGBA if found else _EMPTY_RGBA])
+                markers = rosmsgs.sphere_markers(centre, np.array([vertex]), "done", rgba, 0.006, now)
+                self._emit("/exploration/vertices", rosmsgs.MARKER_ARRAY, markers, now)
+
+    def _start(self, payload: dict[str, Any], log_time_ns: int) -> None:
+        self.offset_ns = wall_offset_ns(payload, log_time_ns)
+        now = log_time_ns + self.offset_ns
+        T_ee_skin = np.asarray(payload.get("T_ee_skin", np.eye(4)), dtype=np.float64)
+        static = rosmsgs.tf_message([rosmsgs.transform_stamped(T_ee_skin, FLANGE, SKIN, now)])
+        self._emit("/tf_static", rosmsgs.TF_MESSAGE, static, now)
+        plan = payload.get("plan") or {}
+        self._vertices = np.asarray(plan.get("vertices", []), dtype=np.float64).reshape(-1, 2)
+        self._plan_top = float((plan.get("box") or {}).get("top_z", plan.get("approach_z", 0.0)))
+        first = int(payload.get("first_vertex", 0))
+        if len(self._vertices) > first:
+            ids = np.arange(first, len(self._vertices))
+            centres = np.column_stack([self._vertices[first:], np.full(len(ids), self._plan_top)])
+            rgba = np.tile(_PLANNED_RGBA, (len(ids), 1))
+            self._emit("/exploration/vertices", rosmsgs.MARKER_ARRAY, rosmsgs.sphere_markers(centres, ids, "plan", rgba, 0.004, now), now)
+
+    def contacts(self, payload: dict[str, Any], now_ns: int) -> None:
+        vertex = int(payload["vertex"])
+        modules = np.asarray(payload["modules"], dtype=np.int64)
+        points = np.asarray(payload["points"], dtype=np.float64).reshape(-1, 3)
+        forces = np.asarray(payload["forces"], dtype=np.float64).reshape(-1, 3)
+        self._contacts[vertex] = len(modules)
+        cloud = rosmsgs.point_cloud2(
+            points, now_ns, BASE, fx=forces[:, 0], fy=forces[:, 1], fz=forces[:, 2],
+            force=np.linalg.norm(forces, axis=1), module=modules.astype(np.uint32),
+            vertex=np.full(len(modules), vertex, np.uint32),
+        )  # fmt: skip
+        self._emit("/exploration/contacts", rosmsgs.POINT_CLOUD2, cloud, now_ns)
+
+    def skin_forces(self, forces: np.ndarray, host_time_ns: int) -> None:
+        """One skin frame's module forces ``(36, 3)`` N, received at ``host_time_ns`` (monotonic)."""
+        if self.offset_ns is None:
+            return
+        now = host_time_ns + self.offset_ns
+        norms = np.linalg.norm(np.asarray(forces, dtype=np.float64).reshape(36, 3), axis=1)
+        self._emit("/skin/forces", rosmsgs.IMAGE, rosmsgs.force_image(norms, now), now)
+
+    def cloud(self, points: np.ndarray, now_ns: int) -> None:
+        """The session's tactile cloud (table removed), at wall-clock ``now_ns``."""
+        self._emit("/exploration/cloud", rosmsgs.POINT_CLOUD2, rosmsgs.point_cloud2(points, now_ns, BASE), now_ns)
+
+
+class McapSink:
+    """Standard messages into a chunked, indexed, zstd-compressed MCAP stream (profile ``ros2``)."""
+
+    def __init__(self, stream: IO[bytes], chunk_size: int = CHUNK_SIZE) -> None:
+        from mcap.writer import CompressionType, IndexType, Writer
+
+        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+        self._writer.start(profile=PROFILE, library="vtac")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+
+    def _channel(self, topic: str, typename: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema = self._schemas.get(typename)
+            if schema is None:
+                schema = self._writer.register_schema(typename, "ros2msg", rosmsgs.msgdef(typename).encode())
+                self._schemas[typename] = schema
+            channel = self._channels[topic] = self._writer.register_channel(topic, "cdr", schema)
+            self._sequence[topic] = 0
+        return channel
+
+    def emit(self, message: Standard) -> None:
+        channel = self._channel(message.topic, message.typename)
+        self._sequence[message.topic] += 1
+        self._writer.add_message(
+            channel, log_time=message.log_time_ns, publish_time=message.log_time_ns,
+            data=rosmsgs.serialize(message.message, message.typename), sequence=self._sequence[message.topic],
+        )  # fmt: skip
+
+    def finish(self) -> None:
+        self._writer.finish()
+
+
+# ------------------------------------------------------------------------------------------- from a recording
+
+
+@dataclass
+class ViewResult:
+    """What :func:`write_view` wrote: the file, the vertices it holds of the plan, where the recording stopped."""
+
+    path: Path
+    completed: int
+    planned: int
+    messages: int
+    damage: list[Any] = field(default_factory=list)  # exploration.recording.SessionDamage of each damaged file
+
+
+def _timed_records(log: Any, frames: Iterable[tuple[int, np.ndarray]]) -> Iterator[tuple[int, int, str, Any]]:
+    """The file's messages and its frames' forces, merged in monotonic time (file order kept for equal times)."""
+    records = ((m.log_time_ns, i, m.topic, m.payload) for i, m in enumerate(log.messages) if m.topic != "/skin/raw")
+    skin = ((t, -1, "", f) for t, f in frames)
+    yield from heapq.merge(records, skin, key=lambda r: (r[0], r[1]))
+
+
+def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
+    """(host time ns, forces (36, 3) N) of every frame the file's raw skin stream decodes to."""
+    from exploration.controller import frame_forces
+    from exploration.replay import decode_recording
+
+    raw = log.topic("/skin/raw")
+    if not raw:
+        return []
+    transport = log.first("/session/config").get("skin", {}).get("transport", "serial")
+    frames = decode_recording(raw, transport)
+    use_calibration = calibration is not None and getattr(calibration, "has_force", False)
+    if not use_calibration and any(f.forces is None for f in frames):
+        return []  # a counts-only stream without force models: no forces to show
+    forces = frame_forces(frames, calibration if use_calibration else None) if frames else np.zeros((0, 36, 3))
+    return [(f.host_time_ns, forces[i]) for i, f in enumerate(frames)]
+
+
+def feed_recording(builder: ViewBuilder, recorded: Any, cloud: np.ndarray) -> None:
+    """Every file of a read-back session (:class:`~exploration.session.RecordedSession`), then its cloud."""
+    from exploration.recording import VERTEX_DONE
+    from exploration.session import calibration_from_record
+
+    last = 0
+    for log in recorded.logs:
+        if not log.messages:
+            continue
+        done = {p.get("vertex") for p in log.topic(VERTEX_DONE)}
+        calibration = calibration_from_record(log.first("/session/calibration")) if log.topic("/session/calibration") else None
+        for time_ns, _, topic, payload in _timed_records(log, _segment_frames(log, calibration)):
+            if topic == "":
+                builder.skin_forces(payload, time_ns)
+            elif topic == "/exploration/contacts" and payload.get("vertex") not in done:
+                continue  # a press cut by a crash or damage: not part of the session's cloud
+            else:
+                builder.record(topic, payload, time_ns)
+            last = max(last, time_ns)
+    if builder.offset_ns is not None:
+        builder.cloud(cloud, last + builder.offset_ns)
+
+
+def write_view(
+    session: str | os.PathLike[str], output: str | os.PathLike[str] | None = None, *, overwrite: bool = False,
+    cloud: np.ndarray | None = None,
+) -> ViewResult:  # fmt: skip
+    """Write the standard-message file of a session (default ``SESSION/view.mcap``) from its recording.
+
+    A damaged session gives what is readable (:class:`ViewResult` ``damage`` says where each file
+    stops). ``cloud`` is the session's tactile cloud when the caller has it (else rebuilt from the
+    recorded contacts as the session does). Atomic: the file appears complete or not at all.
+    """
+    from exploration.recording import session_segments
+    from exploration.session import assemble_cloud, read_recorded_session
+    from outputs import PendingOutput
+
+    segments = session_segments(session)
+    path = Path(output) if output is not None else segments[0].parent / VIEW_NAME
+    if any(path.resolve() == s.resolve() for s in segments):
+        from exploration.errors import SessionFileError
+
+        raise SessionFileError(f"{path}: is the session's own recording; choose another output")
+    pending = PendingOutput(path, overwrite=overwrite)
+    try:
+        recorded = read_recorded_session(session)
+        if cloud is None:
+            cloud, _, _ = assemble_cloud(list(recorded.contacts.values()), recorded.config)
+        with open(pending.temporary, "wb") as handle:
+            sink = McapSink(handle)
+            builder = ViewBuilder([sink])
+            feed_recording(builder, recorded, cloud)
+            sink.finish()
+    except BaseException:
+        pending.discard()
+        raise
+    written = pending.commit()
+    return ViewResult(written, recorded.completed, len(recorded.plan), builder.messages, list(recorded.damage))
