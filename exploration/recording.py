@@ -34,6 +34,7 @@ import struct
 import threading
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,8 @@ from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from exploration.errors import SessionFileError
+
+RecordListener = Callable[[str, dict[str, Any], int], None]
 
 FORMAT_VERSION = 2
 #: formats this version reads; 1 has no checksums (its damage is found only where records cannot be read)
@@ -281,6 +284,7 @@ class SessionWriter:
         self._closed = False
         self._flush_error: BaseException | None = None
         self.messages_written = 0
+        self._listeners: list[RecordListener] = []
         self._flush_interval = flush_interval
         self._last_drain = time.monotonic()
         with self._lock:
@@ -330,9 +334,23 @@ class SessionWriter:
             if marker:
                 self._buffer.take_crc()  # the next marker covers the bytes after this one
             self.messages_written += 1
+            for listener in self._listeners:  # under the lock: listeners see the messages in file order
+                listener(topic, payload, now)
             # The flusher thread may be starved on a busy host: writers drain an overdue buffer themselves.
             if flush or time.monotonic() - self._last_drain >= self._flush_interval:
                 self._drain_locked()
+
+    def add_listener(self, callback: RecordListener) -> None:
+        """Call ``callback(topic, payload, log_time_ns)`` after every message written (e.g. a live view).
+
+        It runs on the writing thread, under the writer's lock: it must be quick and must not write here.
+        """
+        with self._lock:
+            self._listeners = [*self._listeners, callback]
+
+    def remove_listener(self, callback: RecordListener) -> None:
+        with self._lock:
+            self._listeners = [c for c in self._listeners if c is not callback]
 
     def _sealed_marker(self, payload: dict[str, Any], channel: int, log_time_ns: int) -> bytes:
         """A marker's JSON with its ``crc32``: of the bytes since the previous marker and of its own record header."""

@@ -12,7 +12,7 @@ frame, ``T_ee_skin``); metres, newtons, newton metres. Stamps are wall-clock nan
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import Any
 
 import numpy as np
@@ -38,7 +38,7 @@ def typestore() -> Any:
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-@lru_cache(maxsize=None)
+@cache
 def msgdef(typename: str) -> str:
     """The ROS 2 message definition of ``typename`` with its dependencies, as rosbag2 and MCAP store it."""
     return str(typestore().generate_msgdef(typename, ros_version=2)[0])
@@ -131,15 +131,17 @@ def point_cloud2(points: np.ndarray, stamp_ns: int, frame_id: str = BASE, **extr
     t = _types()
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     names = ["x", "y", "z", *extra]
-    dtypes = [np.float32] * 3 + [np.uint32 if np.issubdtype(np.asarray(v).dtype, np.integer) else np.float32 for v in extra.values()]
+    integer = [np.issubdtype(np.asarray(v).dtype, np.integer) for v in extra.values()]
+    dtypes = [np.float32] * 3 + [np.uint32 if i else np.float32 for i in integer]
     record = np.dtype({"names": names, "formats": dtypes})
     array = np.zeros(len(points), dtype=record)
     array["x"], array["y"], array["z"] = points[:, 0], points[:, 1], points[:, 2]
     for name, values in extra.items():
         array[name] = np.asarray(values).reshape(len(points))
     field = t["sensor_msgs/msg/PointField"]
+    offsets = {name: int(spec[1]) for name, spec in (record.fields or {}).items()}
     fields = [
-        field(name=name, offset=record.fields[name][1], datatype=_UINT32 if dtype is np.uint32 else _FLOAT32, count=1)
+        field(name=name, offset=offsets[name], datatype=_UINT32 if dtype is np.uint32 else _FLOAT32, count=1)
         for name, dtype in zip(names, dtypes, strict=True)
     ]
     return t["sensor_msgs/msg/PointCloud2"](
@@ -186,7 +188,10 @@ def sphere_markers(
                 id=int(index),
                 type=_MARKER_SPHERE,
                 action=_MARKER_ADD,
-                pose=pose(position=point(x=float(centre[0]), y=float(centre[1]), z=float(centre[2])), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0)),
+                pose=pose(
+                    position=point(x=float(centre[0]), y=float(centre[1]), z=float(centre[2])),
+                    orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
                 scale=vector(x=diameter, y=diameter, z=diameter),
                 color=color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=float(c[3])),
                 lifetime=duration(sec=0, nanosec=0),  # 0: forever

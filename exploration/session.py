@@ -261,7 +261,8 @@ def check_session_output(output_dir: str | Path, *, overwrite: bool = False, clo
     directory = Path(output_dir)
     if directory.is_dir() and any(directory.glob("session*.mcap")):
         raise SessionFileError(f"{directory}: holds a session already (resume it with --resume, or choose another directory)")
-    check_output_dir(directory, [p.name for p in output_paths(directory / cloud_name)], overwrite=overwrite)
+    names = [p.name for p in output_paths(directory / cloud_name)] + ["view.mcap"]  # exploration.viewlog.VIEW_NAME
+    check_output_dir(directory, names, overwrite=overwrite)
     return directory
 
 
@@ -439,6 +440,7 @@ def run_session(
     resume: bool = False,
     cloud_name: str = "cloud.pcd",
     overwrite: bool = False,
+    live: Any = None,
 ) -> SessionResult:
     """Explore the object with the devices and write the session directory.
 
@@ -457,6 +459,8 @@ def run_session(
     overwrite
         Replace a cloud and contacts file found in ``output_dir`` without a session
         (:func:`check_session_output`); a session is never replaced.
+    live
+        A live view (:class:`exploration.live.LiveStandard`): sees every record and skin frame of this run.
 
     Returns
     -------
@@ -516,6 +520,9 @@ def run_session(
 
     clock = _check_skin_forces(devices, calibration, config.press.frame_timeout)
     writer = SessionWriter(path)
+    if live is not None:  # before the first record: the live view places everything on the start record's clock
+        writer.add_listener(live.record)
+        devices.skin.add_listener(live.frame)
     sim_start = devices.sim_time() if devices.sim_time else None
     segment = 0 if previous is None else len(previous.segments)
     writer.write(
@@ -616,6 +623,10 @@ def run_session(
         abort.__cause__ = exc
     finally:
         devices.remove_raw_listener(record_raw)
+        if live is not None:
+            remove = getattr(devices.skin, "remove_listener", None)
+            if remove is not None:
+                remove(live.frame)
         if abort is None:
             writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": None, "message": None})
         writer.close()
@@ -625,6 +636,13 @@ def run_session(
     cloud_path, contacts_path = write_outputs(
         cloud, arrays, output_dir / cloud_name, geometry, overwrite=overwrite or resume
     )
+    # ---- standard messages (docs/visualization.md): view.mcap from the recording just closed, the cloud live
+    from exploration.viewlog import VIEW_NAME, write_view
+
+    write_view(output_dir, output_dir / VIEW_NAME, overwrite=overwrite or resume, cloud=cloud)
+    if live is not None:
+        live.cloud(cloud)
+    # ----
     aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
     sim_end = devices.sim_time() if devices.sim_time else None
     return SessionResult(

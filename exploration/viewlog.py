@@ -7,18 +7,16 @@ live sinks (:mod:`exploration.live`) serve them while the session runs. One buil
 so the live view, the file a session leaves and ``vtac export`` of an older session carry the
 same channels (docs/visualization.md):
 
-=========================== =============================== ====================================
-topic                       type                            content
-=========================== =============================== ====================================
-``/tf_static``              ``tf2_msgs/msg/TFMessage``      flange -> skin (``T_ee_skin``)
-``/tf``                     ``tf2_msgs/msg/TFMessage``      base -> flange, every measured arm state
-``/arm/pose``               ``geometry_msgs/msg/PoseStamped`` measured flange pose (base frame)
-``/arm/wrench``             ``geometry_msgs/msg/WrenchStamped`` measured external wrench (base frame, N, N m)
-``/skin/forces``            ``sensor_msgs/msg/Image``       6 x 6 module force norms, ``32FC1``, N
-``/exploration/contacts``   ``sensor_msgs/msg/PointCloud2`` one press's contacts: x y z (base), fx fy fz (skin), force, module, vertex
-``/exploration/cloud``      ``sensor_msgs/msg/PointCloud2`` the tactile cloud (table removed): ``cloud.pcd``
-``/exploration/vertices``   ``visualization_msgs/msg/MarkerArray`` planned vertices (grey), then each completed one
-=========================== =============================== ====================================
+- ``/tf_static`` ``tf2_msgs/msg/TFMessage``: flange -> skin (``T_ee_skin``);
+- ``/tf`` ``tf2_msgs/msg/TFMessage``: base -> flange at every measured arm state;
+- ``/arm/pose`` ``geometry_msgs/msg/PoseStamped``: the measured flange pose (base frame);
+- ``/arm/wrench`` ``geometry_msgs/msg/WrenchStamped``: the measured external wrench (base frame, N, N m);
+- ``/skin/forces`` ``sensor_msgs/msg/Image``: the 6 x 6 module force norms (``32FC1``, N), every frame;
+- ``/exploration/contacts`` ``sensor_msgs/msg/PointCloud2``: one press's contacts, x y z (base frame, m),
+  fx fy fz (skin frame, N), force (norm, N), module, vertex;
+- ``/exploration/cloud`` ``sensor_msgs/msg/PointCloud2``: the tactile cloud, table removed (``cloud.pcd``);
+- ``/exploration/vertices`` ``visualization_msgs/msg/MarkerArray``: the planned vertices (grey), then each
+  completed one (green, red for a press that found no contact).
 
 Log times and header stamps are wall-clock nanoseconds (the session's monotonic log times shifted
 by the offset its start record gives: ``wall_time`` against the start message's log time); device
@@ -46,6 +44,19 @@ CHUNK_SIZE = 1 << 20  # bytes of messages per chunk before compression: about 1 
 _PLANNED_RGBA = (0.6, 0.6, 0.6, 0.5)
 _CONTACT_RGBA = (0.1, 0.8, 0.2, 1.0)
 _EMPTY_RGBA = (0.9, 0.2, 0.1, 1.0)  # a press that found nothing >= beta
+
+
+# topic -> message type of every channel (the table above); live sinks advertise them all up front.
+TOPICS: dict[str, str] = {
+    "/tf_static": rosmsgs.TF_MESSAGE,
+    "/tf": rosmsgs.TF_MESSAGE,
+    "/arm/pose": rosmsgs.POSE_STAMPED,
+    "/arm/wrench": rosmsgs.WRENCH_STAMPED,
+    "/skin/forces": rosmsgs.IMAGE,
+    "/exploration/contacts": rosmsgs.POINT_CLOUD2,
+    "/exploration/cloud": rosmsgs.POINT_CLOUD2,
+    "/exploration/vertices": rosmsgs.MARKER_ARRAY,
+}
 
 
 class Sink(Protocol):
@@ -120,7 +131,8 @@ class ViewBuilder:
             ids = np.arange(first, len(self._vertices))
             centres = np.column_stack([self._vertices[first:], np.full(len(ids), self._plan_top)])
             rgba = np.tile(_PLANNED_RGBA, (len(ids), 1))
-            self._emit("/exploration/vertices", rosmsgs.MARKER_ARRAY, rosmsgs.sphere_markers(centres, ids, "plan", rgba, 0.004, now), now)
+            markers = rosmsgs.sphere_markers(centres, ids, "plan", rgba, 0.004, now)
+            self._emit("/exploration/vertices", rosmsgs.MARKER_ARRAY, markers, now)
 
     def contacts(self, payload: dict[str, Any], now_ns: int) -> None:
         vertex = int(payload["vertex"])
@@ -266,7 +278,7 @@ def write_view(
         raise SessionFileError(f"{path}: is the session's own recording; choose another output")
     pending = PendingOutput(path, overwrite=overwrite)
     try:
-        recorded = read_recorded_session(session)
+        recorded = read_recorded_session(Path(session))
         if cloud is None:
             cloud, _, _ = assemble_cloud(list(recorded.contacts.values()), recorded.config)
         with open(pending.temporary, "wb") as handle:

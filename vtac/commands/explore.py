@@ -7,6 +7,7 @@ import functools
 import json
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from vtac import argtypes
 
@@ -40,6 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--seed", type=argtypes.seed, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
     explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
+    explore.add_argument("--live", metavar="VIEW", help="serve the session as it runs: foxglove[:PORT] (Foxglove WebSocket), "
+                         "rerun[:URL|FILE.rrd] (needs vtac[rerun]); see docs/visualization.md")
     explore.add_argument("--force", action="store_true",
                          help="replace a cloud.pcd and contacts.npz found in DIR (a recorded session is never replaced)")
     explore.set_defaults(func=run_explore)
@@ -94,6 +97,9 @@ def _print_summary(summary: dict, stream=None) -> None:
         f"cloud      {summary['cloud']}",
         f"session    {summary['session']}",
     ]
+    view = Path(summary["session"]).with_name("view.mcap")  # exploration.viewlog.VIEW_NAME
+    if view.is_file() and "identical" not in summary:
+        lines.append(f"view       {view} (Foxglove, ros2 bag play, Rerun)")
     if "recognition" in summary:
         rec = summary["recognition"]
         score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
@@ -152,11 +158,21 @@ def run_explore(args: argparse.Namespace) -> int:
         from recognition.model_io import load_model
 
         recognizer = load_model(args.model)
-    with make_devices(config) as devices:
-        with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
-            result = run_session(
-                config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force
-            )
+    live = None
+    if args.live:  # before the devices: a port in use or a missing Rerun SDK is refused before the arm moves
+        from exploration.live import open_live
+
+        live, where = open_live(args.live)
+        print(f"vtac explore: {where}", file=sys.stderr, flush=True)
+    try:
+        with make_devices(config) as devices:
+            with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
+                result = run_session(
+                    config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force, live=live
+                )
+    finally:
+        if live is not None:
+            live.close()
     summary = result.summary()
     if recognizer is not None and result.abort is None:
         result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=str(result.cloud or output))
