@@ -235,3 +235,46 @@ def test_live_view_specs_are_checked() -> None:
     for bad in ("foxglove:port", "foxglove:70000", "rviz"):
         with pytest.raises(ConfigError):
             parse_live(bad)
+
+
+def _rerun_cli() -> list[str]:
+    pytest.importorskip("rerun", reason="the Rerun SDK is the optional extra vtac[rerun]")
+    import sys
+
+    return [sys.executable, "-m", "rerun_cli"]
+
+
+def test_rerun_loads_view_mcap_as_points_transforms_and_an_image(explored: dict[str, SessionResult], tmp_path: Path) -> None:
+    import subprocess
+
+    rrd = tmp_path / "view.rrd"
+    view = explored["hairpin"].session.parent / "view.mcap"
+    subprocess.run([*_rerun_cli(), "mcap", "convert", str(view), "-o", str(rrd)], check=True, capture_output=True)
+    printed = subprocess.run([*_rerun_cli(), "rrd", "print", str(rrd)], check=True, capture_output=True, text=True).stdout
+    chunks: dict[str, str] = {}
+    for line in printed.splitlines():
+        if line.startswith("Chunk(") and " - " in line:
+            chunks[line.split(" - ")[1]] = chunks.get(line.split(" - ")[1], "") + line
+    assert "Points3D:positions" in chunks["/exploration/cloud"]
+    assert "Transform3D:translation" in chunks["/tf"] and "Transform3D:translation" in chunks["/tf_static"]
+    assert "Image:buffer" in chunks["/skin/forces"] or "DepthImage:buffer" in chunks["/skin/forces"]
+
+
+def test_the_live_rerun_view_saves_a_recording_rerun_verifies(explored: dict[str, SessionResult], tmp_path: Path) -> None:
+    import subprocess
+
+    cli = _rerun_cli()
+    from exploration.live import open_live
+    from exploration.session import read_recorded_session
+    from exploration.viewlog import feed_recording
+
+    result = explored["small_tape"]
+    rrd = tmp_path / "live.rrd"
+    live, where = open_live(f"rerun:{rrd}")
+    assert str(rrd) in where
+    with live:
+        feed_recording(live.builder, read_recorded_session(result.session.parent), result.cloud_points)
+    assert live.errors == 0
+    subprocess.run([*cli, "rrd", "verify", str(rrd)], check=True, capture_output=True)
+    printed = subprocess.run([*cli, "rrd", "print", str(rrd)], check=True, capture_output=True, text=True).stdout
+    assert "/base/exploration/cloud" in printed and "Points3D:positions" in printed and "Transform3D" in printed
