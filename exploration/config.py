@@ -28,6 +28,12 @@ errors, never ignored. Example::
 
     [table]
     height = 0.0                    # known table height (m); RANSAC plane if absent
+
+    [link]                          # how the skin's link is set up (README: hardware set-up)
+    baudrate = 1000000              # serial skins, baud
+    bitrate = 1000000               # CAN skins, bit/s (arbitration phase)
+    data_bitrate = 2000000          # CAN FD data phase, bit/s: opens the bus as CAN FD
+    can_context = "skin"            # section of python-can's config files (skin = "can" then suffices)
 """
 
 from __future__ import annotations
@@ -130,6 +136,20 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class LinkConfig:
+    """The skin link's set-up; None: the driver's default (1 Mbaud serial, 1 Mbit/s classic CAN) or python-can's config."""
+
+    baudrate: int | None = None  # serial, baud
+    bitrate: int | None = None  # CAN arbitration phase, bit/s
+    data_bitrate: int | None = None  # CAN FD data phase, bit/s (the bus is opened with fd=True)
+    can_context: str | None = None  # python-can configuration context: can.Bus(context=...)
+
+    def skin_options(self) -> dict[str, Any]:
+        """The :class:`~drivers.skin.config.SkinConfig` fields this set-up gives."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """Everything that defines an exploration session; recorded verbatim in the session file."""
 
@@ -144,6 +164,7 @@ class SessionConfig:
     press: PressConfig = field(default_factory=PressConfig)
     table: TableConfig = field(default_factory=TableConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
 
     def __post_init__(self) -> None:
         press, grid, table = self.press, self.grid, self.table

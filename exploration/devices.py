@@ -126,10 +126,29 @@ def parse_skin(spec: str) -> dict[str, Any]:
     if kind == "serial" and rest:
         return {"type": "serial", "url": rest}
     if kind == "can":
+        if not rest:  # everything from python-can's configuration (link.can_context)
+            return {"type": "can"}
         interface, _, channel = rest.partition(":")
         if interface and channel:
             return {"type": "can", "interface": interface, "channel": channel}
-    raise ConfigError(f"skin {spec!r}: expected sim, serial:URL or can:INTERFACE:CHANNEL")
+    raise ConfigError(f"skin {spec!r}: expected sim, serial:URL, can:INTERFACE:CHANNEL or can (with link.can_context)")
+
+
+_SERIAL_LINK = {"baudrate"}
+_CAN_LINK = {"bitrate", "data_bitrate", "can_context"}
+
+
+def link_options(config: SessionConfig, transport: str) -> dict[str, Any]:
+    """The ``[link]`` settings as SkinConfig fields, refused where they do not apply (``serial`` or ``can``)."""
+    options = config.link.skin_options()
+    wrong = sorted(set(options) - (_SERIAL_LINK if transport == "serial" else _CAN_LINK))
+    if wrong:
+        other = "CAN" if transport == "serial" else "serial"
+        names = ", ".join(f"link.{name} (--{name.replace('_', '-')})" for name in wrong)
+        raise ConfigError(f"{names}: for {other} skins; this skin is on {transport}")
+    if transport == "can" and config.skin == "can" and "can_context" not in options:
+        raise ConfigError("skin 'can' without an interface and channel needs link.can_context (--can-context)")
+    return options
 
 
 def parse_arm(spec: str) -> dict[str, Any]:
@@ -269,7 +288,8 @@ def make_devices(config: SessionConfig) -> Devices:
                 backing_stiffness=base.backing_stiffness * config.sim.pad_stiffness_scale,
             )
         return simulated_devices(
-            obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options
+            obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options,
+            skin_options=link_options(config, "serial") or None,  # the simulated skin's link: a pty, serial rules
         )
     if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
         raise ConfigError(
@@ -278,6 +298,7 @@ def make_devices(config: SessionConfig) -> Devices:
     from drivers.arm.config import ArmConfig, make_arm
     from drivers.skin.config import SkinConfig, make_skin
 
+    skin_spec.update(link_options(config, skin_spec["type"]))
     arm = make_arm(ArmConfig(**arm_spec))
     devices = Devices(arm=arm, skin=None, description={"arm": arm_spec, "skin": skin_spec})  # type: ignore[arg-type]
     try:

@@ -759,7 +759,7 @@ def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None
         "dead_modules": config.sim_dead_modules,
         "clock_scale": config.sim_clock_scale,
         "baudrate": config.baudrate,
-        "can_bitrate": config.bitrate,
+        "can_bitrate": config.bitrate or DEFAULT_CAN_BITRATE,
     }
     if config.sim_process:
         from drivers.sim.skin_process import ForceBoard, SkinProcess

@@ -1,7 +1,18 @@
-"""The skin on a classic CAN bus (1 Mbit/s, 11-bit identifiers) through python-can.
+"""The skin on a CAN bus (classic frames, 1 Mbit/s, 11-bit identifiers) through python-can.
 
-``can.Bus(interface=..., channel=..., bitrate=...)`` is always given every key, so
-nothing is filled in from ``~/can.conf`` or ``CAN_*`` environment variables. A
+The bus is opened as ``can.Bus(interface=..., channel=..., bitrate=..., context=...)``. python-can
+fills every key not given (:func:`can.util.load_config`), first found wins: the
+``CAN_INTERFACE_<context>``/``CAN_CHANNEL_<context>``/``CAN_BITRATE_<context>`` variables and the
+JSON of ``CAN_CONFIG_<context>`` (the context as written, case included), the same variables
+without the context, the ``[<context>]``
+section of its configuration files, then their ``[default]`` section. The files are
+``~/can.conf``, ``/etc/can.conf``, ``~/.can`` and ``~/.canrc`` (Linux, macOS; a later file
+replaces the keys of an earlier one). So ``interface``, ``channel`` and ``bitrate`` given here
+are never replaced, but other keys (``fd``, ``receive_own_messages``, ...) may come from
+those files; with ``can_context`` the interface, channel and bitrate may come from them too.
+``data_bitrate`` opens the bus as CAN FD (``fd=True``): the skin still sends classic frames,
+which an FD bus carries; a bus shared with FD devices needs it. :attr:`CanSkin.bus_config` is
+what python-can resolved. A
 ``can.Notifier`` thread receives frames; its listener stamps each with the host clock
 (microsecond resolution, the resolution of candump logs, so a replay of a log gives
 identical frames), hands it to the raw listeners and to the pure
@@ -25,6 +36,7 @@ from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceN
 from drivers.skin.base import SkinIdentity
 from drivers.skin.codec import (
     CAN_COMMAND_ID,
+    DEFAULT_CAN_BITRATE,
     AckResult,
     CanCycleDecoder,
     IdentityInfo,
@@ -56,6 +68,25 @@ class _SkinListener(can.Listener):
         self._skin._on_bus_error(exc)
 
 
+def _bus_config(config: SkinConfig, interface: str | None, channel: str | None) -> dict[str, Any]:
+    """The keyword arguments of ``can.Bus``: what ``config`` gives, completed by python-can's configuration."""
+    given: dict[str, Any] = {"interface": interface, "channel": channel, "bitrate": config.bitrate}
+    if config.data_bitrate is not None:
+        given.update(fd=True, data_bitrate=config.data_bitrate)
+    given = {k: v for k, v in given.items() if v is not None}
+    try:
+        resolved = dict(can.util.load_config(config=given, context=config.can_context))
+    except (can.CanError, ValueError) as exc:  # an unknown interface named in a configuration file
+        context = f" context {config.can_context!r}" if config.can_context else ""
+        if interface is None and '"None"' in str(exc):  # python-can's words for an interface nobody configured
+            raise ConfigError(f"python-can configuration{context} gives no interface (python-can reads ~/can.conf, "
+                              "/etc/can.conf, ~/.can, ~/.canrc and CAN_* variables)") from None  # fmt: skip
+        raise ConfigError(f"python-can configuration{context}: {exc}") from None
+    if resolved.get("bitrate") is None:
+        resolved["bitrate"] = DEFAULT_CAN_BITRATE  # neither given nor configured: the skin's own rate
+    return {k: v for k, v in resolved.items() if v is not None}
+
+
 class CanSkin(StreamingSkin):
     """A :class:`~drivers.skin.base.Skin` on a python-can bus.
 
@@ -65,10 +96,14 @@ class CanSkin(StreamingSkin):
     """
 
     def __init__(self, config: SkinConfig, device: SimulatedSkin | None = None) -> None:
-        interface = config.interface or ("virtual" if device is not None else None)
-        channel = config.channel or (f"vtac-skin-{id(self):x}" if device is not None else None)
+        interface = config.interface or ("virtual" if device is not None and config.can_context is None else None)
+        channel = config.channel or (f"vtac-skin-{id(self):x}" if device is not None and config.can_context is None else None)
+        self.bus_config = _bus_config(config, interface, channel)
+        interface, channel = self.bus_config.get("interface"), self.bus_config.get("channel")
         if not interface or channel is None:
-            raise ConfigError("a CAN skin needs an interface and a channel (python-can names, e.g. socketcan can0)")
+            where = f" (context {config.can_context!r} gives {'no interface' if not interface else 'no channel'})"
+            raise ConfigError("a CAN skin needs an interface and a channel (python-can names, e.g. socketcan can0)"
+                              + (where if config.can_context else ""))  # fmt: skip
         if config.content != "counts":
             raise ConfigError("the CAN protocol carries counts only (content='counts')")
         super().__init__(config.timeout)
@@ -127,7 +162,7 @@ class CanSkin(StreamingSkin):
 
     # ------------------------------------------------------------------------------------ bus
     def _open_bus(self) -> None:
-        bus = can.Bus(interface=self.interface, channel=self.channel, bitrate=self.config.bitrate)
+        bus = can.Bus(**self.bus_config)
         self._bus = bus
         self._bus_failed.clear()
         self._notifier = can.Notifier(bus, [_SkinListener(self)], timeout=0.05)

@@ -25,7 +25,11 @@ class SkinConfig:
     """How to reach a skin. Times in seconds, rates in hertz.
 
     ``type``: ``"serial"`` (``url``: a tty path, ``socket://host:port``, ``loop://``,
-    ``hwgrep://VID:PID``), ``"can"`` (python-can ``interface``/``channel``/``bitrate``),
+    ``hwgrep://VID:PID``, ``rfc2217://host:port``, ``spy://PORT?file=trace.txt``; ``baudrate`` in
+    baud), ``"can"`` (python-can ``interface``/``channel``/``bitrate`` in bit/s; ``data_bitrate``
+    opens the bus as CAN FD with that data-phase rate; ``can_context`` names a section of
+    python-can's configuration files and ``CAN_*_<CONTEXT>`` variables that fills in what is not
+    given here, see :mod:`drivers.skin.can_skin`),
     ``"sim"`` (a simulated skin started on a pseudo-terminal, or on the virtual CAN bus
     with ``sim_transport="can"``, read by the real serial or CAN driver) or
     ``"replay"`` (a recording at ``path``: ``.vtskin`` raw serial, or a python-can log
@@ -39,7 +43,9 @@ class SkinConfig:
     # CAN
     interface: str | None = None
     channel: str | None = None
-    bitrate: int = DEFAULT_CAN_BITRATE
+    bitrate: int | None = DEFAULT_CAN_BITRATE  # None: python-can's configuration (the context's), else the interface's
+    data_bitrate: int | None = None  # CAN FD data phase, bit/s; None: classic CAN
+    can_context: str | None = None  # python-can configuration context (can.Bus(context=...))
     # streaming
     rate_hz: int | None = None  # None: the device's default (200 Hz serial, 100 Hz CAN)
     content: StreamContentName = "counts"
@@ -67,6 +73,14 @@ class SkinConfig:
         for name in ("timeout", "backoff_initial", "backoff_max", "speed", "sim_clock_scale"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if not (isinstance(self.baudrate, int) and self.baudrate > 0):
+            raise ConfigError(f"baudrate must be a positive integer (baud), got {self.baudrate!r}")
+        for name in ("bitrate", "data_bitrate"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int) and value > 0):
+                raise ConfigError(f"{name} must be a positive integer (bit/s), got {value!r}")
+        if self.data_bitrate is not None and self.bitrate is not None and self.data_bitrate < self.bitrate:
+            raise ConfigError(f"data_bitrate {self.data_bitrate} bit/s is below the arbitration bitrate {self.bitrate} bit/s")
         if self.content not in ("counts", "forces", "counts+forces"):
             raise ConfigError(f"content must be counts, forces or counts+forces, got {self.content!r}")
 

@@ -68,7 +68,8 @@ def _read_available(port: Any) -> bytes:
     context switch, so the reader keeps them to two per wake.
     """
     fd = getattr(port, "fd", None)
-    if os.name != "posix" or not isinstance(fd, int) or not isinstance(port, serial.Serial):
+    # A port class with a read of its own (spy:// logs what it reads) is read through it.
+    if os.name != "posix" or not isinstance(fd, int) or type(port).read is not serial.Serial.read:
         return bytes(port.read(port.in_waiting or 1))
     readable, _, _ = select.select([fd], [], [], _READ_TIMEOUT_S)
     if not readable:

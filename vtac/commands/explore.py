@@ -33,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     explore.add_argument("--skin", metavar="SPEC", help="sim | serial:URL | can:INTERFACE:CHANNEL")
     explore.add_argument("--arm", metavar="SPEC", help="sim | fri:HOST:PORT")
+    add_link_arguments(explore)
     explore.add_argument("--step", type=argtypes.positive, metavar="M", help="grid step in metres (default 0.01)")
     explore.add_argument("--beta", type=argtypes.positive, metavar="N",
                          help="contact threshold per module in newtons (default 0.8)")
@@ -65,6 +66,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.set_defaults(func=run_replay)
 
 
+LINK_OPTIONS = ("baudrate", "bitrate", "data_bitrate", "can_context")
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """The skin link's set-up (README: hardware set-up); ``vtac skin monitor/record`` take them too."""
+    rate = argtypes.positive_int
+    parser.add_argument("--baudrate", type=rate, metavar="BAUD", help="serial skin: baud rate (default 1000000)")
+    parser.add_argument("--bitrate", type=rate, metavar="BIT/S", help="CAN skin: bit rate (default 1000000)")
+    parser.add_argument("--data-bitrate", type=rate, metavar="BIT/S",
+                        help="CAN skin: open the bus as CAN FD with this data-phase bit rate")
+    parser.add_argument("--can-context", metavar="NAME",
+                        help="CAN skin: section NAME of python-can's config files (~/.canrc, ...) and CAN_*_NAME variables")
+
+
+def _link_changes(args: argparse.Namespace) -> dict:
+    return {f"link__{name}": getattr(args, name) for name in LINK_OPTIONS if getattr(args, name) is not None}
+
+
 def _config(args: argparse.Namespace):  # -> SessionConfig
     from exploration.config import load_config
 
@@ -83,6 +102,7 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
         changes["press__beta"] = args.beta
     if args.pacing:
         changes["pacing"] = True
+    changes.update(_link_changes(args))
     return config.replace(**changes) if changes else config
 
 
@@ -144,8 +164,9 @@ def run_explore(args: argparse.Namespace) -> int:
             raise ConfigError(f"a resumed session keeps its recorded settings; leave out {' '.join(fixed) or '--pacing'}")
         output = args.resume
         config = read_recorded_session(args.resume).config
-        # Only where the devices are may change (a skin re-plugged on another port).
+        # Only where the devices are and how they are reached may change (a skin re-plugged on another port).
         changes = {k: getattr(args, k) for k in ("skin", "arm") if getattr(args, k) is not None}
+        changes.update(_link_changes(args))
         config = config.replace(**changes) if changes else config
     else:
         if args.output is None:

@@ -8,6 +8,7 @@ import threading
 from typing import Any
 
 from vtac import argtypes
+from vtac.commands.explore import add_link_arguments
 
 # The devices' sample rates (drivers.skin.config.SkinConfig checks the same range; a test compares them).
 RATE_HZ = argtypes.integer(1, 2000, "Hz")
@@ -33,8 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     for name, helptext in (("monitor", "live heatmap of module forces and link counters"),
                            ("record", "record the raw stream with host timestamps")):
         command = commands.add_parser(name, help=helptext, description=helptext)
-        source = command.add_mutually_exclusive_group(required=True)
-        source.add_argument("--serial", metavar="URL", help="tty path or pyserial URL (socket://, loop://, hwgrep://)")
+        source = command.add_mutually_exclusive_group()  # one of them, or --can-context naming the channel
+        source.add_argument("--serial", metavar="URL",
+                            help="tty path or pyserial URL (socket://, rfc2217://, hwgrep://, spy://, loop://)")
         source.add_argument("--can-channel", metavar="C", help="python-can channel")
         command.add_argument("--can-interface", metavar="I", help="python-can interface (socketcan, pcan, virtual, ...)")
         command.add_argument("--sim", action="store_true",
@@ -44,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              help="serial: ask for the device's calibrated forces beside the counts")
         command.add_argument("--seconds", type=argtypes.positive, metavar="S", help="stop after S seconds (default: Ctrl-C)")
         command.add_argument("--timeout", type=argtypes.positive, default=0.5, metavar="S", help="link supervision timeout")
+        add_link_arguments(command)
         if name == "monitor":
             command.add_argument("--json", action="store_true", help="no heatmap; print a JSON summary at the end")
             command.set_defaults(func=run_monitor)
@@ -61,19 +64,32 @@ def _config(args: argparse.Namespace) -> Any:
     content: Any = "counts+forces" if args.device_forces else "counts"
     if args.device_forces and args.rate is None:
         args.rate = 100  # counts and forces together fit a 1 Mbaud link up to 192 Hz only
+    if not (args.serial or args.can_channel or args.can_context):
+        raise ConfigError("give --serial URL, --can-channel C or --can-context NAME")
+    serial_link = {"baudrate": args.baudrate} if args.baudrate is not None else {}
+    can_link: dict[str, Any] = {k: getattr(args, k) for k in ("data_bitrate", "can_context") if getattr(args, k) is not None}
+    if args.bitrate is not None:
+        can_link["bitrate"] = args.bitrate
+    elif args.can_context is not None:
+        can_link["bitrate"] = None  # the context's bit rate (1 Mbit/s if it has none)
     if args.serial:
         if args.sim:
             raise ConfigError("--sim goes with --can-channel (a simulated serial skin: vtac skin sim --pty)")
-        return SkinConfig(type="serial", url=args.serial, rate_hz=args.rate, content=content, timeout=args.timeout)
+        if can_link:
+            raise ConfigError("--bitrate, --data-bitrate and --can-context are for CAN skins; this one is serial")
+        return SkinConfig(type="serial", url=args.serial, rate_hz=args.rate, content=content, timeout=args.timeout,
+                          **serial_link)  # fmt: skip
+    if serial_link:
+        raise ConfigError("--baudrate is for serial skins; this one is on CAN")
     if args.device_forces:
         raise ConfigError("the CAN protocol carries counts only (--device-forces is for serial skins)")
     if args.sim:
         return SkinConfig(type="sim", sim_transport="can", interface=args.can_interface or "virtual",
-                          channel=args.can_channel, rate_hz=args.rate, timeout=args.timeout)
-    if not args.can_interface:
-        raise ConfigError("--can-channel needs --can-interface (or --sim for a simulated skin in this process)")
+                          channel=args.can_channel, rate_hz=args.rate, timeout=args.timeout, **can_link)
+    if not args.can_interface and not args.can_context:
+        raise ConfigError("--can-channel needs --can-interface or --can-context (or --sim for a simulated skin in this process)")
     return SkinConfig(type="can", interface=args.can_interface, channel=args.can_channel, rate_hz=args.rate,
-                      timeout=args.timeout)
+                      timeout=args.timeout, **can_link)
 
 
 def _source(args: argparse.Namespace) -> str:
