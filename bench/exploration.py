@@ -10,9 +10,14 @@ to MCAP), and reports:
 - a reference measured in the same run: the same arm commands (read back from the
   session file) executed on a fresh simulated arm without skin or recording, so the
   cost of the arm's physics and the cost of everything else are told apart;
-- the replay of the session (devices rebuilt from the file, cloud recomputed).
+- the replay of the session (devices rebuilt from the file, cloud recomputed);
+- the standard messages' cost: the time the session spent writing ``view.mcap`` (timed inside
+  the session, which writes it at its end) against the rest of its wall time (target <= 10 %);
+- with ``--live``, a second session served live to a Foxglove WebSocket client in this process:
+  messages sent and received per channel, the skin frames' rate, and its wall time against the
+  first session's.
 
-Usage: ``python bench/exploration.py [--object cup_mat] [--step 0.01] [--seed 0]``
+Usage: ``python bench/exploration.py [--object cup_mat] [--step 0.01] [--seed 0] [--live]``
 """
 
 from __future__ import annotations
@@ -57,6 +62,74 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
     return arm.state().time_s - start_t, wall, cpu
 
 
+class _Timed:
+    """Wraps a function and sums the wall time of its calls."""
+
+    def __init__(self, function: object) -> None:
+        self.function, self.seconds, self.calls = function, 0.0, 0
+
+    def __call__(self, *args: object, **kwargs: object) -> object:
+        start = time.perf_counter()
+        try:
+            return self.function(*args, **kwargs)  # type: ignore[operator]
+        finally:
+            self.seconds += time.perf_counter() - start
+            self.calls += 1
+
+
+def live_session(config: object, output: Path, seed: int, arm_options: dict | None, object_name: str) -> dict:
+    """A session served to a Foxglove WebSocket client subscribed to every channel: what was sent and received."""
+    import json
+    import struct
+    import threading
+    from collections import Counter
+
+    from websockets.sync.client import connect
+
+    from exploration.devices import simulated_devices
+    from exploration.live import FoxgloveSink, LiveStandard
+    from exploration.session import run_session
+
+    sink = FoxgloveSink(port=0)
+    live = LiveStandard([sink])
+    received: Counter[str] = Counter()
+    stop = threading.Event()
+
+    def client() -> None:
+        with connect(sink.url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:  # type: ignore[list-item]
+            topics: dict[int, str] = {}
+            while not stop.is_set():
+                try:
+                    frame = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    op = json.loads(frame)
+                    if op.get("op") == "advertise":
+                        wanted = []
+                        for channel in op["channels"]:
+                            topics[len(topics) + 1] = channel["topic"]
+                            wanted.append({"id": len(topics), "channelId": channel["id"]})
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": wanted}))
+                elif frame[0] == 0x01:
+                    received[topics[struct.unpack_from("<I", frame, 1)[0]]] += 1
+
+    thread = threading.Thread(target=client, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not sink.subscribed() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    with simulated_devices(object_name, (0.55, 0.0, 0.3), seed=seed, arm_options=arm_options) as devices:
+        result = run_session(config, devices, output, live=live)  # type: ignore[arg-type]
+    deadline = time.monotonic() + 30
+    while received != sink.sent and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stop.set()
+    thread.join(5)
+    live.close()
+    return {"result": result, "sent": dict(sink.sent), "received": dict(received), "errors": live.errors}
+
+
 def _cpu_with_children() -> float:
     """CPU seconds of this process and of its children that have ended."""
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -74,11 +147,17 @@ def main() -> None:
         default="default",
         help="fast: one footprint sample per pad and no shear in the simulated arm's contact model (cheaper physics)",
     )
+    parser.add_argument("--live", action="store_true", help="also run a session served live to a Foxglove WebSocket client")
     args = parser.parse_args()
 
+    import exploration.viewlog
     from exploration.config import SessionConfig
     from exploration.devices import simulated_devices
     from exploration.session import replay_session, run_session
+
+    # The session writes view.mcap at its end through this function: time it where the session calls it.
+    view_timer = _Timed(exploration.viewlog.write_view)
+    exploration.viewlog.write_view = view_timer  # type: ignore[assignment]
 
     config = SessionConfig(seed=args.seed).replace(object__name=args.object, object__pose=(0.55, 0.0, 0.3), grid__step=args.step)
     with tempfile.TemporaryDirectory() as directory:
@@ -100,6 +179,8 @@ def main() -> None:
         replay_wall = time.perf_counter()
         replayed = replay_session(output, Path(directory) / "replay.pcd")
         replay_wall = time.perf_counter() - replay_wall
+        view_size = (output / "view.mcap").stat().st_size
+        live = live_session(config, Path(directory) / "live", args.seed, arm_options, args.object) if args.live else None
 
     what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
     print(f"exploration benchmark ({args.pads} pads): {what}")
@@ -114,6 +195,17 @@ def main() -> None:
     print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
     print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
+    view_s, rest_s = view_timer.seconds, result.duration_s - view_timer.seconds
+    print(f"  standard messages (view.mcap, {view_size / 1e6:.2f} MB)      {view_s:8.2f} s of the session's wall time: "
+          f"{view_s / rest_s * 100:.1f} % over the {rest_s:.2f} s without them (target <= 10 %)")
+    if live is not None:
+        frames = live["sent"].get("/skin/forces", 0)
+        lost = {t: n - live["received"].get(t, 0) for t, n in live["sent"].items() if live["received"].get(t, 0) != n}
+        live_wall = live["result"].duration_s
+        print(f"  live view: {sum(live['sent'].values())} messages sent, {sum(live['received'].values())} received, "
+              f"lost {lost or 'none'}, errors {live['errors']}")
+        print(f"  live view: skin frames {frames} in {live_wall:.2f} s = {frames / live_wall:.0f} Hz; "
+              f"session wall with live view / without {live_wall / result.duration_s:.2f}")
     name = f"{args.object} session, {result.vertices} vertices, {args.pads} pads"
     figure(
         "exploration",
@@ -132,6 +224,15 @@ def main() -> None:
         target=">= 20x",
         reference=ref_sim / ref_cpu,
         reference_name="arm alone on the same commands",
+    )
+    figure(
+        "exploration",
+        f"{name}: standard messages",
+        view_s / rest_s * 100,
+        "% of session wall time",
+        target="<= 10 %",
+        reference=rest_s,
+        reference_name="session wall seconds without them",
     )
     figure(
         "exploration",

@@ -72,11 +72,27 @@ def header(stamp_ns: int, frame_id: str) -> Any:
 
 
 def quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a 3 x 3 rotation matrix (the larger-diagonal branch keeps it accurate near 180 degrees)."""
-    from scipy.spatial.transform import Rotation
+    """(x, y, z, w) of a 3 x 3 rotation matrix (Shepperd's method: the largest of w, x, y, z first, accurate everywhere).
 
-    x, y, z, w = Rotation.from_matrix(np.asarray(rotation, dtype=np.float64)).as_quat()
-    return float(x), float(y), float(z), float(w)
+    Plain arithmetic instead of scipy's Rotation: one call per arm state, where scipy's set-up cost dominates.
+    """
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace >= max(m[0, 0], m[1, 1], m[2, 2]):
+        w4 = 2.0 * np.sqrt(1.0 + trace)
+        q = ((m[2, 1] - m[1, 2]) / w4, (m[0, 2] - m[2, 0]) / w4, (m[1, 0] - m[0, 1]) / w4, w4 / 4.0)
+    elif m[0, 0] >= m[1, 1] and m[0, 0] >= m[2, 2]:
+        x4 = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = (x4 / 4.0, (m[0, 1] + m[1, 0]) / x4, (m[0, 2] + m[2, 0]) / x4, (m[2, 1] - m[1, 2]) / x4)
+    elif m[1, 1] >= m[2, 2]:
+        y4 = 2.0 * np.sqrt(1.0 - m[0, 0] + m[1, 1] - m[2, 2])
+        q = ((m[0, 1] + m[1, 0]) / y4, y4 / 4.0, (m[1, 2] + m[2, 1]) / y4, (m[0, 2] - m[2, 0]) / y4)
+    else:
+        z4 = 2.0 * np.sqrt(1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+        q = ((m[0, 2] + m[2, 0]) / z4, (m[1, 2] + m[2, 1]) / z4, z4 / 4.0, (m[1, 0] - m[0, 1]) / z4)
+    norm = float(np.sqrt(sum(v * v for v in q)))
+    x, y, z, w = (float(v) / norm for v in q)
+    return (x, y, z, w) if w >= 0 else (-x, -y, -z, -w)
 
 
 def transform_stamped(T_parent_child: np.ndarray, parent: str, child: str, stamp_ns: int) -> Any:

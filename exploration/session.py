@@ -519,10 +519,22 @@ def run_session(
         devices.skin.set_calibration(calibration)
 
     clock = _check_skin_forces(devices, calibration, config.press.frame_timeout)
-    writer = SessionWriter(path)
-    if live is not None:  # before the first record: the live view places everything on the start record's clock
-        writer.add_listener(live.record)
-        devices.skin.add_listener(live.frame)
+    # ---- standard messages (docs/visualization.md): view.mcap as the session runs (from the recording when
+    # resumed), and the live view; listeners before the first record, which sets their clock
+    from exploration.viewlog import VIEW_NAME, ViewFeed, finish_view
+
+    view = None if resume else ViewFeed(output_dir / VIEW_NAME, overwrite=overwrite)
+    feeds = [f for f in (view, live) if f is not None]
+    try:
+        writer = SessionWriter(path)
+    except BaseException:
+        if view is not None:
+            view.discard()
+        raise
+    for feed in feeds:
+        writer.add_listener(feed.record)
+        devices.skin.add_listener(feed.frame)
+    # ----
     sim_start = devices.sim_time() if devices.sim_time else None
     segment = 0 if previous is None else len(previous.segments)
     writer.write(
@@ -623,10 +635,11 @@ def run_session(
         abort.__cause__ = exc
     finally:
         devices.remove_raw_listener(record_raw)
-        if live is not None:
+        for feed in feeds:
+            writer.remove_listener(feed.record)
             remove = getattr(devices.skin, "remove_listener", None)
             if remove is not None:
-                remove(live.frame)
+                remove(feed.frame)
         if abort is None:
             writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": None, "message": None})
         writer.close()
@@ -636,13 +649,9 @@ def run_session(
     cloud_path, contacts_path = write_outputs(
         cloud, arrays, output_dir / cloud_name, geometry, overwrite=overwrite or resume
     )
-    # ---- standard messages (docs/visualization.md): view.mcap from the recording just closed, the cloud live
-    from exploration.viewlog import VIEW_NAME, write_view
-
-    write_view(output_dir, output_dir / VIEW_NAME, overwrite=overwrite or resume, cloud=cloud)
+    finish_view(view, output_dir, cloud, overwrite=overwrite or resume)  # standard messages: view.mcap
     if live is not None:
         live.cloud(cloud)
-    # ----
     aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
     sim_end = devices.sim_time() if devices.sim_time else None
     return SessionResult(

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import datetime
 import heapq
+import logging
 import os
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +39,8 @@ import numpy as np
 
 from exploration import rosmsgs
 from exploration.rosmsgs import BASE, FLANGE, SKIN, Standard
+
+log = logging.getLogger(__name__)
 
 VIEW_NAME = "view.mcap"
 PROFILE = "ros2"
@@ -193,6 +197,83 @@ class McapSink:
 
     def finish(self) -> None:
         self._writer.finish()
+
+
+# ------------------------------------------------------------------------------------------- as the session runs
+
+
+class ViewFeed:
+    """``view.mcap`` written as a session runs: its records (a session-writer listener) and its skin's frames.
+
+    The frames are the skin driver's, as decoded live, of the raw chunks the session records: the frames
+    a later :func:`write_view` decodes from the recording (but for a frame cut by the recording's start). The file is a temporary one beside
+    the target until :meth:`finish` commits it. Thread-safe; a failure is kept (:attr:`error`), never
+    raised into the session, and :func:`finish_view` then rebuilds the file from the recording.
+    """
+
+    def __init__(self, path: Path, *, overwrite: bool = False) -> None:
+        from outputs import PendingOutput
+
+        self.pending = PendingOutput(path, overwrite=overwrite)
+        self._handle = open(self.pending.temporary, "wb")  # noqa: SIM115 - closed by finish() or discard()
+        self.sink = McapSink(self._handle)
+        self.builder = ViewBuilder([self.sink])
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+        # Host times of the first and the latest recorded raw chunk, ns: a driver records a chunk before it
+        # publishes the frames it completes, which carry the chunk's host time.
+        self._raw_from: int | None = None
+        self._raw_to = 0
+        self._last_ns = 0
+
+    def _guarded(self, call: Any, *args: Any) -> None:
+        with self._lock:
+            if self.error is not None:
+                return
+            try:
+                call(*args)
+            except Exception as exc:
+                self.error = exc
+
+    def record(self, topic: str, payload: dict[str, Any], log_time_ns: int) -> None:
+        self._last_ns = max(self._last_ns, log_time_ns)
+        if topic == "/skin/raw":
+            self._raw_to = int(payload["host_time_ns"])
+            if self._raw_from is None:
+                self._raw_from = self._raw_to
+            return
+        self._guarded(self.builder.record, topic, payload, log_time_ns)
+
+    def frame(self, frame: Any) -> None:
+        raw_from = self._raw_from
+        if raw_from is not None and frame.forces is not None and raw_from <= frame.host_time_ns <= self._raw_to:
+            self._guarded(self.builder.skin_forces, frame.forces, frame.host_time_ns)
+
+    def finish(self, cloud: np.ndarray) -> Path:
+        """Add the cloud, write the summary, commit the file."""
+        with self._lock:
+            if self.error is not None:
+                raise self.error
+            if self.builder.offset_ns is not None:
+                self.builder.cloud(cloud, self._last_ns + self.builder.offset_ns)
+            self.sink.finish()
+            self._handle.close()
+        return self.pending.commit()
+
+    def discard(self) -> None:
+        self._handle.close()
+        self.pending.discard()
+
+
+def finish_view(feed: ViewFeed | None, session: Path, cloud: np.ndarray, *, overwrite: bool) -> Path:
+    """Commit the view a session wrote as it ran, else (a resumption, a failed feed) build it from the recording."""
+    if feed is not None:
+        try:
+            return feed.finish(cloud)
+        except Exception as exc:
+            feed.discard()
+            log.warning("view.mcap written as the session ran failed (%s); rebuilding it from the recording", exc)
+    return write_view(session, Path(session) / VIEW_NAME, overwrite=overwrite, cloud=cloud).path
 
 
 # ------------------------------------------------------------------------------------------- from a recording
