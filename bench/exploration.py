@@ -62,19 +62,55 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
     return arm.state().time_s - start_t, wall, cpu
 
 
-class _Timed:
-    """Wraps a function and sums the wall time of its calls."""
+class _TimedFeed:
+    """A :class:`exploration.viewlog.ViewFeed` that sums the wall time the session's threads spend in it."""
 
-    def __init__(self, function: object) -> None:
-        self.function, self.seconds, self.calls = function, 0.0, 0
+    seconds = 0.0
 
-    def __call__(self, *args: object, **kwargs: object) -> object:
+    original: type = object  # exploration.viewlog.ViewFeed, set by _standard_messages
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self._feed = _TimedFeed.original(*args, **kwargs)
+
+    def _timed(self, name: str, *args: object) -> object:
         start = time.perf_counter()
         try:
-            return self.function(*args, **kwargs)  # type: ignore[operator]
+            return getattr(self._feed, name)(*args)
         finally:
-            self.seconds += time.perf_counter() - start
-            self.calls += 1
+            _TimedFeed.seconds += time.perf_counter() - start
+
+    def record(self, *args: object) -> None:
+        self._timed("record", *args)
+
+    def frame(self, *args: object) -> None:
+        self._timed("frame", *args)
+
+    def finish(self, *args: object) -> object:
+        return self._timed("finish", *args)
+
+    def discard(self) -> None:
+        self._feed.discard()
+
+
+def _standard_messages(enabled: bool) -> None:
+    """Sessions from here on write view.mcap (timed) or no standard messages at all (the reference)."""
+    import exploration.viewlog
+
+    if not hasattr(exploration.viewlog, "_bench_originals"):
+        exploration.viewlog._bench_originals = (exploration.viewlog.ViewFeed, exploration.viewlog.finish_view)  # type: ignore[attr-defined]
+    feed, finish = exploration.viewlog._bench_originals  # type: ignore[attr-defined]
+    _TimedFeed.original = feed
+    if enabled:
+        exploration.viewlog.ViewFeed, exploration.viewlog.finish_view = _TimedFeed, finish  # type: ignore[misc,assignment]
+    else:
+
+        class _NoFeed:
+            def __init__(self, *args: object, **kwargs: object) -> None: ...
+            def record(self, *args: object) -> None: ...
+            def frame(self, *args: object) -> None: ...
+
+        exploration.viewlog.ViewFeed = _NoFeed  # type: ignore[misc,assignment]
+        exploration.viewlog.finish_view = lambda *args, **kwargs: None  # type: ignore[assignment]
 
 
 def live_session(config: object, output: Path, seed: int, arm_options: dict | None, object_name: str) -> dict:
@@ -150,14 +186,11 @@ def main() -> None:
     parser.add_argument("--live", action="store_true", help="also run a session served live to a Foxglove WebSocket client")
     args = parser.parse_args()
 
-    import exploration.viewlog
     from exploration.config import SessionConfig
     from exploration.devices import simulated_devices
     from exploration.session import replay_session, run_session
 
-    # The session writes view.mcap at its end through this function: time it where the session calls it.
-    view_timer = _Timed(exploration.viewlog.write_view)
-    exploration.viewlog.write_view = view_timer  # type: ignore[assignment]
+    _standard_messages(True)
 
     config = SessionConfig(seed=args.seed).replace(object__name=args.object, object__pose=(0.55, 0.0, 0.3), grid__step=args.step)
     with tempfile.TemporaryDirectory() as directory:
@@ -180,6 +213,14 @@ def main() -> None:
         replayed = replay_session(output, Path(directory) / "replay.pcd")
         replay_wall = time.perf_counter() - replay_wall
         view_size = (output / "view.mcap").stat().st_size
+        # The reference: the same session without standard messages, then with them again (the host's load
+        # drifts: the ratio is taken against the mean of the two sessions with them).
+        _standard_messages(False)
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+            without = run_session(config, devices, Path(directory) / "without")
+        _standard_messages(True)
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+            again = run_session(config, devices, Path(directory) / "again")
         live = live_session(config, Path(directory) / "live", args.seed, arm_options, args.object) if args.live else None
 
     what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
@@ -195,9 +236,13 @@ def main() -> None:
     print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
     print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
-    view_s, rest_s = view_timer.seconds, result.duration_s - view_timer.seconds
-    print(f"  standard messages (view.mcap, {view_size / 1e6:.2f} MB)      {view_s:8.2f} s of the session's wall time: "
-          f"{view_s / rest_s * 100:.1f} % over the {rest_s:.2f} s without them (target <= 10 %)")
+    with_view = (result.duration_s + again.duration_s) / 2
+    overhead = (with_view / without.duration_s - 1) * 100
+    inside = _TimedFeed.seconds / 2  # per session with them
+    print(f"  standard messages (view.mcap, {view_size / 1e6:.2f} MB): session wall {result.duration_s:.2f} s and "
+          f"{again.duration_s:.2f} s with them, {without.duration_s:.2f} s without: {overhead:+.1f} % (target <= 10 %)")
+    print(f"  standard messages: {inside:.2f} s per session inside the view feed on the session's threads "
+          f"({inside / without.duration_s * 100:.1f} % of the session without them)")
     if live is not None:
         frames = live["sent"].get("/skin/forces", 0)
         lost = {t: n - live["received"].get(t, 0) for t, n in live["sent"].items() if live["received"].get(t, 0) != n}
@@ -228,10 +273,10 @@ def main() -> None:
     figure(
         "exploration",
         f"{name}: standard messages",
-        view_s / rest_s * 100,
+        overhead,
         "% of session wall time",
         target="<= 10 %",
-        reference=rest_s,
+        reference=without.duration_s,
         reference_name="session wall seconds without them",
     )
     figure(

@@ -278,3 +278,29 @@ def test_the_live_rerun_view_saves_a_recording_rerun_verifies(explored: dict[str
     subprocess.run([*cli, "rrd", "verify", str(rrd)], check=True, capture_output=True)
     printed = subprocess.run([*cli, "rrd", "print", str(rrd)], check=True, capture_output=True, text=True).stdout
     assert "/base/exploration/cloud" in printed and "Points3D:positions" in printed and "Transform3D" in printed
+
+
+def test_view_mcap_reads_as_a_rosbag2_recording_and_imports_as_its_cloud(
+    explored: dict[str, SessionResult], tmp_path: Path
+) -> None:
+    from drivers.camera.rosbag import bag_topics
+
+    result = explored["allen_key"]
+    view = result.session.parent / "view.mcap"
+    assert bag_topics(view) == TOPICS  # the rosbags reader, as rosbag2 tools see it
+    label = tmp_path / "dataset" / "allen_key"
+    assert main(["import", str(view), "--topic", "/exploration/cloud", "-o", str(label)]) == 0
+    np.testing.assert_array_equal(_pcd_points(label / "000.pcd"), _pcd_points(result.cloud))
+
+
+def test_quaternions_match_scipy_everywhere_including_half_turns() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from exploration.rosmsgs import quaternion
+
+    rotations = list(Rotation.random(500, random_state=3))
+    rotations += [Rotation.from_rotvec(axis * angle) for axis in np.eye(3) for angle in (np.pi, np.pi - 1e-9, 1e-9, 0.0)]
+    for rotation in rotations:
+        q = np.array(quaternion(rotation.as_matrix()))
+        expected = rotation.as_quat()
+        assert abs(abs(q @ expected) - 1.0) < 1e-12 and q[3] >= 0
