@@ -95,7 +95,7 @@ class FoxgloveSink:
         return all(channel.has_sinks() for channel in self.channels.values())
 
     def emit(self, message: Standard) -> None:
-        self.channels[message.topic].log(rosmsgs.serialize(message.message, message.typename), log_time=message.log_time_ns)
+        self.channels[message.topic].log(message.cdr(), log_time=message.log_time_ns)
         self.sent[message.topic] += 1
 
     def close(self) -> None:
@@ -134,7 +134,8 @@ class RerunSink:
             radius = 0.002 if message.topic == "/exploration/cloud" else 0.003
             stream.log("base" + message.topic, rr.Points3D(points, radii=radius))
         elif message.typename == rosmsgs.IMAGE:
-            grid = np.frombuffer(bytes(msg.data), dtype="<f4").reshape(6, 6)
+            pixels = message.cdr()[-36 * 4 :]  # the image's data ends its CDR
+            grid = np.frombuffer(pixels, dtype="<f4").reshape(6, 6)
             stream.log("skin/forces", rr.Tensor(grid, dim_names=["row", "col"]))
         elif message.typename == rosmsgs.WRENCH_STAMPED:
             f, tau = msg.wrench.force, msg.wrench.torque

@@ -11,6 +11,7 @@ frame, ``T_ee_skin``); metres, newtons, newton metres. Stamps are wall-clock nan
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from functools import cache, lru_cache
 from typing import Any
@@ -51,12 +52,19 @@ def serialize(message: Any, typename: str) -> bytes:
 
 @dataclass(frozen=True)
 class Standard:
-    """One standard message: where it goes, its type, the message and its wall-clock log time (ns)."""
+    """One standard message: where it goes, its type, the message and its wall-clock log time (ns).
+
+    ``data`` is its CDR when built directly (:func:`force_image_cdr`); ``message`` is then None.
+    """
 
     topic: str
     typename: str
     message: Any
     log_time_ns: int
+    data: bytes | None = None
+
+    def cdr(self) -> bytes:
+        return self.data if self.data is not None else serialize(self.message, self.typename)
 
 
 def _types() -> Any:
@@ -185,6 +193,25 @@ def force_image(norms: np.ndarray, stamp_ns: int, frame_id: str = SKIN) -> Any:
         step=6 * 4,
         data=np.frombuffer(grid.tobytes(), dtype=np.uint8),
     )
+
+
+@cache
+def _force_image_template() -> tuple[bytes, bytes]:
+    """The CDR of a force image around its stamp and pixels: (bytes before the stamp, bytes between stamp and pixels)."""
+    empty = serialize(force_image(np.zeros(36), 0), IMAGE)
+    # encapsulation header (4 bytes), then the header's stamp (int32 sec, uint32 nanosec), ..., the 36 float32 last
+    return empty[:4], empty[12 : len(empty) - 36 * 4]
+
+
+def force_image_cdr(norms: np.ndarray, stamp_ns: int) -> bytes:
+    """:func:`force_image` already serialized: the same bytes, without building the message.
+
+    Every skin frame becomes one image (hundreds a second): a template of the constant fields and the
+    stamp and pixels packed into it cost a tenth of building and serializing the message.
+    """
+    before, between = _force_image_template()
+    stamp = struct.pack("<iI", int(stamp_ns // 1_000_000_000), int(stamp_ns % 1_000_000_000))
+    return b"".join((before, stamp, between, np.asarray(norms, dtype="<f4").tobytes()))
 
 
 def sphere_markers(

@@ -91,8 +91,8 @@ class ViewBuilder:
         self._vertices: np.ndarray = np.zeros((0, 2))
         self._contacts: dict[int, int] = {}
 
-    def _emit(self, topic: str, typename: str, message: Any, log_time_ns: int) -> None:
-        standard = Standard(topic, typename, message, log_time_ns)
+    def _emit(self, topic: str, typename: str, message: Any, log_time_ns: int, data: bytes | None = None) -> None:
+        standard = Standard(topic, typename, message, log_time_ns, data)
         for sink in self.sinks:
             sink.emit(standard)
         self.messages += 1
@@ -156,8 +156,9 @@ class ViewBuilder:
         if self.offset_ns is None:
             return
         now = host_time_ns + self.offset_ns
-        norms = np.linalg.norm(np.asarray(forces, dtype=np.float64).reshape(36, 3), axis=1)
-        self._emit("/skin/forces", rosmsgs.IMAGE, rosmsgs.force_image(norms, now), now)
+        f = np.asarray(forces, dtype=np.float64).reshape(36, 3)
+        norms = np.sqrt(np.einsum("ij,ij->i", f, f))
+        self._emit("/skin/forces", rosmsgs.IMAGE, None, now, rosmsgs.force_image_cdr(norms, now))
 
     def cloud(self, points: np.ndarray, now_ns: int) -> None:
         """The session's tactile cloud (table removed), at wall-clock ``now_ns``."""
@@ -192,7 +193,7 @@ class McapSink:
         self._sequence[message.topic] += 1
         self._writer.add_message(
             channel, log_time=message.log_time_ns, publish_time=message.log_time_ns,
-            data=rosmsgs.serialize(message.message, message.typename), sequence=self._sequence[message.topic],
+            data=message.cdr(), sequence=self._sequence[message.topic],
         )  # fmt: skip
 
     def finish(self) -> None:
@@ -205,10 +206,11 @@ class McapSink:
 class ViewFeed:
     """``view.mcap`` written as a session runs: its records (a session-writer listener) and its skin's frames.
 
-    The frames are the skin driver's, as decoded live, of the raw chunks the session records: the frames
-    a later :func:`write_view` decodes from the recording (but for a frame cut by the recording's start). The file is a temporary one beside
-    the target until :meth:`finish` commits it. Thread-safe; a failure is kept (:attr:`error`), never
-    raised into the session, and :func:`finish_view` then rebuilds the file from the recording.
+    The frames are the skin driver's, as decoded live, of the raw chunks the session records: the
+    frames a later :func:`write_view` decodes from the recording (but for a frame cut by the
+    recording's start). The file is a temporary one beside the target until :meth:`finish` commits
+    it. Thread-safe; a failure is kept (:attr:`error`), never raised into the session, and
+    :func:`finish_view` then rebuilds the file from the recording.
     """
 
     def __init__(self, path: Path, *, overwrite: bool = False) -> None:

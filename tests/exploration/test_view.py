@@ -304,3 +304,12 @@ def test_quaternions_match_scipy_everywhere_including_half_turns() -> None:
         q = np.array(quaternion(rotation.as_matrix()))
         expected = rotation.as_quat()
         assert abs(abs(q @ expected) - 1.0) < 1e-12 and q[3] >= 0
+
+
+def test_the_force_image_template_gives_the_serialized_message() -> None:
+    from exploration import rosmsgs
+
+    rng = np.random.default_rng(0)
+    for stamp in (0, 1, 1_797_459_815_720_900_000, (2**31 - 1) * 10**9 + 999_999_999):
+        norms = rng.uniform(0, 5, 36)
+        assert rosmsgs.force_image_cdr(norms, stamp) == rosmsgs.serialize(rosmsgs.force_image(norms, stamp), rosmsgs.IMAGE)
