@@ -313,3 +313,25 @@ def test_the_force_image_template_gives_the_serialized_message() -> None:
     for stamp in (0, 1, 1_797_459_815_720_900_000, (2**31 - 1) * 10**9 + 999_999_999):
         norms = rng.uniform(0, 5, 36)
         assert rosmsgs.force_image_cdr(norms, stamp) == rosmsgs.serialize(rosmsgs.force_image(norms, stamp), rosmsgs.IMAGE)
+
+
+def test_a_live_view_that_cannot_start_is_refused_before_anything_moves(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    from exploration.live import FoxgloveSink
+
+    out = tmp_path / "session"
+    taken = FoxgloveSink(port=0)
+    try:
+        assert main(["explore", "--object", "hairpin", "-o", str(out), "--live", f"foxglove:{taken.port}"]) == 2
+    finally:
+        taken.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot serve a Foxglove WebSocket" in err
+    monkeypatch.setitem(sys.modules, "rerun", None)  # as without the optional Rerun SDK
+    assert main(["explore", "--object", "hairpin", "-o", str(out), "--live", "rerun"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'vtac[rerun]'" in err
+    assert not out.exists()
