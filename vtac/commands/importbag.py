@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.bag}: no cloud written from {args.topic} ({read} messages, {skipped} without an object)")
     summary = {
         "output": str(folder), "clouds": len(clouds), "messages": read, "skipped": skipped,
-        "sidecars": [str(sidecar_path(p)) for p in clouds] if args.segment else [],
+        "sidecars": sum(1 for p in clouds if sidecar_path(p).is_file()) if args.segment else 0,
         "seconds": round(time.monotonic() - started, 3),
     }  # fmt: skip
     if args.json:
