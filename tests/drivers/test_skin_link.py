@@ -133,3 +133,23 @@ def test_the_cli_takes_link_options_and_refuses_the_wrong_kind(
         assert main(bad) == 2, bad
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and fragment in err, (bad, err)
+
+
+def test_the_link_table_of_session_toml_reaches_the_skin_and_is_checked(tmp_path: Path) -> None:
+    from exploration.config import load_config
+    from exploration.devices import link_options
+    from exploration.errors import ConfigError as SessionConfigError
+
+    toml = tmp_path / "session.toml"
+    toml.write_text('skin = "can"\n[link]\nbitrate = 500000\ndata_bitrate = 2000000\ncan_context = "skin"\n')
+    config = load_config(toml)
+    assert link_options(config, "can") == {"bitrate": 500_000, "data_bitrate": 2_000_000, "can_context": "skin"}
+    assert config.to_dict()["link"]["can_context"] == "skin"  # recorded with the session
+    with pytest.raises(SessionConfigError, match="for CAN skins"):
+        link_options(config, "serial")
+    without_context = config.replace(link__can_context=None)
+    with pytest.raises(SessionConfigError, match="needs link.can_context"):
+        link_options(without_context, "can")
+    toml.write_text('[link]\nbaudrate = "fast"\n')
+    with pytest.raises(SessionConfigError, match="link.baudrate"):
+        load_config(toml)

@@ -117,9 +117,8 @@ def _print_summary(summary: dict, stream=None) -> None:
         f"cloud      {summary['cloud']}",
         f"session    {summary['session']}",
     ]
-    view = Path(summary["session"]).with_name("view.mcap")  # exploration.viewlog.VIEW_NAME
-    if view.is_file() and "identical" not in summary:
-        lines.append(f"view       {view} (Foxglove, ros2 bag play, Rerun)")
+    if summary.get("view"):
+        lines.append(f"view       {summary['view']} (Foxglove, ros2 bag play, Rerun)")
     if "recognition" in summary:
         rec = summary["recognition"]
         score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
@@ -198,6 +197,8 @@ def run_explore(args: argparse.Namespace) -> int:
     if recognizer is not None and result.abort is None:
         result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=str(result.cloud or output))
         summary = result.summary()
+    view_file = Path(output) / "view.mcap"  # exploration.viewlog.VIEW_NAME
+    summary["view"] = str(view_file) if view_file.is_file() else None
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
