@@ -69,10 +69,13 @@ class Sink(Protocol):
 
 def wall_offset_ns(start: dict[str, Any], start_log_time_ns: int) -> int:
     """Wall-clock minus log-time nanoseconds of a session file, from its start record's ``wall_time``."""
+    from exploration.errors import SessionFileError
+
     text = start.get("wall_time")
-    if not isinstance(text, str):
-        raise ValueError("the session's start record has no wall_time")
-    wall = datetime.datetime.fromisoformat(text)
+    try:
+        wall = datetime.datetime.fromisoformat(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise SessionFileError(f"the session's start record has no ISO 8601 wall_time ({text!r})") from None
     if wall.tzinfo is None:
         wall = wall.replace(tzinfo=datetime.timezone.utc)
     seconds = int(wall.timestamp())
@@ -81,7 +84,10 @@ def wall_offset_ns(start: dict[str, Any], start_log_time_ns: int) -> int:
 
 
 class ViewBuilder:
-    """Session records and skin frames in, standard messages out to every sink (thread-safe per call order)."""
+    """Session records and skin frames in, standard messages out to every sink.
+
+    Not thread-safe: its callers (:class:`ViewFeed`, :class:`exploration.live.LiveStandard`) serialise the calls.
+    """
 
     def __init__(self, sinks: Sequence[Sink]) -> None:
         self.sinks = list(sinks)
