@@ -227,7 +227,7 @@ def test_explore_never_replaces_a_session_even_with_force(session: Path, capsys:
 
 
 def test_replay_never_writes_over_the_session_files(session: Path, tmp_path: Path, capsys: Capture) -> None:
-    own = [session / "cloud.pcd", session / "cloud.json", session / "contacts.npz", session / "session.mcap"]
+    own = [session / n for n in ("cloud.pcd", "cloud.json", "contacts.npz", "session.mcap", "view.mcap")]
     before = snapshot(*own)
     # cloud.xyz: its contacts would be contacts.npz, its geometry sidecar cloud.json
     for output in ("cloud.pcd", "cloud.xyz", "session.mcap"):
@@ -236,7 +236,7 @@ def test_replay_never_writes_over_the_session_files(session: Path, tmp_path: Pat
             line = error_line(capsys)
             assert "a replay never replaces it" in line and "is the session's recorded" in line, line
     assert snapshot(*own) == before
-    assert sorted(p.name for p in session.iterdir()) == ["cloud.json", "cloud.pcd", "contacts.npz", "session.mcap"]
+    assert sorted(p.name for p in session.iterdir()) == ["cloud.json", "cloud.pcd", "contacts.npz", "session.mcap", "view.mcap"]
 
 
 def test_replay_refuses_an_existing_cloud_or_contacts_file_unless_force(
