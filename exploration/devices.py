@@ -148,6 +148,8 @@ def link_options(config: SessionConfig, transport: str) -> dict[str, Any]:
         raise ConfigError(f"{names}: for {other} skins; this skin is on {transport}")
     if transport == "can" and config.skin == "can" and "can_context" not in options:
         raise ConfigError("skin 'can' without an interface and channel needs link.can_context (--can-context)")
+    if "can_context" in options and "bitrate" not in options:
+        options["bitrate"] = None  # the context's bit rate (the driver's 1 Mbit/s if it has none)
     return options
 
 

@@ -150,6 +150,8 @@ def test_the_link_table_of_session_toml_reaches_the_skin_and_is_checked(tmp_path
     without_context = config.replace(link__can_context=None)
     with pytest.raises(SessionConfigError, match="needs link.can_context"):
         link_options(without_context, "can")
+    from_context = config.replace(link__bitrate=None)  # no bit rate given: the context's, not 1 Mbit/s
+    assert link_options(from_context, "can") == {"data_bitrate": 2_000_000, "can_context": "skin", "bitrate": None}
     toml.write_text('[link]\nbaudrate = "fast"\n')
     with pytest.raises(SessionConfigError, match="link.baudrate"):
         load_config(toml)
