@@ -10,9 +10,14 @@ to MCAP), and reports:
 - a reference measured in the same run: the same arm commands (read back from the
   session file) executed on a fresh simulated arm without skin or recording, so the
   cost of the arm's physics and the cost of everything else are told apart;
-- the replay of the session (devices rebuilt from the file, cloud recomputed).
+- the replay of the session (devices rebuilt from the file, cloud recomputed);
+- the standard messages' cost: the time the session spent writing ``view.mcap`` (timed inside
+  the session, which writes it at its end) against the rest of its wall time (target <= 10 %);
+- with ``--live``, a second session served live to a Foxglove WebSocket client in this process:
+  messages sent and received per channel, the skin frames' rate, and its wall time against the
+  first session's.
 
-Usage: ``python bench/exploration.py [--object cup_mat] [--step 0.01] [--seed 0]``
+Usage: ``python bench/exploration.py [--object cup_mat] [--step 0.01] [--seed 0] [--live]``
 """
 
 from __future__ import annotations
@@ -57,6 +62,110 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
     return arm.state().time_s - start_t, wall, cpu
 
 
+class _TimedFeed:
+    """A :class:`exploration.viewlog.ViewFeed` that sums the wall time the session's threads spend in it."""
+
+    seconds = 0.0
+
+    original: type = object  # exploration.viewlog.ViewFeed, set by _standard_messages
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self._feed = _TimedFeed.original(*args, **kwargs)
+
+    def _timed(self, name: str, *args: object) -> object:
+        start = time.perf_counter()
+        try:
+            return getattr(self._feed, name)(*args)
+        finally:
+            _TimedFeed.seconds += time.perf_counter() - start
+
+    def record(self, *args: object) -> None:
+        self._timed("record", *args)
+
+    def frame(self, *args: object) -> None:
+        self._timed("frame", *args)
+
+    def finish(self, *args: object) -> object:
+        return self._timed("finish", *args)
+
+    def discard(self) -> None:
+        self._feed.discard()
+
+
+def _standard_messages(enabled: bool) -> None:
+    """Sessions from here on write view.mcap (timed) or no standard messages at all (the reference)."""
+    import exploration.viewlog
+
+    if not hasattr(exploration.viewlog, "_bench_originals"):
+        exploration.viewlog._bench_originals = (exploration.viewlog.ViewFeed, exploration.viewlog.finish_view)  # type: ignore[attr-defined]
+    feed, finish = exploration.viewlog._bench_originals  # type: ignore[attr-defined]
+    _TimedFeed.original = feed
+    if enabled:
+        exploration.viewlog.ViewFeed, exploration.viewlog.finish_view = _TimedFeed, finish  # type: ignore[misc,assignment]
+    else:
+
+        class _NoFeed:
+            def __init__(self, *args: object, **kwargs: object) -> None: ...
+            def record(self, *args: object) -> None: ...
+            def frame(self, *args: object) -> None: ...
+
+        exploration.viewlog.ViewFeed = _NoFeed  # type: ignore[misc,assignment]
+        exploration.viewlog.finish_view = lambda *args, **kwargs: None  # type: ignore[assignment]
+
+
+def live_session(config: object, output: Path, seed: int, arm_options: dict | None, object_name: str) -> dict:
+    """A session served to a Foxglove WebSocket client subscribed to every channel: what was sent and received."""
+    import json
+    import struct
+    import threading
+    from collections import Counter
+
+    from websockets.sync.client import connect
+
+    from exploration.devices import simulated_devices
+    from exploration.live import FoxgloveSink, LiveStandard
+    from exploration.session import run_session
+
+    sink = FoxgloveSink(port=0)
+    live = LiveStandard([sink])
+    received: Counter[str] = Counter()
+    stop = threading.Event()
+
+    def client() -> None:
+        with connect(sink.url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:  # type: ignore[list-item]
+            topics: dict[int, str] = {}
+            while not stop.is_set():
+                try:
+                    frame = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    op = json.loads(frame)
+                    if op.get("op") == "advertise":
+                        wanted = []
+                        for channel in op["channels"]:
+                            topics[len(topics) + 1] = channel["topic"]
+                            wanted.append({"id": len(topics), "channelId": channel["id"]})
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": wanted}))
+                elif frame[0] == 0x01:
+                    received[topics[struct.unpack_from("<I", frame, 1)[0]]] += 1
+
+    thread = threading.Thread(target=client, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not sink.subscribed() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    with simulated_devices(object_name, (0.55, 0.0, 0.3), seed=seed, arm_options=arm_options) as devices:
+        result = run_session(config, devices, output, live=live)  # type: ignore[arg-type]
+    deadline = time.monotonic() + 30
+    while received != sink.sent and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stop.set()
+    thread.join(5)
+    live.close()
+    return {"result": result, "sent": dict(sink.sent), "received": dict(received), "errors": live.errors}
+
+
 def _cpu_with_children() -> float:
     """CPU seconds of this process and of its children that have ended."""
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -74,11 +183,14 @@ def main() -> None:
         default="default",
         help="fast: one footprint sample per pad and no shear in the simulated arm's contact model (cheaper physics)",
     )
+    parser.add_argument("--live", action="store_true", help="also run a session served live to a Foxglove WebSocket client")
     args = parser.parse_args()
 
     from exploration.config import SessionConfig
     from exploration.devices import simulated_devices
     from exploration.session import replay_session, run_session
+
+    _standard_messages(True)
 
     config = SessionConfig(seed=args.seed).replace(
         object__name=args.object, object__pose=(0.55, 0.0, 0.3), grid__step=args.step, table__height=0.0
@@ -102,6 +214,16 @@ def main() -> None:
         replay_wall = time.perf_counter()
         replayed = replay_session(output, Path(directory) / "replay.pcd")
         replay_wall = time.perf_counter() - replay_wall
+        view_size = (output / "view.mcap").stat().st_size
+        # The reference: the same session without standard messages, then with them again (the host's load
+        # drifts: the ratio is taken against the mean of the two sessions with them).
+        _standard_messages(False)
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+            without = run_session(config, devices, Path(directory) / "without")
+        _standard_messages(True)
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+            again = run_session(config, devices, Path(directory) / "again")
+        live = live_session(config, Path(directory) / "live", args.seed, arm_options, args.object) if args.live else None
 
     what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
     print(f"exploration benchmark ({args.pads} pads): {what}")
@@ -116,6 +238,21 @@ def main() -> None:
     print(f"  host load average (1 min) at the end        {os.getloadavg()[0]:8.2f}  on {os.cpu_count()} cores")
     print(f"  session file                                {size / 1e6:8.2f} MB ({size / sim / 1e3:.0f} kB per real-time second)")
     print(f"  replay (decode + controller + cloud)        {replay_wall:8.2f} s, identical: {replayed.identical}")
+    with_view = (result.duration_s + again.duration_s) / 2
+    overhead = (with_view / without.duration_s - 1) * 100
+    inside = _TimedFeed.seconds / 2  # per session with them
+    print(f"  standard messages (view.mcap, {view_size / 1e6:.2f} MB): session wall {result.duration_s:.2f} s and "
+          f"{again.duration_s:.2f} s with them, {without.duration_s:.2f} s without: {overhead:+.1f} % (target <= 10 %)")
+    print(f"  standard messages: {inside:.2f} s per session inside the view feed on the session's threads "
+          f"({inside / without.duration_s * 100:.1f} % of the session without them)")
+    if live is not None:
+        frames = live["sent"].get("/skin/forces", 0)
+        lost = {t: n - live["received"].get(t, 0) for t, n in live["sent"].items() if live["received"].get(t, 0) != n}
+        live_wall = live["result"].duration_s
+        print(f"  live view: {sum(live['sent'].values())} messages sent, {sum(live['received'].values())} received, "
+              f"lost {lost or 'none'}, errors {live['errors']}")
+        print(f"  live view: skin frames {frames} in {live_wall:.2f} s = {frames / live_wall:.0f} Hz; "
+              f"session wall with live view / without {live_wall / result.duration_s:.2f}")
     name = f"{args.object} session, {result.vertices} vertices, {args.pads} pads"
     figure(
         "exploration",
@@ -134,6 +271,15 @@ def main() -> None:
         target=">= 20x",
         reference=ref_sim / ref_cpu,
         reference_name="arm alone on the same commands",
+    )
+    figure(
+        "exploration",
+        f"{name}: standard messages",
+        overhead,
+        "% of session wall time",
+        target="<= 10 %",
+        reference=without.duration_s,
+        reference_name="session wall seconds without them",
     )
     figure(
         "exploration",

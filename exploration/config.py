@@ -29,6 +29,12 @@ errors, never ignored. Example::
 
     [table]
     height = 0.0                    # known table height (m); else cell_calibration's plane, else RANSAC
+
+    [link]                          # how the skin's link is set up (README: hardware set-up)
+    baudrate = 1000000              # serial skins, baud
+    bitrate = 1000000               # CAN skins, bit/s (arbitration phase)
+    data_bitrate = 2000000          # CAN FD data phase, bit/s: opens the bus as CAN FD
+    can_context = "skin"            # section of python-can's config files (skin = "can" then suffices)
 """
 
 from __future__ import annotations
@@ -131,11 +137,25 @@ class SimConfig:
     """The simulated cell's physical variations (ignored on hardware)."""
 
     pad_stiffness_scale: float = 1.0  # multiplies the modules' pad (Hertz) stiffness: 0.5 a softer skin, 2 a firmer one
+    skin_seed: int = 0  # which simulated skin the cell carries (serial number SK-5C0000xx, optics); the seed drives noise
     # The cell camera's true mounting off its nominal one (a direction fixed for the cell): a session plans
     # through the nominal pose unless a cell calibration measured the camera (`vtac calibrate camera`).
-    skin_seed: int = 0  # which simulated skin the cell carries (serial number SK-5C0000xx, optics); the seed drives noise
     camera_error_mm: float = 10.0
     camera_error_deg: float = 1.0
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The skin link's set-up; None: the driver's default (1 Mbaud serial, 1 Mbit/s classic CAN) or python-can's config."""
+
+    baudrate: int | None = None  # serial, baud
+    bitrate: int | None = None  # CAN arbitration phase, bit/s
+    data_bitrate: int | None = None  # CAN FD data phase, bit/s (the bus is opened with fd=True)
+    can_context: str | None = None  # python-can configuration context: can.Bus(context=...)
+
+    def skin_options(self) -> dict[str, Any]:
+        """The :class:`~drivers.skin.config.SkinConfig` fields this set-up gives."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -154,6 +174,7 @@ class SessionConfig:
     press: PressConfig = field(default_factory=PressConfig)
     table: TableConfig = field(default_factory=TableConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
 
     def __post_init__(self) -> None:
         press, grid, table = self.press, self.grid, self.table

@@ -356,7 +356,8 @@ def check_session_output(output_dir: str | Path, *, overwrite: bool = False, clo
     directory = Path(output_dir)
     if directory.is_dir() and any(directory.glob("session*.mcap")):
         raise SessionFileError(f"{directory}: holds a session already (resume it with --resume, or choose another directory)")
-    check_output_dir(directory, [p.name for p in output_paths(directory / cloud_name)], overwrite=overwrite)
+    names = [p.name for p in output_paths(directory / cloud_name)] + ["view.mcap"]  # exploration.viewlog.VIEW_NAME
+    check_output_dir(directory, names, overwrite=overwrite)
     return directory
 
 
@@ -534,6 +535,7 @@ def run_session(
     resume: bool = False,
     cloud_name: str = "cloud.pcd",
     overwrite: bool = False,
+    live: Any = None,
 ) -> SessionResult:
     """Explore the object with the devices and write the session directory.
 
@@ -552,6 +554,8 @@ def run_session(
     overwrite
         Replace a cloud and contacts file found in ``output_dir`` without a session
         (:func:`check_session_output`); a session is never replaced.
+    live
+        A live view (:class:`exploration.live.LiveStandard`): sees every record and skin frame of this run.
 
     Returns
     -------
@@ -614,7 +618,22 @@ def run_session(
         devices.skin.set_calibration(calibration)
 
     clock = _check_skin_forces(devices, calibration, config.press.frame_timeout)
-    writer = SessionWriter(path)
+    # ---- standard messages (docs/visualization.md): view.mcap as the session runs (from the recording when
+    # resumed), and the live view; listeners before the first record, which sets their clock
+    from exploration.viewlog import VIEW_NAME, ViewFeed, finish_view
+
+    view = None if resume else ViewFeed(output_dir / VIEW_NAME, overwrite=overwrite)
+    feeds = [f for f in (view, live) if f is not None]
+    try:
+        writer = SessionWriter(path)
+    except BaseException:
+        if view is not None:
+            view.discard()
+        raise
+    for feed in feeds:
+        writer.add_listener(feed.record)
+        devices.skin.add_listener(feed.frame)
+    # ----
     sim_start = devices.sim_time() if devices.sim_time else None
     segment = 0 if previous is None else len(previous.segments)
     writer.write(
@@ -716,6 +735,11 @@ def run_session(
         abort.__cause__ = exc
     finally:
         devices.remove_raw_listener(record_raw)
+        for feed in feeds:
+            writer.remove_listener(feed.record)
+            remove = getattr(devices.skin, "remove_listener", None)
+            if remove is not None:
+                remove(feed.frame)
         if abort is None:
             writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": None, "message": None})
         writer.close()
@@ -725,6 +749,9 @@ def run_session(
     cloud_path, contacts_path = write_outputs(
         cloud, arrays, output_dir / cloud_name, geometry, overwrite=overwrite or resume
     )
+    finish_view(view, output_dir, cloud, overwrite=overwrite or resume)  # standard messages: view.mcap
+    if live is not None:
+        live.cloud(cloud)
     aborts = (previous.aborts if previous else 0) + (1 if abort else 0)
     sim_end = devices.sim_time() if devices.sim_time else None
     return SessionResult(

@@ -7,6 +7,7 @@ import functools
 import json
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from vtac import argtypes
 
@@ -32,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     explore.add_argument("--skin", metavar="SPEC", help="sim | serial:URL | can:INTERFACE:CHANNEL")
     explore.add_argument("--arm", metavar="SPEC", help="sim | fri:HOST:PORT")
+    add_link_arguments(explore)
     explore.add_argument("--step", type=argtypes.positive, metavar="M", help="grid step in metres (default 0.01)")
     explore.add_argument("--beta", type=argtypes.positive, metavar="N",
                          help="contact threshold per module in newtons (default 0.8)")
@@ -42,6 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--seed", type=argtypes.seed, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
     explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
+    explore.add_argument("--live", metavar="VIEW", help="serve the session as it runs: foxglove[:PORT] (Foxglove WebSocket), "
+                         "rerun[:URL|FILE.rrd] (needs vtac[rerun]); see docs/visualization.md")
     explore.add_argument("--force", action="store_true",
                          help="replace a cloud.pcd and contacts.npz found in DIR (a recorded session is never replaced)")
     explore.set_defaults(func=run_explore)
@@ -64,6 +68,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.set_defaults(func=run_replay)
 
 
+LINK_OPTIONS = ("baudrate", "bitrate", "data_bitrate", "can_context")
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """The skin link's set-up (README: hardware set-up); ``vtac skin monitor/record`` take them too."""
+    rate = argtypes.positive_int
+    parser.add_argument("--baudrate", type=rate, metavar="BAUD", help="serial skin: baud rate (default 1000000)")
+    parser.add_argument("--bitrate", type=rate, metavar="BIT/S", help="CAN skin: bit rate (default 1000000)")
+    parser.add_argument("--data-bitrate", type=rate, metavar="BIT/S",
+                        help="CAN skin: open the bus as CAN FD with this data-phase bit rate")
+    parser.add_argument("--can-context", metavar="NAME",
+                        help="CAN skin: section NAME of python-can's config files (~/.canrc, ...) and CAN_*_NAME variables")
+
+
+def _link_changes(args: argparse.Namespace) -> dict:
+    return {f"link__{name}": getattr(args, name) for name in LINK_OPTIONS if getattr(args, name) is not None}
+
+
 def _config(args: argparse.Namespace):  # -> SessionConfig
     from exploration.config import load_config
 
@@ -82,6 +104,7 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
         changes["press__beta"] = args.beta
     if args.pacing:
         changes["pacing"] = True
+    changes.update(_link_changes(args))
     return config.replace(**changes) if changes else config
 
 
@@ -98,6 +121,8 @@ def _print_summary(summary: dict, stream=None) -> None:
     ]
     if "table_note" in summary:
         lines.append(f"table      {summary['table_note']}")
+    if summary.get("view"):
+        lines.append(f"view       {summary['view']} (Foxglove, ros2 bag play, Rerun)")
     if "recognition" in summary:
         rec = summary["recognition"]
         score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
@@ -144,8 +169,9 @@ def run_explore(args: argparse.Namespace) -> int:
             raise ConfigError(f"a resumed session keeps its recorded settings; leave out {' '.join(fixed) or '--pacing'}")
         output = args.resume
         config = read_recorded_session(args.resume).config
-        # Only where the devices are may change (a skin re-plugged on another port).
+        # Only where the devices are and how they are reached may change (a skin re-plugged on another port).
         changes = {k: getattr(args, k) for k in ("skin", "arm") if getattr(args, k) is not None}
+        changes.update(_link_changes(args))
         config = config.replace(**changes) if changes else config
     else:
         if args.output is None:
@@ -158,15 +184,27 @@ def run_explore(args: argparse.Namespace) -> int:
         from recognition.model_io import load_model
 
         recognizer = load_model(args.model)
-    with make_devices(config) as devices:
-        with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
-            result = run_session(
-                config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force
-            )
+    live = None
+    if args.live:  # before the devices: a port in use or a missing Rerun SDK is refused before the arm moves
+        from exploration.live import open_live
+
+        live, where = open_live(args.live)
+        print(f"vtac explore: {where}", file=sys.stderr, flush=True)
+    try:
+        with make_devices(config) as devices:
+            with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
+                result = run_session(
+                    config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force, live=live
+                )
+    finally:
+        if live is not None:
+            live.close()
     summary = result.summary()
     if recognizer is not None and result.abort is None:
         result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=str(result.cloud or output))
         summary = result.summary()
+    view_file = Path(output) / "view.mcap"  # exploration.viewlog.VIEW_NAME
+    summary["view"] = str(view_file) if view_file.is_file() else None
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
