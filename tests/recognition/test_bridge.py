@@ -20,12 +20,15 @@ OBJECTS = ("shapes-a/tower", "shapes-a/large_plate", "shapes-a/narrow_bar")
 def cell(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Four views of three objects, and one 2 cm exploration of each, as the commands write them."""
     root = tmp_path_factory.mktemp("bridge")
+    toml = root / "session.toml"
+    toml.write_text("[table]\nheight = 0.0\n")  # the cell's table is known (configured), as on the benchmarks
     for name in OBJECTS:
         assert (
             main(["capture", "--object", name, "--views", "4", "--poses", "2", "--seed", "11", "-o", str(root / "visual")]) == 0
         )
         session = root / "sessions" / name.replace("/", "-")
-        assert main(["explore", "--object", name, "--seed", "12", "--step", "0.02", "--json", "-o", str(session)]) == 0
+        explore = ["explore", "--object", name, "--seed", "12", "--step", "0.02", "--config", str(toml), "--json"]
+        assert main([*explore, "-o", str(session)]) == 0
         label = name.rpartition("/")[2]
         (root / "tactile" / label).mkdir(parents=True)
         for suffix in (".pcd", ".json"):
