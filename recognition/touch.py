@@ -26,6 +26,8 @@ range (:class:`TouchShape` in :mod:`recognition.shape`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
@@ -174,7 +176,38 @@ def press_plane(
     return np.minimum(low, first)
 
 
-def virtual_exploration(
+@dataclass(frozen=True)
+class VirtualPresses:
+    """A virtual exploration press by press (:func:`virtual_presses`).
+
+    Attributes
+    ----------
+    points : (M, 3) array
+        What the skin felt, table frame (m): :func:`virtual_exploration`'s cloud.
+    press : (M,) int array
+        The vertex each point was felt at, an index into ``vertices``.
+    vertices : (V, 2) array
+        Every planned vertex of the grid (skin centres, table frame, m), those that felt nothing included;
+        vertex ``i * len(ys) + j`` is at ``(xs[i], ys[j])``.
+    shape : (int, int)
+        Grid columns (along x) and rows (along y).
+    """
+
+    points: np.ndarray
+    press: np.ndarray
+    vertices: np.ndarray
+    shape: tuple[int, int]
+
+
+def virtual_exploration(points_table: np.ndarray, **options: Any) -> np.ndarray:
+    """What a skin would feel of a table-frame cloud on a grid, ``(M, 3)`` points in the table frame.
+
+    The points of :func:`virtual_presses` (same parameters), without saying which press felt them.
+    """
+    return virtual_presses(points_table, **options).points
+
+
+def virtual_presses(
     points_table: np.ndarray,
     *,
     skin: SkinGeometry | None = None,
@@ -186,8 +219,8 @@ def virtual_exploration(
     cell: float = 0.002,
     pad: float = 0.004,
     flat_tolerance: float = 0.0015,
-) -> np.ndarray:
-    """What ``skin`` would feel of a table-frame cloud on a grid of ``step``, ``(M, 3)`` points in the table frame.
+) -> VirtualPresses:
+    """What ``skin`` would feel of a table-frame cloud on a grid of ``step``, press by press.
 
     Parameters
     ----------
@@ -268,4 +301,5 @@ def virtual_exploration(
         raise TouchError("virtual_exploration: no module felt the object")
     back = np.array([[c, s], [-s, c]])
     felt[:, :2] = felt[:, :2] @ back
-    return felt
+    press = np.broadcast_to(np.nonzero(touching)[0][:, None], report.shape)[report]
+    return VirtualPresses(felt, np.ascontiguousarray(press, dtype=np.int64), vertices @ back, (len(xs), len(ys)))

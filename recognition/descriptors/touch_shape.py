@@ -14,7 +14,7 @@ import numpy as np
 from recognition.descriptors.base import CloudDescriptor, DescriptorError
 from recognition.geometry import CloudGeometry, PressPolicy, SkinGeometry
 from recognition.shape import SHAPE_DIM, shape_features
-from recognition.touch import PAD_STIFFNESS, TouchError, table_frame, virtual_exploration
+from recognition.touch import PAD_STIFFNESS, TouchError, VirtualPresses, table_frame, virtual_presses
 
 
 class TouchShape(CloudDescriptor):
@@ -78,15 +78,7 @@ class TouchShape(CloudDescriptor):
             local = table_frame(points, geometry, sensor)
             if sensor == "skin":
                 return local[local[:, 2] > 0.0]
-            digest = int.from_bytes(np.ascontiguousarray(local[:64]).tobytes()[:8].ljust(8, b"\0"), "little")
-            rng = np.random.default_rng([len(local), digest % (2**63)])
-            low, high = self.stiffness_range
-            felt = virtual_exploration(
-                local, skin=SkinGeometry(self.pitch, self.rows, self.cols, self.beta), step=self.grid_step,
-                policy=PressPolicy(self.total_force, self.module_force_max, self.extra_depth, self.stiffness_z),
-                stiffness=float(np.exp(rng.uniform(np.log(low), np.log(high)))), report_margin=self.report_margin,
-                yaw=float(rng.uniform(0.0, 2 * math.pi)),
-            )
+            felt = self._explore(local).points
         except TouchError as exc:
             raise DescriptorError(f"touch-shape: {exc}") from None
         if self._distinct(felt) >= 3:
@@ -96,6 +88,44 @@ class TouchShape(CloudDescriptor):
         top = local[local[:, 2] >= local[:, 2].max() - 0.003]
         lattice = np.unique(np.round(top[:, :2] / self.pitch), axis=0) * self.pitch
         return np.column_stack([lattice, np.full(len(lattice), float(np.median(top[:, 2])))])
+
+    def _explore(self, local: np.ndarray) -> VirtualPresses:
+        """The virtual exploration of a table-frame camera cloud, at the yaw and pad stiffness drawn from its content."""
+        digest = int.from_bytes(np.ascontiguousarray(local[:64]).tobytes()[:8].ljust(8, b"\0"), "little")
+        rng = np.random.default_rng([len(local), digest % (2**63)])
+        low, high = self.stiffness_range
+        return virtual_presses(
+            local, skin=SkinGeometry(self.pitch, self.rows, self.cols, self.beta), step=self.grid_step,
+            policy=PressPolicy(self.total_force, self.module_force_max, self.extra_depth, self.stiffness_z),
+            stiffness=float(np.exp(rng.uniform(np.log(low), np.log(high)))), report_margin=self.report_margin,
+            yaw=float(rng.uniform(0.0, 2 * math.pi)),
+        )
+
+    def presses(self, points: np.ndarray, geometry: CloudGeometry | None = None) -> VirtualPresses:
+        """A camera cloud's virtual exploration press by press (what :meth:`touched` gives, with each point's vertex).
+
+        Raises
+        ------
+        DescriptorError
+            If the cloud is not a camera cloud or cannot be explored.
+        """
+        sensor = (geometry.sensor if geometry is not None and geometry.sensor else None) or self.sensor
+        if sensor != "camera":
+            raise DescriptorError("touch-shape: only a camera cloud is explored virtually")
+        try:
+            return self._explore(table_frame(points, geometry, sensor))
+        except TouchError as exc:
+            raise DescriptorError(f"touch-shape: {exc}") from None
+
+    def features_of_touched(self, felt: np.ndarray) -> np.ndarray:
+        """Features of points already as the skin felt them, in the table frame (a part of an exploration)."""
+        distinct = self._distinct(felt)
+        if distinct < 3:
+            raise DescriptorError(f"touch-shape: fewer than 3 distinct touched places ({distinct} of {len(felt)} points)")
+        try:
+            return shape_features(felt, pitch=self.pitch, cell=self.cell)
+        except TouchError as exc:
+            raise DescriptorError(f"touch-shape: {exc}") from None
 
     def _distinct(self, felt: np.ndarray) -> int:
         return len(np.unique(np.round(felt[:, :2] / (self.pitch / 4)), axis=0))
