@@ -312,6 +312,15 @@ class PlusTransferClassifier(ClassifierMixin, BaseEstimator):
         self.classes_ = self.classifier_.classes_
         return self
 
+    def map_source(self, X: np.ndarray) -> np.ndarray:
+        """What the classifier sees of source-domain samples (the calibration of :mod:`recognition.confidence`)."""
+        D, E = self._split(np.asarray(X, dtype=np.float64))
+        return self._features(self.transfer_.transform_source(D), E)
+
+    def map_target(self, X: np.ndarray) -> np.ndarray:
+        """What the classifier sees of target-domain samples."""
+        return self._map_target(X)
+
     def predict(self, X: np.ndarray) -> np.ndarray:
         return classify(self.classifier_, self._map_target(X))[0]
 

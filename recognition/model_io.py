@@ -14,6 +14,12 @@ the file keeps what rebuilds them exactly, and loading refits:
     The training descriptors and labels.
 ``X_target`` (float64, n_target x dim)
     The unlabelled target descriptors the transfer was fitted on (0 rows for CMR).
+``partial_X`` (float64), ``partial_y`` (int64), ``partial_groups`` (int64), ``partial_fraction`` (float64)
+    Present when the header says ``"calibrated": true``: the partial virtual explorations the anytime
+    posterior was fitted on (0 rows for a pipeline without them), refitted on load with the
+    calibrated probabilities and the unknown-object score (:meth:`~recognition.pipeline.Recognizer.calibrate`);
+    ``check_probabilities`` (float64) the calibrated probabilities of the probes at save time.
+    A file without them (written before calibration existed) loads and recognises, uncalibrated.
 ``check_X`` (float64), ``check_scores`` (float64, n_check x n_classes)
     Up to 32 probe descriptors and the per-class scores the model gave them
     when saved. Every fitting step (SVD/eigh-based transfers, libsvm, k-NN) is
@@ -69,6 +75,7 @@ def save_model(recognizer: Recognizer, path: str | os.PathLike[str], *, overwrit
         "n_target": int(len(X_target)),
         "descriptor_dim": int(recognizer.X_source.shape[1]),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "calibrated": recognizer.confidence is not None,
     }
     try:
         meta_bytes = json.dumps(meta, sort_keys=True).encode("utf-8")
@@ -82,10 +89,30 @@ def save_model(recognizer: Recognizer, path: str | os.PathLike[str], *, overwrit
         "check_X": check_X,
         "check_scores": recognizer.feature_model.scores(check_X),
     }
+    if recognizer.confidence is not None:
+        arrays.update(_partial_arrays(recognizer, index))
+        arrays["check_probabilities"] = recognizer.confidence.predict(recognizer.feature_model, check_X).probabilities
     buffer = io.BytesIO()
     np.savez_compressed(buffer, allow_pickle=False, **arrays)
     atomic_write_bytes(path, buffer.getvalue(), overwrite=overwrite)
     return path
+
+
+_PARTIAL = ("partial_X", "partial_y", "partial_groups", "partial_fraction", "check_probabilities")
+
+
+def _partial_arrays(recognizer: Recognizer, index: dict[str, int]) -> dict[str, np.ndarray]:
+    partial = recognizer.partial_set
+    dim = recognizer.X_source.shape[1]
+    if partial is None:
+        return {"partial_X": np.zeros((0, dim)), "partial_y": np.zeros(0, np.int64),
+                "partial_groups": np.zeros(0, np.int64), "partial_fraction": np.zeros(0)}
+    return {
+        "partial_X": np.ascontiguousarray(partial.X, dtype=np.float64),
+        "partial_y": np.asarray([index[str(v)] for v in partial.y], dtype=np.int64),
+        "partial_groups": np.asarray(partial.groups, dtype=np.int64),
+        "partial_fraction": np.asarray(partial.fraction, dtype=np.float64),
+    }
 
 
 def read_model_header(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -105,6 +132,7 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             if missing:
                 raise ModelError(f"{path}: not a vtac model (missing {', '.join(missing)})")
             arrays = {key: archive[key] for key in _REQUIRED}
+            arrays.update({key: archive[key] for key in _PARTIAL if key in archive.files})
     except ModelError:
         raise
     # A damaged archive fails in zipfile or zlib: BadZipFile, an unknown compression method
@@ -205,4 +233,41 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
     scale = max(1.0, float(np.abs(check_scores).max(initial=0.0)))
     if scores.shape != check_scores.shape or not np.allclose(scores, check_scores, rtol=1e-6, atol=1e-8 * scale):
         raise ModelError(f"{path}: the rebuilt model does not reproduce its recorded scores (corrupt file or changed libraries)")
+    if meta.get("calibrated") is True:
+        _recalibrate(path, recognizer, arrays, classes)
     return recognizer
+
+
+def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarray], classes: list[str]) -> None:
+    """Refit the confidence model of a calibrated file and check it gives the recorded probabilities."""
+    from recognition.anytime import PartialSet
+
+    missing = [key for key in _PARTIAL if key not in arrays]
+    if missing:
+        raise ModelError(f"{path}: a calibrated model without {', '.join(missing)}")
+    try:
+        X = np.asarray(arrays["partial_X"], dtype=np.float64)
+        y_index = np.asarray(arrays["partial_y"])
+        groups = np.asarray(arrays["partial_groups"])
+        fraction = np.asarray(arrays["partial_fraction"], dtype=np.float64)
+        n = len(y_index)
+        consistent = (
+            np.issubdtype(arrays["partial_X"].dtype, np.floating) and X.ndim == 2 and X.shape == (n, recognizer.X_source.shape[1])
+            and np.isfinite(X).all() and np.issubdtype(y_index.dtype, np.integer) and np.issubdtype(groups.dtype, np.integer)
+            and groups.shape == (n,) and fraction.shape == (n,) and (n == 0 or (
+                0 <= y_index.min() and y_index.max() < len(classes) and 0 <= groups.min()
+                and groups.max() < len(recognizer.X_source) and 0 < fraction.min() and fraction.max() <= 1.0))
+        )
+        if not consistent:
+            raise ModelError(f"{path}: inconsistent partial explorations (shapes or values do not match the model)")
+        partial = PartialSet(X, np.asarray(classes)[y_index], groups.astype(np.int64), fraction) if n else None
+        recognizer.calibrate(partial)
+    except (RecognitionError, ValueError, TypeError) as exc:
+        if isinstance(exc, ModelError):
+            raise
+        raise ModelError(f"{path}: cannot rebuild the calibration ({exc})") from None
+    check_X = arrays["check_X"]
+    probabilities = recognizer.confidence.predict(recognizer.feature_model, check_X).probabilities
+    recorded = arrays["check_probabilities"]
+    if probabilities.shape != recorded.shape or not np.allclose(probabilities, recorded, rtol=1e-6, atol=1e-9):
+        raise ModelError(f"{path}: the rebuilt calibration does not reproduce its recorded probabilities")

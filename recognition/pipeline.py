@@ -136,6 +136,14 @@ class TransferClassifier(ClassifierMixin, BaseEstimator):
         """Labels and per-class scores, mapping ``X`` once."""
         return classify(self.classifier_, self.transfer_.transform(X))
 
+    def map_source(self, X: np.ndarray) -> np.ndarray:
+        """What the classifier sees of source-domain samples (the calibration of :mod:`recognition.confidence`)."""
+        return np.asarray(self.transfer_.transform_source(X))
+
+    def map_target(self, X: np.ndarray) -> np.ndarray:
+        """What the classifier sees of target-domain samples."""
+        return np.asarray(self.transfer_.transform(X))
+
 
 def _transfer_params(config: PipelineConfig) -> dict[str, Any]:
     params = dict(config.transfer_params)
@@ -275,20 +283,41 @@ def make_config_descriptor(config: PipelineConfig) -> Any:
     return make_descriptor(config.descriptor, **config.descriptor_params)
 
 
+#: the label of a cloud the model's unknown-object score rejects
+UNKNOWN = "unknown"
+
+
 @dataclass(frozen=True)
 class Predictions:
-    """Recognition of a batch of clouds."""
+    """Recognition of a batch of clouds.
+
+    With a calibrated model (:mod:`recognition.confidence`), ``probabilities`` are the calibrated
+    class probabilities (same columns as ``scores``), ``unknown`` each cloud's P(unknown object) and
+    ``rejected`` whether it is above the model's threshold; ``None`` for a model file without them.
+    """
 
     classes: tuple[str, ...]
     labels: tuple[str, ...]
     scores: np.ndarray  # (n_clouds, n_classes), columns in ``classes`` order
+    probabilities: np.ndarray | None = None
+    unknown: np.ndarray | None = None
+    rejected: np.ndarray | None = None
 
     def per_cloud(self) -> list[dict[str, Any]]:
-        """``[{"label": ..., "scores": {class: score}}]``, JSON-ready."""
-        return [
-            {"label": label, "scores": {c: float(s) for c, s in zip(self.classes, row, strict=True)}}
-            for label, row in zip(self.labels, self.scores, strict=True)
-        ]
+        """``[{"label": ..., "scores": {class: score}}]``, JSON-ready.
+
+        A calibrated model adds ``"confidence"`` (the label's probability), ``"probabilities"``,
+        ``"unknown"`` (P(unknown object)) and ``"decision"``: the label, or ``"unknown"`` when rejected.
+        """
+        rows: list[dict[str, Any]] = []
+        for i, (label, row) in enumerate(zip(self.labels, self.scores, strict=True)):
+            out: dict[str, Any] = {"label": label, "scores": {c: float(s) for c, s in zip(self.classes, row, strict=True)}}
+            if self.probabilities is not None and self.unknown is not None and self.rejected is not None:
+                p = {c: float(v) for c, v in zip(self.classes, self.probabilities[i], strict=True)}
+                out.update(confidence=p[label], probabilities=p, unknown=float(self.unknown[i]),
+                           decision=UNKNOWN if bool(self.rejected[i]) else label)
+            rows.append(out)
+        return rows
 
 
 class Recognizer:
@@ -311,6 +340,37 @@ class Recognizer:
         self.X_source = X_source
         self.y_source = y_source
         self.X_target = X_target
+        #: calibrated probabilities, anytime posterior, unknown-object score (None: an uncalibrated model file)
+        self.confidence: Any = None
+        #: the partial explorations the confidence was fitted on beside the source rows (None: none)
+        self.partial_set: Any = None
+
+    def calibrate(self, partial_set: Any = None) -> Recognizer:
+        """Fit the confidence model (:mod:`recognition.confidence`) on the source rows and ``partial_set``.
+
+        ``partial_set`` (:class:`recognition.anytime.PartialSet`, groups indexing the source rows) gives the
+        anytime posterior; without it only the full explorations' probabilities and the unknown score.
+        """
+        from recognition.confidence import ConfidenceModel
+
+        if not hasattr(self.feature_model, "map_source"):
+            raise PipelineConfigError(f"pipeline {self.config.type!r} has no calibrated scores")
+        n = len(self.X_source)
+        X, y = self.X_source, np.asarray(self.y_source).astype(str)
+        groups, fraction = np.arange(n), np.ones(n)
+        if partial_set is not None and len(partial_set):
+            X = np.vstack([X, partial_set.X])
+            y = np.concatenate([y, partial_set.y])
+            groups = np.concatenate([groups, partial_set.groups])
+            fraction = np.concatenate([fraction, partial_set.fraction])
+        self.confidence = ConfidenceModel().fit(self.feature_model, X, y, groups, fraction, self.X_target)
+        self.partial_set = partial_set if partial_set is not None and len(partial_set) else None
+        return self
+
+    @property
+    def has_anytime(self) -> bool:
+        """Whether this model gives a calibrated posterior after some presses (``vtac explore --stop-at``)."""
+        return self.confidence is not None and self.confidence.has_anytime
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -342,7 +402,23 @@ class Recognizer:
                 labels, scores = self.feature_model.predict_with_scores(X)
             else:
                 labels, scores = self.feature_model.predict(X), self.feature_model.scores(X)
-        return Predictions(self.classes, tuple(str(v) for v in labels), scores)
+        if self.confidence is None:
+            return Predictions(self.classes, tuple(str(v) for v in labels), scores)
+        calibrated = self.confidence.predict(self.feature_model, X)
+        return Predictions(self.classes, tuple(str(v) for v in labels), scores,
+                           calibrated.probabilities, calibrated.unknown, calibrated.rejected)
+
+    def posterior(self, X: np.ndarray, fraction: np.ndarray | float) -> Any:
+        """The anytime posterior of partial-exploration descriptors ``X`` (:class:`recognition.confidence.Confidence`).
+
+        ``fraction``: presses made over presses planned. Needs a model with partial explorations (:attr:`has_anytime`).
+        """
+        if not self.has_anytime:
+            raise PipelineConfigError("this model has no anytime posterior")
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.X_source.shape[1]:
+            raise PipelineConfigError(f"expected descriptors of shape (n, {self.X_source.shape[1]}), got {X.shape}")
+        return self.confidence.predict(self.feature_model, X, fraction, anytime=True)
 
     def predict(
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
@@ -409,6 +485,7 @@ def train(
     target_names: Sequence[str | Path] | None = None,
     source_geometries: Sequence[Any] | None = None,
     target_geometries: Sequence[Any] | None = None,
+    calibrate: bool = True,
 ) -> Recognizer:
     """Train a pipeline from clouds in memory.
 
@@ -423,6 +500,9 @@ def train(
     source_geometries, target_geometries
         What is known of each cloud's frame (:mod:`recognition.geometry`), ``None`` where nothing is; the
         target clouds' geometries also adapt the configuration to the cell (:meth:`NamedPipeline.adapt`).
+    calibrate
+        Fit the calibrated probabilities and the unknown-object score (:meth:`Recognizer.calibrate`), and, for
+        pipelines that explore the visual clouds virtually, the anytime posterior on their first presses.
     """
     config = config or make_config()
     entry = pipeline_entry(config.type)
@@ -445,7 +525,17 @@ def train(
             workers=workers, cache=cache, progress=progress,
             names=target_names, description="target descriptors", geometries=target_geometries,
         )[name]
-    return fit_recognizer(config, X_source, source_labels, X_target)
+    recognizer = fit_recognizer(config, X_source, source_labels, X_target)
+    if calibrate and hasattr(recognizer.feature_model, "map_source"):
+        partial_set = None
+        source_descriptor = entry.make_descriptor(config, "source")
+        if hasattr(source_descriptor, "presses"):
+            from recognition.anytime import partial_descriptors
+
+            # The first presses of each visual cloud's virtual exploration: what the anytime posterior is trained on.
+            partial_set = partial_descriptors(source_descriptor, source_clouds, source_labels, source_geometries)
+        recognizer.calibrate(partial_set)
+    return recognizer
 
 
 # The improved, modality-aware pipeline registers itself (tl-cmr-plus), and so does the virtual-exploration

@@ -174,6 +174,12 @@ def run_recognize(args: argparse.Namespace) -> int:
             print(f"vtac recognize: error: {message.splitlines()[0]}", file=sys.stderr, flush=True)
         elif args.json:
             print(json.dumps({"path": path, **(row or {})}), flush=True)
+        elif row is not None and "probabilities" in row:
+            # A calibrated model: the decision (the label or "unknown"), its probability and P(unknown object).
+            ranked = sorted(row["probabilities"].items(), key=lambda item: -item[1])
+            others = ", ".join(f"{label} {p:.2f}" for label, p in ranked[:3])
+            print(f"{path}\t{row['decision']}\tp={row['confidence']:.2f}\tP(unknown)={row['unknown']:.2f}\t({others})",
+                  flush=True)
         elif row is not None:
             ranked = sorted(row["scores"].items(), key=lambda item: -item[1])
             others = ", ".join(f"{label} {score:.3g}" for label, score in ranked[:3])

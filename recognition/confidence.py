@@ -1,0 +1,293 @@
+"""Calibrated class probabilities, the anytime posterior, and the "unknown object" score.
+
+Everything here is fitted on the labelled visual side only; the tactile clouds are never
+labelled. :class:`ConfidenceModel` sits on a fitted :class:`~recognition.pipeline.TransferClassifier`
+(its transfer stays as fitted) and learns three things:
+
+**Calibrated scores.** The classifier's per-class scores ``s`` (one-vs-rest votes for the
+SVMs, neighbour fractions for k-NN) become probabilities ``softmax(s / T)`` (temperature
+scaling, Guo et al. 2017). ``T`` minimises the negative log-likelihood of *held-out* scores:
+the classifier refitted on the other folds of the visual clouds (grouped k-fold) scores each
+fold. A temperature keeps the argmax, so labels and accuracy do not change.
+
+**The anytime posterior.** With partial explorations (:mod:`recognition.anytime`), a second
+classifier is trained on the full and the partial virtual explorations together, so that it
+has seen what the first presses of each object feel like, and its temperature depends on the
+share of the grid pressed: ``T(f) = exp(a + b (1 - f))``; fitted as above on held-out scores.
+
+**Unknown objects.** An object outside the library is one whose description is far from all
+of the library's: the score is the Euclidean distance ``d`` from the sample (mapped by the
+transfer as a target sample) to the nearest library row (full and partial explorations, mapped
+as source samples). Its calibration leaves classes out in turn: each visual row's distance to
+the nearest row of *another* class is what an unknown object gives; its distance to the nearest
+row of another visual cloud is what a known one gives. A logistic regression on ``log d``, one
+per band of ``f`` (:data:`FRACTION_BINS`), turns ``d`` into ``P(unknown)``; the threshold of each
+band is the 95th percentile of its known rows' ``P(unknown)``, so that 95 % of known visual samples
+are kept at every stage of an exploration. Tactile descriptors sit farther from the visual library
+than visual ones, known objects included: distances are divided by the ratio of the median distance
+of the unlabelled tactile clouds (those the transfer was fitted on) to that of the known visual rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.special import log_softmax
+from sklearn.base import clone
+from sklearn.linear_model import LogisticRegression
+from sklearn.model_selection import GroupKFold
+from sklearn.neighbors import NearestNeighbors
+
+from recognition.classifiers import class_scores
+from recognition.errors import PipelineConfigError
+from recognition.transfer._base import single_threaded_blas
+
+#: folds of the held-out scores the temperatures are fitted on
+FOLDS = 3
+#: share of known visual samples kept by the unknown-object threshold
+KNOWN_KEPT = 0.95
+
+
+#: upper edges of the shares of the grid pressed the unknown-object score is calibrated on separately (1: the full grid)
+FRACTION_BINS = (0.1, 0.2, 0.35, 0.6, 0.999, 1.0)
+
+
+def _fraction_bin(fraction: np.ndarray) -> np.ndarray:
+    return np.minimum(np.searchsorted(np.asarray(FRACTION_BINS), np.asarray(fraction, dtype=np.float64)), len(FRACTION_BINS) - 1)
+
+
+def softmax_probabilities(scores: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
+    """``softmax(scores / temperature)`` row by row; ``temperature`` one value or one per row."""
+    t = np.asarray(temperature, dtype=np.float64)
+    t = t[:, None] if t.ndim == 1 else t
+    return np.exp(log_softmax(np.asarray(scores, dtype=np.float64) / t, axis=1))
+
+
+def expected_calibration_error(probabilities: np.ndarray, truth: np.ndarray, bins: int = 10) -> float:
+    """Expected calibration error of the top-class probability (equal-width bins over [0, 1]).
+
+    ``truth`` holds each row's true class index into the columns of ``probabilities`` (-1 for a class
+    the model lacks: its top class is then wrong). ECE = sum over bins of (share of rows) x |accuracy -
+    mean confidence| (Naeini et al. 2015).
+    """
+    probabilities = np.asarray(probabilities, dtype=np.float64)
+    if len(probabilities) == 0:
+        return float("nan")
+    confidence = probabilities.max(axis=1)
+    correct = probabilities.argmax(axis=1) == np.asarray(truth)
+    which = np.minimum((confidence * bins).astype(np.int64), bins - 1)
+    total = 0.0
+    for b in range(bins):
+        inside = which == b
+        if inside.any():
+            total += inside.mean() * abs(correct[inside].mean() - confidence[inside].mean())
+    return float(total)
+
+
+def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
+    """Area under the ROC curve of a score that should be higher on ``positive`` (ties count half)."""
+    positive, negative = np.asarray(positive, dtype=np.float64), np.asarray(negative, dtype=np.float64)
+    if len(positive) == 0 or len(negative) == 0:
+        return float("nan")
+    from scipy.stats import rankdata
+
+    ranks = rankdata(np.concatenate([positive, negative]))
+    return float((ranks[: len(positive)].sum() - len(positive) * (len(positive) + 1) / 2) / (len(positive) * len(negative)))
+
+
+@dataclass(frozen=True)
+class Confidence:
+    """Calibrated recognition of a batch of descriptors.
+
+    ``probabilities`` (n, n_classes) columns in the model's class order; ``unknown`` (n,) P(unknown object);
+    ``rejected`` (n,) whether ``unknown`` is above the model's threshold.
+    """
+
+    probabilities: np.ndarray
+    unknown: np.ndarray
+    rejected: np.ndarray
+
+
+def _temperature_nll(params: np.ndarray, scores: np.ndarray, truth: np.ndarray, fraction: np.ndarray) -> float:
+    log_t = _log_temperature(params, fraction)
+    logp = log_softmax(scores / np.exp(log_t)[:, None], axis=1)
+    return float(-np.mean(logp[np.arange(len(truth)), truth]))
+
+
+def fit_temperature(scores: np.ndarray, truth: np.ndarray, fraction: np.ndarray | None = None) -> np.ndarray:
+    """``log T`` parameters minimising the NLL of held-out ``scores``: ``[a]``, or ``[a, b]`` with ``fraction``."""
+    fraction = np.ones(len(truth)) if fraction is None else np.asarray(fraction, dtype=np.float64)
+    start = np.zeros(2 if not np.all(fraction == 1.0) else 1)
+    result = minimize(_temperature_nll, start, args=(scores, truth, fraction), method="L-BFGS-B",
+                      bounds=[(-6.0, 6.0)] * len(start))
+    return np.asarray(result.x, dtype=np.float64)
+
+
+def _log_temperature(params: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """``log T`` per row: ``a``, or ``a + b (1 - f)`` for a share ``f`` of the grid pressed."""
+    slope = params[1] if len(params) > 1 else 0.0
+    return np.asarray(params[0] + slope * (1.0 - np.asarray(fraction, dtype=np.float64)))
+
+
+class ConfidenceModel:
+    """Calibrated probabilities, an anytime posterior and an unknown-object score on top of a fitted feature model.
+
+    Parameters
+    ----------
+    folds : int
+        Grouped folds of the held-out scores.
+    known_kept : float
+        Share of known visual samples the unknown-object threshold keeps.
+
+    Attributes (after :meth:`fit`)
+    ----------
+    classes_ : array of class names
+    log_temperature_ : (1,) array, of the full explorations' probabilities
+    anytime_classifier_ : the classifier of partial and full explorations (None without partial rows)
+    anytime_log_temperature_ : (2,) array, ``[a, b]`` of ``T(f)``
+    unknown_model_ : LogisticRegression of ``P(unknown)``; ``threshold_`` its rejection threshold
+    """
+
+    def __init__(self, folds: int = FOLDS, known_kept: float = KNOWN_KEPT) -> None:
+        self.folds = folds
+        self.known_kept = known_kept
+
+    def fit(
+        self, feature_model: object, X: np.ndarray, y: np.ndarray, groups: np.ndarray, fraction: np.ndarray,
+        X_target: np.ndarray | None = None,
+    ) -> ConfidenceModel:
+        """Fit on source descriptors: ``fraction == 1`` rows are full explorations (the feature model's training set).
+
+        Parameters
+        ----------
+        feature_model : TransferClassifier
+            Fitted; its transfer maps every row, its classifier is cloned for the held-out scores.
+        X, y, groups, fraction : (n, dim), (n,), (n,), (n,) arrays
+            Source rows, their labels, the visual cloud each comes from, and the share of the grid pressed.
+        X_target : (m, dim) array, optional
+            The unlabelled target descriptors the transfer was fitted on: the median of their distances to the
+            library over the median of the known visual rows' is the domain's distance scale (tactile descriptors
+            sit farther from the visual library than visual ones do, known objects included).
+        """
+        X, y = np.asarray(X, dtype=np.float64), np.asarray(y).astype(str)
+        groups, fraction = np.asarray(groups, dtype=np.int64), np.asarray(fraction, dtype=np.float64)
+        if not (len(X) == len(y) == len(groups) == len(fraction)) or len(X) == 0:
+            raise PipelineConfigError("confidence: X, y, groups and fraction must be non-empty and of one length")
+        base = feature_model.classifier_  # type: ignore[attr-defined]
+        self.classes_ = np.asarray(base.classes_)
+        index = {str(c): i for i, c in enumerate(self.classes_)}
+        truth = np.asarray([index[v] for v in y])
+        with single_threaded_blas():
+            Z = feature_model.map_source(X)  # type: ignore[attr-defined]
+            full = fraction >= 1.0
+            held = self._held_out_scores(base, Z[full], y[full], groups[full])
+            self.log_temperature_ = fit_temperature(held, truth[full])
+            self.anytime_classifier_ = None
+            self.anytime_log_temperature_ = self.log_temperature_
+            if not full.all():
+                self.anytime_classifier_ = clone(base).fit(Z, y)
+                held_any = self._held_out_scores(base, Z, y, groups)
+                self.anytime_log_temperature_ = fit_temperature(held_any, truth, fraction)
+            self._fit_unknown(Z, truth, groups, fraction)
+            self.distance_scale_ = 1.0
+            if X_target is not None and len(X_target):
+                target = self.library_.kneighbors(feature_model.map_target(np.asarray(X_target, dtype=np.float64)))[0][:, 0]  # type: ignore[attr-defined]
+                # Bounded: an unlabelled set of mostly unknown objects must not teach that everything is known.
+                self.distance_scale_ = float(np.clip(np.median(target) / self.known_median_, 1.0, 4.0))
+        return self
+
+    def _held_out_scores(self, base: object, Z: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarray:
+        """Scores of every row by the classifier refitted without its fold (grouped k-fold), classes in ``classes_`` order."""
+        held = np.zeros((len(Z), len(self.classes_)))
+        splits = min(self.folds, len(np.unique(groups)))
+        if splits < 2:
+            raise PipelineConfigError("confidence: held-out scores need at least two visual clouds")
+        for train, test in GroupKFold(n_splits=splits).split(Z, y, groups):
+            if len(np.unique(y[train])) < 2:
+                continue
+            fold = clone(base).fit(Z[train], y[train])
+            columns = np.searchsorted(self.classes_, fold.classes_)
+            # A class missing from the fold's training rows gets the lowest score any class got.
+            scores = class_scores(fold, Z[test])
+            held[np.ix_(test, np.arange(len(self.classes_)))] = scores.min(axis=1, keepdims=True)
+            held[np.ix_(test, columns)] = scores
+        return held
+
+    def _fit_unknown(self, Z: np.ndarray, truth: np.ndarray, groups: np.ndarray, fraction: np.ndarray) -> None:
+        """``P(unknown)`` from the distance to the library, classes left out in turn (see the module docstring)."""
+        n_classes = len(self.classes_)
+        largest_group = int(np.bincount(groups).max())
+        per_class = np.full((len(Z), n_classes), np.inf)
+        for c in range(n_classes):
+            rows = np.nonzero(truth == c)[0]
+            k = min(len(rows), largest_group + 1)
+            distance, neighbour = NearestNeighbors(n_neighbors=k).fit(Z[rows]).kneighbors(Z)
+            other = groups[rows][neighbour] != groups[:, None]  # a row's own cloud is not the library
+            first = np.where(other.any(axis=1), np.argmax(other, axis=1), -1)
+            found = first >= 0
+            per_class[found, c] = distance[found, first[found]]
+        own = per_class[np.arange(len(Z)), truth]
+        others = per_class.copy()
+        others[np.arange(len(Z)), truth] = np.inf
+        known = np.minimum(own, others.min(axis=1))
+        unknown = others.min(axis=1)
+        keep_known, keep_unknown = np.isfinite(known), np.isfinite(unknown)
+        features = np.vstack([self._unknown_features(known[keep_known], fraction[keep_known]),
+                              self._unknown_features(unknown[keep_unknown], fraction[keep_unknown])])
+        target = np.concatenate([np.zeros(keep_known.sum()), np.ones(keep_unknown.sum())])
+        self.unknown_model_ = LogisticRegression(C=1.0, class_weight="balanced").fit(features, target)
+        known_p = self.unknown_model_.predict_proba(features[target == 0])[:, 1]
+        known_bin = _fraction_bin(fraction[keep_known])
+        # One threshold per share of the grid pressed: a few presses of a known object sit farther from the
+        # library than a full exploration does, and a single threshold would reject every known object early.
+        self.thresholds_ = np.array([
+            float(np.quantile(known_p[known_bin == b], self.known_kept)) if (known_bin == b).any()
+            else float(np.quantile(known_p, self.known_kept))
+            for b in range(len(FRACTION_BINS))
+        ])
+        self.threshold_ = float(self.thresholds_[-1])
+        full_known = keep_known & (fraction >= 1.0)
+        self.known_median_ = float(np.median(known[full_known])) if full_known.any() else float(np.median(known[keep_known]))
+        self.library_ = NearestNeighbors(n_neighbors=1).fit(Z)
+
+    @staticmethod
+    def _unknown_features(distance: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+        log_d = np.log(np.maximum(distance, 1e-6))
+        onehot = np.eye(len(FRACTION_BINS))[_fraction_bin(fraction)]
+        return np.column_stack([onehot, onehot * log_d[:, None]])
+
+    def rejection_threshold(self, fraction: np.ndarray) -> np.ndarray:
+        """The P(unknown) above which a sample pressed to ``fraction`` of its grid is rejected, per sample."""
+        return np.asarray(self.thresholds_[_fraction_bin(fraction)])
+
+    def unknown_probability(self, Z_target: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+        """``P(unknown)`` of transfer-mapped target samples pressed to ``fraction`` of their grid."""
+        distance = self.library_.kneighbors(Z_target)[0][:, 0] / getattr(self, "distance_scale_", 1.0)
+        return np.asarray(self.unknown_model_.predict_proba(self._unknown_features(distance, fraction))[:, 1])
+
+    def predict(self, feature_model: object, X: np.ndarray, fraction: np.ndarray | float = 1.0, *,
+                anytime: bool = False) -> Confidence:
+        """Calibrated probabilities and the unknown score of target descriptors ``X``.
+
+        ``anytime`` uses the classifier of partial explorations (the posterior after some presses,
+        ``fraction`` of the grid); otherwise the feature model's own classifier and its temperature.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        fraction = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (len(X),)).copy()
+        with single_threaded_blas():
+            Z = feature_model.map_target(X)  # type: ignore[attr-defined]
+            if anytime and self.anytime_classifier_ is not None:
+                scores = class_scores(self.anytime_classifier_, Z)
+                log_t = _log_temperature(self.anytime_log_temperature_, fraction)
+            else:
+                scores = class_scores(feature_model.classifier_, Z)  # type: ignore[attr-defined]
+                log_t = _log_temperature(self.log_temperature_, np.ones(len(X)))
+            probabilities = softmax_probabilities(scores, np.exp(log_t))
+            unknown = self.unknown_probability(Z, fraction)
+        return Confidence(probabilities, unknown, unknown > self.rejection_threshold(fraction))
+
+    @property
+    def has_anytime(self) -> bool:
+        return getattr(self, "anytime_classifier_", None) is not None
