@@ -74,7 +74,7 @@ class GridConfig:
     margin: float = 0.0  # grow the box by this much on every side, metres
     step: float = 0.01  # grid step, metres (the paper's 1 cm)
     clearance: float = 0.02  # skin surface this far above top_z while travelling, metres
-    order: str = "serpentine"  # serpentine (boustrophedon along x rows) or raster
+    order: str = "serpentine"  # serpentine (boustrophedon along x rows), raster, or active (coarse to fine)
 
 
 @dataclass(frozen=True)
@@ -165,7 +165,7 @@ class SessionConfig:
             (press.contact_source in ("skin", "arm"), "press.contact_source must be 'skin' or 'arm'"),
             (grid.step >= 0.001, "grid.step must be >= 1 mm"),
             (grid.clearance > 0, "grid.clearance must be > 0 m"),
-            (grid.order in ("serpentine", "raster"), "grid.order must be 'serpentine' or 'raster'"),
+            (grid.order in ("serpentine", "raster", "active"), "grid.order must be 'serpentine', 'raster' or 'active'"),
             ((grid.bbox_min is None) == (grid.bbox_max is None), "give both grid.bbox_min and grid.bbox_max, or neither"),
             (table.tolerance > 0, "table.tolerance must be > 0 m"),
             (table.height_tolerance >= 0, "table.height_tolerance must be >= 0 m"),

@@ -9,7 +9,8 @@ most of the skin's footprint, so every part of the surface is pressed many times
 by different modules.
 
 Order is serpentine (boustrophedon): rows along x, one row after the other along y,
-every other row reversed, so the arm never travels back across the box.
+every other row reversed, so the arm never travels back across the box; or ``active``,
+coarse to fine over the same vertices, for anytime recognition (docs/anytime.md).
 """
 
 from __future__ import annotations
@@ -99,6 +100,11 @@ class GridPlan:
         )
 
 
+#: vertex orders of a plan; ``vtac explore --strategy grid`` is serpentine, ``--strategy active`` is active
+ORDERS = ("serpentine", "raster", "active")
+STRATEGY_ORDERS = {"grid": "serpentine", "active": "active"}
+
+
 def _axis(low: float, high: float, step: float) -> np.ndarray:
     """Grid coordinates over [low, high]: as many steps as fit, centred in the interval."""
     width = high - low
@@ -127,8 +133,9 @@ def plan_grid(
         Height of the sensing surface above ``box.top_z`` while travelling, metres.
     max_depth : float
         How far below the approach height a press may go looking for a contact, metres.
-    order : {"serpentine", "raster"}
-        Vertex order.
+    order : {"serpentine", "raster", "active"}
+        Vertex order; ``active`` is coarse to fine (:func:`recognition.anytime.press_order`), what
+        ``vtac explore --strategy active`` presses: the same vertices and heights, so the same safety checks.
     floor_z : float, optional
         Never plan the sensing surface below this height (e.g. a few mm under a known table), metres.
 
@@ -144,21 +151,27 @@ def plan_grid(
         raise PlanError(f"invalid box {box.xy_min} .. {box.xy_max} (top {box.top_z} m)")
     xs, ys = _axis(x0, x1, step), _axis(y0, y1, step)
     vertices, rows, cols = [], [], []
+    if order not in ORDERS:
+        raise PlanError(f"unknown grid order {order!r}")
     for row, y in enumerate(ys):
         col_order = range(len(xs))
         if order == "serpentine" and row % 2 == 1:
             col_order = range(len(xs) - 1, -1, -1)
-        elif order not in ("serpentine", "raster"):
-            raise PlanError(f"unknown grid order {order!r}")
         for col in col_order:
             vertices.append((xs[col], y))
             rows.append(row)
             cols.append(col)
     approach_z = box.top_z + clearance
+    permutation = np.arange(len(vertices))
+    if order == "active":
+        from recognition.anytime import press_order
+
+        # The same vertices, coarse to fine (recognition.anytime): the first presses span the object.
+        permutation = press_order(np.asarray(rows), np.asarray(cols), "active")
     return GridPlan(
-        vertices=np.asarray(vertices, dtype=np.float64),
-        rows=np.asarray(rows, dtype=np.int64),
-        cols=np.asarray(cols, dtype=np.int64),
+        vertices=np.asarray(vertices, dtype=np.float64).reshape(-1, 2)[permutation],
+        rows=np.asarray(rows, dtype=np.int64)[permutation],
+        cols=np.asarray(cols, dtype=np.int64)[permutation],
         approach_z=approach_z,
         lowest_z=approach_z - max_depth if floor_z is None else max(approach_z - max_depth, floor_z),
         box=box,

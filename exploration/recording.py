@@ -51,6 +51,7 @@ FORMAT_VERSION = 2
 READABLE_FORMATS = (1, 2)
 PROFILE = "vtac-exploration"
 VERTEX_DONE = "/exploration/vertex_done"
+RECOGNITION = "/exploration/recognition"
 _RECORD_HEADER = 9  # opcode (1 byte) and record length (8 bytes) before every record
 _MESSAGE_HEADER = 22  # channel id, sequence, log time, publish time before a message's data
 _CRC_PLACEHOLDER = "0" * 8  # a marker's crc32: 8 lowercase hex digits
@@ -194,6 +195,28 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
             "required": ["vertex", "contacts", "crc32"],
         },
     ),
+    # -- anytime recognition (vtac explore --model): the posterior after every press -----------------
+    "/exploration/recognition": (
+        "vtac.Posterior",
+        {
+            "type": "object",
+            "description": "Recognition from the contacts so far, after the press at vertex (before its completed marker).",
+            "properties": {
+                "vertex": {"type": "integer"},
+                "presses": {"type": "integer"},
+                "planned": {"type": "integer"},
+                "label": {"type": ["string", "null"], "description": "top class (null: nothing to describe yet)"},
+                "confidence": {"type": ["number", "null"], "description": "its calibrated probability"},
+                "unknown": {"type": ["number", "null"], "description": "P(unknown object)"},
+                "rejected": {"type": "boolean"},
+                "decided": {"type": "boolean", "description": "the stop rule holds: the session ends after this press"},
+                "update_ms": {"type": "number"},
+                "probabilities": {"type": "object"},
+            },
+            "required": ["vertex", "presses", "label", "decided"],
+        },
+    ),
+    # -------------------------------------------------------------------------------------------------
     "/exploration/event": (
         "vtac.SessionEvent",
         {

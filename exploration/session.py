@@ -36,6 +36,7 @@ from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, pla
 from exploration.recording import (
     FORMAT_VERSION,
     READABLE_FORMATS,
+    RECOGNITION,
     VERTEX_DONE,
     SessionDamage,
     SessionLog,
@@ -49,6 +50,8 @@ from exploration.table import TableFit, remove_table
 from outputs import atomic_output, check_output, check_output_dir, same_file
 
 FLOOR_BELOW_TABLE = 0.005  # presses may end this far below a known table top (pad compression), metres
+#: the reason of the end event of a session the anytime stop rule ended
+RECOGNISED = "recognised"
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,8 @@ class SessionResult:
     identical: bool | None = None  # replay only: same contacts as recorded, bit for bit
     recognition: dict[str, Any] | None = None
     damage: list[SessionDamage] = field(default_factory=list)  # replay only: where the session's files are damaged
+    stopped_early: bool = False  # the anytime stop rule ended the session before the grid's end
+    posteriors: list[Any] = field(default_factory=list)  # exploration.anytime.Posterior after every press (this run)
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (``vtac explore --json``)."""
@@ -110,6 +115,8 @@ class SessionResult:
             out["abort"] = {"reason": self.abort.reason, "vertex": self.abort.vertex, "message": str(self.abort)}
         if self.identical is not None:
             out["identical"] = self.identical
+        if self.stopped_early:
+            out["stopped_early"] = True
         if self.recognition is not None:
             out["recognition"] = self.recognition
         if self.damage:
@@ -305,6 +312,7 @@ class RecordedSession:
     contacts: dict[int, Contacts]
     aborts: int
     damage: list[SessionDamage] = field(default_factory=list)
+    stopped_early: bool = False  # its last segment ended on the anytime stop rule
 
     @property
     def completed(self) -> int:
@@ -357,7 +365,8 @@ def read_recorded_session(session: str | Path) -> RecordedSession:
         if "end" not in events and "abort" not in events:
             aborts += 1
     damage = [log.damage for log in logs if log.damage is not None]
-    recorded = RecordedSession(segments, logs, start, config, plan, contacts, aborts, damage)
+    stopped = any(e.get("kind") == "end" and e.get("reason") == RECOGNISED for e in logs[-1].topic("/exploration/event"))
+    recorded = RecordedSession(segments, logs, start, config, plan, contacts, aborts, damage, stopped)
     if max(contacts, default=-1) >= len(plan) or (recorded.lost and not damage):
         raise SessionFileError(f"{segments[0]}: completed vertices are not a prefix of the plan: {sorted(contacts)[:10]}...")
     return recorded
@@ -439,6 +448,7 @@ def run_session(
     resume: bool = False,
     cloud_name: str = "cloud.pcd",
     overwrite: bool = False,
+    anytime: Any = None,
 ) -> SessionResult:
     """Explore the object with the devices and write the session directory.
 
@@ -457,6 +467,10 @@ def run_session(
     overwrite
         Replace a cloud and contacts file found in ``output_dir`` without a session
         (:func:`check_session_output`); a session is never replaced.
+    anytime
+        An :class:`exploration.anytime.AnytimeRecognizer`: the posterior after every press is recorded
+        (``/exploration/recognition``, before the press's completed marker, so its checksum covers it) and
+        the session ends, the arm at its approach height, as soon as its stop rule holds.
 
     Returns
     -------
@@ -574,6 +588,7 @@ def run_session(
     total_contacts = sum(len(c.modules) for c in contacts.values())
     abort: ExplorationAborted | None = None
     vertex: int | None = None
+    stopped = False
     try:
         writer.write("/exploration/event", {"kind": "start", "vertex": first_vertex, "reason": None, "message": None}, flush=True)
         if progress:
@@ -585,6 +600,10 @@ def run_session(
             press = result.press
             payload["press"] = {"reason": press.reason, "depth": press.depth, "max_force": press.max_force}
             writer.write("/exploration/contacts", payload)
+            posterior = None
+            if anytime is not None:
+                posterior = anytime.update({**contacts, vertex: result.contacts}, vertex, len(plan))
+                writer.write(RECOGNITION, posterior.to_dict())
             writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": len(result.contacts.modules)}, flush=True)
             contacts[vertex] = result.contacts
             total_contacts += len(result.contacts.modules)
@@ -594,6 +613,9 @@ def run_session(
                 progress(
                     Progress(completed_vertex + 1, len(plan), completed_vertex, len(result.contacts.modules), total_contacts)
                 )
+            if posterior is not None and posterior.decided:
+                stopped = True  # the arm is at the approach height above this vertex: clear of the object
+                break
         vertex = None
     except (Exception, KeyboardInterrupt) as exc:  # every failure, expected or not, retracts the arm
         reason = _abort_reason(exc)
@@ -617,7 +639,8 @@ def run_session(
     finally:
         devices.remove_raw_listener(record_raw)
         if abort is None:
-            writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": None, "message": None})
+            writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": RECOGNISED if stopped else None,
+                                                "message": None})
         writer.close()
 
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
@@ -644,6 +667,8 @@ def run_session(
         geometry=geometry,
         table_method=fit.method,
         abort=abort,
+        stopped_early=stopped,
+        posteriors=list(anytime.history) if anytime is not None else [],
     )
 
 
@@ -779,4 +804,9 @@ def recognise(
     predictions = recognizer.predict([cloud], names=[name], geometries=[geometry])
     result = predictions.per_cloud()[0]
     label = result["label"]
-    return {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}
+    out = {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}
+    if "decision" in result:
+        # A calibrated model: the decision may be "unknown" (the unknown-object score rejects the cloud).
+        out.update(label=result["decision"], **{"class": label}, confidence=result["confidence"],
+                   unknown=result["unknown"], rejected=result["decision"] != label, probabilities=result["probabilities"])
+    return out

@@ -70,3 +70,5 @@ finite = number()
 positive = number(above=0.0)
 #: a finite quantity that may be zero (durations, noise levels)
 non_negative = number(0.0)
+#: a probability a decision must reach: greater than zero, at most one
+probability = number(above=0.0, high=1.0)

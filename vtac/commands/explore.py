@@ -14,6 +14,7 @@ EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks verti
 EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+MIN_PRESSES = 3  # exploration.anytime.MIN_PRESSES (a test checks they agree)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -37,6 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          help="contact threshold per module in newtons (default 0.8)")
     explore.add_argument("--calibration", metavar="CAL", help="skin calibration file")
     explore.add_argument("--model", metavar="MODEL", help="recognise the explored object with this trained model")
+    explore.add_argument("--stop-at", type=argtypes.probability, metavar="P",
+                         help="with --model: stop as soon as the top class reaches probability P in (0, 1] "
+                         f"(after at least --min-presses presses), and report")
+    explore.add_argument("--min-presses", type=argtypes.positive_int, metavar="N",
+                         help=f"presses before an early stop (default {MIN_PRESSES})")
+    explore.add_argument("--strategy", choices=("grid", "active"),
+                         help="press order: grid (the serpentine, default) or active (coarse to fine over the same grid)")
     explore.add_argument("--seed", type=argtypes.seed, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
     explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
@@ -80,6 +88,10 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
         changes["press__beta"] = args.beta
     if args.pacing:
         changes["pacing"] = True
+    if args.strategy is not None:
+        from exploration.grid import STRATEGY_ORDERS
+
+        changes["grid__order"] = STRATEGY_ORDERS[args.strategy]
     return config.replace(**changes) if changes else config
 
 
@@ -96,8 +108,16 @@ def _print_summary(summary: dict, stream=None) -> None:
     ]
     if "recognition" in summary:
         rec = summary["recognition"]
-        score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
-        lines.append(f"object     {rec['label']}{score}")
+        if rec.get("confidence") is not None:
+            when = "stopped early" if rec.get("stopped_early") else "full grid"
+            nearest = f", nearest {rec['class']}" if rec.get("rejected") else ""
+            lines.append(f"object     {rec['label']} (p {rec['confidence']:.3f}{nearest}, P(unknown) {rec['unknown']:.2f}; "
+                         f"{rec['presses']} of {rec['planned']} presses, {when})")
+        else:
+            score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
+            lines.append(f"object     {rec['label']}{score}")
+        if "reproduced" in rec:
+            lines.append(f"decision   {'reproduced' if rec['reproduced'] else 'NOT reproduced'} (recorded: {rec['recorded']})")
     if "identical" in summary:
         lines.append(f"identical  {summary['identical']}")
     print("\n".join(lines), file=stream or sys.stdout, flush=True)  # sys.stdout now, not at import (it may be replaced)
@@ -132,7 +152,8 @@ def run_explore(args: argparse.Namespace) -> int:
         if args.output and args.output != args.resume:
             raise ConfigError("--resume continues the session in its own directory; leave out -o")
         fixed = [
-            f"--{n}" for n in ("config", "object", "pose", "step", "beta", "calibration", "seed") if getattr(args, n) is not None
+            f"--{n}" for n in ("config", "object", "pose", "step", "beta", "calibration", "seed", "strategy")
+            if getattr(args, n) is not None
         ]
         if fixed or args.pacing:
             raise ConfigError(f"a resumed session keeps its recorded settings; leave out {' '.join(fixed) or '--pacing'}")
@@ -147,19 +168,42 @@ def run_explore(args: argparse.Namespace) -> int:
         output = args.output
         config = _config(args)
         check_session_output(output, overwrite=args.force)  # before the devices are opened
-    recognizer = None
+    if (args.stop_at is not None or args.min_presses is not None) and not args.model:
+        raise ConfigError("--stop-at and --min-presses decide with a model: give --model MODEL")
+    rule = None
+    if args.stop_at is not None or args.min_presses is not None:
+        from exploration.anytime import StopRule
+
+        # Without --stop-at the posterior is still recorded after every press; 1.0 stops only on certainty.
+        rule = StopRule(args.stop_at if args.stop_at is not None else 1.0, args.min_presses or MIN_PRESSES)
+    recognizer = anytime = None
     if args.model:  # refused before the arm moves, not after the whole exploration
+        from exploration.anytime import AnytimeRecognizer, check_anytime_model
         from recognition.model_io import load_model
 
         recognizer = load_model(args.model)
+        if rule is not None:
+            check_anytime_model(recognizer, args.model)
+        if recognizer.has_anytime:
+            anytime = AnytimeRecognizer(recognizer, config, rule)
     with make_devices(config) as devices:
         with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
             result = run_session(
-                config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force
+                config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force,
+                anytime=anytime,
             )
     summary = result.summary()
     if recognizer is not None and result.abort is None:
-        result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=str(result.cloud or output))
+        name = str(result.cloud or output)
+        if anytime is not None:
+            from exploration.anytime import final_recognition
+
+            result.recognition = final_recognition(
+                recognizer, result.posteriors, result.cloud_points, result.geometry, result.vertices, name
+            )
+        else:
+            result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=name)
+            result.recognition.update(presses=result.completed, planned=result.vertices, stopped_early=False)
         summary = result.summary()
     if args.json:
         print(json.dumps(summary), flush=True)

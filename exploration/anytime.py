@@ -1,0 +1,170 @@
+"""Anytime recognition during an exploration: the posterior after every press, and when to stop.
+
+After each press the contacts so far (every press, the table filtered out as the session's own
+filter does) are described as the session's cloud would be, and the model's anytime posterior
+(:meth:`recognition.pipeline.Recognizer.posterior`, calibrated on partial virtual explorations of
+the visual clouds) gives each class's probability. The rule (:class:`StopRule`): stop as soon as
+the top class reaches probability ``stop_at``, but never before ``min_presses`` presses (fewer
+feel too little of any object: a corner of a plate and a small disk are the same three presses).
+The decision names the top class, or ``unknown`` when the model's unknown-object score rejects
+the contacts so far. A grid that ends without reaching ``stop_at`` is decided by the model on the
+whole cloud, as without early stop.
+
+The same :class:`AnytimeRecognizer` runs live (``vtac explore --stop-at``), in a replay (``vtac
+replay --model``, which checks that it reaches the recorded decision) and offline over recorded
+sessions (``vtac evaluate --anytime``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from exploration.config import SessionConfig
+from exploration.contacts import Contacts
+from exploration.errors import ConfigError
+from exploration.table import remove_table
+
+#: see recognition.anytime.MIN_PRESSES (written out: building the parser imports no numerical library)
+MIN_PRESSES = 3
+UNKNOWN = "unknown"
+
+
+@dataclass(frozen=True)
+class StopRule:
+    """Stop when the top class reaches ``stop_at`` (probability in (0, 1]) after at least ``min_presses`` presses."""
+
+    stop_at: float
+    min_presses: int = MIN_PRESSES
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.stop_at <= 1.0):
+            raise ConfigError(f"--stop-at must be a probability in (0, 1], got {self.stop_at}")
+        if self.min_presses < 1:
+            raise ConfigError(f"the minimum number of presses must be at least 1, got {self.min_presses}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stop_at": self.stop_at, "min_presses": self.min_presses}
+
+
+@dataclass
+class Posterior:
+    """The recognition after one press (what ``/exploration/recognition`` records)."""
+
+    vertex: int  # the press just made (plan index)
+    presses: int  # presses made so far
+    planned: int  # presses planned (the grid)
+    label: str | None  # top class (None: the contacts so far describe nothing yet)
+    confidence: float | None  # its probability
+    unknown: float | None  # P(unknown object)
+    rejected: bool  # the unknown score rejects the contacts so far
+    decided: bool  # the stop rule holds: the exploration stops here
+    update_ms: float  # time to describe the contacts so far and update the posterior
+    probabilities: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def decision(self) -> str | None:
+        return UNKNOWN if self.rejected else self.label
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "vertex": self.vertex, "presses": self.presses, "planned": self.planned, "label": self.label,
+            "confidence": self.confidence, "unknown": self.unknown, "rejected": self.rejected, "decided": self.decided,
+            "update_ms": round(self.update_ms, 3), "probabilities": self.probabilities,
+        }
+
+
+def check_anytime_model(recognizer: Any, model: str) -> None:
+    """Refuse, before the arm moves, a model that has no anytime posterior (a file from before calibration)."""
+    if not getattr(recognizer, "has_anytime", False):
+        kind = getattr(getattr(recognizer, "config", None), "type", "?")
+        raise ConfigError(
+            f"{model}: this model has no calibrated anytime posterior ({kind}, written without partial explorations); "
+            "retrain it with vtac train --pipeline touch-bridge-gfk (or touch-bridge) to use --stop-at"
+        )
+
+
+class AnytimeRecognizer:
+    """The posterior after every press of one session, and the stop rule.
+
+    Parameters
+    ----------
+    recognizer : recognition.pipeline.Recognizer
+        A model with an anytime posterior (:func:`check_anytime_model`).
+    config : SessionConfig
+        The session's (its table filter and seed, its skin and grid for the cloud's geometry).
+    rule : StopRule or None
+        ``None`` records the posterior after every press and never stops early.
+    """
+
+    def __init__(self, recognizer: Any, config: SessionConfig, rule: StopRule | None) -> None:
+        from recognition.pipeline import pipeline_entry
+
+        self.recognizer = recognizer
+        self.config = config
+        self.rule = rule
+        self.descriptor = pipeline_entry(recognizer.config.type).make_descriptor(recognizer.config, "target")
+        self.history: list[Posterior] = []
+
+    def cloud_so_far(self, contacts: Mapping[int, Contacts]) -> tuple[np.ndarray, Any]:
+        """The object's points of the presses so far (table filtered as the session does) and their geometry."""
+        from exploration.session import cloud_geometry
+
+        points = np.vstack([contacts[v].points for v in sorted(contacts)]) if contacts else np.zeros((0, 3))
+        fit = remove_table(points, self.config.table, seed=self.config.seed)
+        return points[fit.keep], cloud_geometry(self.config, fit)
+
+    def update(self, contacts: Mapping[int, Contacts], vertex: int, planned: int) -> Posterior:
+        """The posterior after the press at ``vertex``, given every press's contacts so far."""
+        from recognition.descriptors.base import DescriptorError
+
+        started = time.perf_counter()
+        presses = len(contacts)
+        cloud, geometry = self.cloud_so_far(contacts)
+        label: str | None = None
+        confidence = unknown = None
+        rejected = decided = False
+        probabilities: dict[str, float] = {}
+        try:
+            features = self.descriptor.compute(cloud, geometry) if len(cloud) >= 3 else None
+        except DescriptorError:
+            features = None  # too few distinct places felt yet: nothing to name
+        if features is not None:
+            result = self.recognizer.posterior(features[None, :], min(presses / max(planned, 1), 1.0))
+            row = result.probabilities[0]
+            top = int(np.argmax(row))
+            label = self.recognizer.classes[top]
+            confidence, unknown, rejected = float(row[top]), float(result.unknown[0]), bool(result.rejected[0])
+            probabilities = {c: float(p) for c, p in zip(self.recognizer.classes, row, strict=True)}
+            if self.rule is not None:
+                decided = presses >= self.rule.min_presses and confidence >= self.rule.stop_at and presses < planned
+        posterior = Posterior(vertex, presses, planned, label, confidence, unknown, rejected, decided,
+                              1000.0 * (time.perf_counter() - started), probabilities)
+        self.history.append(posterior)
+        return posterior
+
+
+def final_recognition(
+    recognizer: Any, history: list[Posterior], cloud: np.ndarray, geometry: Any, planned: int, name: str
+) -> dict[str, Any]:
+    """``vtac explore --json``'s ``"recognition"``: the early decision if the rule held, else the model on the whole cloud.
+
+    ``label`` is the decision (a class, or ``unknown``); ``confidence`` its class's probability; ``presses``
+    the presses it took; ``stopped_early`` whether the rule held before the grid's end; ``unknown`` P(unknown).
+    """
+    from exploration.session import recognise
+
+    decided = next((p for p in history if p.decided), None)
+    if decided is not None:
+        return {
+            "label": decided.decision, "class": decided.label, "confidence": decided.confidence, "presses": decided.presses,
+            "planned": planned, "stopped_early": True, "unknown": decided.unknown, "rejected": decided.rejected,
+            "probabilities": decided.probabilities,
+        }
+    full = recognise(recognizer, cloud, geometry, name=name)
+    presses = history[-1].presses if history else planned
+    return {**full, "presses": presses, "planned": planned, "stopped_early": False}
