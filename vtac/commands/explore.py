@@ -40,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--model", metavar="MODEL", help="recognise the explored object with this trained model")
     explore.add_argument("--stop-at", type=argtypes.probability, metavar="P",
                          help="with --model: stop as soon as the top class reaches probability P in (0, 1] "
-                         f"(after at least --min-presses presses), and report")
+                         "(after at least --min-presses presses), and report")
     explore.add_argument("--min-presses", type=argtypes.positive_int, metavar="N",
                          help=f"presses before an early stop (default {MIN_PRESSES})")
     explore.add_argument("--strategy", choices=("grid", "active"),
