@@ -70,8 +70,9 @@ class Posterior:
     def decision(self) -> str | None:
         return UNKNOWN if self.rejected else self.label
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self, rule: StopRule | None = None) -> dict[str, Any]:
         return {
+            **(rule.to_dict() if rule is not None else {"stop_at": None, "min_presses": None}),
             "vertex": self.vertex, "presses": self.presses, "planned": self.planned, "label": self.label,
             "confidence": self.confidence, "unknown": self.unknown, "rejected": self.rejected, "decided": self.decided,
             "update_ms": round(self.update_ms, 3), "probabilities": self.probabilities,
@@ -168,3 +169,29 @@ def final_recognition(
     full = recognise(recognizer, cloud, geometry, name=name)
     presses = history[-1].presses if history else planned
     return {**full, "presses": presses, "planned": planned, "stopped_early": False}
+
+
+def recorded_rule(records: list[dict[str, Any]]) -> StopRule | None:
+    """The stop rule a session's ``/exploration/recognition`` records were decided with (None: recorded without one)."""
+    for record in records:
+        if record.get("stop_at") is not None:
+            return StopRule(float(record["stop_at"]), int(record.get("min_presses") or MIN_PRESSES))
+    return None
+
+
+def compare_decisions(recorded: list[dict[str, Any]], replayed: list[Posterior]) -> tuple[bool, str]:
+    """Whether a replay reached the recorded posterior press by press (same top class and decision), and the recorded decision."""
+    decided = next((r for r in recorded if r.get("decided")), None)
+    what = "none recorded"
+    if decided is not None:
+        what = f"{'unknown' if decided.get('rejected') else decided.get('label')} after {decided.get('presses')} presses"
+    elif recorded:
+        what = f"no early stop in {recorded[-1].get('presses')} presses"
+    same = len(recorded) == len(replayed) and all(
+        r.get("vertex") == p.vertex and r.get("label") == p.label and bool(r.get("decided")) == p.decided
+        and bool(r.get("rejected")) == p.rejected
+        and (r.get("confidence") is None) == (p.confidence is None)
+        and (p.confidence is None or abs(float(r["confidence"]) - p.confidence) <= 1e-9)
+        for r, p in zip(recorded, replayed, strict=False)
+    )
+    return same, what

@@ -603,7 +603,7 @@ def run_session(
             posterior = None
             if anytime is not None:
                 posterior = anytime.update({**contacts, vertex: result.contacts}, vertex, len(plan))
-                writer.write(RECOGNITION, posterior.to_dict())
+                writer.write(RECOGNITION, posterior.to_dict(anytime.rule))
             writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": len(result.contacts.modules)}, flush=True)
             contacts[vertex] = result.contacts
             total_contacts += len(result.contacts.modules)
@@ -683,6 +683,7 @@ def replay_session(
     beta: float | None = None,
     calibration: str | None = None,
     progress: ProgressCallback | None = None,
+    anytime: Any = None,
 ) -> SessionResult:
     """Run the controller again on replay devices built from a recording and rebuild the cloud.
 
@@ -699,6 +700,9 @@ def replay_session(
         never one of the session's own files (:func:`check_replay_output`).
     overwrite
         Replace existing output files.
+    anytime
+        An :class:`exploration.anytime.AnytimeRecognizer` fed every replayed press as the session fed it:
+        its ``history`` is the posterior after each (see :func:`exploration.anytime.compare_decisions`).
     """
     started = time.monotonic()
     segments = session_segments(session)
@@ -746,6 +750,8 @@ def replay_session(
             result = controller.explore_vertex(vertex)
             contacts[vertex] = result.contacts
             total_contacts += len(result.contacts.modules)
+            if anytime is not None:
+                anytime.update(contacts, vertex, total)
             if progress:
                 progress(Progress(len(contacts), total, vertex, len(result.contacts.modules), total_contacts))
     identical = beta is None and calibration is None and _same_contacts(contacts, recorded.contacts)
@@ -768,6 +774,9 @@ def replay_session(
         table_method=fit.method,
         identical=identical if beta is None and calibration is None else None,
         damage=recorded.damage,
+        stopped_early=recorded.stopped_early,
+        posteriors=list(anytime.history) if anytime is not None else [],
+        geometry=cloud_geometry(config, fit),
     )
 
 

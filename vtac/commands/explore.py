@@ -57,13 +57,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="rerun a recorded session on replay devices and rebuild its cloud",
         description="Run the exploration controller on devices replayed from a session file; with the recorded "
         "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
-        epilog="Exit status: 0 every planned vertex replayed; 2 a session file is corrupt and the cloud holds only the "
+        epilog="Exit status: 0 every planned vertex replayed (or every vertex before an early stop); 2 a session file is corrupt and the cloud holds only the "
         "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it).",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
     replay.add_argument("--beta", type=argtypes.positive, metavar="N", help="contact threshold in newtons")
     replay.add_argument("--calibration", metavar="CAL", help="recompute forces with this calibration file")
+    replay.add_argument("--model", metavar="MODEL",
+                        help="feed the replayed presses through this model's anytime recognizer and check that it reaches "
+                        "the recorded posterior and decision")
     replay.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     replay.add_argument("--force", action="store_true",
                         help="replace CLOUD and its contacts file if they exist (never the session's own files)")
@@ -218,7 +221,32 @@ def run_explore(args: argparse.Namespace) -> int:
 def run_replay(args: argparse.Namespace) -> int:
     from exploration.session import replay_session
 
-    result = replay_session(args.session, args.output, overwrite=args.force, beta=args.beta, calibration=args.calibration)
+    anytime = records = None
+    if args.model:
+        from exploration.anytime import AnytimeRecognizer, check_anytime_model, recorded_rule
+        from exploration.recording import RECOGNITION
+        from exploration.session import read_recorded_session
+        from recognition.model_io import load_model
+
+        recognizer = load_model(args.model)
+        check_anytime_model(recognizer, args.model)
+        recorded = read_recorded_session(args.session)
+        records = [r for log in recorded.logs for r in log.topic(RECOGNITION)]
+        config = recorded.config
+        if args.beta is not None:
+            config = config.replace(press__beta=args.beta)
+        anytime = AnytimeRecognizer(recognizer, config, recorded_rule(records))
+    result = replay_session(args.session, args.output, overwrite=args.force, beta=args.beta, calibration=args.calibration,
+                            anytime=anytime)
+    if anytime is not None and records is not None:
+        from exploration.anytime import compare_decisions, final_recognition
+
+        same, what = compare_decisions(records, result.posteriors)
+        result.recognition = final_recognition(
+            anytime.recognizer, result.posteriors, result.cloud_points, result.geometry, result.vertices,
+            str(result.cloud or args.session),
+        )
+        result.recognition.update(reproduced=same, recorded=what)
     summary = result.summary()
     if args.json:
         print(json.dumps(summary), flush=True)
@@ -230,7 +258,8 @@ def run_replay(args: argparse.Namespace) -> int:
 def _replay_status(result, session: str) -> int:  # result: SessionResult
     """Exit code of a replay: 0 the whole plan, 2 a cloud cut short by damage, 3 an incomplete recording."""
     corrupt = [d for d in result.damage if d.kind == "corrupt"]
-    if result.completed == result.vertices:
+    # A session the anytime stop rule ended is whole: its decision was made, the rest of the grid not needed.
+    if result.completed == result.vertices or (result.stopped_early and not result.damage):
         for damage in result.damage:
             print(f"vtac replay: warning: {damage}", file=sys.stderr, flush=True)
         return 0
