@@ -207,7 +207,10 @@ class ConfidenceModel:
         for train, test in GroupKFold(n_splits=splits).split(Z, y, groups):
             if len(np.unique(y[train])) < 2:
                 continue
-            fold = clone(base).fit(Z[train], y[train])
+            try:
+                fold = clone(base).fit(Z[train], y[train])
+            except ValueError:  # a fold too small for the classifier (k-NN: fewer rows than k): its rows stay uniform
+                continue
             columns = np.searchsorted(self.classes_, fold.classes_)
             # A class missing from the fold's training rows gets the lowest score any class got.
             scores = class_scores(fold, Z[test])
@@ -234,6 +237,8 @@ class ConfidenceModel:
         known = np.minimum(own, others.min(axis=1))
         unknown = others.min(axis=1)
         keep_known, keep_unknown = np.isfinite(known), np.isfinite(unknown)
+        if not keep_known.any() or not keep_unknown.any():
+            raise PipelineConfigError("confidence: the unknown-object score needs two visual clouds of a class and two classes")
         features = np.vstack([self._unknown_features(known[keep_known], fraction[keep_known]),
                               self._unknown_features(unknown[keep_unknown], fraction[keep_unknown])])
         target = np.concatenate([np.zeros(keep_known.sum()), np.ones(keep_unknown.sum())])

@@ -18,7 +18,8 @@ the file keeps what rebuilds them exactly, and loading refits:
     Present when the header says ``"calibrated": true``: the partial virtual explorations the anytime
     posterior was fitted on (0 rows for a pipeline without them), refitted on load with the
     calibrated probabilities and the unknown-object score (:meth:`~recognition.pipeline.Recognizer.calibrate`);
-    ``check_probabilities`` (float64) the calibrated probabilities of the probes at save time.
+    ``check_probabilities`` (float64) the calibrated probabilities and P(unknown) of the probes at save time,
+    ``check_posterior`` their anytime posterior and P(unknown) at 30 % of the grid; the refit must reproduce both.
     A file without them (written before calibration existed) loads and recognises, uncalibrated.
 ``check_X`` (float64), ``check_scores`` (float64, n_check x n_classes)
     Up to 32 probe descriptors and the per-class scores the model gave them
@@ -91,14 +92,27 @@ def save_model(recognizer: Recognizer, path: str | os.PathLike[str], *, overwrit
     }
     if recognizer.confidence is not None:
         arrays.update(_partial_arrays(recognizer, index))
-        arrays["check_probabilities"] = recognizer.confidence.predict(recognizer.feature_model, check_X).probabilities
+        arrays.update(_check_confidence(recognizer, check_X))
     buffer = io.BytesIO()
     np.savez_compressed(buffer, allow_pickle=False, **arrays)
     atomic_write_bytes(path, buffer.getvalue(), overwrite=overwrite)
     return path
 
 
-_PARTIAL = ("partial_X", "partial_y", "partial_groups", "partial_fraction", "check_probabilities")
+_PARTIAL = ("partial_X", "partial_y", "partial_groups", "partial_fraction", "check_probabilities", "check_posterior")
+#: the share of the grid pressed the probes' anytime posterior is checked at
+_CHECK_FRACTION = 0.3
+
+
+def _check_confidence(recognizer: Recognizer, check_X: np.ndarray) -> dict[str, np.ndarray]:
+    """The probes' calibrated probabilities, and their anytime posterior and P(unknown) at a third of the grid."""
+    confidence, model = recognizer.confidence, recognizer.feature_model
+    full = confidence.predict(model, check_X)
+    partial = confidence.predict(model, check_X, _CHECK_FRACTION, anytime=True)
+    return {
+        "check_probabilities": np.column_stack([full.probabilities, full.unknown]),
+        "check_posterior": np.column_stack([partial.probabilities, partial.unknown]),
+    }
 
 
 def _partial_arrays(recognizer: Recognizer, index: dict[str, int]) -> dict[str, np.ndarray]:
@@ -266,8 +280,7 @@ def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarra
         if isinstance(exc, ModelError):
             raise
         raise ModelError(f"{path}: cannot rebuild the calibration ({exc})") from None
-    check_X = arrays["check_X"]
-    probabilities = recognizer.confidence.predict(recognizer.feature_model, check_X).probabilities
-    recorded = arrays["check_probabilities"]
-    if probabilities.shape != recorded.shape or not np.allclose(probabilities, recorded, rtol=1e-6, atol=1e-9):
-        raise ModelError(f"{path}: the rebuilt calibration does not reproduce its recorded probabilities")
+    for name, values in _check_confidence(recognizer, arrays["check_X"]).items():
+        recorded = arrays[name]
+        if values.shape != recorded.shape or not np.allclose(values, recorded, rtol=1e-6, atol=1e-9):
+            raise ModelError(f"{path}: the rebuilt calibration does not reproduce its recorded probabilities")

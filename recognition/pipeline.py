@@ -534,7 +534,16 @@ def train(
 
             # The first presses of each visual cloud's virtual exploration: what the anytime posterior is trained on.
             partial_set = partial_descriptors(source_descriptor, source_clouds, source_labels, source_geometries)
-        recognizer.calibrate(partial_set)
+        try:
+            recognizer.calibrate(partial_set)
+        except (PipelineConfigError, ValueError) as exc:
+            import warnings
+
+            from recognition.errors import RecognitionWarning
+
+            # Too few visual clouds to hold some out: the model recognises, without probabilities or an unknown score.
+            recognizer.confidence, recognizer.partial_set = None, None
+            warnings.warn(f"the model is not calibrated ({exc})", RecognitionWarning, stacklevel=2)
     return recognizer
 
 

@@ -12,6 +12,7 @@ from vtac import argtypes
 
 EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks vertices because of it
 EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
+EXIT_DECISION_DIFFERS = 4  # replay --model: the anytime recognizer does not reach the recorded posterior
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 MIN_PRESSES = 3  # exploration.anytime.MIN_PRESSES (a test checks they agree)
@@ -58,7 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run the exploration controller on devices replayed from a session file; with the recorded "
         "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
         epilog="Exit status: 0 every planned vertex replayed (or every vertex before an early stop); 2 a session file is corrupt and the cloud holds only the "
-        "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it).",
+        "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it); 4 with --model, the posterior after some press "
+        "differs from the recorded one.",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
@@ -252,7 +254,12 @@ def run_replay(args: argparse.Namespace) -> int:
         print(json.dumps(summary), flush=True)
     else:
         _print_summary(summary)
-    return _replay_status(result, args.session)
+    status = _replay_status(result, args.session)
+    if status == 0 and result.recognition is not None and result.recognition.get("reproduced") is False:
+        print(f"vtac replay: error: the model's posterior differs from the recorded one (recorded: "
+              f"{result.recognition['recorded']}); is {args.model} the model the session ran with?", file=sys.stderr, flush=True)
+        return EXIT_DECISION_DIFFERS
+    return status
 
 
 def _replay_status(result, session: str) -> int:  # result: SessionResult
