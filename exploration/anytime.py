@@ -17,6 +17,7 @@ sessions (``vtac evaluate --anytime``).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -195,3 +196,96 @@ def compare_decisions(recorded: list[dict[str, Any]], replayed: list[Posterior])
         for r, p in zip(recorded, replayed, strict=False)
     )
     return same, what
+
+
+@dataclass
+class OfflineRun:
+    """One recorded session pressed again offline in one strategy's order (:func:`anytime_offline`)."""
+
+    session: str
+    truth: str | None  # the object's label, for scoring (the directory's, or the simulated world's)
+    strategy: str
+    planned: int
+    posteriors: list[Posterior]
+    full_label: str  # the model's decision on the whole recorded cloud (what the full grid says)
+    decision: str  # the early decision, or full_label when the rule never held
+    presses: int  # presses the decision took
+
+    @property
+    def stopped_early(self) -> bool:
+        return self.presses < self.planned
+
+    def label_after(self, presses: int) -> str | None:
+        """The top class after ``presses`` presses (the full grid's decision once the grid is done)."""
+        if presses >= self.planned:
+            return self.full_label
+        return self.posteriors[presses - 1].decision if presses >= 1 else None
+
+
+def session_truth(session: Any) -> str | None:
+    """The label a recorded session is scored against: its folder's parent in a ``LABEL/SESSION`` layout, else the
+    simulated world's object (``shapes-b/clamp`` -> ``clamp``). Scoring only: recognition never reads it."""
+    name = getattr(session.config.object, "name", None)
+    return None if name is None else str(name).split("/")[-1]
+
+
+def anytime_offline(
+    recognizer: Any, session: str | Any, strategy: str, rule: StopRule, truth: str | None = None
+) -> OfflineRun:
+    """Press a recorded session again offline in ``strategy``'s order, the posterior after each press.
+
+    The recorded presses are the cell's: an object that does not move between presses feels the same at a vertex
+    whatever came before, so the ``active`` order re-plans the recorded grid (its rows and columns) coarse to fine
+    and takes each vertex's recorded contacts. Only vertices the session completed are pressed (a session the rule
+    stopped early, or an aborted one, has fewer).
+    """
+    from exploration.session import read_recorded_session, recognise
+    from recognition.anytime import press_order
+
+    recorded = read_recorded_session(session) if isinstance(session, str | bytes) or hasattr(session, "__fspath__") else session
+    plan = recorded.plan
+    planned = len(plan)
+    order = [int(v) for v in press_order(plan.rows, plan.cols, strategy) if int(v) in recorded.contacts]
+    runner = AnytimeRecognizer(recognizer, recorded.config, rule)
+    so_far: dict[int, Contacts] = {}
+    for vertex in order:
+        so_far[vertex] = recorded.contacts[vertex]
+        runner.update(so_far, vertex, planned)
+    cloud, geometry = runner.cloud_so_far(recorded.contacts)
+    full = recognise(recognizer, cloud, geometry, name=str(recorded.segments[0]))
+    run = OfflineRun(
+        str(recorded.segments[0].parent), truth if truth is not None else session_truth(recorded), strategy, planned,
+        runner.history, str(full["label"]), str(full["label"]), len(order),
+    )
+    return with_rule(run, rule)
+
+
+def with_rule(run: OfflineRun, rule: StopRule) -> OfflineRun:
+    """``run`` decided by ``rule`` instead (the posteriors do not depend on the rule: a sweep replays once)."""
+    for posterior in run.posteriors:
+        if posterior.presses >= rule.min_presses and posterior.confidence is not None \
+                and posterior.confidence >= rule.stop_at and posterior.presses < run.planned:
+            return dataclasses.replace(run, decision=str(posterior.decision), presses=posterior.presses)
+    return dataclasses.replace(run, decision=run.full_label, presses=len(run.posteriors))
+
+
+def anytime_curve(runs: list[OfflineRun], max_presses: int | None = None) -> dict[str, Any]:
+    """Accuracy against presses over runs of one strategy: ``{"presses": [...], "accuracy": [...]}``, plus the
+    decision's accuracy, mean presses and mean share of the grid, and the full grid's accuracy."""
+    scored = [r for r in runs if r.truth is not None]
+    if not scored:
+        return {"presses": [], "accuracy": [], "n": 0}
+    top = max_presses or max(r.planned for r in scored)
+    ks = list(range(1, top + 1))
+    accuracy = [float(np.mean([r.label_after(k) == r.truth for r in scored])) for k in ks]
+    return {
+        "n": len(scored),
+        "presses": ks,
+        "accuracy": accuracy,
+        "decision_accuracy": float(np.mean([r.decision == r.truth for r in scored])),
+        "full_grid_accuracy": float(np.mean([r.full_label == r.truth for r in scored])),
+        "mean_presses": float(np.mean([r.presses for r in scored])),
+        "mean_planned": float(np.mean([r.planned for r in scored])),
+        "mean_share": float(np.mean([r.presses / r.planned for r in scored])),
+        "stopped_early": float(np.mean([r.stopped_early for r in scored])),
+    }

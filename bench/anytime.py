@@ -1,0 +1,229 @@
+"""Anytime recognition benchmark: presses used, accuracy at the decision, open set, posterior update time.
+
+Runs on the frozen generalization benchmarks (``bench/generalization.py build/freeze``): for each,
+the default pipeline is trained on its visual clouds (and its unlabelled tactile ones), then every
+recorded session is pressed again offline, press by press, in the order of each strategy
+(:func:`exploration.anytime.anytime_offline`: ``grid`` is the recorded serpentine, ``active`` the
+recorded grid re-planned coarse to fine, each vertex's recorded contacts).
+
+Reported per benchmark:
+
+- the full grid's accuracy (the model on each whole recorded cloud) and ECE;
+- per strategy, with the stop rule: accuracy at the decision, mean presses and mean share of the
+  grid pressed, share of sessions stopped early;
+- open set (benchmarks of 15 classes): 3 classes withheld from the library in turn (seeded draws),
+  AUROC of P(unknown) known against unknown, accuracy on the known objects (a rejected known
+  object counts as wrong) against the closed-set model's on the same objects, share of unknown ones
+  rejected;
+- posterior update time after a press (median, p95, max, ms), beside the time of one full-cloud
+  recognition in the same run (the reference).
+
+``tune`` sweeps the stop rule on one benchmark (T, the tuning benchmark) and prints the cheapest
+rule whose decisions stay within 2 points of the full grid; ``run`` reports every benchmark once
+with the rule given.
+
+Usage::
+
+    python bench/anytime.py tune --root /work/gen-data --bench T
+    python bench/anytime.py run --root /work/gen-data --stop-at 0.9 --min-presses 3 --json anytime.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+# Run as a script, this directory comes first on sys.path, and bench/recognition.py would shadow the package.
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    sys.path.pop(0)
+
+import numpy as np  # noqa: E402
+
+BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig")
+STOP_AT = (0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
+MIN_PRESSES = (3, 5, 8)
+
+
+def _train(visual: Path, tactile: Path, keep: set[str] | None = None) -> Any:
+    from recognition.cache import DescriptorCache
+    from recognition.evaluate import DEFAULT_PIPELINE, adapt_config_to_target, load_dataset_clouds, load_dataset_geometries
+    from recognition.pipeline import make_config, train
+
+    clouds, labels, paths = load_dataset_clouds(visual)
+    if keep is not None:
+        chosen = [i for i, label in enumerate(labels) if label in keep]
+        clouds, labels, paths = [clouds[i] for i in chosen], [labels[i] for i in chosen], [paths[i] for i in chosen]
+    t_clouds, _, t_paths = load_dataset_clouds(tactile)
+    config = adapt_config_to_target(make_config(DEFAULT_PIPELINE), tactile)
+    return train(clouds, labels, t_clouds, config=config, cache=DescriptorCache(), source_names=paths,
+                 target_names=t_paths, source_geometries=load_dataset_geometries(paths),
+                 target_geometries=load_dataset_geometries(t_paths))
+
+
+def _sessions(bench: Path) -> list[Path]:
+    return sorted(p for p in (bench / "sessions").iterdir() if (p / "session.mcap").is_file())
+
+
+def _offline(recognizer: Any, sessions: list[Path]) -> dict[str, list[Any]]:
+    from exploration.anytime import StopRule, anytime_offline
+    from exploration.session import read_recorded_session
+
+    runs: dict[str, list[Any]] = {"grid": [], "active": []}
+    for session in sessions:
+        recorded = read_recorded_session(session)
+        for strategy in runs:
+            runs[strategy].append(anytime_offline(recognizer, recorded, strategy, StopRule(1.0)))
+    return runs
+
+
+def _summary(runs: dict[str, list[Any]], stop_at: float, min_presses: int) -> dict[str, Any]:
+    from exploration.anytime import StopRule, anytime_curve, with_rule
+
+    rule = StopRule(stop_at, min_presses)
+    out: dict[str, Any] = {}
+    for strategy, items in runs.items():
+        curve = anytime_curve([with_rule(r, rule) for r in items])
+        out[strategy] = {k: curve[k] for k in ("n", "decision_accuracy", "full_grid_accuracy", "mean_presses",
+                                               "mean_planned", "mean_share", "stopped_early")}
+        out[strategy]["curve"] = {"presses": curve["presses"], "accuracy": curve["accuracy"]}
+    return out
+
+
+def _ece(recognizer: Any, tactile: Path) -> dict[str, float]:
+    from recognition.confidence import expected_calibration_error
+    from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
+
+    clouds, labels, paths = load_dataset_clouds(tactile)
+    predictions = recognizer.predict(clouds, geometries=load_dataset_geometries(paths))
+    index = {c: i for i, c in enumerate(recognizer.classes)}
+    truth = np.array([index.get(label, -1) for label in labels])
+    return {"accuracy": float(np.mean(np.array(predictions.labels) == np.array(labels))),
+            "ece": expected_calibration_error(predictions.probabilities, truth)}
+
+
+def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int) -> dict[str, Any]:
+    from recognition.confidence import auroc
+    from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
+
+    clouds, labels, paths = load_dataset_clouds(tactile)
+    geometries = load_dataset_geometries(paths)
+    X_closed = closed.describe(clouds, geometries=geometries)
+    closed_labels = np.array(closed.predict_features(X_closed).labels)
+    classes = sorted(set(labels))
+    rng = np.random.default_rng(seed)
+    rows = []
+    for _ in range(draws):
+        withheld = sorted(rng.choice(classes, 3, replace=False).tolist())
+        model = _train(visual, tactile, set(classes) - set(withheld))
+        predictions = model.predict_features(model.describe(clouds, geometries=geometries))
+        unknown = np.array([label in withheld for label in labels])
+        decided = np.where(predictions.rejected, "unknown", np.array(predictions.labels))
+        truth = np.array(labels)
+        rows.append({
+            "withheld": withheld,
+            "auroc": auroc(predictions.unknown[unknown], predictions.unknown[~unknown]),
+            "known_accuracy": float(np.mean(decided[~unknown] == truth[~unknown])),
+            "closed_known_accuracy": float(np.mean(closed_labels[~unknown] == truth[~unknown])),
+            "known_rejected": float(np.mean(predictions.rejected[~unknown])),
+            "unknown_rejected": float(np.mean(predictions.rejected[unknown])),
+        })
+    mean = {key: float(np.mean([r[key] for r in rows])) for key in rows[0] if key != "withheld"}
+    return {"draws": rows, "mean": mean}
+
+
+def _timing(recognizer: Any, runs: dict[str, list[Any]], tactile: Path) -> dict[str, float]:
+    from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
+
+    updates = np.array([p.update_ms for items in runs.values() for r in items for p in r.posteriors])
+    clouds, _, paths = load_dataset_clouds(tactile)
+    geometries = load_dataset_geometries(paths)
+    reference = []
+    for cloud, geometry in list(zip(clouds, geometries, strict=True))[:20]:
+        started = time.perf_counter()
+        recognizer.predict([cloud], geometries=[geometry])
+        reference.append(1000.0 * (time.perf_counter() - started))
+    median_reference = float(np.median(reference))
+    return {"updates": int(len(updates)), "median_ms": float(np.median(updates)), "p95_ms": float(np.percentile(updates, 95)),
+            "max_ms": float(updates.max()), "reference_full_recognition_ms": median_reference,
+            "median_over_reference": float(np.median(updates)) / median_reference}
+
+
+def tune(root: Path, name: str) -> dict[str, Any]:
+    """The stop rule swept on one benchmark: the cheapest one within 2 points of the full grid, per strategy."""
+    recognizer = _train(root / name / "visual", root / name / "tactile")
+    runs = _offline(recognizer, _sessions(root / name))
+    table = []
+    for stop_at in STOP_AT:
+        for min_presses in MIN_PRESSES:
+            summary = _summary(runs, stop_at, min_presses)
+            table.append({"stop_at": stop_at, "min_presses": min_presses,
+                          **{f"{s}_{k}": summary[s][k] for s in summary for k in ("decision_accuracy", "mean_share")},
+                          "full_grid_accuracy": summary["grid"]["full_grid_accuracy"]})
+            row = table[-1]
+            print(f"[{name}] P {stop_at:.2f} min {min_presses}: grid {100 * row['grid_decision_accuracy']:.1f} % "
+                  f"at {100 * row['grid_mean_share']:.1f} % of the presses, active {100 * row['active_decision_accuracy']:.1f} % "
+                  f"at {100 * row['active_mean_share']:.1f} % (full grid {100 * row['full_grid_accuracy']:.1f} %)", flush=True)
+    ok = [r for r in table if min(r["grid_decision_accuracy"], r["active_decision_accuracy"]) >= r["full_grid_accuracy"] - 0.02]
+    best = min(ok, key=lambda r: r["grid_mean_share"] + r["active_mean_share"]) if ok else None
+    print(f"[{name}] chosen: {best}", flush=True)
+    return {"bench": name, "table": table, "chosen": best}
+
+
+def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: int) -> list[dict[str, Any]]:
+    results = []
+    for name in names:
+        bench = root / name
+        started = time.monotonic()
+        recognizer = _train(bench / "visual", bench / "tactile")
+        runs = _offline(recognizer, _sessions(bench))
+        result: dict[str, Any] = {"bench": name, "stop_at": stop_at, "min_presses": min_presses,
+                                  "full_grid": _ece(recognizer, bench / "tactile"),
+                                  **_summary(runs, stop_at, min_presses), "timing": _timing(recognizer, runs, bench / "tactile")}
+        if len({p.name for p in (bench / "visual").iterdir() if p.is_dir()}) >= 15:
+            result["open_set"] = _open_set(bench / "visual", bench / "tactile", recognizer, draws, seed=16)
+        result["wall_s"] = round(time.monotonic() - started, 1)
+        results.append(result)
+        g, a, t = result["grid"], result["active"], result["timing"]
+        print(f"[{name}] full grid {100 * result['full_grid']['accuracy']:.1f} % (ECE {result['full_grid']['ece']:.3f}); "
+              f"grid: {100 * g['decision_accuracy']:.1f} % at {100 * g['mean_share']:.1f} % of the presses "
+              f"({g['mean_presses']:.1f} of {g['mean_planned']:.1f}); active: {100 * a['decision_accuracy']:.1f} % at "
+              f"{100 * a['mean_share']:.1f} % ({a['mean_presses']:.1f}); update {t['median_ms']:.1f} ms median, "
+              f"{t['p95_ms']:.1f} p95, {t['max_ms']:.1f} max (x{t['median_over_reference']:.2f} a full recognition)", flush=True)
+        if "open_set" in result:
+            m = result["open_set"]["mean"]
+            print(f"[{name}] open set (3 of 15 withheld, {draws} draws): AUROC {m['auroc']:.3f}, known accuracy "
+                  f"{100 * m['known_accuracy']:.1f} % (closed set {100 * m['closed_known_accuracy']:.1f} %), unknown rejected "
+                  f"{100 * m['unknown_rejected']:.1f} %, known rejected {100 * m['known_rejected']:.1f} %", flush=True)
+    return results
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("tune", help="sweep the stop rule on one benchmark")
+    t.add_argument("--root", type=Path, required=True)
+    t.add_argument("--bench", default="T", choices=BENCHES)
+    t.add_argument("--json", type=Path, default=None)
+    r = sub.add_parser("run", help="report every benchmark with one stop rule")
+    r.add_argument("--root", type=Path, required=True)
+    r.add_argument("--bench", nargs="+", default=list(BENCHES), choices=BENCHES)
+    r.add_argument("--stop-at", type=float, required=True)
+    r.add_argument("--min-presses", type=int, required=True)
+    r.add_argument("--draws", type=int, default=3, help="open set: withheld-class draws")
+    r.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    if args.command == "tune":
+        out: Any = tune(args.root, args.bench)
+    else:
+        out = run(args.root, args.bench, args.stop_at, args.min_presses, args.draws)
+    if args.json is not None:
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
