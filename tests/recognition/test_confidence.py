@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import roc_auc_score
 
-from recognition.anytime import grid_indices, partial_descriptors, press_order, prefix_lengths
+from recognition.anytime import grid_indices, partial_descriptors, prefix_lengths, press_order
 from recognition.confidence import (
     ConfidenceModel,
     auroc,

@@ -58,9 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="rerun a recorded session on replay devices and rebuild its cloud",
         description="Run the exploration controller on devices replayed from a session file; with the recorded "
         "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
-        epilog="Exit status: 0 every planned vertex replayed (or every vertex before an early stop); 2 a session file is corrupt and the cloud holds only the "
-        "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it); 4 with --model, the posterior after some press "
-        "differs from the recorded one.",
+        epilog="Exit status: 0 every planned vertex replayed (or every vertex before an early stop); 2 a session file is "
+        "corrupt and the cloud holds only the vertices verified before the damage; 3 the recording stops early (aborted, "
+        "or cut by a crash: resume it); 4 with --model, the posterior after some press differs from the recorded one.",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
