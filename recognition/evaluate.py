@@ -230,6 +230,10 @@ class Evaluation:
     bootstrap: dict[str, Any] = field(
         default_factory=lambda: {"resamples": BOOTSTRAP_RESAMPLES, "level": CONFIDENCE, "seed": 0}
     )
+    #: one pipeline (:func:`evaluate_config`): ``{"ece", "bins"}`` of its calibrated probabilities on the scored clouds
+    calibration: dict[str, Any] | None = None
+    #: one pipeline, target labels the source lacks: ``{"auroc", "known_accuracy", "unknown_rejected", ...}``
+    open_set: dict[str, Any] | None = None
 
     def best(self) -> CellResult:
         """Highest accuracy (the first in table order on ties)."""
@@ -250,7 +254,23 @@ class Evaluation:
             "target_only_labels": list(self.target_only_labels),
             "notes": list(self.notes),
             "bootstrap": dict(self.bootstrap),
+            **({"calibration": dict(self.calibration)} if self.calibration is not None else {}),
+            **({"open_set": dict(self.open_set)} if self.open_set is not None else {}),
         }
+
+    def confidence_text(self) -> str:
+        """The calibration and open-set lines of the text report (empty without them)."""
+        lines = []
+        if self.calibration is not None:
+            lines.append(f"calibration: expected calibration error {self.calibration['ece']:.3f} "
+                         f"({self.calibration['bins']} bins, calibrated on the source only)")
+        if self.open_set is not None:
+            o = self.open_set
+            lines.append(f"open set ({o['n_unknown']} clouds of {len(o['unknown_labels'])} classes the source lacks): "
+                         f"AUROC {o['auroc']:.3f}, known accuracy {100 * o['known_accuracy']:.1f} % "
+                         f"({100 * o['known_rejected']:.1f} % of known rejected), unknown rejected "
+                         f"{100 * o['unknown_rejected']:.1f} %")
+        return "\n".join(lines)
 
     def table(self) -> str:
         """Rows descriptor + transfer, columns classifier, accuracies in percent."""
@@ -478,7 +498,48 @@ def evaluate_config(
         _cell(config.descriptor, config.transfer, config, source_labels, yt[scored], np.asarray(predicted)[scored], seed,
               resamples)
     )
+    _confidence_figures(evaluation, config, Xs, ys, Xt, yt, scored)
     return evaluation
+
+
+def _confidence_figures(
+    evaluation: Evaluation, config: PipelineConfig, Xs: np.ndarray, ys: np.ndarray, Xt: np.ndarray, yt: np.ndarray,
+    scored: np.ndarray,
+) -> None:
+    """ECE of the calibrated probabilities on the scored clouds; with target labels the source lacks, the open set.
+
+    The model is calibrated on the source descriptors as ``vtac train`` calibrates it, without the partial
+    explorations (an evaluation of descriptors has no clouds to explore virtually). The open set: AUROC of
+    P(unknown) between the clouds of classes the source lacks and the others; accuracy on the known clouds
+    with a rejected one counted wrong; the share of unknown ones rejected, at the model's threshold (which
+    keeps 95 % of the known visual samples).
+    """
+    from recognition.confidence import auroc, expected_calibration_error
+    from recognition.pipeline import fit_recognizer
+
+    try:
+        recognizer = fit_recognizer(config, Xs, ys, Xt if pipeline_entry(config.type).uses_target else None).calibrate()
+    except PipelineConfigError as exc:
+        evaluation.notes.append(f"no calibrated probabilities: {exc}")
+        return
+    predictions = recognizer.predict_features(Xt)
+    assert predictions.probabilities is not None and predictions.unknown is not None and predictions.rejected is not None
+    index = {c: i for i, c in enumerate(recognizer.classes)}
+    truth = np.array([index.get(str(v), -1) for v in yt])
+    evaluation.calibration = {"ece": expected_calibration_error(predictions.probabilities[scored], truth[scored]),
+                              "bins": 10}
+    unknown = ~scored
+    if unknown.any() and scored.any():
+        decided = np.where(predictions.rejected, "unknown", np.asarray(predictions.labels))
+        evaluation.open_set = {
+            "auroc": auroc(predictions.unknown[unknown], predictions.unknown[scored]),
+            "known_accuracy": float(np.mean(decided[scored] == yt[scored])),
+            "unknown_rejected": float(np.mean(predictions.rejected[unknown])),
+            "known_rejected": float(np.mean(predictions.rejected[scored])),
+            "n_known": int(scored.sum()),
+            "n_unknown": int(unknown.sum()),
+            "unknown_labels": sorted({str(v) for v in yt[unknown]}),
+        }
 
 
 def cross_validate_features(
