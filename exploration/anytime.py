@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -289,3 +290,97 @@ def anytime_curve(runs: list[OfflineRun], max_presses: int | None = None) -> dic
         "mean_share": float(np.mean([r.presses / r.planned for r in scored])),
         "stopped_early": float(np.mean([r.stopped_early for r in scored])),
     }
+
+
+#: what ``vtac evaluate --anytime --report DIR`` writes
+ANYTIME_REPORT_FILES = ("anytime.json", "anytime.png")
+
+
+def find_sessions(directory: str | Path) -> list[tuple[Path, str | None]]:
+    """Every session directory under ``directory`` (one holding ``session.mcap``) and its label from the layout.
+
+    ``DIR/LABEL/SESSION/session.mcap`` labels a session ``LABEL``; a session directly in ``DIR`` has no
+    label from the layout (its simulated world's object scores it, :func:`session_truth`).
+    """
+    root = Path(directory)
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a directory of sessions")
+    import os
+
+    found = []
+    # os.walk follows symbolic links to session directories (Path.rglob does not before Python 3.13).
+    mcaps = [Path(top) / "session.mcap" for top, _, files in os.walk(root, followlinks=True) if "session.mcap" in files]
+    for mcap in sorted(mcaps):
+        session = mcap.parent
+        label = session.parent.name if session.parent != root and session.parent.parent == root else None
+        found.append((session, label))
+    if not found:
+        raise ConfigError(f"{root}: holds no session (no session.mcap below it)")
+    return found
+
+
+def anytime_report(
+    recognizer: Any, directory: str | Path, rule: StopRule, strategies: Sequence[str] = ("grid", "active"),
+    press_seconds: float | None = None,
+) -> dict[str, Any]:
+    """Accuracy against presses over the recorded sessions under ``directory``, for each strategy, JSON-ready.
+
+    ``press_seconds``: robot time of one press (s), to state the time saved; default the sessions' own mean
+    (their simulated duration over their presses) when they recorded it.
+    """
+    from exploration.session import read_recorded_session
+
+    sessions = find_sessions(directory)
+    runs: dict[str, list[OfflineRun]] = {s: [] for s in strategies}
+    seconds: list[float] = []
+    for path, label in sessions:
+        recorded = read_recorded_session(path)
+        for strategy in strategies:
+            runs[strategy].append(anytime_offline(recognizer, recorded, strategy, rule, truth=label))
+        if press_seconds is None and recorded.completed:
+            # The arm's own clock over the session (its measured states), shared by its presses.
+            times = [float(r["state"]["time_s"]) for log in recorded.logs for r in log.topic("/arm/result")
+                     if isinstance(r.get("state"), dict) and isinstance(r["state"].get("time_s"), int | float)]
+            if len(times) >= 2:
+                seconds.append((max(times) - min(times)) / recorded.completed)
+    per_press = press_seconds if press_seconds is not None else (float(np.mean(seconds)) if seconds else None)
+    out: dict[str, Any] = {"sessions": len(sessions), "rule": rule.to_dict(), "press_seconds": per_press, "strategies": {}}
+    for strategy, items in runs.items():
+        curve = anytime_curve(items)
+        if per_press is not None and curve.get("n"):
+            curve["robot_seconds_saved"] = per_press * (curve["mean_planned"] - curve["mean_presses"])
+        curve["sessions"] = [{"session": r.session, "truth": r.truth, "decision": r.decision, "presses": r.presses,
+                              "planned": r.planned, "full_grid": r.full_label} for r in items]
+        out["strategies"][strategy] = curve
+    return out
+
+
+def plot_anytime(report: dict[str, Any], path: Path, *, overwrite: bool = False) -> Path:
+    """Accuracy against presses for each strategy, the full grid's accuracy and each strategy's decision marked."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from outputs import atomic_output
+
+    figure = Figure(figsize=(7.0, 4.2))
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot(1, 1, 1)
+    for strategy, curve in report["strategies"].items():
+        if not curve.get("n"):
+            continue
+        line = axes.plot(curve["presses"], [100 * a for a in curve["accuracy"]], label=f"{strategy}")[0]
+        axes.plot([curve["mean_presses"]], [100 * curve["decision_accuracy"]], "o", color=line.get_color(),
+                  label=f"{strategy}: decision ({curve['mean_presses']:.1f} presses, {100 * curve['decision_accuracy']:.0f} %)")
+        full = 100 * curve["full_grid_accuracy"]
+    axes.axhline(full, color="grey", linestyle="--", label=f"full grid ({full:.0f} %)")
+    axes.set_xlabel("presses")
+    axes.set_ylabel("accuracy (%)")
+    axes.set_ylim(0, 102)
+    rule = report["rule"]
+    axes.set_title(f"anytime recognition, {report['sessions']} sessions, stop at p >= {rule['stop_at']}, "
+                   f"at least {rule['min_presses']} presses", fontsize=9)
+    axes.legend(fontsize=8, loc="lower right")
+    figure.tight_layout()
+    with atomic_output(path, overwrite=overwrite) as tmp:
+        figure.savefig(tmp, dpi=100, format="png")
+    return path

@@ -193,7 +193,7 @@ class ConfidenceModel:
             self._fit_unknown(Z, truth, groups, fraction)
             self.distance_scale_ = 1.0
             if X_target is not None and len(X_target):
-                target = self.library_.kneighbors(feature_model.map_target(np.asarray(X_target, dtype=np.float64)))[0][:, 0]  # type: ignore[attr-defined]
+                target = self._nearest(feature_model.map_target(np.asarray(X_target, dtype=np.float64)))  # type: ignore[attr-defined]
                 # Bounded: an unlabelled set of mostly unknown objects must not teach that everything is known.
                 self.distance_scale_ = float(np.clip(np.median(target) / self.known_median_, 1.0, 4.0))
         return self
@@ -255,7 +255,7 @@ class ConfidenceModel:
         self.threshold_ = float(self.thresholds_[-1])
         full_known = keep_known & (fraction >= 1.0)
         self.known_median_ = float(np.median(known[full_known])) if full_known.any() else float(np.median(known[keep_known]))
-        self.library_ = NearestNeighbors(n_neighbors=1).fit(Z)
+        self.library_ = np.ascontiguousarray(Z)
 
     @staticmethod
     def _unknown_features(distance: np.ndarray, fraction: np.ndarray) -> np.ndarray:
@@ -267,9 +267,25 @@ class ConfidenceModel:
         """The P(unknown) above which a sample pressed to ``fraction`` of its grid is rejected, per sample."""
         return np.asarray(self.thresholds_[_fraction_bin(fraction)])
 
+    def _nearest(self, Z: np.ndarray) -> np.ndarray:
+        """Distance of each row of ``Z`` to the nearest library row.
+
+        Plain numpy, in blocks: scikit-learn's parallel neighbour search spins its threads for 100 ms on a
+        loaded 2-core machine, where one query against a few thousand rows is well under a millisecond.
+        """
+        Z = np.asarray(Z, dtype=np.float64)
+        library = self.library_
+        squared = np.einsum("ij,ij->i", library, library)
+        out = np.empty(len(Z))
+        for start in range(0, len(Z), 256):
+            block = Z[start:start + 256]
+            d2 = squared[None, :] - 2.0 * block @ library.T + np.einsum("ij,ij->i", block, block)[:, None]
+            out[start:start + 256] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+        return out
+
     def unknown_probability(self, Z_target: np.ndarray, fraction: np.ndarray) -> np.ndarray:
         """``P(unknown)`` of transfer-mapped target samples pressed to ``fraction`` of their grid."""
-        distance = self.library_.kneighbors(Z_target)[0][:, 0] / getattr(self, "distance_scale_", 1.0)
+        distance = self._nearest(Z_target) / getattr(self, "distance_scale_", 1.0)
         return np.asarray(self.unknown_model_.predict_proba(self._unknown_features(distance, fraction))[:, 1])
 
     def predict(self, feature_model: object, X: np.ndarray, fraction: np.ndarray | float = 1.0, *,

@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"--target: the monomodal K-fold table within --source (the seed's descriptors esf, shot, clue, no transfer, "
         f"every classifier, unless given).",
     )
-    parser.add_argument("--source", required=True, metavar="DIR", help="labelled source dataset DIR/<label>/*.pcd")
+    parser.add_argument("--source", metavar="DIR", help="labelled source dataset DIR/<label>/*.pcd")
     parser.add_argument("--target", metavar="DIR", help="target dataset; labels used only to score")
     parser.add_argument("--descriptor", default=None,
                         help="esf, shot, clue, ... or all (the seed's: esf, shot, clue); selects the table")
@@ -55,6 +55,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="write results.csv and the best cell's confusion matrix, CI and per-class accuracy (PNG, JSON)")
     parser.add_argument("--force", action="store_true", help="replace the files of an earlier report in --report DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    # -- anytime recognition over recorded sessions (docs/anytime.md) ----------------------------------
+    parser.add_argument("--anytime", metavar="SESSIONS_DIR",
+                        help="replay the recorded sessions under SESSIONS_DIR press by press with --model: accuracy "
+                        "against presses for the grid and the active order (--report DIR: anytime.json, anytime.png)")
+    parser.add_argument("--model", metavar="MODEL", help="with --anytime: the trained model (vtac train)")
+    parser.add_argument("--stop-at", type=argtypes.probability, default=0.9, metavar="P",
+                        help="with --anytime: the stop rule's probability (default 0.9)")
+    parser.add_argument("--min-presses", type=argtypes.positive_int, default=3, metavar="N",
+                        help="with --anytime: presses before an early stop (default 3)")
+    # ---------------------------------------------------------------------------------------------------
     parser.set_defaults(func=run)
 
 
@@ -64,6 +74,10 @@ def run(args: argparse.Namespace) -> int:
     from recognition.evaluate import check_report_output, write_report
     from vtac.cli import UsageError
 
+    if args.anytime is not None:
+        return _run_anytime(args)
+    if args.source is None:
+        raise UsageError("give --source DIR (or --anytime SESSIONS_DIR --model MODEL)")
     if args.cv is not None and args.target is not None:
         raise UsageError("--cv evaluates one dataset: give --source only")
     if args.cv is None and args.target is None:
@@ -145,3 +159,44 @@ def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap:
         return cross_validate_features(source, y_source, folds=args.cv, **options)
     target, y_target = describe_dataset(args.target, descriptors, description="target descriptors", role="target", **describe)
     return evaluate_features(source, y_source, target, y_target, **options)
+
+
+def _run_anytime(args: argparse.Namespace) -> int:
+    """``--anytime``: accuracy against presses over recorded sessions, both strategies, with the stop rule."""
+    from exploration.anytime import ANYTIME_REPORT_FILES, StopRule, anytime_report, check_anytime_model, plot_anytime
+    from outputs import atomic_write_text, check_output_dir
+    from recognition.model_io import load_model
+    from vtac.cli import UsageError
+
+    if args.model is None:
+        raise UsageError("--anytime needs --model MODEL (the model to replay the sessions with)")
+    if args.source is not None or args.target is not None or args.cv is not None:
+        raise UsageError("--anytime replays recorded sessions with --model: leave out --source, --target and --cv")
+    if args.report is not None:
+        check_output_dir(args.report, list(ANYTIME_REPORT_FILES), overwrite=args.force)
+    recognizer = load_model(args.model)
+    check_anytime_model(recognizer, args.model)
+    report = anytime_report(recognizer, args.anytime, StopRule(args.stop_at, args.min_presses))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"anytime recognition over {report['sessions']} sessions, stop at p >= {args.stop_at} after at least "
+              f"{args.min_presses} presses")
+        for strategy, curve in report["strategies"].items():
+            if not curve.get("n"):
+                print(f"{strategy}: no labelled session")
+                continue
+            saved = curve.get("robot_seconds_saved")
+            print(f"{strategy:<7} decision {100 * curve['decision_accuracy']:.1f} % after {curve['mean_presses']:.1f} of "
+                  f"{curve['mean_planned']:.1f} presses ({100 * curve['mean_share']:.1f} %), full grid "
+                  f"{100 * curve['full_grid_accuracy']:.1f} %" + ("" if saved is None else f", {saved:.0f} s of robot time saved"))
+    if args.report is not None:
+        from pathlib import Path
+
+        out = Path(args.report)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "anytime.json", json.dumps(report, indent=1) + "\n", overwrite=args.force)
+        plot_anytime(report, out / "anytime.png", overwrite=args.force)
+        for name in ANYTIME_REPORT_FILES:
+            print(f"vtac evaluate: wrote {out / name}", file=sys.stderr)
+    return 0
