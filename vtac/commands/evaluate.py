@@ -187,9 +187,10 @@ def _run_anytime(args: argparse.Namespace) -> int:
                 print(f"{strategy}: no labelled session")
                 continue
             saved = curve.get("robot_seconds_saved")
+            saving = "" if saved is None else f", {saved:.0f} s of robot time saved"
             print(f"{strategy:<7} decision {100 * curve['decision_accuracy']:.1f} % after {curve['mean_presses']:.1f} of "
                   f"{curve['mean_planned']:.1f} presses ({100 * curve['mean_share']:.1f} %), full grid "
-                  f"{100 * curve['full_grid_accuracy']:.1f} %" + ("" if saved is None else f", {saved:.0f} s of robot time saved"))
+                  f"{100 * curve['full_grid_accuracy']:.1f} %{saving}")
     if args.report is not None:
         from pathlib import Path
 
