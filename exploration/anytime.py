@@ -102,14 +102,19 @@ class AnytimeRecognizer:
         The session's (its table filter and seed, its skin and grid for the cloud's geometry).
     rule : StopRule or None
         ``None`` records the posterior after every press and never stops early.
+    on_update : callable, optional
+        Called with every :class:`Posterior` as it is made.
     """
 
-    def __init__(self, recognizer: Any, config: SessionConfig, rule: StopRule | None) -> None:
+    def __init__(
+        self, recognizer: Any, config: SessionConfig, rule: StopRule | None, on_update: Any = None
+    ) -> None:
         from recognition.pipeline import pipeline_entry
 
         self.recognizer = recognizer
         self.config = config
         self.rule = rule
+        self.on_update = on_update  # called with each Posterior (a live view of the decision)
         self.descriptor = pipeline_entry(recognizer.config.type).make_descriptor(recognizer.config, "target")
         self.history: list[Posterior] = []
 
@@ -148,6 +153,8 @@ class AnytimeRecognizer:
         posterior = Posterior(vertex, presses, planned, label, confidence, unknown, rejected, decided,
                               1000.0 * (time.perf_counter() - started), probabilities)
         self.history.append(posterior)
+        if self.on_update is not None:
+            self.on_update(posterior)
         return posterior
 
 

@@ -82,6 +82,11 @@ class DemoSettings:
     catalog: tuple[str, ...] | None = None  # objects learnt (seen and touched); None: the 15 built-ins
     dimension: int = 27  # subspace dimension of both GFK transfers (the seed's d)
     cache: Path | None = None  # descriptor cache root (recognition.cache); None: describe every cloud anew
+    #: anytime recognition of the live sessions: stop once the answer's top class reaches this probability
+    #: (docs/anytime.md); None presses the whole grid, as the seed does (``vtac demo --full-grid``)
+    stop_at: float | None = 0.9
+    min_presses: int = 3
+    strategy: str = "active"  # press order of the live sessions: "grid" (serpentine) or "active" (coarse to fine)
 
     def catalog_names(self) -> list[str]:
         from drivers.sim.objects import builtin_object_names
@@ -98,6 +103,8 @@ class DemoSettings:
         quick: bool = False,
         seed: int = 0,
         workers: int | None = None,
+        stop_at: float | None = 0.9,
+        strategy: str = "active",
     ) -> DemoSettings:
         from recognition.cache import default_cache_dir
 
@@ -119,11 +126,13 @@ class DemoSettings:
                 cv_folds=4,
                 dimension=10,  # GFK needs d + 1 target clouds: 15 here
                 cache=cache,
+                stop_at=stop_at,
+                strategy=strategy,
             )
         # The unlabelled touches use a 3 cm grid (the 5 cm skin still overlaps itself between vertices; about
         # a ninth of the presses of the seed's 1 cm); the live session, the one recognised, uses the seed's 1 cm.
         return cls(tuple(objects), Path(output), seed, views=40, poses=2, touches=2, step=0.01, training_step=0.03,
-                   workers=workers, cache=cache)
+                   workers=workers, cache=cache, stop_at=stop_at, strategy=strategy)
 
 
 def resolve_objects(choice: str, seed: int) -> tuple[str, ...]:
@@ -301,23 +310,37 @@ def _capture_job(
             "cpu_seconds": {"camera": cpu_captured - cpu_started, "descriptors": _cpu_seconds() - cpu_captured}}
 
 
-def session_config(name: str, pose: tuple[float, float, float], seed: int, step: float) -> SessionConfig:
-    return SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(grid__step=step)
+def session_config(
+    name: str, pose: tuple[float, float, float], seed: int, step: float, order: str = "serpentine"
+) -> SessionConfig:
+    return SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(grid__step=step, grid__order=order)
 
 
 def _explore_job(
     name: str, pose: tuple[float, float, float], seed: int, step: float, directory: str, dimension: int,
-    model_step: float,
+    model_step: float, anytime: tuple[str, float, int, str] | None = None,
 ) -> dict[str, Any]:
     """Explore one object (simulated arm and skin through the real drivers) on a ``step`` grid, describe the cloud as a
-    target cloud with its session's geometry (touch-bridge's descriptor as the models of ``model_step`` take it)."""
+    target cloud with its session's geometry (touch-bridge's descriptor as the models of ``model_step`` take it).
+
+    ``anytime`` (model file, stop probability, minimum presses, strategy): a live session recognised as it goes,
+    stopped by the rule (``exploration.anytime``)."""
     from exploration.devices import simulated_devices
     from exploration.session import run_session
 
     started, cpu_started = time.monotonic(), _cpu_seconds()
-    config = session_config(name, pose, seed, step)
+    recognizer = None
+    if anytime is not None:
+        from exploration.grid import STRATEGY_ORDERS
+        from recognition.model_io import load_model
+
+        recognizer = load_model(anytime[0])
+        config = session_config(name, pose, seed, step, STRATEGY_ORDERS[anytime[3]])
+    else:
+        config = session_config(name, pose, seed, step)
+    runner = _anytime_runner(recognizer, config, anytime[1:3] if anytime else None)
     with simulated_devices(name, pose, seed=seed) as devices:
-        result = run_session(config, devices, directory)
+        result = run_session(config, devices, directory, anytime=runner)
     if result.abort is not None:
         raise ExplorationError(f"exploration of {name} aborted: {result.abort}")
     if len(result.cloud_points) == 0:
@@ -326,8 +349,19 @@ def _explore_job(
     features = describe_clouds([result.cloud_points], "target", dimension, step=model_step, geometries=[result.geometry])
     return {**result.summary(), "name": name, "cloud_points": result.cloud_points, "geometry": result.geometry,
             "features": {key: value[0] for key, value in features.items()},
+            "posteriors": [p.to_dict() for p in result.posteriors], "completed": result.completed,
             "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored},
             "cpu_seconds": {"arm + skin": cpu_explored - cpu_started, "descriptors": _cpu_seconds() - cpu_explored}}
+
+
+def _anytime_runner(recognizer: Any, config: SessionConfig, rule: tuple[float, int] | None,
+                    on_update: Callable[[Any], None] | None = None) -> Any:
+    """The anytime recognizer of a live session (None without a model or a rule)."""
+    if recognizer is None or rule is None:
+        return None
+    from exploration.anytime import AnytimeRecognizer, StopRule
+
+    return AnytimeRecognizer(recognizer, config, StopRule(rule[0], rule[1]), on_update=on_update)
 
 
 def grid_vertices(name: str, yaw: float, step: float) -> int:
@@ -431,6 +465,19 @@ class LiveResult:
     sim_duration_s: float | None
     predictions: dict[str, dict[str, Any]]  # model name -> {"label", "score", "scores"}
     geometry: Any = None  # recognition.geometry.CloudGeometry of the live cloud (its session's)
+    presses: int | None = None  # presses made (fewer than ``vertices`` after an early stop)
+    posteriors: list[dict[str, Any]] = field(default_factory=list)  # the answer's posterior after every press
+
+    @property
+    def stopped_early(self) -> bool:
+        return self.presses is not None and self.presses < self.vertices
+
+    @property
+    def robot_seconds_saved(self) -> float | None:
+        """Arm time the early stop saved: the presses not made, at this session's mean time per press (s)."""
+        if not self.stopped_early or not self.sim_duration_s or not self.presses:
+            return None
+        return self.sim_duration_s / self.presses * (self.vertices - self.presses)
 
 
 @dataclass
@@ -484,14 +531,19 @@ class Demo:
     live_view
         ``live_view(skin, beta)`` returns a context manager with an ``update(progress)``
         method (e.g. :class:`exploration.view.LiveView`), or None for no view.
+    posterior
+        Called with the answer's :class:`exploration.anytime.Posterior` after every press of a live
+        session explored in this process (one object), to show it as the presses go.
     """
 
     def __init__(
-        self, settings: DemoSettings, step: StepCallback | None = None, live_view: Callable[[Any, float], Any] | None = None
+        self, settings: DemoSettings, step: StepCallback | None = None, live_view: Callable[[Any, float], Any] | None = None,
+        posterior: Callable[[Any], None] | None = None,
     ) -> None:
         self.settings = settings
         self._step = step or (lambda description, done, total: None)
         self._live_view = live_view
+        self._on_posterior = posterior
         self.work: dict[str, float] = {}
         self.cpu: dict[str, float] = {}
         self.sessions: list[dict[str, Any]] = []
@@ -585,6 +637,8 @@ class Demo:
             uses_target = pipeline_entry(config.type).uses_target
             recognizer = fit_recognizer(config, X_source[config.descriptor], y_source,
                                         X_target[config.descriptor] if uses_target else None)
+            if name == PRIMARY_MODEL and s.stop_at is not None:
+                recognizer.calibrate(self._partial_set(visual, config))
             models[name] = as_modal(recognizer) if name == "tl-cmr-plus" else recognizer
             save_model(recognizer, directory / f"{name}.npz")
         self._step(STEP_TRAINING, 1, 3)
@@ -611,6 +665,22 @@ class Demo:
         self._step(STEP_TRAINING, 3, 3)
         return Trained(models, table, plus, monomodal, bridge)
 
+    @staticmethod
+    def _partial_set(visual: Dataset, config: Any) -> Any:
+        """The first presses of every visual cloud's virtual exploration, for the answer's anytime posterior.
+
+        One prefix per strategy and cloud (``vtac train`` draws three): the demo's visual dataset is large
+        enough, and its training stays within its time budget. Clouds in :meth:`Dataset.matrices` order.
+        """
+        from recognition.anytime import partial_descriptors
+        from recognition.pipeline import pipeline_entry
+
+        clouds = [c for label in visual.clouds for c in visual.clouds[label]]
+        labels = [label for label in visual.clouds for _ in visual.clouds[label]]
+        geometries = [g for label in visual.clouds for g in visual.geometries.get(label, [None] * len(visual.clouds[label]))]
+        descriptor = pipeline_entry(config.type).make_descriptor(config, "source")
+        return partial_descriptors(descriptor, clouds, labels, geometries, count=1)
+
     # -- 3. live sessions
     def live(self, models: Mapping[str, Any]) -> list[LiveResult]:
         """Explore the chosen objects at new poses and recognise them with every model.
@@ -622,26 +692,35 @@ class Demo:
 
         from drivers.sim.objects import builtin_object_names
         from exploration.devices import simulated_devices
+        from exploration.grid import STRATEGY_ORDERS
         from exploration.session import run_session
 
         s = self.settings
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
+        anytime = None
+        if s.stop_at is not None:
+            anytime = (str(s.output / "models" / f"{PRIMARY_MODEL}.npz"), s.stop_at, s.min_presses, s.strategy)
         jobs = []
         for name in s.objects:
             pose = random_pose((s.seed, numbers[name], 99))
             seed = s.seed * 1000 + numbers[name] * 10 + 9
             jobs.append(_Job(STEP_LIVE, (name,), _explore_job,
-                             (name, pose, seed, s.step, str(s.output / "sessions" / "live" / name), s.dimension, s.step)))
+                             (name, pose, seed, s.step, str(s.output / "sessions" / "live" / name), s.dimension, s.step,
+                              anytime)))
         summaries: dict[str, dict[str, Any]] = {}
         if len(jobs) == 1:
-            name, pose, seed, step, directory, _, model_step = jobs[0].args
+            name, pose, seed, step, directory, _, model_step, _ = jobs[0].args
             self._step(f"live: exploring {name}", 0, 1)
             started = time.monotonic()
-            config = session_config(name, pose, seed, step)
+            order = STRATEGY_ORDERS[s.strategy] if s.stop_at is not None else "serpentine"
+            config = session_config(name, pose, seed, step, order)
+            rule = (s.stop_at, s.min_presses) if s.stop_at is not None else None
+            runner = _anytime_runner(models[PRIMARY_MODEL], config, rule, self._on_posterior)
             with simulated_devices(name, pose, seed=seed) as devices:
                 view = self._live_view(devices.skin, config.press.beta) if self._live_view else nullcontext()
                 with view as shown:
-                    result = run_session(config, devices, directory, progress=getattr(shown, "update", None))
+                    result = run_session(config, devices, directory, progress=getattr(shown, "update", None),
+                                         anytime=runner)
             if result.abort is not None:
                 raise ExplorationError(f"the live exploration of {name} aborted: {result.abort}")
             if len(result.cloud_points) == 0:
@@ -651,6 +730,7 @@ class Demo:
                                        geometries=[result.geometry])
             summaries[name] = {**result.summary(), "cloud_points": result.cloud_points, "geometry": result.geometry,
                                "features": {key: value[0] for key, value in features.items()},
+                               "posteriors": [p.to_dict() for p in result.posteriors], "completed": result.completed,
                                "seconds": {"arm + skin": explored - started, "descriptors": time.monotonic() - explored}}
             self._step(f"live: exploring {name}", 1, 1)
         else:
@@ -663,9 +743,17 @@ class Demo:
         for name in s.objects:
             summary = summaries[name]
             pose = random_pose((s.seed, numbers[name], 99))
+            predictions = _predictions(models, summary["features"])
+            posteriors = summary.get("posteriors") or []
+            decided = next((p for p in posteriors if p.get("decided")), None)
+            if decided is not None:
+                # The answer is the anytime decision; every model recognised the same cloud, the presses made.
+                label = "unknown" if decided["rejected"] else decided["label"]
+                predictions[PRIMARY_MODEL] = {**predictions[PRIMARY_MODEL], "label": label,
+                                              "confidence": decided["confidence"], "unknown": decided["unknown"]}
             results.append(LiveResult(name, pose, summary["cloud_points"], s.output / "sessions" / "live" / name,
                                       summary["vertices"], summary["duration_s"], summary["sim_duration_s"],
-                                      _predictions(models, summary["features"]), summary["geometry"]))
+                                      predictions, summary["geometry"], summary.get("completed"), posteriors))
         return results
 
     def run(self) -> DemoResult:

@@ -171,6 +171,55 @@ def _confusion_cells(result: DemoResult) -> dict[str, Any]:
     return {name: cell for name, cell in cells.items() if cell is not None}
 
 
+def anytime_lines(result: DemoResult) -> list[str]:
+    """The report's anytime section: presses made against planned, the decision, the robot time saved."""
+    from exploration.demo import PRIMARY_MODEL
+
+    s = result.settings
+    if s.stop_at is None:
+        return ["## Anytime recognition", "", "Off (`--full-grid`): every live session pressed its whole grid."]
+    lines = [
+        "## Anytime recognition",
+        "",
+        f"Live sessions stop as soon as {PRIMARY_MODEL}'s calibrated posterior gives its top class a probability of "
+        f"{s.stop_at} after at least {s.min_presses} presses ({s.strategy} order; docs/anytime.md).",
+        "",
+        "| object | decision | probability | presses | planned | robot time saved (s) |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in result.live:
+        p = r.predictions[PRIMARY_MODEL]
+        confidence = p.get("confidence")
+        saved = r.robot_seconds_saved
+        lines.append(f"| {r.truth} | {_mark(p['label'], r.truth)} | {'-' if confidence is None else f'{confidence:.2f}'} | "
+                     f"{r.presses} | {r.vertices} | {'-' if saved is None else f'{saved:.0f}'} |")
+    return lines
+
+
+def plot_posterior(live: Any, path: Path) -> Path:
+    """The answer's probability of its top class and of the true class after every press of a live session."""
+    plt = _pyplot()
+    presses = [p["presses"] for p in live.posteriors]
+    top = [p["confidence"] if p["confidence"] is not None else 0.0 for p in live.posteriors]
+    truth = [p["probabilities"].get(live.truth, 0.0) if p["probabilities"] else 0.0 for p in live.posteriors]
+    figure, axes = plt.subplots(figsize=(6.4, 3.6))
+    axes.plot(presses, top, label="top class")
+    axes.plot(presses, truth, label=f"{live.truth} (the truth)", linestyle="--")
+    decided = [p["presses"] for p in live.posteriors if p["decided"]]
+    if decided:
+        axes.axvline(decided[0], color="grey", linestyle=":", label=f"decision after {decided[0]} presses")
+    axes.set_xlabel(f"presses (of {live.vertices} planned)")
+    axes.set_ylabel("probability")
+    axes.set_ylim(0, 1.02)
+    axes.legend(fontsize=8, loc="lower right")
+    axes.set_title(f"{live.truth}: the posterior as the presses go", fontsize=10)
+    figure.tight_layout()
+    with atomic_output(path, overwrite=True) as tmp:
+        figure.savefig(tmp, dpi=100, format="png")
+    plt.close(figure)
+    return path
+
+
 def write_report(result: DemoResult) -> Path:
     """Write ``summary.md``, ``summary.html``, ``summary.json`` and the PNGs into the demo's directory."""
     from exploration.demo import MODELS, PRIMARY_MODEL
@@ -208,6 +257,9 @@ def write_report(result: DemoResult) -> Path:
                                f"{title}\non {cell.n_scored} tactile clouds: {100 * cell.accuracy:.1f} %").name,
             ))
 
+    for r in result.live:
+        if r.posteriors:
+            images.append((f"Anytime recognition of {r.truth}", plot_posterior(r, figures / f"anytime-{r.truth}.png").name))
     rows = comparison_rows(result)
     s = result.settings
     n_visual = sum(len(v) for v in result.visual.values())
@@ -268,6 +320,7 @@ def write_report(result: DemoResult) -> Path:
             + "".join(f"{_mark(o['label'], r.truth)} | " for o in others)
             + f"{r.vertices} | {r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
         )
+    md += ["", *anytime_lines(result)]
     md += [
         "",
         "## Timings",
@@ -344,6 +397,10 @@ def write_report(result: DemoResult) -> Path:
                 "pose": list(r.pose),
                 "session": str(r.session),
                 "vertices": r.vertices,
+                "presses": r.presses,
+                "stopped_early": r.stopped_early,
+                "robot_seconds_saved": r.robot_seconds_saved,
+                "posteriors": r.posteriors,
                 "duration_s": r.duration_s,
                 **{m: {"label": p["label"], "score": p["score"]} for m, p in r.predictions.items()},
             }

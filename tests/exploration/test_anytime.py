@@ -164,3 +164,33 @@ def test_no_decision_before_the_minimum_of_presses(model: Path, tmp_path: Path) 
             decided_at = posterior.presses
             break
     assert decided_at == 5
+
+
+def test_evaluate_anytime_replays_sessions_in_both_orders(model: Path, tmp_path: Path, capsys: Capture) -> None:
+    sessions = tmp_path / "sessions"
+    for obj in ("slim_box", "post"):
+        code, _ = _explore(sessions / obj / "1", model, obj=f"shapes-b/{obj}")
+        assert code == 0
+    capsys.readouterr()
+    report = tmp_path / "report"
+    argv = ["evaluate", "--anytime", str(sessions), "--model", str(model), "--stop-at", "0.8", "--report", str(report)]
+    assert main([*argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["sessions"] == 2 and out["rule"] == {"stop_at": 0.8, "min_presses": MIN_PRESSES}
+    for strategy in ("grid", "active"):
+        curve = out["strategies"][strategy]
+        assert curve["n"] == 2 and {s["truth"] for s in curve["sessions"]} == {"slim_box", "post"}  # from the layout
+        planned = max(s["planned"] for s in curve["sessions"])
+        assert curve["presses"] == list(range(1, planned + 1))
+        assert all(0.0 <= a <= 1.0 for a in curve["accuracy"])
+        # Once every grid is done the curve is the full grid's accuracy.
+        assert curve["accuracy"][-1] == curve["full_grid_accuracy"]
+        assert all(s["presses"] <= s["planned"] for s in curve["sessions"])
+        assert curve["robot_seconds_saved"] >= 0.0
+    assert (report / "anytime.json").is_file() and (report / "anytime.png").read_bytes()[:4] == b"\x89PNG"
+    before = (report / "anytime.json").read_bytes()
+    assert main(argv) == 2  # an existing report is refused without --force, and left as it was
+    assert (report / "anytime.json").read_bytes() == before
+    assert "--force" in capsys.readouterr().err
+    assert main(["evaluate", "--anytime", str(sessions)]) == 2
+    assert "--model" in capsys.readouterr().err

@@ -204,3 +204,30 @@ def test_a_calibrated_file_with_tampered_partial_explorations_is_refused(guard_m
     np.savez(tmp_path / "cut.npz", **arrays)
     with pytest.raises(ModelError, match="without partial_groups"):
         load_model(tmp_path / "cut.npz")
+
+
+def test_evaluate_reports_the_calibration_error_and_the_open_set(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from vtac.cli import main
+
+    classes = sorted(p.name for p in (GUARD / "visual").iterdir() if p.is_dir())
+    withheld = classes[:3]
+    source = tmp_path / "visual"
+    source.mkdir()
+    for name in classes[3:]:
+        (source / name).symlink_to(GUARD / "visual" / name)
+    assert main(["evaluate", "--source", str(source), "--target", str(GUARD / "tactile"), "--json", "--no-cache",
+                 "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert 0.0 <= out["calibration"]["ece"] <= 1.0
+    open_set = out["open_set"]
+    assert open_set["unknown_labels"] == withheld and open_set["n_unknown"] == 3 and open_set["n_known"] == 9
+    assert 0.5 < open_set["auroc"] <= 1.0
+    # Rejecting a known object is an error: the known accuracy cannot exceed the closed-set accuracy.
+    assert open_set["known_accuracy"] <= out["results"][0]["accuracy"] + 1e-12
+    assert 0.0 <= open_set["unknown_rejected"] <= 1.0
+    assert main(["evaluate", "--source", str(GUARD / "visual"), "--target", str(GUARD / "tactile"), "--json", "--no-cache",
+                 "--quiet"]) == 0
+    closed = json.loads(capsys.readouterr().out)
+    assert "open_set" not in closed and "calibration" in closed

@@ -26,6 +26,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--workers", type=argtypes.positive_int, default=None, metavar="N", help="processes (default: all cores)")
     parser.add_argument("-o", "--output", default=None, metavar="DIR",
                         help="report directory, new or empty (default ./vtac-demo/YYYYmmdd-HHMMSS)")
+    parser.add_argument("--full-grid", action="store_true",
+                        help="press the whole grid and recognise after it, as the seed does (default: stop as soon as "
+                        "the answer reaches --stop-at)")
+    parser.add_argument("--stop-at", type=argtypes.probability, default=0.9, metavar="P",
+                        help="live sessions stop once the answer's top class reaches probability P (default 0.9)")
+    parser.add_argument("--strategy", choices=("grid", "active"), default="active",
+                        help="press order of the live sessions (default active: coarse to fine)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.add_argument("--force", action="store_true",
                         help="write into a non-empty DIR, replacing its report files (never a recorded session)")
@@ -99,11 +106,22 @@ def run(args: argparse.Namespace) -> int:
         if recorded is not None:
             raise UsageError(f"{output}: holds the recorded session {recorded}, which is never replaced; choose another -o DIR")
     objects = resolve_objects(args.object, args.seed)
-    settings = DemoSettings.defaults(objects, output, quick=args.quick, seed=args.seed, workers=args.workers)
+    settings = DemoSettings.defaults(objects, output, quick=args.quick, seed=args.seed, workers=args.workers,
+                                     stop_at=None if args.full_grid else args.stop_at, strategy=args.strategy)
     steps = _Steps(enabled=sys.stderr.isatty() and not args.json)
     live_view = None if args.json else (lambda skin, beta: LiveView(skin, beta))
+
+    def show(posterior: Any) -> None:
+        """The answer's posterior after each press, one line on stderr."""
+        if posterior.label is None:
+            text = "nothing to recognise yet"
+        else:
+            text = f"{posterior.decision} p {posterior.confidence:.2f}, P(unknown) {posterior.unknown:.2f}"
+        stop = "  -> stop" if posterior.decided else ""
+        print(f"press {posterior.presses:>3}/{posterior.planned}: {text}{stop}", file=sys.stderr, flush=True)
+
     try:
-        result = Demo(settings, step=steps, live_view=live_view).run()
+        result = Demo(settings, step=steps, live_view=live_view, posterior=None if args.json else show).run()
     finally:
         steps.stop()
     if args.json:
@@ -116,6 +134,12 @@ def run(args: argparse.Namespace) -> int:
         others = ", ".join(f"{MODEL_TITLES[m]}: {r.predictions[m]['label']}" for m in MODELS if m != PRIMARY_MODEL)
         print(f"touched {r.truth:<14} recognised {p['label']:<14} (score {p['score']:.3f}, {verdict}; {PRIMARY_MODEL})"
               f"   {others}", file=out)
+        if r.presses is not None and r.posteriors:
+            saved = r.robot_seconds_saved
+            when = f"stopped early, {saved:.0f} s of robot time saved" if saved is not None else "full grid"
+            confidence = p.get("confidence")
+            print(f"        {r.presses} of {r.vertices} presses ({when})"
+                  + ("" if confidence is None else f", p {confidence:.2f}"), file=out)
     print("", file=out)
     for row in comparison_rows(result):
         ours_text = "-" if row.ours is None else f"{100 * row.ours:5.1f} %"
