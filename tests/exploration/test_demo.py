@@ -204,6 +204,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
         cv_folds=2,
         catalog=catalog,
         dimension=4,
+        stop_at=None,  # the seed's behaviour (vtac demo --full-grid): every model on the whole live cloud
     )
     steps: list[tuple[str, int, int]] = []
     result = Demo(settings, step=lambda d, done, total: steps.append((d, done, total))).run()
@@ -311,6 +312,39 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     for model in MODELS:
         assert (tmp_path / "demo" / "models" / f"{model}.npz").is_file()
     assert (tmp_path / "demo" / "sessions" / "live" / "small_tape" / "session.mcap").is_file()
+
+
+def test_demo_recognises_live_with_an_early_stop(tmp_path: Path) -> None:
+    from exploration.recording import RECOGNITION
+    from exploration.session import read_recorded_session
+    from recognition.model_io import load_model
+
+    catalog = ("allen_key", "small_tape", "ruler")
+    settings = DemoSettings(objects=("ruler",), output=tmp_path / "demo", seed=1, views=4, poses=2, touches=2, step=0.02,
+                            training_step=0.03, workers=2, cv_folds=2, catalog=catalog, dimension=4, stop_at=0.6)
+    shown: list = []
+    result = Demo(settings, posterior=shown.append).run()
+    [live] = result.live
+    assert load_model(tmp_path / "demo" / "models" / "touch-bridge-gfk.npz").has_anytime
+    recorded = read_recorded_session(live.session)
+    records = recorded.logs[0].topic(RECOGNITION)
+    # One posterior per press, shown as it came and recorded in the session; the live grid is the active order.
+    assert len(records) == len(shown) == len(live.posteriors) == live.presses == recorded.completed
+    assert [p.presses for p in shown] == [r["presses"] for r in records]
+    assert recorded.config.grid.order == "active" and live.vertices == len(recorded.plan)
+    decided = [r for r in records if r["decided"]]
+    answer = live.predictions["touch-bridge-gfk"]
+    if decided:
+        assert live.stopped_early and decided[-1] is records[-1] and records[-1]["confidence"] >= 0.6
+        assert answer["label"] == ("unknown" if decided[0]["rejected"] else decided[0]["label"])
+        assert live.robot_seconds_saved is not None and live.robot_seconds_saved > 0
+    else:
+        assert live.presses == live.vertices and live.robot_seconds_saved is None
+    md = (tmp_path / "demo" / "summary.md").read_text()
+    assert "## Anytime recognition" in md and f"| ruler | {answer['label']}" in md.replace("**", "")
+    assert (tmp_path / "demo" / "figures" / "anytime-ruler.png").read_bytes().startswith(b"\x89PNG")
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert summary["live"][0]["presses"] == live.presses and len(summary["live"][0]["posteriors"]) == live.presses
 
 
 def _vtac(*args: str) -> subprocess.CompletedProcess[str]:

@@ -110,9 +110,9 @@ def run(args: argparse.Namespace) -> int:
         best = evaluation.best()
         if one_pipeline:
             print(best.summary())
-            print(f"({evaluation.bootstrap['resamples']} bootstrap resamples over the scored clouds, seed {args.seed})")
             if evaluation.confidence_text():
                 print(evaluation.confidence_text())
+            print(f"({evaluation.bootstrap['resamples']} bootstrap resamples over the scored clouds, seed {args.seed})")
         else:
             print(evaluation.table())
             print(f"best: {best.descriptor} + {best.transfer} + {best.classifier}: {100 * best.accuracy:.1f} % "
