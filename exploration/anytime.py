@@ -142,7 +142,13 @@ class AnytimeRecognizer:
         except DescriptorError:
             features = None  # too few distinct places felt yet: nothing to name
         if features is not None:
-            result = self.recognizer.posterior(features[None, :], min(presses / max(planned, 1), 1.0))
+            from recognition.anytime import planned_area
+
+            # What the cell knows before it presses: the planned grid's size (the object's box), and its order.
+            result = self.recognizer.posterior(
+                features[None, :], min(presses / max(planned, 1), 1.0), planned_area(planned, self.config.grid.step),
+                "active" if self.config.grid.order == "active" else "grid",
+            )
             row = result.probabilities[0]
             top = int(np.argmax(row))
             label = self.recognizer.classes[top]

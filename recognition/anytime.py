@@ -90,16 +90,31 @@ class PartialSet:
     groups : (n,) int array
         Index of the visual cloud (rows of one cloud are not independent).
     fraction : (n,) float array
-        Presses made over presses planned, in (0, 1].
+        Presses made over presses planned, in (0, 1).
+    area : (n,) float array
+        The planned grid's area (vertices x step^2, m^2): what the cell knows of the object's size before
+        it presses, the same for the real grid (:func:`planned_area`).
+    strategy : (n,) int array
+        Index into :data:`STRATEGIES` of the order the presses were cut in.
+    cloud_area : (n_clouds,) float array
+        Each visual cloud's planned grid area (NaN where it could not be explored): the full explorations'.
     """
 
     X: np.ndarray
     y: np.ndarray
     groups: np.ndarray
     fraction: np.ndarray
+    area: np.ndarray
+    strategy: np.ndarray
+    cloud_area: np.ndarray
 
     def __len__(self) -> int:
         return len(self.y)
+
+
+def planned_area(vertices: int, step: float) -> float:
+    """The area a grid of ``vertices`` vertices ``step`` apart covers (m^2): the object's box as the plan saw it."""
+    return float(vertices) * step * step
 
 
 def prefix_lengths(n_vertices: int, rng: np.random.Generator, count: int = PREFIXES_PER_ORDER) -> list[int]:
@@ -143,7 +158,11 @@ def partial_descriptors(
     y: list[str] = []
     groups: list[int] = []
     fraction: list[float] = []
+    area: list[float] = []
+    strategies: list[int] = []
+    cloud_area = np.full(len(clouds), np.nan)
     geometries = list(geometries) if geometries is not None else [None] * len(clouds)
+    step = float(getattr(descriptor, "grid_step", 0.01))
     for index, (cloud, label, geometry) in enumerate(zip(clouds, labels, geometries, strict=True)):
         try:
             presses = descriptor.presses(cloud, geometry)
@@ -151,7 +170,8 @@ def partial_descriptors(
             continue
         rows, cols = grid_indices(presses.shape)
         n = len(rows)
-        for strategy in STRATEGIES:
+        cloud_area[index] = planned_area(n, step)
+        for code, strategy in enumerate(STRATEGIES):
             order = press_order(rows, cols, strategy)
             rank = np.empty(n, dtype=np.int64)
             rank[order] = np.arange(n)
@@ -165,10 +185,15 @@ def partial_descriptors(
                 y.append(str(label))
                 groups.append(index)
                 fraction.append(k / n)
+                area.append(cloud_area[index])
+                strategies.append(code)
     dim = int(getattr(descriptor, "dim", 0))
     return PartialSet(
         np.asarray(X, dtype=np.float64).reshape(-1, dim) if X else np.zeros((0, dim)),
         np.asarray(y, dtype=str),
         np.asarray(groups, dtype=np.int64),
         np.asarray(fraction, dtype=np.float64),
+        np.asarray(area, dtype=np.float64),
+        np.asarray(strategies, dtype=np.int64),
+        cloud_area,
     )

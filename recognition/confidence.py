@@ -118,8 +118,8 @@ def _temperature_nll(params: np.ndarray, scores: np.ndarray, truth: np.ndarray, 
 
 def fit_temperature(scores: np.ndarray, truth: np.ndarray, fraction: np.ndarray | None = None) -> np.ndarray:
     """``log T`` parameters minimising the NLL of held-out ``scores``: ``[a]``, or ``[a, b]`` with ``fraction``."""
+    start = np.zeros(1 if fraction is None else 2)
     fraction = np.ones(len(truth)) if fraction is None else np.asarray(fraction, dtype=np.float64)
-    start = np.zeros(2 if not np.all(fraction == 1.0) else 1)
     result = minimize(_temperature_nll, start, args=(scores, truth, fraction), method="L-BFGS-B",
                       bounds=[(-6.0, 6.0)] * len(start))
     return np.asarray(result.x, dtype=np.float64)
@@ -146,7 +146,7 @@ class ConfidenceModel:
     classes_ : array of class names
     log_temperature_ : (1,) array, of the full explorations' probabilities
     anytime_classifier_ : the classifier of partial and full explorations (None without partial rows)
-    anytime_log_temperature_ : (2,) array, ``[a, b]`` of ``T(f)``
+    anytime_log_temperature_ : (2, 2) array, ``[a, b]`` of ``T(f)`` for each press order
     unknown_model_ : LogisticRegression of ``P(unknown)``; ``threshold_`` its rejection threshold
     """
 
@@ -156,7 +156,7 @@ class ConfidenceModel:
 
     def fit(
         self, feature_model: object, X: np.ndarray, y: np.ndarray, groups: np.ndarray, fraction: np.ndarray,
-        X_target: np.ndarray | None = None,
+        X_target: np.ndarray | None = None, area: np.ndarray | None = None, strategy: np.ndarray | None = None,
     ) -> ConfidenceModel:
         """Fit on source descriptors: ``fraction == 1`` rows are full explorations (the feature model's training set).
 
@@ -170,6 +170,12 @@ class ConfidenceModel:
             The unlabelled target descriptors the transfer was fitted on: the median of their distances to the
             library over the median of the known visual rows' is the domain's distance scale (tactile descriptors
             sit farther from the visual library than visual ones do, known objects included).
+        area, strategy : (n,) arrays, optional
+            Each row's planned grid area (m^2; NaN: unknown, the row is left out of the anytime classifier) and
+            press order (index into :data:`recognition.anytime.STRATEGIES`, -1 for a full exploration, which
+            every order ends in). With partial rows, the anytime classifier sees the share pressed and the
+            planned area beside the mapped descriptor (the first rows of a large object feel like a small
+            object, whose grid is smaller), and each order gets its own ``T(f)``.
         """
         X, y = np.asarray(X, dtype=np.float64), np.asarray(y).astype(str)
         groups, fraction = np.asarray(groups, dtype=np.int64), np.asarray(fraction, dtype=np.float64)
@@ -185,11 +191,22 @@ class ConfidenceModel:
             held = self._held_out_scores(base, Z[full], y[full], groups[full])
             self.log_temperature_ = fit_temperature(held, truth[full])
             self.anytime_classifier_ = None
-            self.anytime_log_temperature_ = self.log_temperature_
-            if not full.all():
-                self.anytime_classifier_ = clone(base).fit(Z, y)
-                held_any = self._held_out_scores(base, Z, y, groups)
-                self.anytime_log_temperature_ = fit_temperature(held_any, truth, fraction)
+            self.anytime_log_temperature_ = np.tile(np.r_[self.log_temperature_, 0.0], (2, 1))
+            if not full.all() and area is not None and strategy is not None:
+                area, strategy = np.asarray(area, dtype=np.float64), np.asarray(strategy, dtype=np.int64)
+                known = np.isfinite(area)
+                context = np.column_stack([fraction, np.log(np.where(known, area, 1.0))])
+                self.context_mean_ = context[known].mean(axis=0)
+                scale = context[known].std(axis=0)
+                self.context_scale_ = np.where(scale > 0, scale, 1.0)
+                Zc = np.hstack([Z, self._context(fraction, np.where(known, area, 1.0))])[known]
+                yk, gk, tk, fk, sk = y[known], groups[known], truth[known], fraction[known], strategy[known]
+                self.anytime_classifier_ = clone(base).fit(Zc, yk)
+                held_any = self._held_out_scores(base, Zc, yk, gk)
+                self.anytime_log_temperature_ = np.vstack([
+                    fit_temperature(held_any[rows], tk[rows], fk[rows])
+                    for rows in ((sk == code) | (sk < 0) for code in range(2))  # a full exploration ends either order
+                ])
             self._fit_unknown(Z, truth, groups, fraction)
             self.distance_scale_ = 1.0
             if X_target is not None and len(X_target):
@@ -257,6 +274,11 @@ class ConfidenceModel:
         self.known_median_ = float(np.median(known[full_known])) if full_known.any() else float(np.median(known[keep_known]))
         self.library_ = np.ascontiguousarray(Z)
 
+    def _context(self, fraction: np.ndarray, area: np.ndarray) -> np.ndarray:
+        """The anytime classifier's columns beside the mapped descriptor: share pressed and log planned area, z-scored."""
+        context = np.column_stack([np.asarray(fraction, dtype=np.float64), np.log(np.asarray(area, dtype=np.float64))])
+        return np.asarray((context - self.context_mean_) / self.context_scale_)
+
     @staticmethod
     def _unknown_features(distance: np.ndarray, fraction: np.ndarray) -> np.ndarray:
         log_d = np.log(np.maximum(distance, 1e-6))
@@ -289,19 +311,23 @@ class ConfidenceModel:
         return np.asarray(self.unknown_model_.predict_proba(self._unknown_features(distance, fraction))[:, 1])
 
     def predict(self, feature_model: object, X: np.ndarray, fraction: np.ndarray | float = 1.0, *,
-                anytime: bool = False) -> Confidence:
+                anytime: bool = False, area: float | None = None, strategy: int = 0) -> Confidence:
         """Calibrated probabilities and the unknown score of target descriptors ``X``.
 
         ``anytime`` uses the classifier of partial explorations (the posterior after some presses,
-        ``fraction`` of the grid); otherwise the feature model's own classifier and its temperature.
+        ``fraction`` of the grid, planned over ``area`` m^2, pressed in order ``strategy``); otherwise the
+        feature model's own classifier and its temperature.
         """
         X = np.asarray(X, dtype=np.float64)
         fraction = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (len(X),)).copy()
         with single_threaded_blas():
             Z = feature_model.map_target(X)  # type: ignore[attr-defined]
             if anytime and self.anytime_classifier_ is not None:
-                scores = class_scores(self.anytime_classifier_, Z)
-                log_t = _log_temperature(self.anytime_log_temperature_, fraction)
+                if area is None or not area > 0:
+                    raise PipelineConfigError("the anytime posterior needs the planned grid's area (m^2)")
+                Zc = np.hstack([Z, self._context(fraction, np.full(len(X), float(area)))])
+                scores = class_scores(self.anytime_classifier_, Zc)
+                log_t = _log_temperature(self.anytime_log_temperature_[int(strategy)], fraction)
             else:
                 scores = class_scores(feature_model.classifier_, Z)  # type: ignore[attr-defined]
                 log_t = _log_temperature(self.log_temperature_, np.ones(len(X)))

@@ -99,16 +99,18 @@ def save_model(recognizer: Recognizer, path: str | os.PathLike[str], *, overwrit
     return path
 
 
-_PARTIAL = ("partial_X", "partial_y", "partial_groups", "partial_fraction", "check_probabilities", "check_posterior")
+_PARTIAL = ("partial_X", "partial_y", "partial_groups", "partial_fraction", "partial_area", "partial_strategy",
+            "partial_cloud_area", "check_probabilities", "check_posterior")
 #: the share of the grid pressed the probes' anytime posterior is checked at
 _CHECK_FRACTION = 0.3
+_CHECK_AREA = 0.01  # m^2: a 10 x 10 cm grid
 
 
 def _check_confidence(recognizer: Recognizer, check_X: np.ndarray) -> dict[str, np.ndarray]:
     """The probes' calibrated probabilities, and their anytime posterior and P(unknown) at a third of the grid."""
     confidence, model = recognizer.confidence, recognizer.feature_model
     full = confidence.predict(model, check_X)
-    partial = confidence.predict(model, check_X, _CHECK_FRACTION, anytime=True)
+    partial = confidence.predict(model, check_X, _CHECK_FRACTION, anytime=True, area=_CHECK_AREA, strategy=1)
     return {
         "check_probabilities": np.column_stack([full.probabilities, full.unknown]),
         "check_posterior": np.column_stack([partial.probabilities, partial.unknown]),
@@ -120,12 +122,16 @@ def _partial_arrays(recognizer: Recognizer, index: dict[str, int]) -> dict[str, 
     dim = recognizer.X_source.shape[1]
     if partial is None:
         return {"partial_X": np.zeros((0, dim)), "partial_y": np.zeros(0, np.int64),
-                "partial_groups": np.zeros(0, np.int64), "partial_fraction": np.zeros(0)}
+                "partial_groups": np.zeros(0, np.int64), "partial_fraction": np.zeros(0), "partial_area": np.zeros(0),
+                "partial_strategy": np.zeros(0, np.int64), "partial_cloud_area": np.zeros(0)}
     return {
         "partial_X": np.ascontiguousarray(partial.X, dtype=np.float64),
         "partial_y": np.asarray([index[str(v)] for v in partial.y], dtype=np.int64),
         "partial_groups": np.asarray(partial.groups, dtype=np.int64),
         "partial_fraction": np.asarray(partial.fraction, dtype=np.float64),
+        "partial_area": np.asarray(partial.area, dtype=np.float64),
+        "partial_strategy": np.asarray(partial.strategy, dtype=np.int64),
+        "partial_cloud_area": np.asarray(partial.cloud_area, dtype=np.float64),
     }
 
 
@@ -264,17 +270,24 @@ def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarra
         y_index = np.asarray(arrays["partial_y"])
         groups = np.asarray(arrays["partial_groups"])
         fraction = np.asarray(arrays["partial_fraction"], dtype=np.float64)
+        area = np.asarray(arrays["partial_area"], dtype=np.float64)
+        strategy = np.asarray(arrays["partial_strategy"])
+        cloud_area = np.asarray(arrays["partial_cloud_area"], dtype=np.float64)
         n = len(y_index)
         consistent = (
             np.issubdtype(arrays["partial_X"].dtype, np.floating) and X.ndim == 2 and X.shape == (n, recognizer.X_source.shape[1])
             and np.isfinite(X).all() and np.issubdtype(y_index.dtype, np.integer) and np.issubdtype(groups.dtype, np.integer)
-            and groups.shape == (n,) and fraction.shape == (n,) and (n == 0 or (
+            and groups.shape == (n,) and fraction.shape == (n,) and area.shape == (n,) and strategy.shape == (n,)
+            and np.issubdtype(strategy.dtype, np.integer) and (n == 0 or cloud_area.shape == (len(recognizer.X_source),))
+            and (n == 0 or (np.isfinite(area).all() and area.min() > 0 and strategy.min() >= 0 and strategy.max() <= 1
+                            and not (cloud_area <= 0).any())) and (n == 0 or (
                 0 <= y_index.min() and y_index.max() < len(classes) and 0 <= groups.min()
                 and groups.max() < len(recognizer.X_source) and 0 < fraction.min() and fraction.max() <= 1.0))
         )
         if not consistent:
             raise ModelError(f"{path}: inconsistent partial explorations (shapes or values do not match the model)")
-        partial = PartialSet(X, np.asarray(classes)[y_index], groups.astype(np.int64), fraction) if n else None
+        partial = PartialSet(X, np.asarray(classes)[y_index], groups.astype(np.int64), fraction, area,
+                             strategy.astype(np.int64), cloud_area) if n else None
         recognizer.calibrate(partial)
     except (RecognitionError, ValueError, TypeError) as exc:
         if isinstance(exc, ModelError):

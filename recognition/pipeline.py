@@ -358,12 +358,15 @@ class Recognizer:
         n = len(self.X_source)
         X, y = self.X_source, np.asarray(self.y_source).astype(str)
         groups, fraction = np.arange(n), np.ones(n)
+        area = strategy = None
         if partial_set is not None and len(partial_set):
             X = np.vstack([X, partial_set.X])
             y = np.concatenate([y, partial_set.y])
             groups = np.concatenate([groups, partial_set.groups])
             fraction = np.concatenate([fraction, partial_set.fraction])
-        self.confidence = ConfidenceModel().fit(self.feature_model, X, y, groups, fraction, self.X_target)
+            area = np.concatenate([partial_set.cloud_area, partial_set.area])
+            strategy = np.concatenate([np.full(n, -1), partial_set.strategy])
+        self.confidence = ConfidenceModel().fit(self.feature_model, X, y, groups, fraction, self.X_target, area, strategy)
         self.partial_set = partial_set if partial_set is not None and len(partial_set) else None
         return self
 
@@ -408,17 +411,24 @@ class Recognizer:
         return Predictions(self.classes, tuple(str(v) for v in labels), scores,
                            calibrated.probabilities, calibrated.unknown, calibrated.rejected)
 
-    def posterior(self, X: np.ndarray, fraction: np.ndarray | float) -> Any:
+    def posterior(self, X: np.ndarray, fraction: np.ndarray | float, area: float, strategy: str = "grid") -> Any:
         """The anytime posterior of partial-exploration descriptors ``X`` (:class:`recognition.confidence.Confidence`).
 
-        ``fraction``: presses made over presses planned. Needs a model with partial explorations (:attr:`has_anytime`).
+        ``fraction``: presses made over presses planned; ``area``: the planned grid's area (vertices x step^2, m^2);
+        ``strategy``: the press order (``grid`` or ``active``). Needs a model with partial explorations
+        (:attr:`has_anytime`).
         """
+        from recognition.anytime import STRATEGIES
+
+        if strategy not in STRATEGIES:
+            raise PipelineConfigError(f"unknown strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
         if not self.has_anytime:
             raise PipelineConfigError("this model has no anytime posterior")
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.X_source.shape[1]:
             raise PipelineConfigError(f"expected descriptors of shape (n, {self.X_source.shape[1]}), got {X.shape}")
-        return self.confidence.predict(self.feature_model, X, fraction, anytime=True)
+        return self.confidence.predict(self.feature_model, X, fraction, anytime=True, area=area,
+                                       strategy=STRATEGIES.index(strategy))
 
     def predict(
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
