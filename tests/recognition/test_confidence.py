@@ -136,6 +136,9 @@ def test_partial_explorations_of_visual_clouds() -> None:
     assert set(partial.groups.tolist()) == set(range(len(clouds)))
     assert np.all((partial.fraction > 0) & (partial.fraction < 1))
     assert [labels[g] for g in partial.groups] == partial.y.tolist()
+    assert set(partial.strategy.tolist()) == {0, 1} and np.all(partial.area == partial.cloud_area[partial.groups])
+    # The planned area is the virtual grid's: vertices x step^2.
+    assert partial.cloud_area[0] == pytest.approx(len(presses.vertices) * 0.01**2)
     # A partial exploration feels less of the object than the whole one: smaller touched area (feature 0, log m^2).
     full = np.array([descriptor.compute(c, g) for c, g in zip(clouds, geometries, strict=True)])
     assert np.all(partial.X[:, 0] <= full[partial.groups, 0] + 1e-9)
@@ -171,9 +174,14 @@ def test_a_calibrated_model_file_gives_the_same_probabilities_after_loading(guar
     predictions = recognizer.predict(clouds, geometries=load_dataset_geometries(paths))
     rows = predictions.per_cloud()
     assert all(row["decision"] in (row["label"], "unknown") and 0 < row["confidence"] <= 1 for row in rows)
-    # The posterior of a partial exploration at the full share of the grid is a distribution over the classes.
-    posterior = recognizer.posterior(recognizer.describe(clouds[:2], geometries=load_dataset_geometries(paths[:2])), 1.0)
-    np.testing.assert_allclose(posterior.probabilities.sum(axis=1), 1.0)
+    # The anytime posterior is a distribution over the classes, and it depends on what the cell knows before it
+    # presses: a third of a small grid or of a large one, the same contacts, are not the same evidence.
+    X = recognizer.describe(clouds[:4], geometries=load_dataset_geometries(paths[:4]))
+    small, large = recognizer.posterior(X, 0.3, 0.004, "active"), recognizer.posterior(X, 0.3, 0.04, "active")
+    np.testing.assert_allclose(small.probabilities.sum(axis=1), 1.0)
+    assert not np.allclose(small.probabilities, large.probabilities)
+    with pytest.raises(PipelineConfigError, match="unknown strategy"):
+        recognizer.posterior(X, 0.3, 0.004, "spiral")
 
 
 def test_an_older_model_file_without_calibration_still_recognises(guard_model: Path, tmp_path: Path) -> None:
