@@ -80,14 +80,16 @@ def _offline(recognizer: Any, sessions: list[Path]) -> dict[str, list[Any]]:
     return runs
 
 
-def _summary(runs: dict[str, list[Any]], stop_at: float, min_presses: int) -> dict[str, Any]:
+def _summary(runs: dict[str, list[Any]], stop_at: float, min_presses: int,
+             grid_stop_at: float | None = None) -> dict[str, Any]:
     from exploration.anytime import StopRule, anytime_curve, with_rule
 
-    rule = StopRule(stop_at, min_presses)
     out: dict[str, Any] = {}
     for strategy, items in runs.items():
-        curve = anytime_curve([with_rule(r, rule) for r in items])
-        out[strategy] = {k: curve[k] for k in ("n", "decision_accuracy", "full_grid_accuracy", "mean_presses",
+        p = grid_stop_at if strategy == "grid" and grid_stop_at is not None else stop_at
+        curve = anytime_curve([with_rule(r, StopRule(p, min_presses)) for r in items])
+        curve["stop_at"] = p
+        out[strategy] = {k: curve[k] for k in ("n", "stop_at", "decision_accuracy", "full_grid_accuracy", "mean_presses",
                                                "mean_planned", "mean_share", "stopped_early")}
         out[strategy]["curve"] = {"presses": curve["presses"], "accuracy": curve["accuracy"]}
     return out
@@ -173,8 +175,9 @@ def tune(root: Path, name: str) -> dict[str, Any]:
     return {"bench": name, "table": table, "chosen": best}
 
 
-def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: int) -> list[dict[str, Any]]:
-    results = []
+def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: int, grid_stop_at: float | None = None,
+        output: Path | None = None) -> list[dict[str, Any]]:
+    results: list[dict[str, Any]] = []
     for name in names:
         bench = root / name
         started = time.monotonic()
@@ -182,14 +185,20 @@ def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: i
         runs = _offline(recognizer, _sessions(bench))
         result: dict[str, Any] = {"bench": name, "stop_at": stop_at, "min_presses": min_presses,
                                   "full_grid": _ece(recognizer, bench / "tactile"),
-                                  **_summary(runs, stop_at, min_presses), "timing": _timing(recognizer, runs, bench / "tactile")}
+                                  **_summary(runs, stop_at, min_presses, grid_stop_at),
+                                  "timing": _timing(recognizer, runs, bench / "tactile")}
+        for p in sorted({0.7, 0.8, 0.9, 0.95, 0.98} | {stop_at}):  # the whole trade-off, beside the chosen rule
+            result.setdefault("sweep", []).append({"stop_at": p, **{s: {k: v for k, v in c.items() if k != "curve"}
+                                                                     for s, c in _summary(runs, p, min_presses).items()}})
         if len({p.name for p in (bench / "visual").iterdir() if p.is_dir()}) >= 15:
             result["open_set"] = _open_set(bench / "visual", bench / "tactile", recognizer, draws, seed=16)
         result["wall_s"] = round(time.monotonic() - started, 1)
         results.append(result)
+        if output is not None:  # after every benchmark: a long run's first results are not lost
+            output.write_text(json.dumps(results, indent=1) + "\n")
         g, a, t = result["grid"], result["active"], result["timing"]
         print(f"[{name}] full grid {100 * result['full_grid']['accuracy']:.1f} % (ECE {result['full_grid']['ece']:.3f}); "
-              f"grid: {100 * g['decision_accuracy']:.1f} % at {100 * g['mean_share']:.1f} % of the presses "
+              f"grid (P {g['stop_at']}): {100 * g['decision_accuracy']:.1f} % at {100 * g['mean_share']:.1f} % of the presses "
               f"({g['mean_presses']:.1f} of {g['mean_planned']:.1f}); active: {100 * a['decision_accuracy']:.1f} % at "
               f"{100 * a['mean_share']:.1f} % ({a['mean_presses']:.1f}); update {t['median_ms']:.1f} ms median, "
               f"{t['p95_ms']:.1f} p95, {t['max_ms']:.1f} max (x{t['median_over_reference']:.2f} a full recognition)", flush=True)
@@ -214,12 +223,13 @@ def main() -> int:
     r.add_argument("--stop-at", type=float, required=True)
     r.add_argument("--min-presses", type=int, required=True)
     r.add_argument("--draws", type=int, default=3, help="open set: withheld-class draws")
+    r.add_argument("--grid-stop-at", type=float, default=None, help="another probability for the grid order")
     r.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     if args.command == "tune":
         out: Any = tune(args.root, args.bench)
     else:
-        out = run(args.root, args.bench, args.stop_at, args.min_presses, args.draws)
+        out = run(args.root, args.bench, args.stop_at, args.min_presses, args.draws, args.grid_stop_at, args.json)
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
     return 0

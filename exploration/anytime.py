@@ -4,8 +4,8 @@ After each press the contacts so far (every press, the table filtered out as the
 filter does) are described as the session's cloud would be, and the model's anytime posterior
 (:meth:`recognition.pipeline.Recognizer.posterior`, calibrated on partial virtual explorations of
 the visual clouds) gives each class's probability. The rule (:class:`StopRule`): stop as soon as
-the top class reaches probability ``stop_at``, but never before ``min_presses`` presses (fewer
-feel too little of any object: a corner of a plate and a small disk are the same three presses).
+the top class reaches probability ``stop_at``, but never before ``min_presses`` presses (default 5;
+fewer feel too little of any object: a corner of a plate and a small disk are the same three presses).
 The decision names the top class, or ``unknown`` when the model's unknown-object score rejects
 the contacts so far. A grid that ends without reaching ``stop_at`` is decided by the model on the
 whole cloud, as without early stop.
@@ -31,8 +31,8 @@ from exploration.contacts import Contacts
 from exploration.errors import ConfigError
 from exploration.table import remove_table
 
-#: see recognition.anytime.MIN_PRESSES (written out: building the parser imports no numerical library)
-MIN_PRESSES = 3
+#: see recognition.anytime.MIN_PRESSES
+MIN_PRESSES = 5
 UNKNOWN = "unknown"
 
 

@@ -84,8 +84,8 @@ class DemoSettings:
     cache: Path | None = None  # descriptor cache root (recognition.cache); None: describe every cloud anew
     #: anytime recognition of the live sessions: stop once the answer's top class reaches this probability
     #: (docs/anytime.md); None presses the whole grid, as the seed does (``vtac demo --full-grid``)
-    stop_at: float | None = 0.9
-    min_presses: int = 3
+    stop_at: float | None = 0.8
+    min_presses: int = 5
     strategy: str = "active"  # press order of the live sessions: "grid" (serpentine) or "active" (coarse to fine)
 
     def catalog_names(self) -> list[str]:
@@ -103,7 +103,7 @@ class DemoSettings:
         quick: bool = False,
         seed: int = 0,
         workers: int | None = None,
-        stop_at: float | None = 0.9,
+        stop_at: float | None = 0.8,
         strategy: str = "active",
     ) -> DemoSettings:
         from recognition.cache import default_cache_dir

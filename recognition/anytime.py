@@ -31,8 +31,11 @@ import numpy as np
 from recognition.errors import PipelineConfigError
 
 STRATEGIES = ("grid", "active")
-#: presses before the first anytime decision: fewer than this feel too little of any object to name it
-MIN_PRESSES = 3
+#: presses before the first anytime decision by default: fewer feel too little of any object to name it
+#: (chosen on the tuning benchmark T with the stop probability, docs/anytime.md)
+MIN_PRESSES = 5
+#: the shortest prefix of a virtual exploration the anytime posterior is trained on (presses)
+SHORTEST_PREFIX = 3
 #: prefix lengths drawn per visual cloud and strategy for the partial explorations
 PREFIXES_PER_ORDER = 3
 
@@ -118,10 +121,10 @@ def planned_area(vertices: int, step: float) -> float:
 
 
 def prefix_lengths(n_vertices: int, rng: np.random.Generator, count: int = PREFIXES_PER_ORDER) -> list[int]:
-    """Prefix lengths to cut an exploration of ``n_vertices`` at: drawn log-uniformly from MIN_PRESSES to all but one."""
-    if n_vertices <= MIN_PRESSES:
+    """Prefix lengths to cut an exploration of ``n_vertices`` at: drawn log-uniformly from SHORTEST_PREFIX to all but one."""
+    if n_vertices <= SHORTEST_PREFIX:
         return []
-    low, high = np.log(MIN_PRESSES), np.log(n_vertices - 1)
+    low, high = np.log(SHORTEST_PREFIX), np.log(n_vertices - 1)
     return sorted({int(round(np.exp(v))) for v in rng.uniform(low, high, count)})
 
 

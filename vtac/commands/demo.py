@@ -29,8 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--full-grid", action="store_true",
                         help="press the whole grid and recognise after it, as the seed does (default: stop as soon as "
                         "the answer reaches --stop-at)")
-    parser.add_argument("--stop-at", type=argtypes.probability, default=0.9, metavar="P",
-                        help="live sessions stop once the answer's top class reaches probability P (default 0.9)")
+    parser.add_argument("--stop-at", type=argtypes.probability, default=0.8, metavar="P",
+                        help="live sessions stop once the answer's top class reaches probability P (default 0.8)")
     parser.add_argument("--strategy", choices=("grid", "active"), default="active",
                         help="press order of the live sessions (default active: coarse to fine)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")

@@ -60,10 +60,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="replay the recorded sessions under SESSIONS_DIR press by press with --model: accuracy "
                         "against presses for the grid and the active order (--report DIR: anytime.json, anytime.png)")
     parser.add_argument("--model", metavar="MODEL", help="with --anytime: the trained model (vtac train)")
-    parser.add_argument("--stop-at", type=argtypes.probability, default=0.9, metavar="P",
-                        help="with --anytime: the stop rule's probability (default 0.9)")
-    parser.add_argument("--min-presses", type=argtypes.positive_int, default=3, metavar="N",
-                        help="with --anytime: presses before an early stop (default 3)")
+    parser.add_argument("--stop-at", type=argtypes.probability, default=0.8, metavar="P",
+                        help="with --anytime: the stop rule's probability (default 0.8, tuned on T: docs/anytime.md)")
+    parser.add_argument("--min-presses", type=argtypes.positive_int, default=5, metavar="N",
+                        help="with --anytime: presses before an early stop (default 5)")
     # ---------------------------------------------------------------------------------------------------
     parser.set_defaults(func=run)
 

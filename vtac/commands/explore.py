@@ -15,7 +15,7 @@ EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cu
 EXIT_DECISION_DIFFERS = 4  # replay --model: the anytime recognizer does not reach the recorded posterior
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
-MIN_PRESSES = 3  # exploration.anytime.MIN_PRESSES (a test checks they agree)
+MIN_PRESSES = 5  # exploration.anytime.MIN_PRESSES (a test checks they agree)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
