@@ -515,6 +515,10 @@ def _predictions(models: Mapping[str, Any], features: Mapping[str, np.ndarray]) 
         p = model.predict_features(np.asarray(features[model.config.descriptor])[None, :])
         scores = dict(zip(p.classes, (float(v) for v in p.scores[0]), strict=True))
         out[name] = {"label": p.labels[0], "score": scores[p.labels[0]], "scores": scores}
+        if p.probabilities is not None and p.unknown is not None and p.rejected is not None:
+            # A calibrated model (the answer with an early stop): its probability and the unknown-object score.
+            row = p.per_cloud()[0]
+            out[name].update(label=row["decision"], confidence=row["confidence"], unknown=row["unknown"])
     return out
 
 

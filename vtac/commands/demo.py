@@ -137,9 +137,10 @@ def run(args: argparse.Namespace) -> int:
         if r.presses is not None and r.posteriors:
             saved = r.robot_seconds_saved
             when = f"stopped early, {saved:.0f} s of robot time saved" if saved is not None else "full grid"
-            confidence = p.get("confidence")
+            confidence, unknown = p.get("confidence"), p.get("unknown")
             print(f"        {r.presses} of {r.vertices} presses ({when})"
-                  + ("" if confidence is None else f", p {confidence:.2f}"), file=out)
+                  + ("" if confidence is None else f", p {confidence:.2f}")
+                  + ("" if unknown is None else f", P(unknown) {unknown:.2f}"), file=out)
     print("", file=out)
     for row in comparison_rows(result):
         ours_text = "-" if row.ours is None else f"{100 * row.ours:5.1f} %"
