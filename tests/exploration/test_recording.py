@@ -37,7 +37,8 @@ def test_file_without_summary_is_read_up_to_the_last_whole_record(tmp_path: Path
             writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": vertex})
     data = path.read_bytes()
     counts = []
-    for cut in range(len(data) // 2, len(data), 37):
+    # Cuts before the trailing 8-byte magic: a file cut inside the magic still holds its whole footer.
+    for cut in range(len(data) // 2, len(data) - 8, 37):
         cut_path = tmp_path / f"cut{cut}.mcap"
         cut_path.write_bytes(data[:cut])
         log = read_session_file(cut_path)
