@@ -31,7 +31,7 @@ from exploration.config import ObjectConfig, SessionConfig, config_from_dict
 from exploration.contacts import Contacts, module_positions_ee
 from exploration.controller import Controller, DeviceClock, SafetyAbort
 from exploration.devices import Devices
-from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError, Terminated
+from exploration.errors import ConfigError, ExplorationAborted, ExplorationError, PlanError, SessionFileError, Terminated
 from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
 from exploration.recording import (
     FORMAT_VERSION,
@@ -353,7 +353,8 @@ def read_recorded_session(session: str | Path) -> RecordedSession:
         )
     try:
         config, plan = config_from_dict(start["config"]), GridPlan.from_dict(start["plan"])
-    except (KeyError, TypeError, ValueError) as exc:
+    # ConfigError: a recorded configuration the configuration's own checks refuse (a damaged key) is a damaged file.
+    except (KeyError, TypeError, ValueError, ConfigError) as exc:
         raise SessionFileError(f"{segments[0]}: the session's configuration or plan is unreadable ({exc!r})") from None
     contacts: dict[int, Contacts] = {}
     aborts = 0
