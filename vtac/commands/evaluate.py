@@ -163,7 +163,14 @@ def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap:
 
 def _run_anytime(args: argparse.Namespace) -> int:
     """``--anytime``: accuracy against presses over recorded sessions, both strategies, with the stop rule."""
-    from exploration.anytime import ANYTIME_REPORT_FILES, StopRule, anytime_report, check_anytime_model, plot_anytime
+    from exploration.anytime import (
+        ANYTIME_REPORT_FILES,
+        StopRule,
+        anytime_report,
+        check_anytime_model,
+        find_sessions,
+        plot_anytime,
+    )
     from outputs import atomic_write_text, check_output_dir
     from recognition.model_io import load_model
     from vtac.cli import UsageError
@@ -174,6 +181,7 @@ def _run_anytime(args: argparse.Namespace) -> int:
         raise UsageError("--anytime replays recorded sessions with --model: leave out --source, --target and --cv")
     if args.report is not None:
         check_output_dir(args.report, list(ANYTIME_REPORT_FILES), overwrite=args.force)
+    find_sessions(args.anytime)  # a directory without sessions is refused before the model is rebuilt
     recognizer = load_model(args.model)
     check_anytime_model(recognizer, args.model)
     report = anytime_report(recognizer, args.anytime, StopRule(args.stop_at, args.min_presses))
