@@ -32,11 +32,12 @@ from exploration.config import ObjectConfig, SessionConfig, config_from_dict
 from exploration.contacts import Contacts, module_positions_ee
 from exploration.controller import Controller, DeviceClock, SafetyAbort
 from exploration.devices import Devices
-from exploration.errors import ExplorationAborted, ExplorationError, PlanError, SessionFileError, Terminated
+from exploration.errors import ConfigError, ExplorationAborted, ExplorationError, PlanError, SessionFileError, Terminated
 from exploration.grid import Box, GridPlan, box_from_cloud, check_workspace, plan_grid
 from exploration.recording import (
     FORMAT_VERSION,
     READABLE_FORMATS,
+    RECOGNITION,
     VERTEX_DONE,
     SessionDamage,
     SessionLog,
@@ -50,6 +51,8 @@ from exploration.table import TableFit, remove_table
 from outputs import atomic_output, check_output, check_output_dir, same_file
 
 FLOOR_BELOW_TABLE = 0.005  # presses may end this far below a known table top (pad compression), metres
+#: the reason of the end event of a session the anytime stop rule ended
+RECOGNISED = "recognised"
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,8 @@ class SessionResult:
     identical: bool | None = None  # replay only: same contacts as recorded, bit for bit
     recognition: dict[str, Any] | None = None
     damage: list[SessionDamage] = field(default_factory=list)  # replay only: where the session's files are damaged
+    stopped_early: bool = False  # the anytime stop rule ended the session before the grid's end
+    posteriors: list[Any] = field(default_factory=list)  # exploration.anytime.Posterior after every press (this run)
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (``vtac explore --json``)."""
@@ -115,6 +120,8 @@ class SessionResult:
             out["abort"] = {"reason": self.abort.reason, "vertex": self.abort.vertex, "message": str(self.abort)}
         if self.identical is not None:
             out["identical"] = self.identical
+        if self.stopped_early:
+            out["stopped_early"] = True
         if self.recognition is not None:
             out["recognition"] = self.recognition
         if self.damage:
@@ -401,6 +408,7 @@ class RecordedSession:
     contacts: dict[int, Contacts]
     aborts: int
     damage: list[SessionDamage] = field(default_factory=list)
+    stopped_early: bool = False  # its last segment ended on the anytime stop rule
 
     @property
     def completed(self) -> int:
@@ -441,7 +449,8 @@ def read_recorded_session(session: str | Path) -> RecordedSession:
         )
     try:
         config, plan = config_from_dict(start["config"]), GridPlan.from_dict(start["plan"])
-    except (KeyError, TypeError, ValueError) as exc:
+    # ConfigError: a recorded configuration the configuration's own checks refuse (a damaged key) is a damaged file.
+    except (KeyError, TypeError, ValueError, ConfigError) as exc:
         raise SessionFileError(f"{segments[0]}: the session's configuration or plan is unreadable ({exc!r})") from None
     contacts: dict[int, Contacts] = {}
     aborts = 0
@@ -453,7 +462,8 @@ def read_recorded_session(session: str | Path) -> RecordedSession:
         if "end" not in events and "abort" not in events:
             aborts += 1
     damage = [log.damage for log in logs if log.damage is not None]
-    recorded = RecordedSession(segments, logs, start, config, plan, contacts, aborts, damage)
+    stopped = any(e.get("kind") == "end" and e.get("reason") == RECOGNISED for e in logs[-1].topic("/exploration/event"))
+    recorded = RecordedSession(segments, logs, start, config, plan, contacts, aborts, damage, stopped)
     if max(contacts, default=-1) >= len(plan) or (recorded.lost and not damage):
         raise SessionFileError(f"{segments[0]}: completed vertices are not a prefix of the plan: {sorted(contacts)[:10]}...")
     return recorded
@@ -536,6 +546,7 @@ def run_session(
     cloud_name: str = "cloud.pcd",
     overwrite: bool = False,
     live: Any = None,
+    anytime: Any = None,
 ) -> SessionResult:
     """Explore the object with the devices and write the session directory.
 
@@ -556,6 +567,10 @@ def run_session(
         (:func:`check_session_output`); a session is never replaced.
     live
         A live view (:class:`exploration.live.LiveStandard`): sees every record and skin frame of this run.
+    anytime
+        An :class:`exploration.anytime.AnytimeRecognizer`: the posterior after every press is recorded
+        (``/exploration/recognition``, before the press's completed marker, so its checksum covers it) and
+        the session ends, the arm at its approach height, as soon as its stop rule holds.
 
     Returns
     -------
@@ -693,6 +708,7 @@ def run_session(
     total_contacts = sum(len(c.modules) for c in contacts.values())
     abort: ExplorationAborted | None = None
     vertex: int | None = None
+    stopped = False
     try:
         writer.write("/exploration/event", {"kind": "start", "vertex": first_vertex, "reason": None, "message": None}, flush=True)
         if progress:
@@ -704,6 +720,10 @@ def run_session(
             press = result.press
             payload["press"] = {"reason": press.reason, "depth": press.depth, "max_force": press.max_force}
             writer.write("/exploration/contacts", payload)
+            posterior = None
+            if anytime is not None:
+                posterior = anytime.update({**contacts, vertex: result.contacts}, vertex, len(plan))
+                writer.write(RECOGNITION, posterior.to_dict(anytime.rule))
             writer.write("/exploration/vertex_done", {"vertex": vertex, "contacts": len(result.contacts.modules)}, flush=True)
             contacts[vertex] = result.contacts
             total_contacts += len(result.contacts.modules)
@@ -713,6 +733,9 @@ def run_session(
                 progress(
                     Progress(completed_vertex + 1, len(plan), completed_vertex, len(result.contacts.modules), total_contacts)
                 )
+            if posterior is not None and posterior.decided:
+                stopped = True  # the arm is at the approach height above this vertex: clear of the object
+                break
         vertex = None
     except (Exception, KeyboardInterrupt) as exc:  # every failure, expected or not, retracts the arm
         reason = _abort_reason(exc)
@@ -741,7 +764,8 @@ def run_session(
             if remove is not None:
                 remove(feed.frame)
         if abort is None:
-            writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": None, "message": None})
+            writer.write("/exploration/event", {"kind": "end", "vertex": None, "reason": RECOGNISED if stopped else None,
+                                                "message": None})
         writer.close()
 
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
@@ -772,6 +796,8 @@ def run_session(
         table_method=table_method(config),
         plan_source=plan_source,
         abort=abort,
+        stopped_early=stopped,
+        posteriors=list(anytime.history) if anytime is not None else [],
     )
 
 
@@ -786,6 +812,7 @@ def replay_session(
     beta: float | None = None,
     calibration: str | None = None,
     progress: ProgressCallback | None = None,
+    anytime: Any = None,
 ) -> SessionResult:
     """Run the controller again on replay devices built from a recording and rebuild the cloud.
 
@@ -802,6 +829,9 @@ def replay_session(
         never one of the session's own files (:func:`check_replay_output`).
     overwrite
         Replace existing output files.
+    anytime
+        An :class:`exploration.anytime.AnytimeRecognizer` fed every replayed press as the session fed it:
+        its ``history`` is the posterior after each (see :func:`exploration.anytime.compare_decisions`).
     """
     started = time.monotonic()
     segments = session_segments(session)
@@ -849,6 +879,8 @@ def replay_session(
             result = controller.explore_vertex(vertex)
             contacts[vertex] = result.contacts
             total_contacts += len(result.contacts.modules)
+            if anytime is not None:
+                anytime.update(contacts, vertex, total)
             if progress:
                 progress(Progress(len(contacts), total, vertex, len(result.contacts.modules), total_contacts))
     identical = beta is None and calibration is None and _same_contacts(contacts, recorded.contacts)
@@ -872,6 +904,9 @@ def replay_session(
         plan_source=recorded.logs[0].first("/session/config").get("plan_source"),
         identical=identical if beta is None and calibration is None else None,
         damage=recorded.damage,
+        stopped_early=recorded.stopped_early,
+        posteriors=list(anytime.history) if anytime is not None else [],
+        geometry=cloud_geometry(config, fit),
     )
 
 
@@ -908,4 +943,9 @@ def recognise(
     predictions = recognizer.predict([cloud], names=[name], geometries=[geometry])
     result = predictions.per_cloud()[0]
     label = result["label"]
-    return {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}
+    out = {"label": label, "score": result["scores"].get(label), "scores": result["scores"]}
+    if "decision" in result:
+        # A calibrated model: the decision may be "unknown" (the unknown-object score rejects the cloud).
+        out.update(label=result["decision"], **{"class": label}, confidence=result["confidence"],
+                   unknown=result["unknown"], rejected=result["decision"] != label, probabilities=result["probabilities"])
+    return out

@@ -60,6 +60,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="write results.csv and the best cell's confusion matrix, CI and per-class accuracy (PNG, JSON)")
     parser.add_argument("--force", action="store_true", help="replace the files of an earlier report in --report DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    # -- anytime recognition over recorded sessions (docs/anytime.md) ----------------------------------
+    parser.add_argument("--anytime", metavar="SESSIONS_DIR",
+                        help="replay the recorded sessions under SESSIONS_DIR press by press with --model: accuracy "
+                        "against presses for the grid and the active order (--report DIR: anytime.json, anytime.png)")
+    parser.add_argument("--model", metavar="MODEL", help="with --anytime: the trained model (vtac train)")
+    parser.add_argument("--stop-at", type=argtypes.probability, default=0.8, metavar="P",
+                        help="with --anytime: the stop rule's probability (default 0.8, tuned on T: docs/anytime.md)")
+    parser.add_argument("--min-presses", type=argtypes.positive_int, default=5, metavar="N",
+                        help="with --anytime: presses before an early stop (default 5)")
+    # ---------------------------------------------------------------------------------------------------
     parser.set_defaults(func=run)
 
 
@@ -69,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
     from recognition.evaluate import check_report_output, write_report
     from vtac.cli import UsageError
 
+    if args.anytime is not None:
+        return _run_anytime(args)
     if args.features is not None or args.target_features is not None:
         if args.source is not None or args.target is not None or args.features is None:
             raise UsageError("--features and --target-features replace --source and --target: give stores or clouds, not both")
@@ -77,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
                 "the store's descriptor and equalization are fixed when it is featurized (--descriptor, --no-equalize)"
             )
     elif args.source is None:
-        raise UsageError("give --source DIR (clouds) or --features STORE (vtac featurize)")
+        raise UsageError("give --source DIR (clouds), --features STORE (vtac featurize) or --anytime SESSIONS_DIR --model MODEL")
     target_given = args.target is not None or args.target_features is not None
     if args.cv is not None and target_given:
         raise UsageError("--cv evaluates one dataset: give --source only")
@@ -114,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         best = evaluation.best()
         if one_pipeline:
             print(best.summary())
+            if evaluation.confidence_text():
+                print(evaluation.confidence_text())
             print(f"({evaluation.bootstrap['resamples']} bootstrap resamples over the scored clouds, seed {args.seed})")
         else:
             print(evaluation.table())
@@ -190,3 +204,53 @@ def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap:
         return cross_validate_features(source, y_source, folds=args.cv, **options)
     target, y_target = describe_dataset(args.target, descriptors, description="target descriptors", role="target", **describe)
     return evaluate_features(source, y_source, target, y_target, **options)
+
+
+def _run_anytime(args: argparse.Namespace) -> int:
+    """``--anytime``: accuracy against presses over recorded sessions, both strategies, with the stop rule."""
+    from exploration.anytime import (
+        ANYTIME_REPORT_FILES,
+        StopRule,
+        anytime_report,
+        check_anytime_model,
+        find_sessions,
+        plot_anytime,
+    )
+    from outputs import atomic_write_text, check_output_dir
+    from recognition.model_io import load_model
+    from vtac.cli import UsageError
+
+    if args.model is None:
+        raise UsageError("--anytime needs --model MODEL (the model to replay the sessions with)")
+    if args.source is not None or args.target is not None or args.cv is not None:
+        raise UsageError("--anytime replays recorded sessions with --model: leave out --source, --target and --cv")
+    if args.report is not None:
+        check_output_dir(args.report, list(ANYTIME_REPORT_FILES), overwrite=args.force)
+    find_sessions(args.anytime)  # a directory without sessions is refused before the model is rebuilt
+    recognizer = load_model(args.model)
+    check_anytime_model(recognizer, args.model)
+    report = anytime_report(recognizer, args.anytime, StopRule(args.stop_at, args.min_presses))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"anytime recognition over {report['sessions']} sessions, stop at p >= {args.stop_at} after at least "
+              f"{args.min_presses} presses")
+        for strategy, curve in report["strategies"].items():
+            if not curve.get("n"):
+                print(f"{strategy}: no labelled session")
+                continue
+            saved = curve.get("robot_seconds_saved")
+            saving = "" if saved is None else f", {saved:.0f} s of robot time saved"
+            print(f"{strategy:<7} decision {100 * curve['decision_accuracy']:.1f} % after {curve['mean_presses']:.1f} of "
+                  f"{curve['mean_planned']:.1f} presses ({100 * curve['mean_share']:.1f} %), full grid "
+                  f"{100 * curve['full_grid_accuracy']:.1f} %{saving}")
+    if args.report is not None:
+        from pathlib import Path
+
+        out = Path(args.report)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "anytime.json", json.dumps(report, indent=1) + "\n", overwrite=args.force)
+        plot_anytime(report, out / "anytime.png", overwrite=args.force)
+        for name in ANYTIME_REPORT_FILES:
+            print(f"vtac evaluate: wrote {out / name}", file=sys.stderr)
+    return 0

@@ -13,8 +13,10 @@ from vtac import argtypes
 
 EXIT_DAMAGED = 2  # a session file is corrupt and the replayed cloud lacks vertices because of it
 EXIT_INCOMPLETE = 3  # the recording stops before the plan's end (aborted, or cut by a crash): as explore's abort
+EXIT_DECISION_DIFFERS = 4  # replay --model: the anytime recognizer does not reach the recorded posterior
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+MIN_PRESSES = 5  # exploration.anytime.MIN_PRESSES (a test checks they agree)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,6 +43,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     explore.add_argument("--cell-calibration", metavar="CELL",
                          help="cell calibration (table plane, `vtac calibrate table`); RANSAC finds the table without one")
     explore.add_argument("--model", metavar="MODEL", help="recognise the explored object with this trained model")
+    explore.add_argument("--stop-at", type=argtypes.probability, metavar="P",
+                         help="with --model: stop as soon as the top class reaches probability P in (0, 1] "
+                         "(after at least --min-presses presses), and report")
+    explore.add_argument("--min-presses", type=argtypes.positive_int, metavar="N",
+                         help=f"presses before an early stop (default {MIN_PRESSES})")
+    explore.add_argument("--strategy", choices=("grid", "active"),
+                         help="press order: grid (the serpentine, default) or active (coarse to fine over the same grid)")
     explore.add_argument("--seed", type=argtypes.seed, metavar="S", help="seed of the simulated object pose and devices")
     explore.add_argument("--pacing", action="store_true", help="run the simulated arm at real-time pace")
     explore.add_argument("--json", action="store_true", help="print a JSON summary on stdout (no live view)")
@@ -55,13 +64,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="rerun a recorded session on replay devices and rebuild its cloud",
         description="Run the exploration controller on devices replayed from a session file; with the recorded "
         "settings the cloud is the recorded one bit for bit, --beta/--calibration recompute it from the raw stream.",
-        epilog="Exit status: 0 every planned vertex replayed; 2 a session file is corrupt and the cloud holds only the "
-        "vertices verified before the damage; 3 the recording stops early (aborted, or cut by a crash: resume it).",
+        epilog="Exit status: 0 every planned vertex replayed (or every vertex before an early stop); 2 a session file is "
+        "corrupt and the cloud holds only the vertices verified before the damage; 3 the recording stops early (aborted, "
+        "or cut by a crash: resume it); 4 with --model, the posterior after some press differs from the recorded one.",
     )
     replay.add_argument("session", metavar="SESSION", help="session directory or .mcap file")
     replay.add_argument("-o", "--output", metavar="CLOUD", help="cloud file to write (default SESSION/replay.pcd)")
     replay.add_argument("--beta", type=argtypes.positive, metavar="N", help="contact threshold in newtons")
     replay.add_argument("--calibration", metavar="CAL", help="recompute forces with this calibration file")
+    replay.add_argument("--model", metavar="MODEL",
+                        help="feed the replayed presses through this model's anytime recognizer and check that it reaches "
+                        "the recorded posterior and decision")
     replay.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     replay.add_argument("--force", action="store_true",
                         help="replace CLOUD and its contacts file if they exist (never the session's own files)")
@@ -105,6 +118,10 @@ def _config(args: argparse.Namespace):  # -> SessionConfig
     if args.pacing:
         changes["pacing"] = True
     changes.update(_link_changes(args))
+    if args.strategy is not None:
+        from exploration.grid import STRATEGY_ORDERS
+
+        changes["grid__order"] = STRATEGY_ORDERS[args.strategy]
     return config.replace(**changes) if changes else config
 
 
@@ -125,8 +142,16 @@ def _print_summary(summary: dict, stream=None) -> None:
         lines.append(f"view       {summary['view']} (Foxglove, ros2 bag play, Rerun)")
     if "recognition" in summary:
         rec = summary["recognition"]
-        score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
-        lines.append(f"object     {rec['label']}{score}")
+        if rec.get("confidence") is not None:
+            when = "stopped early" if rec.get("stopped_early") else "full grid"
+            nearest = f", nearest {rec['class']}" if rec.get("rejected") else ""
+            lines.append(f"object     {rec['label']} (p {rec['confidence']:.3f}{nearest}, P(unknown) {rec['unknown']:.2f}; "
+                         f"{rec['presses']} of {rec['planned']} presses, {when})")
+        else:
+            score = "" if rec.get("score") is None else f" (score {rec['score']:.3f})"
+            lines.append(f"object     {rec['label']}{score}")
+        if "reproduced" in rec:
+            lines.append(f"decision   {'reproduced' if rec['reproduced'] else 'NOT reproduced'} (recorded: {rec['recorded']})")
     if "identical" in summary:
         lines.append(f"identical  {summary['identical']}")
     print("\n".join(lines), file=stream or sys.stdout, flush=True)  # sys.stdout now, not at import (it may be replaced)
@@ -162,7 +187,7 @@ def run_explore(args: argparse.Namespace) -> int:
             raise ConfigError("--resume continues the session in its own directory; leave out -o")
         fixed = [
             f"--{n.replace('_', '-')}"
-            for n in ("config", "object", "pose", "step", "beta", "calibration", "cell_calibration", "seed")
+            for n in ("config", "object", "pose", "step", "beta", "calibration", "cell_calibration", "seed", "strategy")
             if getattr(args, n) is not None
         ]
         if fixed or args.pacing:
@@ -179,11 +204,24 @@ def run_explore(args: argparse.Namespace) -> int:
         output = args.output
         config = _config(args)
         check_session_output(output, overwrite=args.force)  # before the devices are opened
-    recognizer = None
+    if (args.stop_at is not None or args.min_presses is not None) and not args.model:
+        raise ConfigError("--stop-at and --min-presses decide with a model: give --model MODEL")
+    rule = None
+    if args.stop_at is not None or args.min_presses is not None:
+        from exploration.anytime import StopRule
+
+        # Without --stop-at the posterior is still recorded after every press; 1.0 stops only on certainty.
+        rule = StopRule(args.stop_at if args.stop_at is not None else 1.0, args.min_presses or MIN_PRESSES)
+    recognizer = anytime = None
     if args.model:  # refused before the arm moves, not after the whole exploration
+        from exploration.anytime import AnytimeRecognizer, check_anytime_model
         from recognition.model_io import load_model
 
         recognizer = load_model(args.model)
+        if rule is not None:
+            check_anytime_model(recognizer, args.model)
+        if recognizer.has_anytime:
+            anytime = AnytimeRecognizer(recognizer, config, rule)
     live = None
     if args.live:  # before the devices: a port in use or a missing Rerun SDK is refused before the arm moves
         from exploration.live import open_live
@@ -194,14 +232,24 @@ def run_explore(args: argparse.Namespace) -> int:
         with make_devices(config) as devices:
             with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
                 result = run_session(
-                    config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force, live=live
+                    config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force,
+                    live=live, anytime=anytime,
                 )
     finally:
         if live is not None:
             live.close()
     summary = result.summary()
     if recognizer is not None and result.abort is None:
-        result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=str(result.cloud or output))
+        name = str(result.cloud or output)
+        if anytime is not None:
+            from exploration.anytime import final_recognition
+
+            result.recognition = final_recognition(
+                recognizer, result.posteriors, result.cloud_points, result.geometry, result.vertices, name
+            )
+        else:
+            result.recognition = recognise(recognizer, result.cloud_points, result.geometry, name=name)
+            result.recognition.update(presses=result.completed, planned=result.vertices, stopped_early=False)
         summary = result.summary()
     view_file = Path(output) / "view.mcap"  # exploration.viewlog.VIEW_NAME
     summary["view"] = str(view_file) if view_file.is_file() else None
@@ -218,19 +266,50 @@ def run_explore(args: argparse.Namespace) -> int:
 def run_replay(args: argparse.Namespace) -> int:
     from exploration.session import replay_session
 
-    result = replay_session(args.session, args.output, overwrite=args.force, beta=args.beta, calibration=args.calibration)
+    anytime = records = None
+    if args.model:
+        from exploration.anytime import AnytimeRecognizer, check_anytime_model, recorded_rule
+        from exploration.recording import RECOGNITION
+        from exploration.session import read_recorded_session
+        from recognition.model_io import load_model
+
+        recognizer = load_model(args.model)
+        check_anytime_model(recognizer, args.model)
+        recorded = read_recorded_session(args.session)
+        records = [r for log in recorded.logs for r in log.topic(RECOGNITION)]
+        config = recorded.config
+        if args.beta is not None:
+            config = config.replace(press__beta=args.beta)
+        anytime = AnytimeRecognizer(recognizer, config, recorded_rule(records))
+    result = replay_session(args.session, args.output, overwrite=args.force, beta=args.beta, calibration=args.calibration,
+                            anytime=anytime)
+    if anytime is not None and records is not None:
+        from exploration.anytime import compare_decisions, final_recognition
+
+        same, what = compare_decisions(records, result.posteriors)
+        result.recognition = final_recognition(
+            anytime.recognizer, result.posteriors, result.cloud_points, result.geometry, result.vertices,
+            str(result.cloud or args.session),
+        )
+        result.recognition.update(reproduced=same, recorded=what)
     summary = result.summary()
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
         _print_summary(summary)
-    return _replay_status(result, args.session)
+    status = _replay_status(result, args.session)
+    if status == 0 and result.recognition is not None and result.recognition.get("reproduced") is False:
+        print(f"vtac replay: error: the model's posterior differs from the recorded one (recorded: "
+              f"{result.recognition['recorded']}); is {args.model} the model the session ran with?", file=sys.stderr, flush=True)
+        return EXIT_DECISION_DIFFERS
+    return status
 
 
 def _replay_status(result, session: str) -> int:  # result: SessionResult
     """Exit code of a replay: 0 the whole plan, 2 a cloud cut short by damage, 3 an incomplete recording."""
     corrupt = [d for d in result.damage if d.kind == "corrupt"]
-    if result.completed == result.vertices:
+    # A session the anytime stop rule ended is whole: its decision was made, the rest of the grid not needed.
+    if result.completed == result.vertices or (result.stopped_early and not result.damage):
         for damage in result.damage:
             print(f"vtac replay: warning: {damage}", file=sys.stderr, flush=True)
         return 0
