@@ -148,17 +148,19 @@ def test_commands_use_standard_ids() -> None:
 
 @pytest.mark.slow
 def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
-    """6 000 cycles (222 000 CAN frames): 60 s of device time at the default 100 Hz, time-compressed 5x.
+    """6 000 cycles (222 000 CAN frames): 60 s of device time at the default 100 Hz, time-compressed 2x.
 
     Compression is equivalent here: python-can's virtual bus queues are unbounded, so a host
     stall delays frames but cannot drop them at any rate; a lost frame can only come from the
     driver's own assembly of cycles, which sees the same frames in the same order at any speed.
+    The device, the bus and the driver share one interpreter: at 5x (18 500 frames/s) the simulated
+    device itself fell behind its schedule on this 2-core machine, at 2x (7 400 frames/s) it keeps it.
     """
     n = 6_000
-    config = sim_config(sim_clock_scale=5.0, timeout=2.0)
+    config = sim_config(sim_clock_scale=2.0, timeout=2.0)
     with make_skin(config) as skin:
         assert skin.device is not None
-        frames = skin.wait_frames(n, timeout=180.0)
+        frames = skin.wait_frames(n, timeout=240.0)
         counters = skin.counters
         device = skin.device.counters
     assert device.tx_overflows == 0 and device.overruns == 0, device  # the simulation kept its schedule

@@ -32,10 +32,12 @@ def _explore(output: Path, model: Path, *extra: str, obj: str = "shapes-b/slim_b
     import contextlib
     import io
 
+    toml = model.parent / "known-table.toml"
+    toml.write_text("[table]\nheight = 0.0\n")  # the cell's table is known (configured)
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
         code = main(["explore", "-o", str(output), "--model", str(model), "--object", obj, "--step", "0.02",
-                     "--seed", "3", "--json", *extra])
+                     "--seed", "3", "--config", str(toml), "--json", *extra])
     return code, json.loads(stdout.getvalue()) if stdout.getvalue().strip() else {}
 
 
