@@ -21,8 +21,8 @@ import numpy as np
 
 from calibration.descent import Descent, DescentConfig, ForceReader, SkinDescent
 from calibration.errors import InsufficientDataError
-from calibration.geometry import rigid_fit
-from drivers.arm.base import Arm, ArmState, ImpedanceParams
+from calibration.geometry import held_impedance, rigid_fit
+from drivers.arm.base import Arm, ArmState
 
 DEFAULT_BALL_RADIUS_M = 0.04
 MODULE_PITCH_M = 0.05 / 6  # the 6 x 6 modules over 5 cm
@@ -162,19 +162,14 @@ class CameraCalibration:
         """``place(k)`` puts the ball at its k-th place (a person, or the simulator); three or more places."""
         if n_positions < 3:
             raise InsufficientDataError(f"a camera pose needs the ball at 3 or more places, got {n_positions}")
-        previous = getattr(self.arm, "impedance", None)
-        self.arm.set_impedance(self.config.descent.stiffness)
         sightings = []
-        try:
+        with held_impedance(self.arm, self.config.descent.stiffness):
             for k in range(n_positions):
                 place(k)
                 camera_centre, camera_rms = ball_in_camera(self.capture_points(), self.config.ball_radius_m)
                 expected = self.T_assumed[:3, :3] @ camera_centre + self.T_assumed[:3, 3]
                 skin_centre, points, skin_rms = self.touch_ball(expected)
                 sightings.append(BallSighting(camera_centre, camera_rms, skin_centre, points, skin_rms))
-        finally:
-            if isinstance(previous, ImpedanceParams):
-                self.arm.set_impedance(previous)
         centres = np.stack([s.skin_centre for s in sightings])
         if np.linalg.svd(centres - centres.mean(axis=0), compute_uv=False)[1] < 0.01:
             raise InsufficientDataError("the ball's places are (nearly) on one line: spread them over an area")

@@ -26,7 +26,8 @@ the plate-fitted skin plane's.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -38,6 +39,18 @@ from drivers.arm.base import TOOL_DOWN, Arm, ArmState, ImpedanceParams, pose
 from drivers.skin.base import N_MODULES, ForceCalibration, Skin
 
 ForceReader = Callable[[], np.ndarray]  # () -> (36, 3) module forces, N, skin frame
+
+
+@contextmanager
+def held_impedance(arm: Arm, params: ImpedanceParams) -> Iterator[None]:
+    """Run a procedure at ``params``, then give the arm back the impedance it had (when it says which)."""
+    previous = getattr(arm, "impedance", None)
+    arm.set_impedance(params)
+    try:
+        yield
+    finally:
+        if previous is not None:
+            arm.set_impedance(previous)
 
 
 @dataclass(frozen=True)
@@ -340,9 +353,7 @@ class GeometryProcedure:
     def run(self, base: SkinCalibration, modules: list[int] | None = None) -> GeometryResult:
         """Plate, then sphere, then the plate fit again with the refined centres; returns the new calibration."""
         c = self.config
-        previous_impedance = getattr(self.arm, "impedance", None)
-        self.arm.set_impedance(c.stiffness)
-        try:
+        with held_impedance(self.arm, c.stiffness):
             positions = base.module_positions_ee.copy()
             # Pass 1 tool-down; the modules of a tilted skin's high corner may barely touch before the force
             # limit, so pass 2 repeats the descent with the skin levelled by the plane of pass 1's modules.
@@ -361,9 +372,6 @@ class GeometryProcedure:
             positions[:, 2], fitted, plate_residual = fit_plate_heights(poses, forces, self.plate, positions, c)
             if not fitted.all():
                 raise InsufficientDataError(f"modules {np.flatnonzero(~fitted).tolist()} did not feel the plate enough for a fit")
-        finally:
-            if previous_impedance is not None:
-                self.arm.set_impedance(previous_impedance)
         nominal_skin = base.grid.module_positions()
         T_ee_skin = fit_mounting(nominal_skin, positions)
         normal = fit_plane_normal(positions, T_ee_skin[:3, 2])

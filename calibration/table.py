@@ -19,8 +19,9 @@ import numpy as np
 from calibration.cell import TablePlane, fit_table_plane
 from calibration.descent import DescentConfig, ForceReader, SkinDescent
 from calibration.errors import InsufficientDataError, SerialMismatchError
+from calibration.geometry import held_impedance
 from calibration.model import SkinCalibration
-from drivers.arm.base import Arm, ArmState, ImpedanceParams
+from drivers.arm.base import Arm, ArmState
 from drivers.skin.base import DEFAULT_T_EE_SKIN, ForceCalibration, Skin, nominal_module_positions
 
 
@@ -108,13 +109,8 @@ class TableCalibration:
         xy = np.asarray(points, dtype=np.float64)
         if np.linalg.svd(xy - xy.mean(axis=0), compute_uv=False)[-1] < 1e-3:  # spread across the line < ~1 mm
             raise InsufficientDataError("the touch points are collinear: a plane needs three points that span an area")
-        previous = getattr(self.arm, "impedance", None)
-        self.arm.set_impedance(self.config.descent.stiffness)
-        try:
+        with held_impedance(self.arm, self.config.descent.stiffness):
             touches = [self.touch((float(x), float(y))) for x, y in points]
-        finally:
-            if isinstance(previous, ImpedanceParams):
-                self.arm.set_impedance(previous)
         plane = fit_table_plane(np.vstack([t.points for t in touches]), len(touches))
         worst = [float(np.max(np.abs(t.points @ plane.normal + plane.offset))) for t in touches]
         if max(worst) > self.config.max_residual_m:
