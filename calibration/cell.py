@@ -100,6 +100,13 @@ class TablePlane:
         return cls(normal / length, offset / length, points, touches, str(data.get("created", "")))
 
 
+def _require_identity(cell: str, skin: str, source: str, expected_cell: str | None, expected_skin: str | None) -> None:
+    if expected_cell is not None and cell != expected_cell:
+        raise CellMismatchError(f"{source} is for cell {cell!r}, not for cell {expected_cell!r}")
+    if expected_skin is not None and skin != expected_skin:
+        raise SerialMismatchError(f"{source} was measured with skin {skin!r}, the connected skin is {expected_skin!r}")
+
+
 @dataclass(frozen=True, eq=False)
 class CameraPose:
     """The depth camera's pose ``T_base_camera`` (4, 4; metres) and how it was measured."""
@@ -168,10 +175,7 @@ class CellCalibration:
         cell, skin = data.get("cell"), data.get("skin_serial")
         if not isinstance(cell, str) or not isinstance(skin, str):
             raise CalibrationFormatError(f"{source}: 'cell' and 'skin_serial' must be strings")
-        if expected_cell is not None and cell != expected_cell:
-            raise CellMismatchError(f"{source} is for cell {cell!r}, not for cell {expected_cell!r}")
-        if expected_skin is not None and skin != expected_skin:
-            raise SerialMismatchError(f"{source} was measured with skin {skin!r}, the connected skin is {expected_skin!r}")
+        _require_identity(cell, skin, source, expected_cell, expected_skin)
         table, camera = data.get("table"), data.get("camera")
         return cls(
             cell,
@@ -179,6 +183,10 @@ class CellCalibration:
             None if table is None else TablePlane.from_dict(table, source),
             None if camera is None else CameraPose.from_dict(camera, source),
         )
+
+    def require(self, cell: str, skin_serial: str, source: str) -> None:
+        """Refuse this calibration for another cell or skin (naming both)."""
+        _require_identity(self.cell, self.skin_serial, source, cell, skin_serial)
 
     def with_table(self, table: TablePlane) -> CellCalibration:
         return CellCalibration(self.cell, self.skin_serial, table, self.camera)
@@ -204,10 +212,17 @@ class CellCalibration:
         return cls.from_dict(data, source=str(path), expected_cell=expected_cell, expected_skin=expected_skin)
 
 
-def fit_table_plane(points: np.ndarray, touches: int) -> TablePlane:
-    """Least-squares plane (SVD of the centred points), normal turned up."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+def upward_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane ``normal . p + offset = 0`` (SVD of the centred points), normal turned up."""
     centroid = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    normal = vt[-1] if vt[-1][2] > 0 else -vt[-1]
-    return TablePlane(normal, -float(normal @ centroid), points, touches)
+    normal = vt[-1]
+    if normal[2] < 0:
+        normal = -normal
+    return normal, -float(normal @ centroid)
+
+
+def fit_table_plane(points: np.ndarray, touches: int) -> TablePlane:
+    """The table plane through the module points of ``touches`` touches (:func:`upward_plane`)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return TablePlane(*upward_plane(points), points, touches)

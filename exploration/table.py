@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calibration.cell import upward_plane
 from exploration.config import TableConfig
 
 
@@ -29,15 +30,6 @@ class TableFit:
     normal: np.ndarray | None
     offset: float | None
     method: str  # "plane", "height", "ransac" or "none" (RANSAC found no table)
-
-
-def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
-    centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    normal = vt[-1]
-    if normal[2] < 0:
-        normal = -normal
-    return normal, -float(normal @ centroid)
 
 
 def ransac_planes(
@@ -66,7 +58,7 @@ def ransac_planes(
                 best = inliers
         if best is None or best.sum() < 3:
             break
-        normal, offset = _fit_plane(subset[best])
+        normal, offset = upward_plane(subset[best])
         refined = np.abs(subset @ normal + offset) <= tolerance
         planes.append((normal, offset, remaining[refined]))
         remaining = remaining[~refined]

@@ -245,10 +245,9 @@ def _cell_file(args: argparse.Namespace):  # -> CellCalibration | None: the file
     from vtac.cli import UsageError
 
     path = Path(args.output)
-    if not path.exists() or args.force:
-        check_output(path, overwrite=True)
-        return None
     check_output(path, overwrite=True)  # a regular file we may write, not a device or a symlink to one
+    if not path.exists() or args.force:
+        return None
     try:
         return CellCalibration.load(path)
     except CalibrationFormatError as exc:
@@ -283,7 +282,7 @@ def _updated_cell(args: argparse.Namespace, previous, cell: str, serial: str):  
 
     if previous is None:
         return CellCalibration(cell, serial)
-    CellCalibration.from_dict(previous.to_dict(), source=str(args.output), expected_cell=cell, expected_skin=serial)
+    previous.require(cell, serial, str(args.output))
     return previous
 
 
