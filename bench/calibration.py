@@ -40,8 +40,8 @@ def surface_distance(world, points: np.ndarray) -> np.ndarray:  # world: drivers
 
 def explore(object_name: str, pose: tuple[float, float, float], calibration: Path, truth, out: Path, seed: int) -> dict:
     from exploration.config import ObjectConfig, SessionConfig, TableConfig
-    from exploration.devices import simulated_devices
     from exploration.session import run_session
+    from vtac.app.cell import simulated_cell
 
     # The simulated table's height is known: a RANSAC table filter can take a flat object's top for the table.
     config = SessionConfig(
@@ -49,9 +49,10 @@ def explore(object_name: str, pose: tuple[float, float, float], calibration: Pat
     )
     arm_options = {"true_module_positions": truth.module_positions_skin, "T_ee_skin": truth.T_ee_skin}
     t0 = time.perf_counter()
-    with simulated_devices(object_name, pose, seed=seed, arm_options=arm_options, skin_seed=seed) as devices:
+    devices, cell = simulated_cell(object_name, pose, seed=seed, arm_options=arm_options, skin_seed=seed)
+    with devices:
         result = run_session(config, devices, out)
-        signed = surface_distance(devices.world, result.cloud_points)
+        signed = surface_distance(cell.world, result.cloud_points)
     distance = np.abs(signed)
     return {
         "points": int(result.points),
@@ -77,13 +78,13 @@ def main() -> None:
     args = parser.parse_args()
 
     from calibration.force import fit_force_calibration
-    from calibration.sim import (
+    from drivers.skin.base import DEFAULT_T_EE_SKIN, nominal_module_positions
+    from vtac.app.benches import (
         SimulatedSkinTruth,
         calibrate_geometry_on_simulated_bench,
         perturbed_skin,
         record_force_on_simulated_rig,
     )
-    from drivers.skin.base import DEFAULT_T_EE_SKIN, nominal_module_positions
 
     out = Path(args.out or tempfile.mkdtemp(prefix="vtac-calibration-bench-"))
     out.mkdir(parents=True, exist_ok=True)

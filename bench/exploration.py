@@ -40,11 +40,11 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 def arm_only_reference(session: Path, world: object, arm_options: dict | None) -> tuple[float, float, float]:
     """Replay the recorded arm commands on a fresh simulated arm: (simulated seconds, wall seconds, CPU seconds)."""
     from drivers.arm.base import ImpedanceParams, StopCondition
-    from drivers.arm.config import ArmConfig, make_arm
+    from drivers.sim.arm import SimArm
     from exploration.recording import read_session_file
 
     log = read_session_file(session)
-    arm = make_arm(ArmConfig(type="sim", **(arm_options or {})), world=world)
+    arm = SimArm(world, **(arm_options or {}))  # type: ignore[arg-type]
     arm.connect()
     start_t = arm.state().time_s
     wall = time.perf_counter()
@@ -122,9 +122,9 @@ def live_session(config: object, output: Path, seed: int, arm_options: dict | No
 
     from websockets.sync.client import connect
 
-    from exploration.devices import simulated_devices
     from exploration.live import FoxgloveSink, LiveStandard
     from exploration.session import run_session
+    from vtac.app.cell import simulated_devices
 
     sink = FoxgloveSink(port=0)
     live = LiveStandard([sink])
@@ -155,7 +155,7 @@ def live_session(config: object, output: Path, seed: int, arm_options: dict | No
     deadline = time.monotonic() + 20
     while not sink.subscribed() and time.monotonic() < deadline:
         time.sleep(0.05)
-    with simulated_devices(object_name, (0.55, 0.0, 0.3), seed=seed, arm_options=arm_options) as devices:
+    with simulated_devices(object_name, (0.55, 0.0, 0.3), seed=seed, arm_options=arm_options or {}) as devices:
         result = run_session(config, devices, output, live=live)  # type: ignore[arg-type]
     deadline = time.monotonic() + 30
     while received != sink.sent and time.monotonic() < deadline:
@@ -187,8 +187,8 @@ def main() -> None:
     args = parser.parse_args()
 
     from exploration.config import SessionConfig
-    from exploration.devices import simulated_devices
     from exploration.session import replay_session, run_session
+    from vtac.app.cell import simulated_cell, simulated_devices
 
     _standard_messages(True)
 
@@ -203,8 +203,9 @@ def main() -> None:
 
             arm_options = {"pads": PadParams(footprint_samples=1, shear=False)}
         cpu = _cpu_with_children()
-        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
-            world = devices.world
+        devices, cell = simulated_cell(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options or {})
+        with devices:
+            world = cell.world
             result = run_session(config, devices, output)
         cpu = _cpu_with_children() - cpu  # the simulated arm and skin run in child processes, joined on close
         assert result.abort is None, result.abort
@@ -218,10 +219,10 @@ def main() -> None:
         # The reference: the same session without standard messages, then with them again (the host's load
         # drifts: the ratio is taken against the mean of the two sessions with them).
         _standard_messages(False)
-        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options or {}) as devices:
             without = run_session(config, devices, Path(directory) / "without")
         _standard_messages(True)
-        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options) as devices:
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options or {}) as devices:
             again = run_session(config, devices, Path(directory) / "again")
         live = live_session(config, Path(directory) / "live", args.seed, arm_options, args.object) if args.live else None
 

@@ -4,8 +4,7 @@ The entry points (imported on first use, so ``import exploration.errors`` stays 
 
     exploration.run_session(config, devices, output_dir, progress=...) -> SessionResult
     exploration.replay_session(session, output=None, beta=None, calibration=None) -> SessionResult
-    exploration.simulated_devices(object_name, pose, seed=...) -> Devices   # the embedded default
-    exploration.make_devices(config) -> Devices                            # from "sim", "serial:URL", "fri:HOST:PORT", ...
+    exploration.make_devices(config, cell=None) -> Devices   # from "serial:URL", "fri:HOST:PORT", ..., or a cell's
     exploration.load_config(path) -> SessionConfig
 
 See docs/exploration.md.
@@ -21,7 +20,6 @@ _EXPORTS = {
     "replay_session": "exploration.session",
     "SessionResult": "exploration.session",
     "Progress": "exploration.session",
-    "simulated_devices": "exploration.devices",
     "make_devices": "exploration.devices",
     "Devices": "exploration.devices",
     "load_config": "exploration.config",

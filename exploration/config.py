@@ -142,6 +142,9 @@ class SimConfig:
     # through the nominal pose unless a cell calibration measured the camera (`vtac calibrate camera`).
     camera_error_mm: float = 10.0
     camera_error_deg: float = 1.0
+    # Where the simulated arm runs: "auto" (a child process when unpaced), "inprocess", "process", or "fri" (behind
+    # the simulated KRC on loopback UDP, through the FRI driver, as a real arm is reached).
+    arm_runner: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -204,6 +207,8 @@ class SessionConfig:
             (0.1 <= self.sim.pad_stiffness_scale <= 10.0, "sim.pad_stiffness_scale must be in [0.1, 10]"),
             (0.0 <= self.sim.camera_error_mm <= 50.0, "sim.camera_error_mm must be in [0, 50] mm"),
             (0.0 <= self.sim.camera_error_deg <= 5.0, "sim.camera_error_deg must be in [0, 5] degrees"),
+            (self.sim.arm_runner in ("auto", "inprocess", "process", "fri"),
+             "sim.arm_runner must be 'auto', 'inprocess', 'process' or 'fri'"),
         ]
         for ok, message in checks:
             if not ok:

@@ -3,40 +3,67 @@
 :class:`Devices` holds a connected arm and skin (any backend: live, simulated or
 replayed) and what the session records about them. :func:`make_devices` builds
 them from the ``skin``/``arm`` strings of a :class:`~exploration.config.SessionConfig`
-(``sim``, ``serial:URL``, ``can:INTERFACE:CHANNEL``, ``fri:HOST:PORT``);
-:func:`simulated_devices` builds the embedded default: a simulated table with one
-object, the simulated arm in process, and the simulated skin speaking the wire
-protocol over a pseudo-terminal, read by the real serial driver.
+(``serial:URL``, ``can:INTERFACE:CHANNEL``, ``fri:HOST:PORT``), or over a :class:`Cell`:
+what a cell hands a host (a simulated one, :class:`drivers.sim.cell.SimulatedCell`, which
+the commands start for ``sim``): device configurations, an arm object, a camera and its
+mounting. Nothing here knows whether the devices are simulated.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from drivers.arm.base import Arm, SkinMeasure
 from drivers.skin.base import Skin
-from exploration.config import ObjectConfig, SessionConfig
+from exploration.config import SessionConfig
 from exploration.errors import ConfigError, ExplorationError
 
+if TYPE_CHECKING:
+    from drivers.arm.config import ArmConfig
+    from drivers.skin.config import SkinConfig
+
 RawListener = Callable[[int, Any], None]
-
-
-# The simulated cell's camera: 0.45 m in front of the exploration area's centre and 0.55 m up (about 0.7 m
-# away, 50 degrees of elevation), a fixed RGB-D camera's usual place on a tabletop cell. Metres, base frame.
-CELL_CAMERA_EYE = (0.55, -0.45, 0.55)
-CELL_MOUNTING_SEED = 4  # the direction of the simulated camera's mounting error, the same in every session
-CELL_CAMERA_TARGET = (0.55, 0.0, 0.0)
 log = logging.getLogger(__name__)
 
-# Unpaced simulated sessions: the simulated skin's clock runs this many times faster than the wall clock.
-# 150 Hz of device time is then 300 frames per wall second, which the host's reader decodes in ~10 % of a core.
-UNPACED_SKIN_CLOCK_SCALE = 2.0
+
+class Cell(Protocol):
+    """What a cell hands a host (:class:`drivers.sim.cell.SimulatedCell` is one)."""
+
+    @property
+    def name(self) -> str: ...  # the identity cell calibration files carry
+
+    @property
+    def skin_config(self) -> SkinConfig: ...
+
+    @property
+    def skin_calibration(self) -> Any: ...  # a force model the host converts CAN counts with, or None
+
+    @property
+    def arm(self) -> Arm | None: ...  # an arm object (not connected), or None to build one from arm_config
+
+    @property
+    def arm_config(self) -> ArmConfig | None: ...
+
+    @property
+    def camera(self) -> Any: ...
+
+    @property
+    def T_base_camera(self) -> np.ndarray | None: ...  # the camera's mounting as the cell's drawings give it
+
+    @property
+    def description(self) -> dict[str, Any]: ...
+
+    @property
+    def skin_clock_scale(self) -> float: ...
+
+    def sim_time(self) -> float: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -79,7 +106,6 @@ class Devices:
     description: dict[str, Any] = field(default_factory=dict)
     sim_time: Callable[[], float] | None = None
     skin_clock_scale: float = 1.0
-    world: Any = None  # the simulated world, when simulated
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def add_raw_listener(self, callback: RawListener) -> None:
@@ -110,26 +136,8 @@ class Devices:
         self.close()
 
 
-def resolve_object(config: SessionConfig) -> ObjectConfig:
-    """Object name and pose for the simulated table: the configured ones, else random for the seed.
-
-    The result is what the session records, so a resumed session puts the same object in the same place.
-    """
-    from drivers.sim.objects import builtin_object_names
-
-    rng = np.random.default_rng(config.seed)
-    names = builtin_object_names()
-    name = config.object.name if config.object.name is not None else names[int(rng.integers(len(names)))]
-    if config.object.pose is not None:
-        return ObjectConfig(name=name, pose=config.object.pose)
-    x = float(rng.uniform(0.50, 0.60))
-    y = float(rng.uniform(-0.05, 0.05))
-    yaw = float(rng.uniform(-math.pi, math.pi))
-    return ObjectConfig(name=name, pose=(x, y, yaw))
-
-
 def parse_skin(spec: str) -> dict[str, Any]:
-    """``sim``, ``serial:URL`` or ``can:INTERFACE:CHANNEL`` as SkinConfig keyword arguments."""
+    """``sim`` (a simulated cell's), ``serial:URL`` or ``can:INTERFACE:CHANNEL`` as SkinConfig keyword arguments."""
     kind, _, rest = spec.partition(":")
     if kind == "sim" and not rest:
         return {"type": "sim"}
@@ -178,154 +186,56 @@ def parse_arm(spec: str) -> dict[str, Any]:
     raise ConfigError(f"arm {spec!r}: expected sim or fri:HOST:PORT")
 
 
-def simulated_devices(
-    object_name: str | None = None,
-    pose: tuple[float, float, float] | None = None,
-    seed: int = 0,
-    pacing: bool = False,
-    table_height: float = 0.0,
-    skin_transport: str = "pty",
-    skin_options: dict[str, Any] | None = None,
-    arm_options: dict[str, Any] | None = None,
-    world: Any = None,
-    arm_process: bool | None = None,
-    camera_error: tuple[float, float] = (0.0, 0.0),
-    skin_seed: int = 0,
-) -> Devices:
-    """The embedded default devices: a simulated world, arm and skin (through the real skin driver).
+def cell_devices(cell: Cell) -> Devices:
+    """Connect the host's drivers to what ``cell`` hands over; the devices own the cell (closed last)."""
+    from drivers.arm.config import make_arm
+    from drivers.skin.config import make_skin
 
-    Parameters
-    ----------
-    object_name, pose
-        Built-in object and its pose on the table (x m, y m, yaw rad); random for the seed when None.
-        Ignored when ``world`` is given.
-    seed
-        Seeds the object pose, the skin's noise and the arm.
-    skin_seed
-        Which simulated skin the cell carries (its serial number and optics): one skin for sessions of any
-        seed, so that its calibrations and the cell's apply to all of them.
-    pacing
-        Run the simulated arm at real-time pace.
-    skin_transport
-        ``"pty"`` (serial driver over a pseudo-terminal) or ``"can"`` (CAN driver on a virtual bus).
-    skin_options, arm_options
-        Extra :class:`~drivers.skin.config.SkinConfig` / ``ArmConfig`` fields.
-    world
-        A ready :class:`~drivers.sim.world.World` (e.g. with extra obstacles) instead of one object.
-    arm_process
-        Run the simulated arm in a child process (:class:`~drivers.sim.arm_process.SimArmProcess`);
-        default: when unpaced with the skin device in its own process. The child keeps the world it was
-        started with: a procedure that moves objects during the run needs ``arm_process=False``.
-    camera_error
-        The cell camera's true pose off its nominal one, (translation m, rotation degrees), in a direction
-        fixed for the cell (not the session's seed: one mounting); the devices report the nominal pose,
-        which a camera calibration corrects.
-    """
-    from drivers.arm.config import ArmConfig, make_arm  # type: ignore[import-not-found]
-    from drivers.sim.world import World
-    from drivers.skin.config import SkinConfig, make_skin
-
-    description: dict[str, Any] = {"arm": {"type": "sim", "pacing": pacing}, "skin": {"type": "sim", "transport": skin_transport}}
-    if world is None:
-        from drivers.sim.objects import builtin_object
-
-        resolved = resolve_object(SessionConfig(seed=seed, object=ObjectConfig(object_name, pose)))
-        assert resolved.name is not None and resolved.pose is not None
-        world = World(table_height=table_height)
-        world.add(builtin_object(resolved.name), resolved.pose[:2], resolved.pose[2])
-        description["world"] = {"object": resolved.name, "pose": list(resolved.pose), "table_height": table_height}
-    else:
-        description["world"] = {
-            "objects": [{"name": o.name, "T_base_object": o.T_base_object.tolist()} for o in world.objects],
-            "table_height": world.table_height,
-        }
-    # Counts and the device's own forces: points need forces without a calibration file, a later
-    # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
-    # A generous link timeout: the simulation shares the machine with the arm's physics, and a busy host
-    # must not read as a silent device during the connection handshake.
-    options: dict[str, Any] = {
-        "content": "counts+forces", "rate_hz": 150, "sim_seed": skin_seed, "sim_noise_seed": seed, "timeout": 2.0
-    }
-    if not pacing and skin_transport == "pty":
-        # Faster than real time, the skin device runs in a process of its own, and so does the arm's 1 kHz
-        # loop (as a real arm's runs on its controller): in one interpreter the skin's threads take its lock
-        # from the physics at every frame (drivers.sim.skin_process, drivers.sim.arm_process).
-        # And no device keeps to the wall clock: the arm runs as fast as it computes, the skin's clock
-        # UNPACED_SKIN_CLOCK_SCALE times faster than real time (its frames keep their device-time spacing).
-        # A session waits for skin frames at every vertex; the host decodes this rate with room to spare.
-        # Not on virtual CAN: its device and bus share the host's interpreter with the arm, and twice the
-        # frames made a session twice as slow (holder, 130 vertices: 35 -> 74 s).
-        options.update(sim_process=True, sim_clock_scale=UNPACED_SKIN_CLOCK_SCALE)
-    options.update(skin_options or {})
-    description["skin"]["clock_scale"] = float(options.get("sim_clock_scale", 1.0))
-    separate = bool(options.get("sim_process"))
-    sim_arm: Any = make_arm(ArmConfig(type="sim", seed=seed, pacing=pacing, **(arm_options or {})), world=world)
-    arm: Any = sim_arm
-    devices = Devices(arm=arm, skin=None, world=world, description=description)  # type: ignore[arg-type]
+    description = {k: dict(v) if isinstance(v, dict) else v for k, v in cell.description.items()}
+    devices = Devices(
+        arm=None, skin=None, cell=cell.name, description=description, sim_time=cell.sim_time,  # type: ignore[arg-type]
+        skin_clock_scale=cell.skin_clock_scale, camera=cell.camera, T_base_camera=cell.T_base_camera,
+    )
+    devices._closers.append(cell.close)
     try:
-        force_source: Any = sim_arm.module_forces
-        if separate:
-            from drivers.sim.arm_process import SimArmProcess
-            from drivers.sim.skin_process import ForceBoard
-
-            board = ForceBoard()
-            devices._closers.extend([lambda: sim_arm.publish_forces_to(None), board.close])
-            sim_arm.publish_forces_to(board)
-            force_source = board
-            if (arm_process if arm_process is not None else not pacing):
-                # The child must not need open3d (its thread pools do not survive a fork): the pads read the
-                # world's height raster, built here before forking.
-                world.raster()
-                arm = devices.arm = SimArmProcess(sim_arm)
+        if cell.arm is not None:
+            arm = cell.arm
+        elif cell.arm_config is not None:
+            arm = make_arm(cell.arm_config)
+        else:
+            raise ConfigError("the cell hands over neither an arm nor an arm configuration")
         arm.connect()
         devices._closers.insert(0, arm.close)
-        skin = make_skin(SkinConfig(type="sim", sim_transport=skin_transport, **options), force_source=force_source)  # type: ignore[arg-type]
+        devices.arm = arm
+        skin = make_skin(cell.skin_config)
+        if cell.skin_calibration is not None:
+            skin.set_calibration(cell.skin_calibration)
         skin.connect()
         devices._closers.insert(0, skin.close)
     except BaseException:
         devices.close()
         raise
     devices.skin = skin
-    devices.skin_transport = "can" if skin_transport == "can" else "serial"
-    devices.sim_time = lambda: float(arm.state().time_s)
-    devices.skin_clock_scale = float(options.get("sim_clock_scale", 1.0))
-    from drivers.sim.camera import SimCamera, look_at, perturbed_pose
-
-    # The cell's depth camera, fixed in front of the table, looking down at the exploration area: it plans
-    # the grid when no box is given, as a real cell's would (the world's own bounds are never read).
-    camera = SimCamera(world, seed=seed)
-    T_base_camera = look_at(np.asarray(CELL_CAMERA_EYE), np.asarray(CELL_CAMERA_TARGET))
-    camera.set_pose(perturbed_pose(T_base_camera, *camera_error, seed=CELL_MOUNTING_SEED) if any(camera_error) else T_base_camera)
-    camera.connect()
-    devices.camera, devices.T_base_camera = camera, T_base_camera
-    devices._closers.append(camera.close)
+    devices.skin_transport = cell.skin_config.type
     return devices
 
 
-def make_devices(config: SessionConfig) -> Devices:
-    """Build and connect the devices a configuration names (``sim`` pieces on the simulated world)."""
-    skin_spec, arm_spec = parse_skin(config.skin), parse_arm(config.arm)
-    if skin_spec["type"] == "sim" and arm_spec["type"] == "sim":
-        obj = resolve_object(config)
-        height = config.table.height if config.table.height is not None else 0.0
-        arm_options: dict[str, Any] = {}
-        if config.sim.pad_stiffness_scale != 1.0:
-            from drivers.sim.pads import PadParams
+def make_devices(config: SessionConfig, cell: Cell | None = None) -> Devices:
+    """Build and connect the devices a configuration names, or those ``cell`` hands over.
 
-            base = PadParams()
-            arm_options["pads"] = PadParams(
-                hertz_stiffness=base.hertz_stiffness * config.sim.pad_stiffness_scale,
-                backing_stiffness=base.backing_stiffness * config.sim.pad_stiffness_scale,
-            )
-        return simulated_devices(
-            obj.name, obj.pose, seed=config.seed, pacing=config.pacing, table_height=height, arm_options=arm_options,
-            camera_error=(config.sim.camera_error_mm * 1e-3, config.sim.camera_error_deg), skin_seed=config.sim.skin_seed,
-            skin_options=link_options(config, "serial") or None,  # the simulated skin's link: a pty, serial rules
-        )
-    if skin_spec["type"] == "sim" or arm_spec["type"] == "sim":
+    ``sim`` names a simulated cell's devices: the command that runs the session starts the cell and
+    passes it (``vtac explore`` does, :func:`vtac.app.cell.session_devices`).
+    """
+    skin_spec, arm_spec = parse_skin(config.skin), parse_arm(config.arm)
+    simulated = skin_spec["type"] == "sim", arm_spec["type"] == "sim"
+    if any(simulated) and not all(simulated):
         raise ConfigError(
             "a simulated skin needs the simulated arm (its forces come from the arm's contact model) and vice versa"
         )
+    if cell is not None:
+        return cell_devices(cell)
+    if all(simulated):
+        raise ConfigError("skin and arm 'sim' are a simulated cell's: start one (drivers.sim.cell.SimulatedCell) and pass it")
     from drivers.arm.config import ArmConfig, make_arm
     from drivers.skin.config import SkinConfig, make_skin
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from drivers.camera.base import Camera, Intrinsics
@@ -12,25 +12,22 @@ from drivers.errors import ConfigError
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """``type``: ``"sim"`` (the simulated Xtion over a simulated world) or ``"files"`` (a user's clouds, in order)."""
+    """``type``: ``"files"`` (a user's clouds, in order). The simulated camera is a simulated cell's
+    (:mod:`drivers.sim.cell`), not a backend here."""
 
-    type: str = "sim"
+    type: str = "files"
     intrinsics: Intrinsics = Intrinsics()
-    seed: int = 0
-    noise: Any = None  # drivers.sim.camera.PrimeSenseNoise; None: defaults
-    world: Any = field(default=None, compare=False)  # drivers.sim.world.World for "sim"
     path: str | None = None  # "files": a directory of .pcd/.ply/.xyz/.npy clouds or one file
     loop: bool = False  # "files": start again after the last file
 
 
 CAMERA_REGISTRY: dict[str, str] = {
-    "sim": "drivers.sim.camera:make_sim_camera",
     "files": "drivers.camera.files:make_file_camera",
 }
 
 
 def make_camera(config: CameraConfig, **resources: Any) -> Camera:
-    """Build (not connect) the camera backend named by ``config.type``; ``resources`` e.g. ``world=``."""
+    """Build (not connect) the camera backend named by ``config.type``; ``resources``: live objects it needs."""
     entry = CAMERA_REGISTRY.get(config.type)
     if entry is None:
         raise ConfigError(f"unknown camera type {config.type!r}; known: {', '.join(sorted(CAMERA_REGISTRY))}")

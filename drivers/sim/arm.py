@@ -53,7 +53,6 @@ from typing import Any
 import numpy as np
 
 from drivers.arm.base import ArmState, ImpedanceParams, PressReason, PressResult, SafetyLimits, SkinMeasure, StopCondition, pose
-from drivers.arm.config import ArmConfig
 from drivers.arm.motion import (
     PressMonitor,
     TrapezoidProfile,
@@ -179,24 +178,6 @@ class SimArm:
         self._t = 0.0
         self._T_skin = np.eye(4)
         self._reset_state(pose(self._start_position))
-
-    @classmethod
-    def from_config(cls, config: ArmConfig, world: World | None = None) -> SimArm:
-        return cls(
-            world if world is not None else config.world,
-            true_module_positions=config.true_module_positions,
-            T_ee_skin=config.T_ee_skin,
-            pads=config.pads,
-            limits=config.limits,
-            impedance=config.impedance,
-            start_position=config.start_position,
-            acceleration=config.acceleration,
-            settle_speed=config.settle_speed,
-            seed=config.seed,
-            pacing=config.pacing,
-            wrench_noise_std=config.wrench_noise_std,
-            coasting=config.coasting,
-        )
 
     # ------------------------------------------------------------------------------------------ state
 
@@ -743,8 +724,3 @@ class SimArm:
 
 def _no_pacing(_: float) -> None:
     return None
-
-
-def make_sim_arm(config: ArmConfig, world: World | None = None) -> SimArm:
-    """Registry entry of ``type="sim"``: a :class:`SimArm` over ``world`` (or ``config.world``)."""
-    return SimArm.from_config(config, world=world)

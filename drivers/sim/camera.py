@@ -411,14 +411,6 @@ def capture_object_views(
             index += 1
 
 
-def make_sim_camera(config, world: World | None = None) -> SimCamera:  # config: drivers.camera.config.CameraConfig
-    """Registry entry of camera ``type="sim"``: a :class:`SimCamera` over ``world`` (or ``config.world``)."""
-    world = world if world is not None else config.world
-    if world is None:
-        raise ConfigError("a simulated camera needs a world")
-    return SimCamera(world, config.intrinsics, config.noise, config.seed)
-
-
 def _capture_label(
     label: str, model: ObjectModel | None, n_views: int, n_poses: int, seed: int, frame: str, output: Path, write: Callable,
     rig: ViewRig | None = None,

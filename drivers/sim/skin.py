@@ -30,7 +30,7 @@ Fault injection: :meth:`corrupt_next`, :meth:`drop_next`, :meth:`disconnect` /
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import logging
 import math
 import os
@@ -41,7 +41,7 @@ import threading
 import time
 import tty
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -77,7 +77,6 @@ from drivers.skin.codec import (
 from drivers.skin.optics import FULL_SCALE_NORMAL_N, OptoelectronicModel
 
 if TYPE_CHECKING:
-    from drivers.skin.config import SkinConfig
     from drivers.skin.stream import StreamingSkin
 
 log = logging.getLogger(__name__)
@@ -748,46 +747,50 @@ def device_identity(seed: int, serial_number: int | None = None) -> tuple[int, O
     return number, OptoelectronicModel.from_seed(seed, serial_number=format_serial_number(number))
 
 
-def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None, **_: Any) -> StreamingSkin:
-    """A simulated skin read through the real serial (pty) or CAN (virtual bus) driver, which owns it.
+@contextlib.contextmanager
+def open_simulated_skin(
+    force_source: ForceSource | None = None,
+    *,
+    transport: str = "pty",
+    process: bool = False,
+    link: dict[str, Any] | None = None,
+    **device_options: Any,
+) -> Iterator[tuple[StreamingSkin, Any]]:
+    """A simulated skin device started on a pty (or a virtual CAN channel), read by the host's real driver.
 
-    With ``config.sim_process`` the device runs in a child process
-    (:class:`drivers.sim.skin_process.SkinProcess`); its force source must then be a
-    :class:`~drivers.sim.skin_process.ForceBoard` (or None), since a plain callable cannot
-    cross processes.
+    Yields ``(skin, device)``: the connected driver (:class:`~drivers.skin.serial_skin.SerialSkin` or
+    :class:`~drivers.skin.can_skin.CanSkin`, which know nothing of the simulator) and the device, for
+    fault injection and its truth (``device.model``). ``process`` runs the device in a child process
+    (:class:`~drivers.sim.skin_process.SkinProcess`; forces from a ``ForceBoard`` or its scripted load).
+    ``link``: :class:`~drivers.skin.config.SkinConfig` fields for the driver; ``device_options``:
+    :class:`SimulatedSkin` arguments. Both are closed on exit, the driver first.
     """
-    options: dict[str, Any] = {
-        "seed": config.sim_seed,
-        "noise_seed": config.sim_noise_seed,
-        "noise_counts": config.sim_noise_counts,
-        "drift_counts": config.sim_drift_counts,
-        "dead_modules": config.sim_dead_modules,
-        "clock_scale": config.sim_clock_scale,
-        "baudrate": config.baudrate,
-        "can_bitrate": config.bitrate or DEFAULT_CAN_BITRATE,
-    }
-    if config.sim_process:
-        from drivers.sim.skin_process import ForceBoard, SkinProcess
-        from drivers.skin.serial_skin import SerialSkin
+    from drivers.skin.config import SkinConfig, make_skin
 
-        if config.sim_transport != "pty":
-            raise ConfigError("a simulated skin in its own process speaks over a pty only (sim_transport='pty')")
-        if force_source is not None and not isinstance(force_source, ForceBoard):
-            raise ConfigError("a simulated skin in its own process reads forces from a ForceBoard, not a callable")
-        return SerialSkin(config, device=SkinProcess(force_source, **options))
-    device = SimulatedSkin(force_source, **options)
-    if config.sim_transport == "pty":
-        from drivers.skin.serial_skin import SerialSkin
+    options = {"timeout": 2.0, **(link or {})}  # generous: the simulation shares a possibly loaded host
+    if process:
+        from drivers.sim.skin_process import SkinProcess
 
-        return SerialSkin(config, device=device)
-    if config.sim_transport == "can":
-        from drivers.skin.can_skin import CanSkin
-
-        if config.content == "counts":
-            return CanSkin(config, device=device)
-        # CAN carries counts only. Forces asked of a simulated CAN skin come from its factory calibration
-        # applied on the host, as a real CAN skin's forces come from its calibration file.
-        skin = CanSkin(dataclasses.replace(config, content="counts"), device=device)
-        skin.set_calibration(device.model)
-        return skin
-    raise ConfigError(f"unknown simulated skin transport {config.sim_transport!r} (pty or can)")
+        if transport != "pty":
+            raise ConfigError("a simulated skin in its own process speaks over a pty only")
+        device: Any = SkinProcess(force_source, **device_options)  # type: ignore[arg-type]
+    else:
+        device = SimulatedSkin(force_source, **device_options)
+    with contextlib.ExitStack() as stack:
+        stack.callback(device.close)
+        if transport == "pty":
+            config = SkinConfig(type="serial", url=device.start_pty(), **options)
+        elif transport == "can":
+            channel = options.pop("channel", None) or f"vtac-sim-skin-{id(device):x}"
+            device.start_can(channel, "virtual")
+            content = options.pop("content", "counts")
+            config = SkinConfig(type="can", interface="virtual", channel=channel, **options)
+        else:
+            raise ConfigError(f"unknown simulated skin transport {transport!r} (pty or can)")
+        skin = make_skin(config)
+        if transport == "can" and content != "counts":
+            # CAN carries counts only: forces come from the skin's factory calibration on the host.
+            skin.set_calibration(device.model)
+        skin.connect()
+        stack.callback(skin.close)
+        yield skin, device

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.errors import DeviceError
+from drivers.errors import ConfigError, DeviceError
 from drivers.sim.skin import SimulatedSkin, device_identity
 from drivers.skin.base import N_MODULES
 
@@ -197,6 +197,8 @@ class SkinProcess:
     """
 
     def __init__(self, board: ForceBoard | None = None, **options: Any) -> None:
+        if board is not None and not isinstance(board, ForceBoard):
+            raise ConfigError("a simulated skin in its own process reads forces from a ForceBoard, not a callable")
         self.board = board
         self.options = options
         # The device's identity and optics follow from its seed: the same on both sides of the pipe.

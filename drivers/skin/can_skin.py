@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import can
 
@@ -49,9 +49,6 @@ from drivers.skin.codec import (
 )
 from drivers.skin.config import SkinConfig
 from drivers.skin.stream import Backoff, StreamingSkin
-
-if TYPE_CHECKING:
-    from drivers.sim.skin import SimulatedSkin
 
 log = logging.getLogger(__name__)
 
@@ -88,17 +85,10 @@ def _bus_config(config: SkinConfig, interface: str | None, channel: str | None) 
 
 
 class CanSkin(StreamingSkin):
-    """A :class:`~drivers.skin.base.Skin` on a python-can bus.
+    """A :class:`~drivers.skin.base.Skin` on a python-can bus (``virtual`` for an in-process one)."""
 
-    ``device`` (optional) is a simulated skin this driver owns: :meth:`connect` powers it
-    up on ``config.channel`` with the same interface (``virtual`` for an in-process bus)
-    and :meth:`close` stops it.
-    """
-
-    def __init__(self, config: SkinConfig, device: SimulatedSkin | None = None) -> None:
-        interface = config.interface or ("virtual" if device is not None and config.can_context is None else None)
-        channel = config.channel or (f"vtac-skin-{id(self):x}" if device is not None and config.can_context is None else None)
-        self.bus_config = _bus_config(config, interface, channel)
+    def __init__(self, config: SkinConfig) -> None:
+        self.bus_config = _bus_config(config, config.interface, config.channel)
         interface, channel = self.bus_config.get("interface"), self.bus_config.get("channel")
         if not interface or channel is None:
             where = f" (context {config.can_context!r} gives {'no interface' if not interface else 'no channel'})"
@@ -108,7 +98,6 @@ class CanSkin(StreamingSkin):
             raise ConfigError("the CAN protocol carries counts only (content='counts')")
         super().__init__(config.timeout)
         self.config = config
-        self.device = device
         self.interface = interface
         self.channel = channel
         self._bus: Any = None
@@ -128,13 +117,9 @@ class CanSkin(StreamingSkin):
         if self._connected:
             return
         self._fatal = None
-        if self.device is not None:
-            self.device.start_can(self.channel, self.interface)
         try:
             self._open_bus()
         except (can.CanError, OSError, ValueError) as exc:
-            if self.device is not None:
-                self.device.close()
             raise DeviceNotConnected(f"cannot open CAN {self.interface}:{self.channel}: {exc}") from exc
         self._stop.clear()
         self._connected = True

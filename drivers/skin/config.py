@@ -7,17 +7,14 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
-
 from drivers.errors import ConfigError
 from drivers.skin.codec import DEFAULT_BAUDRATE, DEFAULT_CAN_BITRATE
 
 if TYPE_CHECKING:
     from drivers.skin.stream import StreamingSkin
 
-SkinType = Literal["serial", "can", "sim", "replay"]
+SkinType = Literal["serial", "can", "replay"]
 StreamContentName = Literal["counts", "forces", "counts+forces"]
-ForceSource = Callable[[], np.ndarray]  # () -> (36, 3) module forces in newtons, skin frame
 
 
 @dataclass(frozen=True)
@@ -30,13 +27,11 @@ class SkinConfig:
     opens the bus as CAN FD with that data-phase rate; ``can_context`` names a section of
     python-can's configuration files and ``CAN_*_<CONTEXT>`` variables that fills in what is not
     given here, see :mod:`drivers.skin.can_skin`),
-    ``"sim"`` (a simulated skin started on a pseudo-terminal, or on the virtual CAN bus
-    with ``sim_transport="can"``, read by the real serial or CAN driver) or
-    ``"replay"`` (a recording at ``path``: ``.vtskin`` raw serial, or a python-can log
+    or ``"replay"`` (a recording at ``path``: ``.vtskin`` raw serial, or a python-can log
     such as ``.log``/``.blf``/``.asc``).
     """
 
-    type: SkinType = "sim"
+    type: SkinType = "serial"
     # serial
     url: str | None = None
     baudrate: int = DEFAULT_BAUDRATE
@@ -58,20 +53,11 @@ class SkinConfig:
     pace: bool = False  # replay at the recorded pace instead of as fast as possible
     speed: float = 1.0  # pace multiplier
     replay_transport: Literal["serial", "can"] | None = None  # for a source of chunks; a path's suffix decides otherwise
-    # simulated device (type="sim")
-    sim_transport: Literal["pty", "can"] = "pty"
-    sim_seed: int = 0  # the simulated device's identity, optics and (without sim_noise_seed) noise
-    sim_noise_seed: int | None = None  # the noise's seed, apart from the device's
-    sim_noise_counts: float = 2.0
-    sim_drift_counts: float = 0.0
-    sim_dead_modules: tuple[int, ...] = ()
-    sim_clock_scale: float = 1.0  # device clock runs this much faster than the wall clock (tests)
-    sim_process: bool = False  # run the simulated device in a child process (pty only; forces from a ForceBoard)
 
     def __post_init__(self) -> None:
         if self.rate_hz is not None and not 1 <= self.rate_hz <= 2000:
             raise ConfigError(f"rate_hz must be in 1..2000 Hz, got {self.rate_hz}")
-        for name in ("timeout", "backoff_initial", "backoff_max", "speed", "sim_clock_scale"):
+        for name in ("timeout", "backoff_initial", "backoff_max", "speed"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if not (isinstance(self.baudrate, int) and self.baudrate > 0):
@@ -92,7 +78,6 @@ SkinFactory = Callable[..., "StreamingSkin"]
 SKIN_REGISTRY: dict[str, str] = {
     "serial": "drivers.skin.serial_skin:make_serial_skin",
     "can": "drivers.skin.can_skin:make_can_skin",
-    "sim": "drivers.sim.skin:make_sim_skin",
     "replay": "drivers.skin.replay:make_replay_skin",
 }
 
@@ -100,7 +85,6 @@ SKIN_REGISTRY: dict[str, str] = {
 def make_skin(
     config: SkinConfig,
     *,
-    force_source: ForceSource | None = None,
     source: Iterable[tuple[int, Any]] | None = None,
     clock: Any = None,
 ) -> StreamingSkin:
@@ -108,9 +92,6 @@ def make_skin(
 
     Parameters
     ----------
-    force_source
-        ``type="sim"`` only: returns ``(36, 3)`` module forces in newtons (skin frame)
-        each sample, e.g. the simulated arm's ``module_forces``; default a scripted load profile.
     source
         ``type="replay"`` only: ``(host_time_ns, raw chunk)`` pairs instead of ``path``
         (e.g. read back from a session file).
@@ -122,4 +103,4 @@ def make_skin(
         raise ConfigError(f"unknown skin type {config.type!r}; known: {', '.join(sorted(SKIN_REGISTRY))}")
     module_name, function_name = entry.split(":")
     factory: SkinFactory = getattr(importlib.import_module(module_name), function_name)
-    return factory(config, force_source=force_source, source=source, clock=clock)
+    return factory(config, source=source, clock=clock)

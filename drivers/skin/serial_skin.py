@@ -16,7 +16,7 @@ import os
 import select
 import threading
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import serial
 
@@ -35,10 +35,6 @@ from drivers.skin.codec import (
 )
 from drivers.skin.config import SkinConfig
 from drivers.skin.stream import Backoff, StreamingSkin
-
-if TYPE_CHECKING:
-    from drivers.sim.skin import SimulatedSkin
-    from drivers.sim.skin_process import SkinProcess
 
 log = logging.getLogger(__name__)
 
@@ -84,21 +80,15 @@ def _read_available(port: Any) -> bytes:
 
 
 class SerialSkin(StreamingSkin):
-    """A :class:`~drivers.skin.base.Skin` on ``serial.serial_for_url(config.url)``.
+    """A :class:`~drivers.skin.base.Skin` on ``serial.serial_for_url(config.url)``."""
 
-    ``device`` (optional) is a simulated skin this driver owns: it is started on a
-    pseudo-terminal by :meth:`connect` (its tty path becomes the URL) and stopped by
-    :meth:`close`.
-    """
-
-    def __init__(self, config: SkinConfig, device: SimulatedSkin | SkinProcess | None = None) -> None:
+    def __init__(self, config: SkinConfig) -> None:
         if config.content not in CONTENT_BY_NAME:
             raise ConfigError(f"unknown stream content {config.content!r}")
-        if device is None and not config.url:
+        if not config.url:
             raise ConfigError("a serial skin needs a url (tty path, socket://, loop://, hwgrep://)")
         super().__init__(config.timeout)
         self.config = config
-        self.device = device
         self._url = config.url or ""
         self._port: Any = None
         self._write_lock = threading.Lock()
@@ -119,13 +109,9 @@ class SerialSkin(StreamingSkin):
         if self._connected:
             return
         self._fatal = None
-        if self.device is not None:
-            self._url = self.device.start_pty()
         try:
             self._port = self._open_port()
         except (serial.SerialException, OSError, ValueError) as exc:
-            if self.device is not None:
-                self.device.close()
             raise DeviceNotConnected(f"cannot open skin port {self._url}: {exc}") from exc
         self._stop.clear()
         self._connected = True

@@ -79,8 +79,8 @@ def test_a_calibrated_camera_pose_plans_where_the_object_is() -> None:
     from drivers.sim.world import World
     from exploration.config import SessionConfig
     from exploration.contacts import nominal_positions_ee
-    from exploration.devices import simulated_devices
     from exploration.session import resolve_box
+    from vtac.app.cell import simulated_devices
 
     world = World(table_height=0.0, raster_resolution=0.0002)
     places = [(0.47, -0.07), (0.63, -0.07), (0.63, 0.07), (0.47, 0.07)]
@@ -90,7 +90,7 @@ def test_a_calibrated_camera_pose_plans_where_the_object_is() -> None:
             world.remove(placed.name)
         world.add(sphere_fixture(0.04), places[k], 0.0, name="ball")
 
-    with simulated_devices(world=world, seed=2, arm_process=False, camera_error=(0.02, 2.0)) as devices:
+    with simulated_devices(world=world, seed=2, arm="inprocess", camera_error=(0.02, 2.0)) as devices:
         procedure = CameraCalibration(
             devices.arm, SkinForceReader(devices.skin), nominal_positions_ee(),
             lambda: segment_object(devices.camera.capture().points)[0], devices.T_base_camera,

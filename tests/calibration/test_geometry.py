@@ -12,10 +12,10 @@ from calibration.geometry import (
     levelling_rotation,
 )
 from calibration.model import SkinCalibration, nominal_calibration, transform_points
-from calibration.sim import _rotation, calibrate_geometry_on_simulated_bench, perturbed_skin
 from drivers.arm.base import TOOL_DOWN, pose
 from drivers.sim.pads import PadParams, normal_force
 from drivers.skin.base import DEFAULT_T_EE_SKIN, nominal_module_positions
+from vtac.app.benches import _rotation, calibrate_geometry_on_simulated_bench, perturbed_skin
 
 
 def test_mounting_fit_recovers_a_rigid_transform() -> None:

@@ -22,7 +22,7 @@ THREE_POINTS = [(0.45, -0.14), (0.65, -0.14), (0.55, 0.14)]
 def raised_table() -> tuple[object, float, str]:
     """A table calibration on a simulated table 4.2 mm above the base origin, which the procedure is not told."""
     from drivers.sim.world import World
-    from exploration.devices import simulated_devices
+    from vtac.app.cell import simulated_devices
 
     height = 0.0042
     with simulated_devices(world=World(table_height=height), seed=3) as devices:
@@ -64,7 +64,7 @@ def test_a_touch_onto_an_object_is_refused() -> None:
     """A tape roll under the skin at one touch: its points lie 12 mm off the plane of the others."""
     from drivers.sim.objects import builtin_object
     from drivers.sim.world import World
-    from exploration.devices import simulated_devices
+    from vtac.app.cell import simulated_devices
 
     world = World(table_height=0.0)
     world.add(builtin_object("small_tape"), (0.45, -0.14), 0.0)

@@ -5,10 +5,9 @@ import pytest
 
 from calibration.errors import InsufficientDataError, SerialMismatchError, TareRejectedError
 from calibration.model import SkinCalibration, nominal_calibration
-from calibration.sim import simulated_skin_config
 from calibration.tare import estimate_tare, tare_skin
-from drivers.skin.config import make_skin
 from drivers.skin.optics import OptoelectronicModel
+from vtac.app.benches import simulated_skin
 
 
 def _frames(model: OptoelectronicModel, loads: np.ndarray, n: int = 40, noise: float = 2.0) -> np.ndarray:
@@ -58,7 +57,7 @@ def test_too_few_frames() -> None:
 
 def test_tare_through_the_simulated_skin_driver() -> None:
     load = np.zeros((36, 3))
-    with make_skin(simulated_skin_config(seed=4), force_source=lambda: load) as skin:
+    with simulated_skin(seed=4, force_source=lambda: load) as skin:
         serial = skin.identify().serial_number
         calibration, result = tare_skin(skin, nominal_calibration(serial))
         truth = OptoelectronicModel.from_seed(4).rest_counts()

@@ -27,12 +27,14 @@ def down_view(height: float, x: float = 0.55) -> np.ndarray:
 
 
 def test_protocol_factory_and_intrinsics() -> None:
-    camera = make_camera(CameraConfig(type="sim"), world=box_world())
-    assert isinstance(camera, SimCamera) and isinstance(camera, Camera)
+    camera = SimCamera(box_world())
+    assert isinstance(camera, Camera)
     with pytest.raises(DeviceNotConnected):
         camera.capture()
     with pytest.raises(ConfigError):
         make_camera(CameraConfig(type="kinect2"))
+    with pytest.raises(ConfigError, match="known: files"):  # the simulated camera is a simulated cell's, not a backend
+        make_camera(CameraConfig(type="sim"))
     intr = Intrinsics()
     assert 2 * math.degrees(math.atan(intr.width / 2 / intr.fx)) == pytest.approx(58.6, abs=0.5)  # Xtion FOV
     depth = np.full((480, 640), np.nan, dtype=np.float32)

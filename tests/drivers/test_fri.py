@@ -11,7 +11,6 @@ import pytest
 from drivers.arm.base import SafetyLimits, StopCondition, pose
 from drivers.arm.config import ArmConfig, make_arm
 from drivers.arm.fri.client import CommandGuard, FriArm
-from drivers.arm.fri.krc_sim import KrcSim, quality_from_rate
 from drivers.arm.fri.packets import (
     CART_IMPEDANCE_FLAGS,
     CMD_DATAGRAM_ID,
@@ -42,6 +41,7 @@ from drivers.arm.fri.packets import (
 )
 from drivers.errors import ArmFault, DeviceTimeout, FrameError, SafetyLimitExceeded
 from drivers.sim.arm import SimArm
+from drivers.sim.krc import KrcSim, quality_from_rate
 from drivers.sim.world import World
 
 

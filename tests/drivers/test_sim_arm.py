@@ -25,12 +25,14 @@ def connected_arm(world: World | None = None, **kwargs) -> SimArm:
 
 def test_protocol_and_factory() -> None:
     world = World()
-    arm = make_arm(ArmConfig(type="sim", seed=3, start_position=(0.5, 0.1, 0.2)), world=world)
-    assert isinstance(arm, SimArm) and isinstance(arm, Arm)
+    arm = SimArm(world, seed=3, start_position=(0.5, 0.1, 0.2))
+    assert isinstance(arm, Arm)
     assert arm.world is world
     assert arm.state().T_base_ee[:3, 3] == pytest.approx([0.5, 0.1, 0.2])
     with pytest.raises(ConfigError):
         make_arm(ArmConfig(type="ur5"))
+    with pytest.raises(ConfigError, match="known: fri"):  # the simulated arm is a simulated cell's, not a backend
+        make_arm(ArmConfig(type="sim"))
     with pytest.raises(DeviceNotConnected):
         arm.move_to(pose((0.5, 0.1, 0.1)), 0.05)
 

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import itertools
 import os
+from typing import Any
 
 import can
 import numpy as np
 import pytest
 
 from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceTimeout
+from drivers.sim.skin import open_simulated_skin
 from drivers.skin import SkinConfig, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.can_skin import CanSkin
@@ -29,8 +31,15 @@ def constant_forces() -> np.ndarray:
     return forces
 
 
-def sim_config(**kwargs: object) -> SkinConfig:
-    return SkinConfig(type="sim", sim_transport="can", channel=channel(), **kwargs)  # type: ignore[arg-type]
+_DEVICE_OPTIONS = {"noise_counts", "seed", "dead_modules", "clock_scale"}
+
+
+def sim_skin(force_source: Any = None, channel_name: str | None = None, **kwargs: Any) -> Any:
+    """The simulated skin on a virtual CAN channel, read by the CAN driver: ``(skin, device)``."""
+    device = {k: v for k, v in kwargs.items() if k in _DEVICE_OPTIONS}
+    link = {k: v for k, v in kwargs.items() if k not in _DEVICE_OPTIONS}
+    link["channel"] = channel_name or channel()
+    return open_simulated_skin(force_source, transport="can", link=link, **device)
 
 
 def test_environment_is_clean() -> None:
@@ -39,24 +48,24 @@ def test_environment_is_clean() -> None:
 
 
 def test_frames_identity_and_counts() -> None:
-    with make_skin(sim_config(sim_noise_counts=0.0, sim_seed=9), force_source=constant_forces) as skin:
-        assert isinstance(skin, CanSkin) and isinstance(skin, Skin) and skin.device is not None
+    with sim_skin(constant_forces, noise_counts=0.0, seed=9) as (skin, device):
+        assert isinstance(skin, CanSkin) and isinstance(skin, Skin) and device is not None
         identity = skin.identify()
         assert identity.serial_number == "SK-5C000009" and identity.n_modules == 36
         frames = skin.wait_frames(10, timeout=5.0)
-        expected = skin.device.model.force_to_counts(constant_forces())
+        expected = device.model.force_to_counts(constant_forces())
         assert all(np.array_equal(f.counts, expected) for f in frames)
         assert {b.device_time_us - a.device_time_us for a, b in zip(frames, frames[1:], strict=False)} == {10_000}
-        skin.set_calibration(skin.device.model)
+        skin.set_calibration(device.model)
         (frame,) = skin.wait_frames(1, timeout=5.0)
         assert frame.forces is not None
         np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
 
 
 def test_foreign_traffic_and_rate_command() -> None:
-    config = sim_config(rate_hz=50)
-    with make_skin(config) as skin:
-        other = can.Bus(interface="virtual", channel=config.channel, bitrate=1_000_000)
+    name = channel()
+    with sim_skin(rate_hz=50, channel_name=name) as (skin, device):
+        other = can.Bus(interface="virtual", channel=name, bitrate=1_000_000)
         try:
             other.send(can.Message(arbitration_id=0x7E0, data=b"\x02\x01\x0c", is_extended_id=False))
             frames = skin.wait_frames(3, timeout=5.0)
@@ -68,18 +77,19 @@ def test_foreign_traffic_and_rate_command() -> None:
 
 def test_rate_beyond_the_bus_and_forces_content_are_refused() -> None:
     with pytest.raises(ConfigError, match="rejected"):
-        make_skin(sim_config(rate_hz=250)).connect()  # 37 x 135 bits x 250 Hz = 125 % of 1 Mbit/s
+        with sim_skin(rate_hz=250):  # 37 x 135 bits x 250 Hz = 125 % of 1 Mbit/s
+            pass
     with pytest.raises(ConfigError, match="counts only"):
         make_skin(SkinConfig(type="can", interface="virtual", channel=channel(), content="counts+forces"))
 
 
 def test_error_frames_corruption_and_drops_are_counted() -> None:
-    with make_skin(sim_config(sim_dead_modules=(7,))) as skin:
-        assert skin.device is not None
+    with sim_skin(dead_modules=(7,)) as (skin, device):
+        assert device is not None
         skin.wait_frames(2, timeout=5.0)
-        skin.device.inject_error_frames(2)
-        skin.device.corrupt_next(1)  # an error frame, then the controller resends: nothing lost
-        skin.device.drop_next(3)
+        device.inject_error_frames(2)
+        device.corrupt_next(1)  # an error frame, then the controller resends: nothing lost
+        device.drop_next(3)
         frames = skin.wait_frames(10, timeout=5.0)
         assert skin.counters.extra["error_frames"] == 3
         assert skin.counters.sequence_gaps == 3
@@ -87,11 +97,11 @@ def test_error_frames_corruption_and_drops_are_counted() -> None:
 
 
 def test_bus_off_reaches_the_caller_and_the_stream_resumes() -> None:
-    config = sim_config(timeout=0.3, backoff_initial=0.02, backoff_max=0.1)
-    with make_skin(config) as skin:
-        assert skin.device is not None
+    name = channel()
+    with sim_skin(timeout=0.3, backoff_initial=0.02, backoff_max=0.1, channel_name=name) as (skin, device):
+        assert device is not None
         skin.wait_frames(3, timeout=5.0)
-        skin.device.bus_off(1.0)
+        device.bus_off(1.0)
         with pytest.raises(DeviceTimeout, match="silent"):
             # the supervisor's typed error arrives before this consumer's own, longer, timeout
             for _ in skin.frames(timeout=5.0):
@@ -104,22 +114,22 @@ def test_bus_off_reaches_the_caller_and_the_stream_resumes() -> None:
 
 
 def test_unplugged_skin_reboots_and_resumes() -> None:
-    config = sim_config(timeout=0.3, backoff_initial=0.02, backoff_max=0.1)
-    with make_skin(config) as skin:
-        assert skin.device is not None
+    name = channel()
+    with sim_skin(timeout=0.3, backoff_initial=0.02, backoff_max=0.1, channel_name=name) as (skin, device):
+        assert device is not None
         skin.wait_frames(3, timeout=5.0)
-        skin.device.disconnect()
+        device.disconnect()
         with pytest.raises(DeviceTimeout, match="silent"):
             for _ in skin.frames(timeout=5.0):
                 pass
-        skin.device.reconnect()
+        device.reconnect()
         assert len(skin.wait_frames(3, timeout=5.0)) == 3
-        assert skin.counters.reconnects == 1 and skin.device.counters.reboots == 1
+        assert skin.counters.reconnects == 1 and device.counters.reboots == 1
 
 
 def test_host_adapter_failure_is_reported_and_the_bus_reopened() -> None:
-    config = sim_config(timeout=0.5, backoff_initial=0.02, backoff_max=0.1)
-    with make_skin(config) as skin:
+    name = channel()
+    with sim_skin(timeout=0.5, backoff_initial=0.02, backoff_max=0.1, channel_name=name) as (skin, device):
         assert isinstance(skin, CanSkin)
         skin.wait_frames(3, timeout=5.0)
         # The adapter vanishes under the driver: python-can's recv now raises in the Notifier thread.
@@ -132,10 +142,10 @@ def test_host_adapter_failure_is_reported_and_the_bus_reopened() -> None:
 
 
 def test_commands_use_standard_ids() -> None:
-    config = sim_config()
-    sniffer = can.Bus(interface="virtual", channel=config.channel, bitrate=1_000_000)
+    name = channel()
+    sniffer = can.Bus(interface="virtual", channel=name, bitrate=1_000_000)
     try:
-        with make_skin(config) as skin:
+        with sim_skin(channel_name=name) as (skin, device):
             skin.wait_frames(1, timeout=5.0)
         seen = []
         while (message := sniffer.recv(0.0)) is not None:
@@ -157,12 +167,12 @@ def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
     device itself fell behind its schedule on this 2-core machine, at 2x (7 400 frames/s) it keeps it.
     """
     n = 6_000
-    config = sim_config(sim_clock_scale=2.0, timeout=2.0)
-    with make_skin(config) as skin:
-        assert skin.device is not None
+    name = channel()
+    with sim_skin(clock_scale=2.0, timeout=2.0, channel_name=name) as (skin, device):
+        assert device is not None
         frames = skin.wait_frames(n, timeout=240.0)
         counters = skin.counters
-        device = skin.device.counters
+        device = device.counters
     assert device.tx_overflows == 0 and device.overruns == 0, device  # the simulation kept its schedule
     assert np.all(np.diff([f.sequence for f in frames]) % 65536 == 1)
     assert set(np.diff([f.device_time_us for f in frames]).tolist()) == {10_000}
@@ -170,14 +180,14 @@ def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
 
 
 def test_simulated_can_skin_asked_for_forces_uses_its_factory_calibration() -> None:
-    with make_skin(sim_config(content="counts+forces", sim_noise_counts=0.0), force_source=constant_forces) as skin:
+    with sim_skin(constant_forces, content="counts+forces", noise_counts=0.0) as (skin, device):
         (frame,) = skin.wait_frames(1, timeout=5.0)
     assert frame.forces is not None
     np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
 
 
 def test_frame_handling_death_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
-    with make_skin(sim_config()) as skin:
+    with sim_skin() as (skin, device):
         assert isinstance(skin, CanSkin)
         skin.wait_frames(1, timeout=5.0)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from drivers.errors import ConfigError
-from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin import SimulatedSkin, open_simulated_skin
 from drivers.skin import SkinConfig, make_skin
 from drivers.skin.serial_skin import SerialSkin
 from vtac.cli import main
@@ -75,9 +75,8 @@ def test_a_spy_url_writes_a_wire_trace_of_the_skin(tmp_path: Path) -> None:
 
 
 def test_can_fd_opens_the_bus_with_its_data_bit_rate_and_streams() -> None:
-    config = SkinConfig(type="sim", sim_transport="can", channel=channel(), bitrate=1_000_000, data_bitrate=5_000_000)
-    with make_skin(config) as skin:
-        skin.connect()
+    link = {"channel": channel(), "bitrate": 1_000_000, "data_bitrate": 5_000_000}
+    with open_simulated_skin(transport="can", link=link) as (skin, _):
         assert skin.bus_config["fd"] is True and skin.bus_config["data_bitrate"] == 5_000_000  # type: ignore[attr-defined]
         assert len(skin.wait_frames(5, timeout=5.0)) == 5
     with pytest.raises(ConfigError, match="below the arbitration"):
@@ -90,13 +89,16 @@ def test_a_python_can_context_in_a_config_file_is_honoured(can_home: Path) -> No
         "[default]\ninterface = virtual\nchannel = not-this-one\n\n"
         f"[vtacskin]\ninterface = virtual\nchannel = {chan}\nbitrate = 500000\nreceive_own_messages = False\n"
     )
-    config = SkinConfig(type="sim", sim_transport="can", can_context="vtacskin", bitrate=None, timeout=2.0)
-    with make_skin(config) as skin:
-        assert skin.bus_config == {  # type: ignore[attr-defined]
-            "interface": "virtual", "channel": chan, "bitrate": 500_000, "receive_own_messages": False,
-        }  # fmt: skip
-        skin.connect()
-        assert len(skin.wait_frames(5, timeout=5.0)) == 5  # the device came up on the context's channel
+    device = SimulatedSkin(can_bitrate=500_000)
+    device.start_can(chan, "virtual")
+    try:
+        with make_skin(SkinConfig(type="can", can_context="vtacskin", bitrate=None, timeout=2.0)) as skin:
+            assert skin.bus_config == {  # type: ignore[attr-defined]
+                "interface": "virtual", "channel": chan, "bitrate": 500_000, "receive_own_messages": False,
+            }  # fmt: skip
+            assert len(skin.wait_frames(5, timeout=5.0)) == 5  # the driver found the device on the context's channel
+    finally:
+        device.close()
     # What is given beats the file; the context's environment variables beat the file too.
     given = make_skin(SkinConfig(type="can", can_context="vtacskin", bitrate=250_000))
     assert given.bus_config["bitrate"] == 250_000 and given.bus_config["channel"] == chan  # type: ignore[attr-defined]

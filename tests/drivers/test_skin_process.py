@@ -7,9 +7,9 @@ import pytest
 
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
+from drivers.sim.skin import open_simulated_skin
 from drivers.sim.skin_process import ForceBoard, SkinProcess
 from drivers.sim.world import World
-from drivers.skin import SkinConfig, make_skin
 from drivers.skin.serial_skin import SerialSkin
 
 
@@ -38,16 +38,13 @@ def test_board_gives_skin_frame_forces_of_what_was_written() -> None:
 def test_device_process_streams_the_board_through_the_serial_driver() -> None:
     board = ForceBoard()
     board.write(pattern(), np.eye(3))
-    config = SkinConfig(
-        type="sim", sim_process=True, sim_noise_counts=0.0, sim_seed=5, content="counts+forces", rate_hz=150, timeout=2.0
-    )
-    skin = make_skin(config, force_source=board)
-    assert isinstance(skin, SerialSkin) and isinstance(skin.device, SkinProcess)
+    link = {"content": "counts+forces", "rate_hz": 150, "timeout": 2.0}
     try:
-        with skin:
-            assert skin.identify().serial_number == skin.device.model.serial_number == "SK-5C000005"
+        with open_simulated_skin(board, process=True, link=link, noise_counts=0.0, seed=5) as (skin, device):
+            assert isinstance(skin, SerialSkin) and isinstance(device, SkinProcess)
+            assert skin.identify().serial_number == device.model.serial_number == "SK-5C000005"
             frames = skin.wait_frames(5, timeout=5.0)
-            expected_counts = skin.device.model.force_to_counts(pattern())
+            expected_counts = device.model.force_to_counts(pattern())
             for frame in frames:
                 assert np.array_equal(frame.counts, expected_counts)
                 assert frame.forces is not None
@@ -56,7 +53,7 @@ def test_device_process_streams_the_board_through_the_serial_driver() -> None:
             # Frames sampled after the change carry it (skip any already on the wire).
             later = skin.wait_frames(20, timeout=5.0)[-1]
             assert later.forces is not None and np.abs(later.forces).max() < 0.03
-            process = skin.device._process
+            process = device._process
         assert process is not None and not process.is_alive()  # the child ends with the driver
     finally:
         board.close()
@@ -85,6 +82,7 @@ def test_simulated_arm_publishes_its_pad_forces_to_the_board() -> None:
 
 def test_a_callable_force_source_cannot_cross_processes() -> None:
     with pytest.raises(ConfigError, match="ForceBoard"):
-        make_skin(SkinConfig(type="sim", sim_process=True), force_source=pattern)
+        SkinProcess(pattern)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="pty"):
-        make_skin(SkinConfig(type="sim", sim_process=True, sim_transport="can"))
+        with open_simulated_skin(process=True, transport="can"):
+            pass

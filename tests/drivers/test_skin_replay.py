@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError, DeviceError, EndOfStream
+from drivers.sim.skin import open_simulated_skin
 from drivers.skin import SkinConfig, SkinFrame, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.codec import encode_sample
@@ -50,7 +51,7 @@ def same_frames(a: list[SkinFrame], b: list[SkinFrame]) -> bool:
     )
 
 
-def record_live(config: SkinConfig, writer: SerialRawWriter | CanLogWriter, n: int) -> list[SkinFrame]:
+def record_live(transport: str, writer: SerialRawWriter | CanLogWriter, n: int) -> list[SkinFrame]:
     """Frames a live (simulated) skin produced while ``writer`` recorded its raw stream."""
     frames: list[SkinFrame] = []
     enough = threading.Event()
@@ -61,7 +62,8 @@ def record_live(config: SkinConfig, writer: SerialRawWriter | CanLogWriter, n: i
             if len(frames) >= n:
                 enough.set()
 
-    with make_skin(config) as skin:
+    link = {"channel": f"replay-{os.getpid()}-{next(_channels)}"} if transport == "can" else {}
+    with open_simulated_skin(transport=transport, link=link) as (skin, _):
         skin.add_raw_listener(writer)
         skin.add_listener(keep)
         assert enough.wait(10.0)
@@ -74,7 +76,7 @@ def record_live(config: SkinConfig, writer: SerialRawWriter | CanLogWriter, n: i
 def test_serial_recording_replays_identical_frames(tmp_path: Path) -> None:
     path = tmp_path / "skin.vtskin"
     writer = SerialRawWriter(path, {"identity": {"serial_number": "SK-5C000000", "firmware_version": "1.0.0", "n_modules": 36}})
-    live = record_live(SkinConfig(type="sim"), writer, 30)
+    live = record_live("pty", writer, 30)
     assert read_raw_metadata(path)["transport"] == "serial"
     with make_skin(SkinConfig(type="replay", path=str(path))) as replay:
         assert isinstance(replay, Skin)
@@ -89,8 +91,7 @@ def test_serial_recording_replays_identical_frames(tmp_path: Path) -> None:
 @pytest.mark.parametrize("suffix", [".log", ".blf"])
 def test_can_log_replays_identical_frames(tmp_path: Path, suffix: str) -> None:
     path = tmp_path / f"skin{suffix}"
-    config = SkinConfig(type="sim", sim_transport="can", channel=f"replay-{os.getpid()}-{next(_channels)}")
-    live = record_live(config, CanLogWriter(path), 10)
+    live = record_live("can", CanLogWriter(path), 10)
     with make_skin(SkinConfig(type="replay", path=str(path))) as replay:
         replayed = list(replay.frames())
         counters = replay.counters
@@ -150,9 +151,8 @@ def test_replay_of_session_chunks_split_anywhere() -> None:
 
 def test_can_messages_survive_the_session_byte_form(tmp_path: Path) -> None:
     chunks: list[tuple[int, bytes]] = []
-    config = SkinConfig(type="sim", sim_transport="can", channel=f"replay-{os.getpid()}-{next(_channels)}")
     live: list[SkinFrame] = []
-    with make_skin(config) as skin:
+    with open_simulated_skin(transport="can", link={"channel": f"replay-{os.getpid()}-{next(_channels)}"}) as (skin, _):
         skin.add_raw_listener(lambda t, message: chunks.append((t, can_message_to_bytes(message))))
         live = skin.wait_frames(5, timeout=5.0)
     first = can_message_from_bytes(chunks[0][1])

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
+from drivers.sim.skin import SimulatedSkin, open_simulated_skin
 from drivers.skin import SkinConfig, SkinFrame, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.codec import STATUS_MODULE_FAULT, encode_sample
@@ -25,22 +26,30 @@ def constant_forces() -> np.ndarray:
 
 
 @pytest.fixture
-def skin() -> Iterator[SerialSkin]:
-    config = SkinConfig(type="sim", sim_noise_counts=0.0, sim_seed=5, timeout=0.5)
-    s = make_skin(config, force_source=constant_forces)
-    assert isinstance(s, SerialSkin)
-    with s:
-        yield s
+def pair() -> Iterator[tuple[Any, SimulatedSkin]]:
+    with open_simulated_skin(constant_forces, noise_counts=0.0, seed=5, link={"timeout": 0.5}) as opened:
+        yield opened
 
 
-def test_sim_skin_is_a_skin_read_through_the_real_tty(skin: SerialSkin) -> None:
+@pytest.fixture
+def skin(pair: tuple[Any, SimulatedSkin]) -> SerialSkin:
+    assert isinstance(pair[0], SerialSkin)
+    return pair[0]
+
+
+@pytest.fixture
+def device(pair: tuple[Any, SimulatedSkin]) -> SimulatedSkin:
+    return pair[1]
+
+
+def test_sim_skin_is_a_skin_read_through_the_real_tty(skin: SerialSkin, device: SimulatedSkin) -> None:
     assert isinstance(skin, Skin)
-    assert skin.url.startswith("/tmp/") and skin.device is not None
+    assert skin.url.startswith("/tmp/") and skin.url == device.tty_path
     identity = skin.identify()
-    assert identity.serial_number == skin.device.model.serial_number == "SK-5C000005"
+    assert identity.serial_number == device.model.serial_number == "SK-5C000005"
     assert identity.n_modules == 36 and identity.firmware_version == "1.0.0"
     frames = skin.wait_frames(20, timeout=5.0)
-    expected = skin.device.model.force_to_counts(constant_forces())
+    expected = device.model.force_to_counts(constant_forces())
     for frame in frames:
         assert np.array_equal(frame.counts, expected)
         assert frame.forces is None  # counts-only stream, no calibration
@@ -51,9 +60,8 @@ def test_sim_skin_is_a_skin_read_through_the_real_tty(skin: SerialSkin) -> None:
     assert skin.latest() is not None
 
 
-def test_calibration_gives_forces(skin: SerialSkin) -> None:
-    assert skin.device is not None
-    skin.set_calibration(skin.device.model)
+def test_calibration_gives_forces(skin: SerialSkin, device: SimulatedSkin) -> None:
+    skin.set_calibration(device.model)
     (frame,) = skin.wait_frames(1, timeout=5.0)
     assert frame.forces is not None
     np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
@@ -61,8 +69,8 @@ def test_calibration_gives_forces(skin: SerialSkin) -> None:
 
 
 def test_device_forces_payload() -> None:
-    config = SkinConfig(type="sim", content="counts+forces", rate_hz=100, sim_noise_counts=0.0)
-    with make_skin(config, force_source=constant_forces) as skin:
+    link = {"content": "counts+forces", "rate_hz": 100}
+    with open_simulated_skin(constant_forces, noise_counts=0.0, link=link) as (skin, _):
         frames = skin.wait_frames(3, timeout=5.0)
         assert frames[1].device_time_us - frames[0].device_time_us == 10_000
         assert frames[0].forces is not None
@@ -72,7 +80,8 @@ def test_device_forces_payload() -> None:
 def test_rate_beyond_the_link_is_refused() -> None:
     # 400 Hz of 303-byte frames needs 121 % of a 1 Mbaud link.
     with pytest.raises(ConfigError, match="rejected"):
-        make_skin(SkinConfig(type="sim", rate_hz=400)).connect()
+        with open_simulated_skin(link={"rate_hz": 400}):
+            pass
 
 
 def test_listeners_raw_listeners_and_dead_modules() -> None:
@@ -85,7 +94,7 @@ def test_listeners_raw_listeners_and_dead_modules() -> None:
         if len(seen) >= 5:
             done.set()
 
-    with make_skin(SkinConfig(type="sim", sim_dead_modules=(3, 30)), force_source=constant_forces) as skin:
+    with open_simulated_skin(constant_forces, dead_modules=(3, 30)) as (skin, _):
         skin.add_listener(on_frame)
         skin.add_raw_listener(lambda t, chunk: raw.append((t, chunk)))
         assert done.wait(5.0)
@@ -95,11 +104,10 @@ def test_listeners_raw_listeners_and_dead_modules() -> None:
 
 
 def test_corrupted_and_dropped_frames_are_counted() -> None:
-    with make_skin(SkinConfig(type="sim"), force_source=constant_forces) as skin:
+    with open_simulated_skin(constant_forces) as (skin, device):
         skin.wait_frames(3, timeout=5.0)
-        assert skin.device is not None
-        skin.device.corrupt_next(3)
-        skin.device.drop_next(4)
+        device.corrupt_next(3)
+        device.drop_next(4)
         skin.wait_frames(40, timeout=5.0)
         counters = skin.counters
         assert counters.resyncs == 3  # each corrupted frame was dropped up to its delimiter
@@ -110,28 +118,28 @@ def test_corrupted_and_dropped_frames_are_counted() -> None:
 @pytest.mark.parametrize("in_own_process", [False, True], ids=["device-thread", "device-process"])
 def test_disconnect_reaches_the_caller_and_the_driver_resumes(in_own_process: bool) -> None:
     # The device in its own process takes its fault injection over a pipe: the same behaviour.
-    config = SkinConfig(type="sim", timeout=0.5, backoff_initial=0.02, backoff_max=0.1, sim_process=in_own_process)
+    link = {"timeout": 0.5, "backoff_initial": 0.02, "backoff_max": 0.1}
     source: Any = constant_forces
     if in_own_process:
         from drivers.sim.skin_process import ForceBoard
 
         source = ForceBoard()
         source.write(constant_forces(), np.eye(3))
-    with make_skin(config, force_source=source) as skin:
-        assert isinstance(skin, SerialSkin) and skin.device is not None
+    with open_simulated_skin(source, process=in_own_process, link=link) as (skin, device):
+        assert isinstance(skin, SerialSkin)
         skin.wait_frames(5, timeout=5.0)
-        skin.device.disconnect()
+        device.disconnect()
         # The typed disconnect error, not the consumer's own timeout: it arrived within the configured timeout.
         with pytest.raises(DeviceDisconnected):
-            for _ in skin.frames(timeout=config.timeout):
+            for _ in skin.frames(timeout=link["timeout"]):
                 pass
         with pytest.raises(DeviceTimeout):
             skin.wait_frames(1, timeout=0.2)  # the device is still away
-        skin.device.reconnect()
+        device.reconnect()
         frames = skin.wait_frames(5, timeout=5.0)
         assert len(frames) == 5
         assert skin.counters.reconnects == 1
-        assert skin.device.counters.reboots == 1
+        assert device.counters.reboots == 1
     if in_own_process:
         source.close()
 
@@ -188,12 +196,10 @@ def test_sixty_seconds_over_the_pty_lose_no_frame() -> None:
     device faster would shrink the host stalls the link survives below the real link's.
     """
     n = 12_000
-    config = SkinConfig(type="sim", timeout=2.0)
-    with make_skin(config) as skin:
-        assert skin.device is not None
+    with open_simulated_skin() as (skin, device):
         frames = skin.wait_frames(n, timeout=120.0)
         counters = skin.counters
-        device_counters = skin.device.counters
+        device_counters = device.counters
     # The simulation itself kept its schedule and the link's buffers never overflowed ...
     assert device_counters.overruns == 0 and device_counters.tx_overflows == 0, device_counters
     # ... and the driver delivered every frame, in order, evenly spaced in device time.
@@ -204,7 +210,7 @@ def test_sixty_seconds_over_the_pty_lose_no_frame() -> None:
 
 
 def test_reader_death_is_reported_to_every_later_call(monkeypatch: pytest.MonkeyPatch) -> None:
-    with make_skin(SkinConfig(type="sim")) as skin:
+    with open_simulated_skin() as (skin, _):
         assert isinstance(skin, SerialSkin)
         skin.wait_frames(1, timeout=5.0)
 
@@ -222,7 +228,7 @@ def test_reader_death_is_reported_to_every_later_call(monkeypatch: pytest.Monkey
 def test_config_is_validated() -> None:
     for bad in ({"rate_hz": 0}, {"timeout": 0.0}, {"speed": -1.0}, {"content": "pressure"}):
         with pytest.raises(ConfigError):
-            SkinConfig(type="sim", **bad)  # type: ignore[arg-type]
+            SkinConfig(type="serial", url="loop://", **bad)  # type: ignore[arg-type]
 
 
 def test_loop_url_without_a_device_times_out_on_identify() -> None:

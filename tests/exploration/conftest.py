@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from exploration.config import SessionConfig
-from exploration.devices import simulated_devices
 from exploration.session import SessionResult, run_session
+from vtac.app.cell import simulated_devices
 
 # Small objects and a coarse grid keep every session to a few seconds.
 POSES = {"hairpin": (0.55, 0.02, 0.3), "allen_key": (0.52, -0.03, 1.2), "small_tape": (0.6, 0.05, 0.0)}
@@ -24,11 +24,12 @@ def session_config(name: str, seed: int = 5, **changes: object) -> SessionConfig
 
 
 def run_simulated(
-    config: SessionConfig, output: Path, skin_options: dict | None = None, world: object = None, **kwargs: object
+    config: SessionConfig, output: Path, skin_device: dict | None = None, world: object = None, **kwargs: object
 ) -> SessionResult:
     assert config.object.name is not None
     with simulated_devices(
-        config.object.name, config.object.pose, seed=config.seed, skin_options=skin_options, world=world
+        config.object.name, config.object.pose, seed=config.seed, skin_device=skin_device or {}, world=world,
+        skin_seed=config.sim.skin_seed,
     ) as devices:
         return run_session(config, devices, output, **kwargs)  # type: ignore[arg-type]
 

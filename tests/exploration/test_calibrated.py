@@ -15,7 +15,7 @@ from tests.exploration.conftest import run_simulated, session_config
 @pytest.fixture(scope="module")
 def calibration_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from calibration.force import fit_force_calibration
-    from calibration.sim import record_force_on_simulated_rig
+    from vtac.app.benches import record_force_on_simulated_rig
 
     # The simulated skin of seed 0 on the indenter rig; sessions below use the same skin (seed 0).
     recording = record_force_on_simulated_rig(seed=0, trials_per_module=3, steps_per_trial=6)

@@ -22,7 +22,7 @@ SEED = 5  # session_config's seed (the noise); the cell's skin is the simulated 
 def cell_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from calibration.table import calibrate_table
     from drivers.sim.world import World
-    from exploration.devices import simulated_devices
+    from vtac.app.cell import simulated_devices
 
     with simulated_devices(world=World(table_height=0.0), seed=SEED) as devices:
         result = calibrate_table(devices.arm, devices.skin, None, [(0.45, -0.14), (0.65, -0.14), (0.55, 0.14)])
@@ -63,7 +63,7 @@ def test_a_cell_calibration_of_another_skin_is_refused_before_any_motion(cell_fi
     serial = json.loads(cell_file.read_text())["skin_serial"]
     config = _tape_config(cell_calibration=str(cell_file))
     with pytest.raises(SerialMismatchError, match=f"{serial}.*SK-5C000006"):
-        run_simulated(config, tmp_path / "other", skin_options={"sim_seed": 6})  # another simulated skin mounted
+        run_simulated(config.replace(sim__skin_seed=6), tmp_path / "other")  # another simulated skin mounted
     assert not (tmp_path / "other" / "session.mcap").exists()
 
 

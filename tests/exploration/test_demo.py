@@ -10,7 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exploration.demo import (
+from exploration.errors import ConfigError
+from exploration.session import read_recorded_session
+from recognition.clouds import list_dataset
+from recognition.geometry import CloudGeometry, read_geometry
+from recognition.shape import SHAPE_DIM
+from vtac.app.demo import (
     MODELS,
     PRIMARY_MODEL,
     Demo,
@@ -23,10 +28,6 @@ from exploration.demo import (
     resolve_objects,
     role_descriptors,
 )
-from exploration.errors import ConfigError
-from recognition.clouds import list_dataset
-from recognition.geometry import CloudGeometry, read_geometry
-from recognition.shape import SHAPE_DIM
 
 
 def test_resolve_objects() -> None:
@@ -227,6 +228,17 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     assert max(done for d, done, _ in steps if d == "camera: visual dataset") == 3
     assert max(done for d, done, _ in steps if d == "arm + skin: unlabelled touches") == 6
 
+    # the cell was calibrated first, as on a new cell, and every session took its table and camera from it
+    calibration = result.cell_calibration
+    assert calibration["loaded"] is False and Path(calibration["file"]) == tmp_path / "demo" / "calibration" / "cell.json"
+    assert abs(calibration["table"]["height_error_mm"]) < 0.2 and calibration["table"]["tilt_deg"] < 0.05
+    assert calibration["camera"]["error_mm"] < 2.0 and calibration["camera"]["error_deg"] < 0.5
+    assert calibration["camera"]["nominal_error_mm"] == pytest.approx(10.0)  # the mounting it corrected
+    assert "## Cell calibration" in (tmp_path / "demo" / "summary.md").read_text()
+    for session in (tmp_path / "demo" / "sessions").glob("*/*/session.mcap"):
+        recorded = read_recorded_session(session.parent)
+        assert recorded.config.cell_calibration == calibration["file"] and recorded.config.table.height is None
+
     [live] = result.live
     assert live.truth == "small_tape" and len(live.cloud) > 0
     assert set(live.predictions) == {"touch-bridge-gfk", "tl-cmr-plus", "cmr", "tl-cmr"}
@@ -370,7 +382,7 @@ def test_the_printed_result_gives_touch_bridges_answer_with_the_others_beside(
 ) -> None:
     from types import SimpleNamespace
 
-    from exploration.demo import DemoResult, LiveResult
+    from vtac.app.demo import DemoResult, LiveResult
     from vtac.cli import main
 
     def cell(transfer: str, classifier: str, accuracy: float) -> SimpleNamespace:

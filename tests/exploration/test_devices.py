@@ -3,9 +3,10 @@ from __future__ import annotations
 import pytest
 
 from drivers.arm.config import ArmConfig
+from drivers.sim.cell import resolve_object
 from drivers.skin.config import SkinConfig
 from exploration.config import SessionConfig
-from exploration.devices import parse_arm, parse_skin, resolve_object
+from exploration.devices import make_devices, parse_arm, parse_skin
 from exploration.errors import ConfigError
 
 
@@ -26,17 +27,24 @@ def test_device_specs_become_driver_configs() -> None:
 
 
 def test_object_and_pose_are_random_for_the_seed_and_reproducible() -> None:
-    first = resolve_object(SessionConfig(seed=4))
-    assert first == resolve_object(SessionConfig(seed=4))
-    assert first.name is not None and first.pose is not None and 0.5 <= first.pose[0] <= 0.6
-    assert {resolve_object(SessionConfig(seed=s)).name for s in range(12)} != {first.name}  # the seed picks
-    given = resolve_object(SessionConfig(seed=4).replace(object__name="ruler", object__pose=(0.5, 0.0, 0.0)))
-    assert (given.name, given.pose) == ("ruler", (0.5, 0.0, 0.0))
+    first = resolve_object(None, None, seed=4)
+    assert first == resolve_object(None, None, seed=4)
+    assert 0.5 <= first[1][0] <= 0.6
+    assert {resolve_object(None, None, seed=s)[0] for s in range(12)} != {first[0]}  # the seed picks
+    assert resolve_object("ruler", (0.5, 0.0, 0.0), seed=4) == ("ruler", (0.5, 0.0, 0.0))
+
+
+def test_sim_devices_need_a_cell_started_by_the_application() -> None:
+    with pytest.raises(ConfigError, match="simulated cell"):
+        make_devices(SessionConfig())
+    with pytest.raises(ConfigError, match="simulated arm"):
+        make_devices(SessionConfig(skin="sim", arm="fri:127.0.0.1:49938"))
 
 
 @pytest.mark.parametrize(("transport", "scale"), [("pty", 2.0), ("can", 1.0)])
 def test_unpaced_simulated_skin_runs_time_compressed_in_its_own_process_only(transport: str, scale: float) -> None:
-    from exploration.devices import UNPACED_SKIN_CLOCK_SCALE, simulated_devices
+    from drivers.sim.cell import UNPACED_SKIN_CLOCK_SCALE
+    from vtac.app.cell import simulated_devices
 
     assert UNPACED_SKIN_CLOCK_SCALE == 2.0
     with simulated_devices("hairpin", (0.55, 0.02, 0.3), seed=5, skin_transport=transport) as devices:

@@ -15,11 +15,11 @@ import pytest
 
 from drivers.sim.objects import ObjectModel, box
 from drivers.sim.world import World
-from exploration.devices import simulated_devices
 from exploration.grid import Box
 from exploration.recording import read_session_file
 from exploration.session import Progress, make_plan, read_recorded_session, run_session
 from tests.exploration.conftest import session_config
+from vtac.app.cell import simulated_cell, simulated_devices
 
 
 def _events(path: Path) -> list[dict]:
@@ -29,11 +29,12 @@ def _events(path: Path) -> list[dict]:
 def test_skin_disconnect_mid_session_aborts_retracted_with_a_readable_file(tmp_path: Path) -> None:
     config = session_config("small_tape", press__frame_timeout=0.5)
     assert config.object.name is not None
-    with simulated_devices(config.object.name, config.object.pose, seed=config.seed) as devices:
+    devices, cell = simulated_cell(config.object.name, config.object.pose, seed=config.seed)
+    with devices:
 
         def unplug_after_vertex_2(progress: Progress) -> None:
             if progress.vertex == 2:
-                devices.skin.device.disconnect()  # type: ignore[attr-defined]
+                cell.skin_device.disconnect()
 
         result = run_session(config, devices, tmp_path, progress=unplug_after_vertex_2)
         arm_z = devices.arm.state().T_base_ee[2, 3]
@@ -75,12 +76,13 @@ def test_unexpected_obstacle_driving_the_force_up_aborts_and_retracts(tmp_path: 
 CHILD = textwrap.dedent(
     """
     import sys
-    from exploration.devices import simulated_devices
+    from vtac.app.cell import simulated_cell
     from tests.exploration.conftest import session_config
     from exploration.session import run_session
     config = session_config("small_tape")
-    with simulated_devices(config.object.name, config.object.pose, seed=config.seed) as devices:
-        print("devices", devices.arm._process.pid, devices.skin.device._process.pid, flush=True)
+    devices, cell = simulated_cell(config.object.name, config.object.pose, seed=config.seed)
+    with devices:
+        print("devices", devices.arm._process.pid, cell.skin_device._process.pid, flush=True)
         run_session(config, devices, sys.argv[1], progress=lambda p: print("done", p.done, flush=True))
     """
 )
@@ -133,7 +135,7 @@ def test_kill_9_mid_session_keeps_a_readable_resumable_file(tmp_path: Path) -> N
 CTRL_C_CHILD = textwrap.dedent(
     """
     import json, sys
-    from exploration.devices import simulated_devices
+    from vtac.app.cell import simulated_devices
     from tests.exploration.conftest import session_config
     from exploration.session import run_session
     config = session_config("small_tape")

@@ -7,49 +7,33 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.arm.config import ArmConfig, make_arm
-from drivers.arm.fri.krc_sim import KrcSim
-from drivers.sim.arm import SimArm
+from drivers.arm.fri.client import FriArm
 from drivers.sim.objects import builtin_object
 from drivers.sim.world import World
-from drivers.skin.config import SkinConfig, make_skin
 from exploration.config import SessionConfig
-from exploration.devices import Devices
 from exploration.session import replay_session, run_session
 from tests.exploration.conftest import POSES, top_surface_errors
+from vtac.app.cell import simulated_cell
 
 
 @pytest.mark.slow
 def test_session_through_the_fri_driver(tmp_path: Path) -> None:
     world = World()
     placed = world.add(builtin_object("hairpin"), POSES["hairpin"][:2], POSES["hairpin"][2])
-    sim = SimArm(world)
-    sim.connect()
-    fri = make_arm(ArmConfig(type="fri", fri_host="127.0.0.1", fri_port=0, connect_timeout=10.0, link_timeout=5.0))
-    krc = KrcSim(sim, ("127.0.0.1", fri.bind()))  # type: ignore[attr-defined]
-    krc.start()
-    try:
-        fri.connect()
-        skin = make_skin(
-            SkinConfig(type="sim", content="counts+forces", rate_hz=150, timeout=2.0), force_source=sim.module_forces
+    # The simulated cell runs its arm behind the simulated KRC on loopback UDP and hands over an FRI address: the
+    # session drives the arm through the FRI driver and evaluates the skin stop conditions on the skin driver's
+    # frames, as with a real robot.
+    devices, cell = simulated_cell(world=world, seed=1, arm="fri")
+    assert cell.arm is None and cell.arm_config is not None and cell.arm_config.type == "fri"
+    with devices:
+        assert isinstance(devices.arm, FriArm)
+        low, high = placed.world_bounds()
+        config = SessionConfig(seed=1).replace(
+            grid__step=0.03, table__height=0.0, grid__bbox_min=(low[0], low[1]), grid__bbox_max=(high[0], high[1]),
+            grid__top_z=high[2],
         )
-        with skin:
-            low, high = placed.world_bounds()
-            devices = Devices(
-                arm=fri,
-                skin=skin,
-                description={"arm": {"type": "fri"}, "skin": {"type": "sim"}},
-                sim_time=lambda: sim.time_s,
-            )
-            # The FRI arm evaluates the skin stop conditions on the skin driver's frames, as with a real robot.
-            config = SessionConfig(seed=1).replace(
-                grid__step=0.03, table__height=0.0, grid__bbox_min=(low[0], low[1]), grid__bbox_max=(high[0], high[1]),
-                grid__top_z=high[2],
-            )
-            result = run_session(config, devices, tmp_path)
-    finally:
-        fri.close()
-        krc.stop()
+        result = run_session(config, devices, tmp_path)
+        krc = cell.krc
     assert krc.error is None
     assert result.abort is None and result.completed == result.vertices and result.points > 10
     distance, _, coverage = top_surface_errors("hairpin", result.cloud_points)

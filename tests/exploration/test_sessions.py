@@ -76,20 +76,20 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_cloud(tmp_path: Pa
     # A noise-free skin: the re-pressed vertices then measure what the uninterrupted run measured.
     # (With sensor noise, a module within the noise of beta may flip; the presses are the same.)
     config = session_config("allen_key")
-    quiet = {"sim_noise_counts": 0.0}
-    reference = run_simulated(config, tmp_path / "reference", skin_options=quiet)
+    quiet = {"noise_counts": 0.0}
+    reference = run_simulated(config, tmp_path / "reference", skin_device=quiet)
     tmp_path = tmp_path / "interrupted"
 
     def interrupt_after_vertex_4(progress: object) -> None:
         if getattr(progress, "vertex", None) == 4:
             raise KeyboardInterrupt
 
-    aborted = run_simulated(config, tmp_path, skin_options=quiet, progress=interrupt_after_vertex_4)
+    aborted = run_simulated(config, tmp_path, skin_device=quiet, progress=interrupt_after_vertex_4)
     assert aborted.abort is not None and aborted.abort.reason == "interrupted"
     assert aborted.abort.vertex == 5 and aborted.completed == 5 and aborted.abort.retracted
     with pytest.raises(SessionFileError, match="holds a session"):
-        run_simulated(config, tmp_path, skin_options=quiet)
-    resumed = run_simulated(config, tmp_path, skin_options=quiet, resume=True)
+        run_simulated(config, tmp_path, skin_device=quiet)
+    resumed = run_simulated(config, tmp_path, skin_device=quiet, resume=True)
     assert resumed.abort is None and resumed.completed == resumed.vertices
     assert [p.name for p in resumed.segments] == ["session.mcap", "session.resume-1.mcap"]
     assert resumed.aborts == 1

@@ -95,9 +95,9 @@ def test_the_rate_range_is_the_skin_configs() -> None:
     from vtac.commands.skin import RATE_HZ
 
     for rate in (1, 2000):
-        assert RATE_HZ(str(rate)) == SkinConfig(type="sim", rate_hz=rate).rate_hz
+        assert RATE_HZ(str(rate)) == SkinConfig(type="serial", url="loop://", rate_hz=rate).rate_hz
     for rate in (0, 2001):
         with pytest.raises(argparse.ArgumentTypeError):
             RATE_HZ(str(rate))
         with pytest.raises(ConfigError):
-            SkinConfig(type="sim", rate_hz=rate)
+            SkinConfig(type="serial", url="loop://", rate_hz=rate)

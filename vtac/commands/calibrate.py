@@ -158,7 +158,7 @@ def _check_outputs(args: argparse.Namespace, *paths: str | None) -> None:
 
 
 def run_record_force(args: argparse.Namespace) -> int:
-    from calibration.sim import record_force_on_simulated_rig
+    from vtac.app.benches import record_force_on_simulated_rig
 
     _check_outputs(args, args.output)
     recording = record_force_on_simulated_rig(args.seed, args.trials, args.steps, tuple(args.dead_modules))
@@ -258,7 +258,7 @@ def _cell_devices(args: argparse.Namespace, world, **sim_options):  # -> (Device
     from vtac.cli import UsageError
 
     if args.skin == "sim" and args.arm == "sim":
-        from exploration.devices import simulated_devices
+        from vtac.app.cell import simulated_devices
 
         devices = simulated_devices(world=world, seed=args.seed, skin_seed=args.seed, **sim_options)
         return devices, devices.cell
@@ -363,7 +363,7 @@ def run_camera(args: argparse.Namespace) -> int:
     world = World(table_height=0.0, raster_resolution=0.0002)  # a fine raster: the ball's curvature is the measurement
     # The arm in this process: the ball moves between places, and an arm process would keep the first world.
     devices, cell = _cell_devices(
-        args, world, arm_process=False, camera_error=(args.sim_camera_error_mm * 1e-3, args.sim_camera_error_deg)
+        args, world, arm="inprocess", camera_error=(args.sim_camera_error_mm * 1e-3, args.sim_camera_error_deg)
     )
     ball = sphere_fixture(args.ball_radius)
 
@@ -418,7 +418,7 @@ def run_geometry(args: argparse.Namespace) -> int:
     from calibration.geometry import GeometryConfig, PlateReference, SphereReference, calibrate_geometry
     from calibration.model import SkinCalibration
     from calibration.report import plot_module_positions
-    from calibration.sim import calibrate_geometry_on_simulated_bench, perturbed_skin, record_force_on_simulated_rig
+    from vtac.app.benches import calibrate_geometry_on_simulated_bench, perturbed_skin, record_force_on_simulated_rig
 
     config = GeometryConfig(iterations=args.iterations)
     _check_outputs(args, args.output, args.png)
@@ -476,9 +476,8 @@ def run_tare(args: argparse.Namespace) -> int:
     import numpy as np
 
     from calibration.model import SkinCalibration, nominal_calibration
-    from calibration.sim import simulated_skin_config
     from calibration.tare import TareConfig, tare_skin
-    from drivers.skin.config import make_skin
+    from vtac.app.benches import simulated_skin
     from vtac.cli import UsageError
 
     _check_outputs(args, args.output or args.calibration)
@@ -487,13 +486,13 @@ def run_tare(args: argparse.Namespace) -> int:
             raise UsageError("the simulated skin is tared on its own (no arm): drop --arm")
         load = np.zeros((36, 3))
         load[14, 2] = -args.load_n  # pressing: along -z of the skin frame
-        skin, arm = make_skin(simulated_skin_config(args.seed), force_source=lambda: load), None
+        opened, arm = simulated_skin(args.seed, lambda: load), None
     elif args.load_n:
         raise UsageError(f"--load-n loads the simulated skin only; {args.skin} carries whatever rests on it")
     else:
-        skin, arm = _real_devices(args.skin, args.arm)
+        opened, arm = _real_devices(args.skin, args.arm)
     with contextlib.ExitStack() as stack:
-        stack.enter_context(skin)
+        skin = stack.enter_context(opened)  # a driver, or the simulated skin's context (which yields its driver)
         if arm is not None:
             stack.enter_context(arm)
         serial = skin.identify().serial_number

@@ -33,6 +33,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="live sessions stop once the answer's top class reaches probability P (default 0.8)")
     parser.add_argument("--strategy", choices=("grid", "active"), default="active",
                         help="press order of the live sessions (default active: coarse to fine)")
+    parser.add_argument("--arm", choices=("sim", "fri"), default="sim",
+                        help="sim (default): the simulated arm reached in process; fri: behind the simulated KRC on "
+                             "loopback UDP, through the FRI driver, as a real KUKA LWR-IV is reached")
+    parser.add_argument("--recalibrate", action="store_true",
+                        help="calibrate the cell (table, camera) again instead of loading an earlier run's calibration")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.add_argument("--force", action="store_true",
                         help="write into a non-empty DIR, replacing its report files (never a recorded session)")
@@ -83,10 +88,10 @@ def run(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 
-    from exploration.demo import MODELS, PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
-    from exploration.report import MODEL_TITLES, comparison_rows
     from exploration.view import LiveView
     from outputs import check_output_dir
+    from vtac.app.demo import MODELS, PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
+    from vtac.app.report import MODEL_TITLES, comparison_rows
     from vtac.cli import UsageError
 
     if args.workers is not None and args.workers < 1:
@@ -107,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{output}: holds the recorded session {recorded}, which is never replaced; choose another -o DIR")
     objects = resolve_objects(args.object, args.seed)
     settings = DemoSettings.defaults(objects, output, quick=args.quick, seed=args.seed, workers=args.workers,
-                                     stop_at=None if args.full_grid else args.stop_at, strategy=args.strategy)
+                                     stop_at=None if args.full_grid else args.stop_at, strategy=args.strategy,
+                                     arm="fri" if args.arm == "fri" else "auto", recalibrate=args.recalibrate)
     steps = _Steps(enabled=sys.stderr.isatty() and not args.json)
     live_view = None if args.json else (lambda skin, beta: LiveView(skin, beta))
 

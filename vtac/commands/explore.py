@@ -177,10 +177,10 @@ def _terminated_as_interrupted(run: Callable[[argparse.Namespace], int]) -> Call
 
 @_terminated_as_interrupted
 def run_explore(args: argparse.Namespace) -> int:
-    from exploration.devices import make_devices
     from exploration.errors import ConfigError
     from exploration.session import check_session_output, read_recorded_session, recognise, run_session
     from exploration.view import LiveView
+    from vtac.app.cell import session_devices
 
     if args.resume:
         if args.output and args.output != args.resume:
@@ -229,7 +229,7 @@ def run_explore(args: argparse.Namespace) -> int:
         live, where = open_live(args.live)
         print(f"vtac explore: {where}", file=sys.stderr, flush=True)
     try:
-        with make_devices(config) as devices:
+        with session_devices(config) as devices:
             with LiveView(devices.skin, config.press.beta, enabled=False if args.json else None) as view:
                 result = run_session(
                     config, devices, output, progress=view.update, resume=bool(args.resume), overwrite=args.force,

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import threading
+from collections.abc import Iterator
 from typing import Any
 
 from vtac import argtypes
@@ -84,7 +86,7 @@ def _config(args: argparse.Namespace) -> Any:
     if args.device_forces:
         raise ConfigError("the CAN protocol carries counts only (--device-forces is for serial skins)")
     if args.sim:
-        return SkinConfig(type="sim", sim_transport="can", interface=args.can_interface or "virtual",
+        return SkinConfig(type="can", interface=args.can_interface or "virtual",
                           channel=args.can_channel, rate_hz=args.rate, timeout=args.timeout, **can_link)
     if not args.can_interface and not args.can_context:
         raise ConfigError("--can-channel needs --can-interface or --can-context (or --sim for a simulated skin in this process)")
@@ -119,11 +121,28 @@ def run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _simulated_device(args: argparse.Namespace, skin: Any) -> Iterator[None]:
+    """With ``--sim``: a simulated skin started in this process on the CAN channel the driver resolved."""
+    if not args.sim:
+        yield
+        return
+    from drivers.sim.skin import SimulatedSkin
+
+    device = SimulatedSkin(can_bitrate=int(skin.bus_config.get("bitrate") or 1_000_000))
+    try:
+        device.start_can(skin.channel, skin.interface)
+        yield
+    finally:
+        device.close()
+
+
 def run_monitor(args: argparse.Namespace) -> int:
     from drivers.skin.config import make_skin
     from drivers.skin.monitor import Heatmap, run_monitor
 
-    with make_skin(_config(args)) as skin:
+    skin = make_skin(_config(args))
+    with _simulated_device(args, skin), skin:
         if args.json:
             summary = run_monitor(skin, args.seconds)
             print(json.dumps(summary.as_dict()), flush=True)
@@ -149,7 +168,8 @@ def run_record(args: argparse.Namespace) -> int:
     config = _config(args)
     check_recording_path(args.output, "serial" if config.type == "serial" else "can")
     check_output(args.output, overwrite=args.force)  # before the skin is opened
-    with make_skin(config) as skin:
+    skin = make_skin(config)
+    with _simulated_device(args, skin), skin:
         metadata: dict[str, Any] = {"url": config.url, "interface": config.interface, "channel": config.channel}
         try:
             identity = skin.identify()

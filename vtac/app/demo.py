@@ -87,6 +87,9 @@ class DemoSettings:
     stop_at: float | None = 0.8
     min_presses: int = 5
     strategy: str = "active"  # press order of the live sessions: "grid" (serpentine) or "active" (coarse to fine)
+    arm: str = "auto"  # where the simulated arm runs (CellOptions.arm); "fri": behind the simulated KRC, via the FRI driver
+    calibration_places: int = 6  # ball places of the camera calibration (3 to 6)
+    recalibrate: bool = False  # measure the cell again even when an earlier run's calibration is there
 
     def catalog_names(self) -> list[str]:
         from drivers.sim.objects import builtin_object_names
@@ -105,6 +108,8 @@ class DemoSettings:
         workers: int | None = None,
         stop_at: float | None = 0.8,
         strategy: str = "active",
+        arm: str = "auto",
+        recalibrate: bool = False,
     ) -> DemoSettings:
         from recognition.cache import default_cache_dir
 
@@ -128,11 +133,15 @@ class DemoSettings:
                 cache=cache,
                 stop_at=stop_at,
                 strategy=strategy,
+                arm=arm,
+                calibration_places=3,
+                recalibrate=recalibrate,
             )
         # The unlabelled touches use a 3 cm grid (the 5 cm skin still overlaps itself between vertices; about
         # a ninth of the presses of the seed's 1 cm); the live session, the one recognised, uses the seed's 1 cm.
         return cls(tuple(objects), Path(output), seed, views=40, poses=2, touches=2, step=0.01, training_step=0.03,
-                   workers=workers, cache=cache, stop_at=stop_at, strategy=strategy)
+                   workers=workers, cache=cache, stop_at=stop_at, strategy=strategy, arm=arm,
+                   recalibrate=recalibrate)
 
 
 def resolve_objects(choice: str, seed: int) -> tuple[str, ...]:
@@ -310,27 +319,59 @@ def _capture_job(
             "cpu_seconds": {"camera": cpu_captured - cpu_started, "descriptors": _cpu_seconds() - cpu_captured}}
 
 
+def cell_file(settings: DemoSettings) -> Path:
+    """Where the demo keeps its cell's calibration (the table plane, the camera pose): beside the descriptor cache,
+    measured on the first run and loaded by later ones (the same simulated cell); in the output without a cache."""
+    if settings.cache is None:
+        return Path(settings.output) / "calibration" / "cell.json"
+    return Path(settings.cache) / "cell" / "sim-cell.json"
+
+
+def wait_for_cell(path: Path, timeout_s: float = 600.0) -> None:
+    """Until the cell calibration the demo runs in the background is written (its summary comes last)."""
+    from vtac.app.cellcal import FAILED_NAME, SUMMARY_NAME
+
+    deadline = time.monotonic() + timeout_s
+    while not path.with_name(SUMMARY_NAME).is_file():
+        failed = path.with_name(FAILED_NAME)
+        if failed.is_file():
+            raise ExplorationError(f"the cell calibration failed: {failed.read_text().strip()}")
+        if time.monotonic() > deadline:
+            raise ExplorationError(f"no cell calibration at {path} after {timeout_s:.0f} s")
+        time.sleep(0.2)
+
+
 def session_config(
-    name: str, pose: tuple[float, float, float], seed: int, step: float, order: str = "serpentine"
+    name: str, pose: tuple[float, float, float], seed: int, step: float, order: str = "serpentine",
+    cell: Path | None = None, arm: str = "auto",
 ) -> SessionConfig:
-    # The demo's cell has its table at a configured height, z = 0 (without one a session finds it by RANSAC).
-    return SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(
-        grid__step=step, grid__order=order, table__height=0.0
+    """A live session on the demo's cell: the table and the camera as the cell calibration ``cell`` measured them
+    (the grid is planned from the camera's view of the object); ``arm``: where the simulated arm runs
+    (``fri``: behind the simulated KRC, through the FRI driver)."""
+    config = SessionConfig(seed=seed, object=ObjectConfig(name=name, pose=pose)).replace(
+        grid__step=step, grid__order=order, sim__arm_runner=arm
     )
+    return config.replace(cell_calibration=str(cell)) if cell is not None else config.replace(table__height=0.0)
+
+
+def _path(value: str | None) -> Path | None:
+    return None if value is None else Path(value)
 
 
 def _explore_job(
     name: str, pose: tuple[float, float, float], seed: int, step: float, directory: str, dimension: int,
-    model_step: float, anytime: tuple[str, float, int, str] | None = None,
+    model_step: float, anytime: tuple[str, float, int, str] | None = None, cell: str | None = None, arm: str = "auto",
 ) -> dict[str, Any]:
     """Explore one object (simulated arm and skin through the real drivers) on a ``step`` grid, describe the cloud as a
     target cloud with its session's geometry (touch-bridge's descriptor as the models of ``model_step`` take it).
 
     ``anytime`` (model file, stop probability, minimum presses, strategy): a live session recognised as it goes,
     stopped by the rule (``exploration.anytime``)."""
-    from exploration.devices import simulated_devices
     from exploration.session import run_session
+    from vtac.app.cell import session_devices
 
+    if cell is not None:
+        wait_for_cell(Path(cell))
     started, cpu_started = time.monotonic(), _cpu_seconds()
     recognizer = None
     if anytime is not None:
@@ -338,11 +379,11 @@ def _explore_job(
         from recognition.model_io import load_model
 
         recognizer = load_model(anytime[0])
-        config = session_config(name, pose, seed, step, STRATEGY_ORDERS[anytime[3]])
+        config = session_config(name, pose, seed, step, STRATEGY_ORDERS[anytime[3]], _path(cell), arm)
     else:
-        config = session_config(name, pose, seed, step)
+        config = session_config(name, pose, seed, step, cell=_path(cell), arm=arm)
     runner = _anytime_runner(recognizer, config, anytime[1:3] if anytime else None)
-    with simulated_devices(name, pose, seed=seed) as devices:
+    with session_devices(config) as devices:
         result = run_session(config, devices, directory, anytime=runner)
     if result.abort is not None:
         raise ExplorationError(f"exploration of {name} aborted: {result.abort}")
@@ -498,6 +539,7 @@ class DemoResult:
     cpu: dict[str, float] = field(default_factory=dict)  # CPU time of the same work (with the simulators' processes), s
     sessions: list[dict[str, Any]] = field(default_factory=list)  # the unlabelled explorations
     report: Path | None = None
+    cell_calibration: dict[str, Any] = field(default_factory=dict)  # vtac.app.cellcal.calibrate_cell's summaries
 
     @property
     def live_accuracy(self) -> dict[str, float]:
@@ -582,7 +624,7 @@ class Demo:
                 directory = s.output / "sessions" / "training" / f"{name}-{touch}"
                 touches.append(_Job(STEP_TOUCHES, (name, touch), _explore_job,
                                     (name, pose, s.seed * 1000 + number * 10 + touch, s.training_step, str(directory),
-                                     s.dimension, s.step)))
+                                     s.dimension, s.step, None, str(cell_file(s)), s.arm)))
         # Longest first, so that the pool's last jobs are short: the captures (every view and its descriptors),
         # then the sessions by their planned vertices. Two jobs per core with both kinds mixed was measured
         # slower (docs/demo.md): a session's three processes (controller, arm, skin) exchange every control
@@ -698,9 +740,9 @@ class Demo:
         from contextlib import nullcontext
 
         from drivers.sim.objects import builtin_object_names
-        from exploration.devices import simulated_devices
         from exploration.grid import STRATEGY_ORDERS
         from exploration.session import run_session
+        from vtac.app.cell import session_devices
 
         s = self.settings
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
@@ -713,17 +755,17 @@ class Demo:
             seed = s.seed * 1000 + numbers[name] * 10 + 9
             jobs.append(_Job(STEP_LIVE, (name,), _explore_job,
                              (name, pose, seed, s.step, str(s.output / "sessions" / "live" / name), s.dimension, s.step,
-                              anytime)))
+                              anytime, str(cell_file(s)), s.arm)))
         summaries: dict[str, dict[str, Any]] = {}
         if len(jobs) == 1:
-            name, pose, seed, step, directory, _, model_step, _ = jobs[0].args
+            name, pose, seed, step, directory, _, model_step = jobs[0].args[:7]
             self._step(f"live: exploring {name}", 0, 1)
             started = time.monotonic()
             order = STRATEGY_ORDERS[s.strategy] if s.stop_at is not None else "serpentine"
-            config = session_config(name, pose, seed, step, order)
+            config = session_config(name, pose, seed, step, order, cell_file(s), s.arm)
             rule = (s.stop_at, s.min_presses) if s.stop_at is not None else None
             runner = _anytime_runner(models[PRIMARY_MODEL], config, rule, self._on_posterior)
-            with simulated_devices(name, pose, seed=seed) as devices:
+            with session_devices(config) as devices:
                 view = self._live_view(devices.skin, config.press.beta) if self._live_view else nullcontext()
                 with view as shown:
                     result = run_session(config, devices, directory, progress=getattr(shown, "update", None),
@@ -764,11 +806,19 @@ class Demo:
         return results
 
     def run(self) -> DemoResult:
-        from exploration.report import write_report
+        from vtac.app.cellcal import BackgroundCalibration
+        from vtac.app.report import write_report
 
         timings: dict[str, float] = {}
         started = time.monotonic()
+        # The cell is calibrated first, as a user calibrates a new cell (or loaded from an earlier run): its
+        # commands mostly wait on the simulated devices, so they run beside the camera captures; every session
+        # waits for the file.
+        calibrating = BackgroundCalibration(
+            cell_file(self.settings), places=self.settings.calibration_places, reuse=not self.settings.recalibrate
+        )
         visual, tactile = self.gather()
+        self.cell_calibration = calibrating.result()
         timings["visual dataset + unlabelled touches"] = time.monotonic() - started
         mark = time.monotonic()
         trained = self.train(visual, tactile)
@@ -778,7 +828,7 @@ class Demo:
         timings["live sessions"] = time.monotonic() - mark
         result = DemoResult(self.settings, visual.clouds, tactile.clouds, live, trained.table, trained.monomodal,
                             plus=trained.plus, bridge=trained.bridge, timings=timings, work=self.work, cpu=self.cpu,
-                            sessions=self.sessions)
+                            sessions=self.sessions, cell_calibration=self.cell_calibration)
         mark = time.monotonic()
         result.report = write_report(result)
         timings["report"] = time.monotonic() - mark

@@ -8,6 +8,7 @@ skin is mounted on the flange with a small translation and tilt. Only the simula
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -81,18 +82,18 @@ def calibration_world(table_height: float = 0.0):  # -> tuple[World, SphereRefer
     return world, sphere, plate
 
 
-def simulated_skin_config(seed: int = 0, clock_scale: float = 5.0, dead_modules: tuple[int, ...] = (), noise_counts: float = 2.0):
-    """The configuration of the simulated skin of ``seed`` (its optics and serial number follow from the seed)."""
-    from drivers.skin.config import SkinConfig
+@contextlib.contextmanager
+def simulated_skin(
+    seed: int = 0, force_source=None, clock_scale: float = 5.0, dead_modules: tuple[int, ...] = (), noise_counts: float = 2.0
+):  # -> Iterator[StreamingSkin]
+    """The simulated skin of ``seed`` (its optics and serial number follow from the seed) on a pty, read by the
+    real serial driver (connected); ``force_source``: ``() -> (36, 3)`` module forces, N."""
+    from drivers.sim.skin import open_simulated_skin
 
-    return SkinConfig(
-        type="sim",
-        sim_seed=seed,
-        sim_clock_scale=clock_scale,
-        sim_dead_modules=tuple(dead_modules),
-        sim_noise_counts=noise_counts,
-        timeout=2.0,  # link supervision: generous, the simulation shares a possibly loaded host
-    )
+    with open_simulated_skin(
+        force_source, seed=seed, clock_scale=clock_scale, dead_modules=tuple(dead_modules), noise_counts=noise_counts
+    ) as (skin, _device):
+        yield skin
 
 
 def record_force_on_simulated_rig(
@@ -105,11 +106,10 @@ def record_force_on_simulated_rig(
 ):  # -> ForceRecording
     """Run the indenter procedure on the simulated skin of ``seed`` through the real skin driver."""
     from calibration.rig import SimulatedIndenterRig, indentation_plan, record_force_calibration
-    from drivers.skin.config import make_skin
 
     rig = SimulatedIndenterRig(seed=plan_seed)
     plan = indentation_plan(trials_per_module=trials_per_module, steps_per_trial=steps_per_trial, seed=plan_seed)
-    with make_skin(simulated_skin_config(seed, clock_scale, dead_modules), force_source=rig) as skin:
+    with simulated_skin(seed, rig, clock_scale, dead_modules) as skin:
         return record_force_calibration(skin, rig, plan)
 
 
@@ -141,13 +141,12 @@ def calibrate_geometry_on_simulated_bench(
     """
     from calibration.geometry import calibrate_geometry
     from drivers.sim.arm import SimArm
-    from drivers.skin.config import make_skin
 
     world, sphere, plate = calibration_world()
     arm = SimArm(
         world, true_module_positions=truth.module_positions_skin, T_ee_skin=truth.T_ee_skin, start_position=(0.45, 0.0, 0.15)
     )
-    with arm, make_skin(simulated_skin_config(skin_seed, clock_scale), force_source=arm.module_forces) as skin:
+    with arm, simulated_skin(skin_seed, arm.module_forces, clock_scale) as skin:
         result = calibrate_geometry(arm, skin, base, sphere, plate, config, modules, frames_per_reading)
     true_ee = truth.module_positions_ee()
     before = np.linalg.norm(base.module_positions_ee - true_ee, axis=1)

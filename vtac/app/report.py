@@ -13,7 +13,7 @@ import numpy as np
 from outputs import atomic_output, atomic_write_text
 
 if TYPE_CHECKING:
-    from exploration.demo import DemoResult
+    from vtac.app.demo import DemoResult
 
 
 def _pyplot() -> Any:
@@ -111,7 +111,7 @@ def _ci(row: ComparisonRow) -> str:
     return "" if row.ci95 is None else f"{100 * row.ci95[0]:.1f}-{100 * row.ci95[1]:.1f} %"
 
 
-#: how the report names each model (:data:`exploration.demo.MODELS`)
+#: how the report names each model (:data:`vtac.app.demo.MODELS`)
 MODEL_TITLES = {
     "touch-bridge-gfk": "touch-bridge-gfk",
     "tl-cmr-plus": "tl-cmr-plus",
@@ -129,8 +129,8 @@ def _single(evaluation: Any) -> Any:
 
 def comparison_rows(result: DemoResult) -> list[ComparisonRow]:
     """The summary table's rows: touch-bridge, tl-cmr-plus and the seed's pipelines on the demo's tactile clouds, the
-    monomodal visual accuracy, then the live sessions of every model (:data:`exploration.demo.MODELS` order)."""
-    from exploration.demo import MODELS, SEED_FIGURES
+    monomodal visual accuracy, then the live sessions of every model (:data:`vtac.app.demo.MODELS` order)."""
+    from vtac.app.demo import MODELS, SEED_FIGURES
 
     mono = max((r.accuracy for r in result.monomodal.results), default=None)
     plus = _single(result.plus)
@@ -173,7 +173,7 @@ def _confusion_cells(result: DemoResult) -> dict[str, Any]:
 
 def anytime_lines(result: DemoResult) -> list[str]:
     """The report's anytime section: presses made against planned, the decision, the robot time saved."""
-    from exploration.demo import PRIMARY_MODEL
+    from vtac.app.demo import PRIMARY_MODEL
 
     s = result.settings
     if s.stop_at is None:
@@ -222,7 +222,7 @@ def plot_posterior(live: Any, path: Path) -> Path:
 
 def write_report(result: DemoResult) -> Path:
     """Write ``summary.md``, ``summary.html``, ``summary.json`` and the PNGs into the demo's directory."""
-    from exploration.demo import MODELS, PRIMARY_MODEL
+    from vtac.app.demo import MODELS, PRIMARY_MODEL
 
     out = result.settings.output
     figures = out / "figures"
@@ -320,7 +320,7 @@ def write_report(result: DemoResult) -> Path:
             + "".join(f"{_mark(o['label'], r.truth)} | " for o in others)
             + f"{r.vertices} | {r.duration_s:.1f} | {r.sim_duration_s or 0:.1f} |"
         )
-    md += ["", *anytime_lines(result)]
+    md += ["", *anytime_lines(result), *cell_calibration_lines(result)]
     md += [
         "",
         "## Timings",
@@ -411,6 +411,33 @@ def write_report(result: DemoResult) -> Path:
         "work": result.work,
         "cpu": result.cpu,
         "training_sessions": result.sessions,
+        "cell_calibration": result.cell_calibration,
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return out / "summary.md"
+
+
+def cell_calibration_lines(result: DemoResult) -> list[str]:
+    """The cell calibration the sessions used, with its errors against the simulator's truth (scoring only)."""
+    summary = result.cell_calibration
+    if not summary:
+        return []
+    table, camera = summary.get("table", {}), summary.get("camera", {})
+    how = "loaded from an earlier run" if summary.get("loaded") else f"measured in {summary.get('seconds', 0.0):.0f} s"
+    return [
+        "",
+        "## Cell calibration",
+        "",
+        f"`{summary.get('file')}`, {how} (`vtac calibrate table`, then `vtac calibrate camera`). The sessions took "
+        "the table plane from it and planned their grids from the camera's view of each object through the "
+        "calibrated camera pose; the errors are against the simulated cell's truth, which only scores them.",
+        "",
+        "| calibration | residuals rms (mm) | error |",
+        "|---|---:|---|",
+        f"| table plane ({table.get('touches', '-')} touches) | {table.get('residual_rms_mm', float('nan')):.4f} | "
+        f"height {table.get('height_error_mm', float('nan')):+.4f} mm, tilt {table.get('tilt_deg', float('nan')):.4f} deg |",
+        f"| camera pose ({camera.get('places', '-')} ball places) | {camera.get('residual_rms_mm', float('nan')):.3f} | "
+        f"{camera.get('error_mm', float('nan')):.2f} mm, {camera.get('error_deg', float('nan')):.3f} deg "
+        f"(nominal mounting: {camera.get('nominal_error_mm', float('nan')):.1f} mm, "
+        f"{camera.get('nominal_error_deg', float('nan')):.2f} deg) |",
+    ]
