@@ -6,8 +6,10 @@ them into counts, with per-channel Gaussian noise, a slow sinusoidal drift of th
 offsets (a thermal cycle) and optional dead modules (emitters off: zero counts and
 the module-fault status bit). The device firmware is modelled: a sample timer at the
 configured rate, start/stop/rate/identify commands with acknowledgements, rates
-checked against the link budget, an on-board calibration (the model's own inverse)
-for the forces payload, and a reboot after a power loss.
+checked against the link budget, an on-board ("factory") calibration for the forces
+payload (the optics' own inverse, or off it by ``factory_error``: :class:`FactoryCalibration`),
+and a reboot after a power loss. :class:`ReportedForces` maps true module forces to the forces
+the device streams for them, without noise (what a simulated arm's skin stops should see).
 
 Serial: :meth:`SimulatedSkin.start_pty` opens a pseudo-terminal and returns a stable
 path (a symlink to the slave tty, re-pointed when the device comes back after a
@@ -74,7 +76,7 @@ from drivers.skin.codec import (
     identity_payload,
     serial_max_rate_hz,
 )
-from drivers.skin.optics import FULL_SCALE_NORMAL_N, OptoelectronicModel
+from drivers.skin.optics import FULL_SCALE_NORMAL_N, FULL_SCALE_SHEAR_N, OptoelectronicModel
 
 if TYPE_CHECKING:
     from drivers.skin.config import SkinConfig
@@ -332,6 +334,10 @@ class SimulatedSkin:
         their device-time spacing but arrive that much faster (a time-compressed run).
     autostart
         Stream at power-up without waiting for a start command.
+    factory_error
+        The on-board force conversion is off the true optics by this relative amount
+        (:class:`FactoryCalibration`, drawn from ``seed``): streamed forces are off, counts
+        are those of the true optics. 0 (default): the exact inverse.
     """
 
     def __init__(
@@ -351,6 +357,7 @@ class SimulatedSkin:
         autostart: bool = True,
         baudrate: int = DEFAULT_BAUDRATE,
         can_bitrate: int = DEFAULT_CAN_BITRATE,
+        factory_error: float = 0.0,
     ) -> None:
         if not (math.isfinite(clock_scale) and clock_scale > 0):
             raise ConfigError(f"clock_scale must be a finite number > 0, got {clock_scale!r}")
@@ -368,6 +375,11 @@ class SimulatedSkin:
         self.force_source: ForceSource = force_source if force_source is not None else ScriptedLoad()
         self.seed = seed
         self.serial_number, self.model = device_identity(seed, serial_number)
+        # What the firmware converts counts with: the optics' exact inverse, or a factory calibration off it.
+        self.factory_error = _check_factory_error(factory_error)
+        self.factory_calibration: Any = self.model
+        if factory_error:
+            self.factory_calibration = FactoryCalibration.from_seed(self.model, seed, factory_error)
         self.noise_counts = noise_counts
         self.drift_counts = drift_counts
         self.drift_period_s = drift_period_s
@@ -541,9 +553,18 @@ class SimulatedSkin:
             status |= STATUS_SATURATED
         if self._dead_mask.any():
             status |= STATUS_MODULE_FAULT
-        onboard = self.model.counts_to_force(quantized)
+        onboard = self.factory_calibration.counts_to_force(quantized)
         onboard[self._dead_mask] = 0.0
         return quantized, status, onboard
+
+    def reported_forces(self, true_forces: np.ndarray) -> np.ndarray:
+        """The forces ``(36, 3)`` N this device streams for module forces ``true_forces`` (36, 3) N, without noise or drift."""
+        if self._reported is None:
+            self._reported = ReportedForces(self.seed, factory_error=self.factory_error, serial_number=self.serial_number,
+                                            dead_modules=self.dead_modules)
+        return self._reported(true_forces)
+
+    _reported: ReportedForces | None = None
 
     # -------------------------------------------------------------------------------- firmware
     def _run(self) -> None:
@@ -746,6 +767,112 @@ def device_identity(seed: int, serial_number: int | None = None) -> tuple[int, O
     """A simulated device's serial number (default: from its seed) and its optics, which follow from both."""
     number = serial_number if serial_number is not None else 0x5C000000 + (seed & 0xFFFFFF)
     return number, OptoelectronicModel.from_seed(seed, serial_number=format_serial_number(number))
+
+
+def _check_factory_error(value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and 0 <= value < 0.5):
+        raise ConfigError(f"factory_error must be a relative error in [0, 0.5), got {value!r}")
+    return float(value)
+
+
+class FactoryCalibration:
+    """A simulated device's on-board force conversion, off its true optics by a per-module gain and crosstalk error.
+
+    ``F = (I + E_m) F_optics(counts)``: the optics' exact inverse (:meth:`OptoelectronicModel.counts_to_force`)
+    followed by a 3 x 3 matrix per module whose error entries ``E_m`` are uniform within +- ``error``.
+    Over modules and load directions the relative force error is then ``error`` rms
+    (``E|E F|^2 = 3 (error^2 / 3) |F|^2``): the conversion a factory calibrated once, before the
+    elastomer and the emitters aged. Drawn from the device seed (same seed and error, same matrices).
+    A :class:`~drivers.skin.base.ForceCalibration`.
+    """
+
+    def __init__(self, model: OptoelectronicModel, gains: np.ndarray) -> None:
+        gains = np.asarray(gains, dtype=np.float64)
+        if gains.shape != (N_MODULES, 3, 3):
+            raise ConfigError(f"factory gains must be ({N_MODULES}, 3, 3), got {gains.shape}")
+        self.model = model
+        self.gains = gains
+
+    @classmethod
+    def from_seed(cls, model: OptoelectronicModel, seed: int, error: float) -> FactoryCalibration:
+        rng = np.random.default_rng([int(seed), _FACTORY_STREAM])
+        return cls(model, np.eye(3) + rng.uniform(-error, error, (N_MODULES, 3, 3)))
+
+    @property
+    def serial_number(self) -> str:
+        return self.model.serial_number
+
+    def counts_to_force(self, counts: np.ndarray) -> np.ndarray:
+        forces = self.model.counts_to_force(counts)
+        return np.einsum("mij,...mj->...mi", self.gains, forces)
+
+
+_FULL_SCALE = np.array([FULL_SCALE_SHEAR_N, FULL_SCALE_SHEAR_N, FULL_SCALE_NORMAL_N])  # per module: no channel clips inside
+_FACTORY_STREAM = 0xFAC  # the factory error's random stream of a device seed (its optics use the seed itself)
+
+
+class ReportedForces:
+    """True module forces -> the forces a simulated device streams for them, without noise or drift.
+
+    ``(36, 3)`` N skin frame in, ``(36, 3)`` N skin frame out: the true optics' counts (clipped as
+    by the ADC; rounded too with ``quantize``) converted by the device's on-board calibration (its
+    optics' inverse, or :class:`FactoryCalibration` with ``factory_error``); dead modules report
+    zero. Inside the optics' full scale (10 N normal, 3 N shear per module) no channel clips and the
+    inverse is exact, so without ``quantize`` this is the factory gains applied to the forces (a few
+    microseconds); beyond it the counts are computed. The rounding ``quantize`` adds is 0.3 count
+    rms, well below the device's count noise (2 counts by default).
+
+    A plain object (picklable): the ``stop_forces`` of :class:`~drivers.sim.arm.SimArm`, so that an
+    unpaced arm stops its presses on the forces the skin will report rather than on its own pad
+    forces. The arguments are the device's (:class:`SimulatedSkin`): :meth:`from_options` takes the
+    keyword arguments a ``SimulatedSkin`` or ``SkinProcess`` was built with.
+    """
+
+    def __init__(self, seed: int = 0, *, factory_error: float = 0.0, serial_number: int | None = None,
+                 dead_modules: tuple[int, ...] | list[int] = (), quantize: bool = False) -> None:
+        factory_error = _check_factory_error(factory_error)
+        _, self.model = device_identity(int(seed), serial_number)
+        self.calibration: Any = FactoryCalibration.from_seed(self.model, seed, factory_error) if factory_error else self.model
+        self.gains: np.ndarray | None = self.calibration.gains if factory_error else None
+        self.quantize = bool(quantize)
+        self.dead = np.zeros(N_MODULES, dtype=bool)
+        self.dead[list(dead_modules)] = True
+        self._any_dead = bool(self.dead.any())
+        # The per-module gains as one block-diagonal (108, 108) matrix: one matrix-vector product is
+        # cheaper than any batched 3 x 3 product numpy has for 36 modules.
+        self._block: np.ndarray | None = None
+        if self.gains is not None:
+            self._block = np.zeros((3 * N_MODULES, 3 * N_MODULES))
+            for m in range(N_MODULES):
+                self._block[3 * m:3 * m + 3, 3 * m:3 * m + 3] = self.gains[m]
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> ReportedForces:
+        """For the device built with ``SimulatedSkin(**options)`` (other keys are ignored)."""
+        return cls(int(options.get("seed", 0)), factory_error=float(options.get("factory_error", 0.0)),
+                   serial_number=options.get("serial_number"), dead_modules=tuple(options.get("dead_modules", ())))
+
+    def __call__(self, true_forces: np.ndarray) -> np.ndarray:
+        forces = np.asarray(true_forces, dtype=np.float64)
+        if forces.shape != (N_MODULES, 3):
+            raise ConfigError(f"module forces must be ({N_MODULES}, 3), got {forces.shape}")
+        if not self.quantize and np.count_nonzero(np.abs(forces) >= _FULL_SCALE) == 0:
+            out = forces.copy() if self._block is None else (self._block @ forces.reshape(-1)).reshape(N_MODULES, 3)
+            if self._any_dead:
+                out[self.dead] = 0.0
+            return out
+        return self.through_counts(forces)
+
+    def through_counts(self, true_forces: np.ndarray) -> np.ndarray:
+        """The full path: counts of the true optics (rounded with ``quantize``), clipped, converted on board."""
+        counts = self.model.force_to_counts(true_forces, quantize=False)
+        counts[self.dead] = 0.0
+        if self.quantize:
+            np.rint(counts, out=counts)
+        np.clip(counts, 0, COUNTS_MAX, out=counts)
+        forces = np.asarray(self.calibration.counts_to_force(counts), dtype=np.float64)
+        forces[self.dead] = 0.0
+        return forces
 
 
 def make_sim_skin(config: SkinConfig, *, force_source: ForceSource | None = None, **_: Any) -> StreamingSkin:
