@@ -832,8 +832,11 @@ class ReportedForces:
                  dead_modules: tuple[int, ...] | list[int] = (), quantize: bool = False) -> None:
         factory_error = _check_factory_error(factory_error)
         _, self.model = device_identity(int(seed), serial_number)
-        self.calibration: Any = FactoryCalibration.from_seed(self.model, seed, factory_error) if factory_error else self.model
-        self.gains: np.ndarray | None = self.calibration.gains if factory_error else None
+        self.calibration: FactoryCalibration | OptoelectronicModel = self.model
+        self.gains: np.ndarray | None = None
+        if factory_error:
+            self.calibration = FactoryCalibration.from_seed(self.model, seed, factory_error)
+            self.gains = self.calibration.gains
         self.quantize = bool(quantize)
         self.dead = np.zeros(N_MODULES, dtype=bool)
         self.dead[list(dead_modules)] = True
