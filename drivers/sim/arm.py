@@ -32,8 +32,19 @@ must skip the frames that were already in flight when it returned.
 Skin stop conditions: running faster than real time, the simulated arm cannot
 wait for skin frames, so ``module_force_above`` / ``skin_force_above`` are evaluated
 on its own pad forces at every cycle (the noise-free forces the simulated skin
-measures). With ``pacing=True`` and a ``skin`` callable, the callable is used,
-as on the real arm.
+measures), or on ``stop_forces(pad forces)`` when given: the forces as the skin
+will report them (:class:`drivers.sim.skin.ReportedForces`, e.g. through an
+on-board conversion off the true optics). With ``pacing=True`` and a ``skin``
+callable, the callable is used, as on the real arm.
+
+Measurement: :meth:`SimArm.state` reports the *measured* state, which may be
+``measurement_latency_s`` old (whole cycles: a ring of the last states) and carry
+white noise on the pose (``pose_noise_std``, drawn once per cycle at the first
+``state()`` of that cycle) and the wrench (``wrench_noise_std``). The reported time
+is the current one: a measurement arrives late, stamped on arrival, as in an FRI
+packet. The press's force stop sees the same delayed, noisy wrench; its depth stop,
+the moves' settling and safety limit and the hold poses of ``stop`` / ``recover``
+run on the true state (the controller's own, exact), as does the physics.
 
 Not modelled: joint space (no kinematics, joint limits, singularities or
 redundancy; the Cartesian impedance is ideal and decoupled), gravity compensation
@@ -48,6 +59,7 @@ import functools
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -122,6 +134,19 @@ class SimArm:
         Unpaced and without wrench noise, integrate free-space stretches many cycles at a
         time (:mod:`drivers.sim.coasting`; the same checks, cycle by cycle, and the same
         states to rounding). False steps every cycle. ``cycles_coasted`` counts them.
+        Wrench noise keeps presses from coasting (their force stop draws it every cycle);
+        moves coast regardless.
+    pose_noise_std
+        White noise (m, rad) on the measured TCP position (per axis) and orientation
+        (a rotation vector, per axis, applied in the base frame); the controller uses the
+        true pose. From a generator of its own (seeded from ``seed``), so that it does not
+        change the wrench noise's draws.
+    measurement_latency_s
+        The measured state (pose and wrench) is this old, rounded to whole cycles.
+    stop_forces
+        ``(36, 3) N skin frame -> (36, 3) N``: the skin stops of an unpaced press are checked
+        on ``stop_forces(pad forces)`` instead of the pad forces themselves (the forces as the
+        skin reports them, :class:`~drivers.sim.skin.ReportedForces`).
     """
 
     def __init__(
@@ -142,6 +167,9 @@ class SimArm:
         pacing: bool = False,
         wrench_noise_std: tuple[float, float] = (0.0, 0.0),
         coasting: bool = True,
+        pose_noise_std: tuple[float, float] = (0.0, 0.0),
+        measurement_latency_s: float = 0.0,
+        stop_forces: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.world = world if world is not None else World()
         self.limits = limits or SafetyLimits()
@@ -164,6 +192,17 @@ class SimArm:
         self.seed = seed
         self._noise_std = (float(wrench_noise_std[0]), float(wrench_noise_std[1]))
         self._rng = np.random.default_rng(seed)
+        self.pose_noise_std = (float(pose_noise_std[0]), float(pose_noise_std[1]))
+        if not all(math.isfinite(v) and v >= 0 for v in (*self._noise_std, *self.pose_noise_std)):
+            raise ConfigError("noise standard deviations must be finite and >= 0")
+        self._pose_rng = np.random.default_rng([seed, 1])
+        self._pose_noise_key = math.nan  # the time of the cycle whose pose noise was drawn
+        self._pose_noise = (np.zeros(3), np.eye(3))
+        if not (math.isfinite(measurement_latency_s) and measurement_latency_s >= 0):
+            raise ConfigError(f"measurement_latency_s must be finite and >= 0, got {measurement_latency_s!r}")
+        self.latency_cycles = int(round(measurement_latency_s / cycle_s))
+        self.stop_forces = stop_forces
+        self._stop_cache: tuple[Any, np.ndarray | None] = (None, None)
         self._mass = np.asarray(mass, dtype=np.float64)
         # The TCP (flange origin) in the skin frame: pad moments are taken about it.
         tcp_in_skin = np.linalg.inv(self.T_ee_skin)[:3, 3]
@@ -228,6 +267,11 @@ class SimArm:
         self._rebuild_rotation()
         self._latest_forces: tuple[np.ndarray, np.ndarray] = (np.zeros((N_MODULES, 3)), self._T_skin[:3, :3].copy())
         self._update_contact()
+        # The last latency_cycles + 1 measured states (x, wrench) and their setpoint rotations, a ring.
+        length = self.latency_cycles + 1
+        self._history = np.tile(np.concatenate([self._x, self._wrench]), (length, 1))
+        self._history_R_d = [self._R_d] * length
+        self._recorded = 0
 
     def _rebuild_rotation(self) -> None:
         self._theta_built = self._x[3:].copy()
@@ -299,10 +343,32 @@ class SimArm:
         self._x += self._v * self.cycle_s
         self._t += self.cycle_s
         self._update_contact()
+        if self.latency_cycles:
+            self._record()
 
-    def _can_coast(self) -> bool:
-        """Whether the coming cycles may be coasted: unpaced, no measurement noise, the pads clear of the world now."""
-        if not self.coasting or self.pacing or self._noise_std != (0.0, 0.0) or self._wrench.any():
+    def _record(self, x: np.ndarray | None = None) -> None:
+        """Keep the current cycle's state (or position ``x`` out of contact) for the measurement ``latency_cycles`` later."""
+        i = self._recorded % len(self._history)
+        row = self._history[i]
+        row[:6] = self._x if x is None else x
+        row[6:] = self._wrench
+        self._history_R_d[i] = self._R_d
+        self._recorded += 1
+
+    def _measurement(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The measured (x (6,), R_d, true wrench (6,)): the current state, or ``latency_cycles`` old."""
+        if not self.latency_cycles:
+            return self._x, self._R_d, self._wrench
+        i = self._recorded % len(self._history)  # the oldest in the ring: latency_cycles before the last
+        row = self._history[i]
+        return row[:6], self._history_R_d[i], row[6:]
+
+    def _can_coast(self, press: bool = False) -> bool:
+        """Whether the coming cycles may be coasted: unpaced, the pads clear of the world now; for a press, no
+        wrench noise (its force stop draws it every cycle) and no contact still in the delayed measurement."""
+        if not self.coasting or self.pacing or self._wrench.any():
+            return False
+        if press and (self._noise_std != (0.0, 0.0) or (self.latency_cycles and self._history[:, 6:].any())):
             return False
         return bool(self._pads.clear_of_world(self._T_skin[2, 3], self._T_skin, self._rotation_key))
 
@@ -331,6 +397,12 @@ class SimArm:
         self._t = float(times[-1])
         self.cycles_coasted += n
         self._update_contact()
+        if self.latency_cycles:
+            # Only the last latency_cycles + 1 coasted states can still be measured.
+            first = max(n - len(self._history), 0)
+            self._recorded += first
+            for k in range(first, n):
+                self._record(positions[k])
         return times
 
     def _coast_move(self, profile: TrapezoidProfile, n: int, timeout: float) -> tuple[int, bool]:
@@ -397,10 +469,35 @@ class SimArm:
         return run, reason
 
     def _measured(self) -> np.ndarray:
+        """The measured wrench: delayed by ``latency_cycles``, with white noise."""
+        wrench = self._history[self._recorded % len(self._history), 6:] if self.latency_cycles else self._wrench
         if self._noise_std == (0.0, 0.0):
-            return self._wrench
+            return wrench
         noise = np.concatenate([self._rng.normal(0.0, self._noise_std[0], 3), self._rng.normal(0.0, self._noise_std[1], 3)])
-        return self._wrench + noise
+        return wrench + noise
+
+    def _pose_noise_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """This cycle's pose noise (position offset (3,) m, rotation (3, 3)), drawn at its first request."""
+        if self._pose_noise_key != self._t:
+            offset = self._pose_rng.normal(0.0, self.pose_noise_std[0], 3)
+            rotation = rotation_exp(self._pose_rng.normal(0.0, self.pose_noise_std[1], 3))
+            self._pose_noise = (offset, rotation)
+            self._pose_noise_key = self._t
+        return self._pose_noise
+
+    def _true_pose(self) -> np.ndarray:
+        return pose(self._x[:3].copy(), rotation_exp(self._x[3:]) @ self._R_d)
+
+    def _reported_stop_forces(self) -> np.ndarray:
+        """``stop_forces`` of the latest pad forces (skin frame); free space's unchanged zeros are converted once."""
+        latest = self._latest_forces
+        key, result = self._stop_cache
+        if key is not None and key[0] is latest[0] and key[1] is latest[1] and result is not None:
+            return result
+        assert self.stop_forces is not None
+        result = np.asarray(self.stop_forces(latest[0] @ latest[1]), dtype=np.float64)
+        self._stop_cache = (latest, result)
+        return result
 
     def _setpoint_pose(self) -> np.ndarray:
         return pose(self._xd[:3], self._R_d)
@@ -437,10 +534,20 @@ class SimArm:
     # ------------------------------------------------------------------------------------------ Arm protocol
 
     def state(self) -> ArmState:
-        """The measured state (lock-free snapshot; consistent between commands)."""
+        """The measured state (lock-free snapshot; consistent between commands).
+
+        With ``measurement_latency_s`` the pose and wrench are that old, with ``pose_noise_std`` and
+        ``wrench_noise_std`` noisy; the time and the commanded pose are the current ones.
+        """
+        x, R_d, _ = self._measurement()
+        position, R = x[:3].copy(), rotation_exp(x[3:]) @ R_d
+        if self.pose_noise_std != (0.0, 0.0):
+            offset, rotation = self._pose_noise_now()
+            position += offset
+            R = rotation @ R
         return ArmState(
             time_s=self._t,
-            T_base_ee=pose(self._x[:3].copy(), rotation_exp(self._x[3:]) @ self._R_d),
+            T_base_ee=pose(position, R),
             wrench=self._measured().copy(),
             T_base_ee_commanded=self._setpoint_pose(),
             host_time_ns=time.monotonic_ns(),
@@ -484,7 +591,7 @@ class SimArm:
             settle_sq = self.settle_speed**2
             may_coast = not rotates
             while True:
-                if may_coast and self._can_coast():
+                if may_coast and self._can_coast(press=False):
                     run, settled = self._coast_move(profile, n, timeout)
                     n += run
                     if settled:
@@ -554,8 +661,10 @@ class SimArm:
             n = 0
             n_max = int(math.ceil(stop.timeout / dt)) + 1
             may_coast = not use_skin_callable and monitor.unloaded_cannot_stop()
+            if may_coast and self.stop_forces is not None and monitor.needs_skin:
+                may_coast = monitor.check_skin(np.asarray(self.stop_forces(np.zeros((N_MODULES, 3))))) is None
             while n < n_max:
-                if may_coast and self._can_coast():
+                if may_coast and self._can_coast(press=True):
                     run, reason = self._coast_press(
                         n, min(n_max - n, COAST_CYCLES), setpoint_start, d, travel, speed, monitor, trace
                     )
@@ -579,7 +688,12 @@ class SimArm:
                 measured = self._measured()
                 reason = monitor.check_force(measured)
                 if reason is None and monitor.needs_skin:
-                    forces = skin() if use_skin_callable else self._latest_forces[0]  # type: ignore[misc]
+                    if use_skin_callable:
+                        forces = skin()  # type: ignore[misc]
+                    elif self.stop_forces is None:
+                        forces = self._latest_forces[0]
+                    else:
+                        forces = self._reported_stop_forces()
                     reason = monitor.check_skin(np.asarray(forces))
                 if reason is None:
                     v = self._v
@@ -668,8 +782,8 @@ class SimArm:
         return self._latest_forces[0].copy()
 
     def T_base_skin(self) -> np.ndarray:
-        """True pose of the skin frame (4x4) at the measured end-effector pose."""
-        return self.state().T_base_ee @ self.T_ee_skin
+        """True pose of the skin frame (4x4) at the true end-effector pose (not the measured one)."""
+        return self._true_pose() @ self.T_ee_skin
 
     def module_positions_base(self) -> np.ndarray:
         """True module centres ``(36, 3)`` in the base frame (m)."""
