@@ -248,6 +248,25 @@ class PressMonitor:
             return "force"
         return None
 
+    def check_force_many(self, forces: np.ndarray) -> tuple[int | None, PressReason | None]:
+        """:meth:`check_force` over consecutive cycles of force magnitudes ``forces`` (N): (first cycle that ends
+        the press, reason), or (None, None). ``max_force`` and ``last_force`` are left as after that cycle (or the last)."""
+        over = forces > self._force_limit
+        if self._force_above is not None:
+            over |= forces > self._force_above
+        ends = np.flatnonzero(over)
+        first = int(ends[0]) if len(ends) else None
+        self.note_forces(forces if first is None else forces[: first + 1])
+        if first is None:
+            return None, None
+        return first, "force_limit" if forces[first] > self._force_limit else "force"
+
+    def note_forces(self, forces: np.ndarray) -> None:
+        """Account for the force magnitudes of consecutive cycles that did not end the press (max and last)."""
+        if len(forces):
+            self.max_force = max(self.max_force, float(forces.max()))
+            self.last_force = float(forces[-1])
+
     def check_skin(self, module_forces: np.ndarray) -> PressReason | None:
         # Row sums as products with a vector of ones: for (36, 3) arrays at 1 kHz, several times
         # cheaper than sum(axis=...).

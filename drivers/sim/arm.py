@@ -15,10 +15,12 @@ external wrench ``w_ext`` is the sum of the skin's pad forces
 module forces that :meth:`SimArm.module_forces` hands to the simulated skin.
 
 Out of contact (every footprint sample above the world's highest surface) the
-dynamics are linear per axis, and an unpaced, noise-free arm *coasts*: it
-integrates up to ``COAST_CYCLES`` cycles at once (:mod:`drivers.sim.coasting`),
-checking the command's stop and settle conditions cycle by cycle on the result.
-Simulated times are those of stepping to the bit, states equal to rounding.
+dynamics are linear per axis, and an unpaced arm *coasts*: it integrates up to
+``COAST_CYCLES`` cycles at once (:mod:`drivers.sim.coasting`), checking the
+command's stop and settle conditions cycle by cycle on the result (with wrench
+noise, a press's force stop on the noise drawn for those cycles, the same draws
+as stepping). Simulated times are those of stepping to the bit, states equal to
+rounding.
 
 Simulated time advances only while a command runs (``move_to``, ``press``,
 ``settle``, ``step``); between commands the arm holds its state. Without
@@ -131,11 +133,10 @@ class SimArm:
     wrench_noise_std
         White noise (N, N m) on the measured wrench; the dynamics use the true wrench.
     coasting
-        Unpaced and without wrench noise, integrate free-space stretches many cycles at a
-        time (:mod:`drivers.sim.coasting`; the same checks, cycle by cycle, and the same
-        states to rounding). False steps every cycle. ``cycles_coasted`` counts them.
-        Wrench noise keeps presses from coasting (their force stop draws it every cycle);
-        moves coast regardless.
+        Unpaced, integrate free-space stretches many cycles at a time
+        (:mod:`drivers.sim.coasting`; the same checks, cycle by cycle, the same wrench
+        noise draws, and the same states to rounding). False steps every cycle.
+        ``cycles_coasted`` counts them.
     pose_noise_std
         White noise (m, rad) on the measured TCP position (per axis) and orientation
         (a rotation vector, per axis, applied in the base frame); the controller uses the
@@ -192,6 +193,7 @@ class SimArm:
         self.seed = seed
         self._noise_std = (float(wrench_noise_std[0]), float(wrench_noise_std[1]))
         self._rng = np.random.default_rng(seed)
+        self._noise_scale = np.repeat(self._noise_std, 3)
         self.pose_noise_std = (float(pose_noise_std[0]), float(pose_noise_std[1]))
         if not all(math.isfinite(v) and v >= 0 for v in (*self._noise_std, *self.pose_noise_std)):
             raise ConfigError("noise standard deviations must be finite and >= 0")
@@ -267,9 +269,12 @@ class SimArm:
         self._rebuild_rotation()
         self._latest_forces: tuple[np.ndarray, np.ndarray] = (np.zeros((N_MODULES, 3)), self._T_skin[:3, :3].copy())
         self._update_contact()
-        # The last latency_cycles + 1 measured states (x, wrench) and their setpoint rotations, a ring.
-        length = self.latency_cycles + 1
-        self._history = np.tile(np.concatenate([self._x, self._wrench]), (length, 1))
+        # The last latency_cycles + 1 states (x, wrench, setpoint rotation), a ring. The pads hand back a new
+        # wrench every cycle in contact (and one zero wrench out of it), and a rotation change a new R_d:
+        # only x, updated in place, is copied.
+        length = self._history_length = self.latency_cycles + 1
+        self._history_x = [self._x.copy() for _ in range(length)]
+        self._history_wrench = [self._wrench] * length
         self._history_R_d = [self._R_d] * length
         self._recorded = 0
 
@@ -348,10 +353,9 @@ class SimArm:
 
     def _record(self, x: np.ndarray | None = None) -> None:
         """Keep the current cycle's state (or position ``x`` out of contact) for the measurement ``latency_cycles`` later."""
-        i = self._recorded % len(self._history)
-        row = self._history[i]
-        row[:6] = self._x if x is None else x
-        row[6:] = self._wrench
+        i = self._recorded % self._history_length
+        self._history_x[i] = self._x.copy() if x is None else x
+        self._history_wrench[i] = self._wrench
         self._history_R_d[i] = self._R_d
         self._recorded += 1
 
@@ -359,16 +363,15 @@ class SimArm:
         """The measured (x (6,), R_d, true wrench (6,)): the current state, or ``latency_cycles`` old."""
         if not self.latency_cycles:
             return self._x, self._R_d, self._wrench
-        i = self._recorded % len(self._history)  # the oldest in the ring: latency_cycles before the last
-        row = self._history[i]
-        return row[:6], self._history_R_d[i], row[6:]
+        i = self._recorded % self._history_length  # the oldest in the ring: latency_cycles before the last
+        return self._history_x[i], self._history_R_d[i], self._history_wrench[i]
 
     def _can_coast(self, press: bool = False) -> bool:
         """Whether the coming cycles may be coasted: unpaced, the pads clear of the world now; for a press, no
-        wrench noise (its force stop draws it every cycle) and no contact still in the delayed measurement."""
+        contact still in the delayed measurement its force stop sees."""
         if not self.coasting or self.pacing or self._wrench.any():
             return False
-        if press and (self._noise_std != (0.0, 0.0) or (self.latency_cycles and self._history[:, 6:].any())):
+        if press and self.latency_cycles and any(w.any() for w in self._history_wrench):
             return False
         return bool(self._pads.clear_of_world(self._T_skin[2, 3], self._T_skin, self._rotation_key))
 
@@ -399,7 +402,7 @@ class SimArm:
         self._update_contact()
         if self.latency_cycles:
             # Only the last latency_cycles + 1 coasted states can still be measured.
-            first = max(n - len(self._history), 0)
+            first = max(n - self._history_length, 0)
             self._recorded += first
             for k in range(first, n):
                 self._record(positions[k])
@@ -444,7 +447,8 @@ class SimArm:
         """Coast up to ``cycles`` cycles after the ``n``-th of a press: (cycles run, reason the press ended or None).
 
         The same setpoint ramp, checks and trace as :meth:`press`'s loop, cycle by cycle;
-        without load, only the depth and time conditions can end it.
+        without load, only the depth and time conditions can end it, and the force
+        conditions on the wrench noise alone (drawn as the loop draws it: six numbers a cycle).
         """
         elapsed = np.arange(n + 1, n + cycles + 1) * self.cycle_s
         ramp = speed / self.acceleration
@@ -457,24 +461,40 @@ class SimArm:
             return 0, None
         v = velocities[:count]
         at_rest = done[:count] & (v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2] < self.settle_speed**2)
+        depth_before = monitor.depth
         depths, first, reason = monitor.check_motion_many(positions[:count, :3], elapsed[:count], done[:count], at_rest)
         run = count if first is None else first + 1
+        if self._noise_std == (0.0, 0.0):
+            forces = None
+            monitor.last_force = 0.0  # check_force() of the zero wrench
+        else:
+            # The measured wrench of these cycles is its noise; a cycle checks the force before the motion.
+            generator = self._rng.bit_generator
+            saved = generator.state
+            noise = self._rng.standard_normal((count, 6)) * self._noise_scale
+            forces = np.sqrt(np.einsum("ij,ij->i", noise[:, :3], noise[:, :3]))
+            first_force, force_reason = monitor.check_force_many(forces[:run])
+            if first_force is not None:
+                run, reason = first_force + 1, force_reason
+                monitor.depth = float(depths[first_force - 1]) if first_force else depth_before
+            if run < count:  # draw exactly what the cycles that ran drew
+                generator.state = saved
+                self._rng.standard_normal((run, 6))
         times = self._commit_coast(run, setpoints, positions, velocities)
-        monitor.last_force = 0.0  # check_force() of the zero wrench
         if self._stop_event.is_set():
             self._abort("stopped")
         trace[0].extend(times.tolist())
         trace[1].extend(depths[:run].tolist())
-        trace[2].extend([0.0] * run)
+        trace[2].extend([0.0] * run if forces is None else forces[:run].tolist())
         return run, reason
 
     def _measured(self) -> np.ndarray:
         """The measured wrench: delayed by ``latency_cycles``, with white noise."""
-        wrench = self._history[self._recorded % len(self._history), 6:] if self.latency_cycles else self._wrench
+        wrench = self._history_wrench[self._recorded % self._history_length] if self.latency_cycles else self._wrench
         if self._noise_std == (0.0, 0.0):
             return wrench
-        noise = np.concatenate([self._rng.normal(0.0, self._noise_std[0], 3), self._rng.normal(0.0, self._noise_std[1], 3)])
-        return wrench + noise
+        # One draw of six: the same numbers as three forces, then three torques.
+        return wrench + self._rng.standard_normal(6) * self._noise_scale
 
     def _pose_noise_now(self) -> tuple[np.ndarray, np.ndarray]:
         """This cycle's pose noise (position offset (3,) m, rotation (3, 3)), drawn at its first request."""
