@@ -281,3 +281,28 @@ def test_arm_stops_on_the_forces_the_skin_streams_through_the_serial_driver() ->
     noise_level = np.std([f.forces for f in frames], axis=0).max()
     assert np.abs(streamed - stop_forces).max() < max(5 * noise_level / math.sqrt(len(frames)), 0.01) + 0.006
     assert np.abs(streamed - true_forces).max() > 0.04  # the pad forces are off the stream by the factory error
+
+
+def test_a_skin_in_its_own_process_streams_its_factory_error() -> None:
+    """SkinProcess hands factory_error to the device in the child; ReportedForces.from_options says what it streams."""
+    from drivers.sim.skin_process import ForceBoard, SkinProcess
+
+    forces = np.zeros((N_MODULES, 3))
+    forces[:, 2] = -np.linspace(0.5, 4.0, N_MODULES)
+    forces[:, 0] = 0.3
+    board = ForceBoard()
+    board.write(forces)
+    process = SkinProcess(board, seed=9, factory_error=0.1, noise_counts=0.0, rate_hz=100)
+    try:
+        url = process.start_pty()
+        with SerialSkin(SkinConfig(type="serial", url=url, content="counts+forces", rate_hz=100, timeout=2.0)) as skin:
+            frames = skin.wait_frames(3, timeout=10.0)
+    finally:
+        process.close()
+        board.close()
+    expected = ReportedForces.from_options(process.options)(forces)
+    for frame in frames:
+        assert frame.forces is not None
+        np.testing.assert_allclose(frame.forces, expected, atol=0.01)  # the ADC's rounding
+        assert np.array_equal(frame.counts, process.model.force_to_counts(forces))
+    assert np.abs(frames[0].forces - forces).max() > 0.05
