@@ -84,9 +84,8 @@ def test_stop_from_another_thread_interrupts_a_running_press() -> None:
     import multiprocessing
 
     running = multiprocessing.get_context("fork").Event()
-    # Measurement noise keeps the arm stepping cycle by cycle (no coasting through free space), so the press
-    # below takes seconds of wall time.
-    arm = SimArmProcess(_SignallingArm(world(), pacing=False, wrench_noise_std=(0.01, 0.0), running=running))
+    # Without coasting the arm steps cycle by cycle through free space, so the press below takes seconds of wall time.
+    arm = SimArmProcess(_SignallingArm(world(), pacing=False, coasting=False, running=running))
     try:
         arm.connect()
         arm.set_impedance(IMPEDANCE)
