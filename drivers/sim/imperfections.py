@@ -23,19 +23,22 @@ Wiring (:meth:`Imperfections.arm_options`, :meth:`Imperfections.skin_options`)::
     imperfect = Imperfections.default()
     skin = SimulatedSkin(source, seed=skin_seed, **imperfect.skin_options())
     arm = SimArm(world, seed=session_seed, **imperfect.arm_options(cell_seed),
-                 stop_forces=ReportedForces(seed=skin_seed, **imperfect.skin_options()))
+                 stop_forces=imperfect.stop_forces(skin_seed))   # ReportedForces(skin_seed, factory_error=...)
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from drivers.errors import ConfigError
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
+
+if TYPE_CHECKING:
+    from drivers.sim.skin import ReportedForces
 
 
 @dataclass(frozen=True)
@@ -189,6 +192,12 @@ class Imperfections:
     def skin_options(self) -> dict[str, Any]:
         """Keyword arguments of :class:`~drivers.sim.skin.SimulatedSkin` (and ``ReportedForces``)."""
         return {"factory_error": float(self.optics_error)}
+
+    def stop_forces(self, skin_seed: int, dead_modules: tuple[int, ...] = ()) -> ReportedForces:
+        """``SimArm(stop_forces=)`` for the skin device of ``skin_seed``: the forces it streams for true ones."""
+        from drivers.sim.skin import ReportedForces
+
+        return ReportedForces(skin_seed, dead_modules=dead_modules, **self.skin_options())
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -92,6 +92,9 @@ def test_default_geometry_is_the_documented_amount_and_one_per_cell_seed() -> No
     assert np.array_equal(options["true_module_positions"], positions)
     assert options["pose_noise_std"] == pytest.approx((1.5e-5, math.radians(0.002)))
     assert options["measurement_latency_s"] == pytest.approx(1e-3) and options["wrench_noise_std"] == (0.1, 0.01)
+    stop = imperfect.stop_forces(3)
+    assert stop.gains is not None
+    np.testing.assert_array_equal(stop.gains, SimulatedSkin(seed=3, **imperfect.skin_options()).factory_calibration.gains)
 
 
 def test_amounts_are_checked() -> None:
