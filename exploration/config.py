@@ -142,9 +142,27 @@ class SimConfig:
     # through the nominal pose unless a cell calibration measured the camera (`vtac calibrate camera`).
     camera_error_mm: float = 10.0
     camera_error_deg: float = 1.0
+    # How far the simulated devices are from their nominal models (docs/simulated-cell.md): the amounts of a real
+    # cell (drivers.sim.imperfections.Imperfections.default()); 0 makes each exact.
+    module_offset_mm: float = 2.0  # true module centres off the nominal grid, in plane, up to (mm)
+    module_height_mm: float = 0.2  # ... and off the skin plane, within +- (mm)
+    mounting_mm: float = 1.0  # the skin's mounting on the flange: translated by (mm)
+    mounting_deg: float = 0.5  # ... and tilted by (degrees)
+    optics_error: float = 0.05  # the skin's on-board force conversion off its optics (relative, rms)
+    pose_noise_mm: float = 0.015  # measured TCP position noise, std per axis (mm)
+    pose_noise_deg: float = 0.002  # measured TCP orientation noise, std per axis (degrees)
+    latency_ms: float = 1.0  # the measured state's age (ms; one FRI cycle)
+    wrench_noise_n: float = 0.1  # measured force noise, std per axis (N)
+    wrench_noise_nm: float = 0.01  # measured torque noise, std per axis (N m)
     # Where the simulated arm runs: "auto" (a child process when unpaced), "inprocess", "process", or "fri" (behind
     # the simulated KRC on loopback UDP, through the FRI driver, as a real arm is reached).
     arm_runner: str = "auto"
+
+
+IMPERFECTIONS = (  # the [sim] fields that are drivers.sim.imperfections.Imperfections' (same names, same units)
+    "module_offset_mm", "module_height_mm", "mounting_mm", "mounting_deg", "optics_error", "pose_noise_mm",
+    "pose_noise_deg", "latency_ms", "wrench_noise_n", "wrench_noise_nm",
+)
 
 
 @dataclass(frozen=True)
@@ -207,6 +225,7 @@ class SessionConfig:
             (0.1 <= self.sim.pad_stiffness_scale <= 10.0, "sim.pad_stiffness_scale must be in [0.1, 10]"),
             (0.0 <= self.sim.camera_error_mm <= 50.0, "sim.camera_error_mm must be in [0, 50] mm"),
             (0.0 <= self.sim.camera_error_deg <= 5.0, "sim.camera_error_deg must be in [0, 5] degrees"),
+            (all(getattr(self.sim, name) >= 0 for name in IMPERFECTIONS), "sim imperfections must be >= 0"),
             (self.sim.arm_runner in ("auto", "inprocess", "process", "fri"),
              "sim.arm_runner must be 'auto', 'inprocess', 'process' or 'fri'"),
         ]

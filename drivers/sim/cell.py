@@ -30,6 +30,7 @@ from drivers.arm.config import ArmConfig
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
 from drivers.sim.camera import SimCamera, look_at, perturbed_pose
+from drivers.sim.imperfections import Imperfections
 from drivers.sim.objects import builtin_object, builtin_object_names
 from drivers.sim.pads import PadParams
 from drivers.sim.world import World
@@ -106,7 +107,14 @@ class CellOptions:
     skin_link
         Extra :class:`~drivers.skin.config.SkinConfig` fields for the host's driver (``baudrate``, ``timeout``).
     arm_options
-        Extra :class:`~drivers.sim.arm.SimArm` arguments (``pads``, ``true_module_positions``, ...).
+        Extra :class:`~drivers.sim.arm.SimArm` arguments (``pads``, ``true_module_positions``, ...); they
+        override what ``imperfections`` gives.
+    imperfections
+        How far the devices are from their nominal models (:mod:`drivers.sim.imperfections`): the skin's
+        true module positions and mounting (drawn from ``skin_seed``: one skin per cell), its on-board
+        conversion off its optics, the arm's measured pose and wrench noisy and one cycle late. Perfect by
+        default here; sessions of the command line get ``Imperfections.default()`` (``[sim]`` of
+        session.toml). Unpaced, the arm stops its presses on the forces the skin will report.
     """
 
     object_name: str | None = None
@@ -122,6 +130,7 @@ class CellOptions:
     skin_device: dict[str, Any] = field(default_factory=dict)
     skin_link: dict[str, Any] = field(default_factory=dict)
     arm_options: dict[str, Any] = field(default_factory=dict)
+    imperfections: Imperfections = field(default_factory=Imperfections.perfect)
 
     def __post_init__(self) -> None:
         if self.skin_transport not in ("pty", "can"):
@@ -197,7 +206,13 @@ class SimulatedCell:
 
     def _start(self, options: CellOptions) -> None:
         runner = self._runner(options)
-        arm_options = dict(options.arm_options)
+        imperfect = options.imperfections
+        arm_options = {**imperfect.arm_options(options.skin_seed), **options.arm_options}
+        if imperfect.optics_error and not options.pacing and "stop_forces" not in arm_options:
+            # Unpaced, the arm outruns the skin stream and stops on its pad model: on the forces the skin
+            # will report for them (its on-board conversion's error included), not on the true ones.
+            dead = tuple(options.skin_device.get("dead_modules", ()))
+            arm_options["stop_forces"] = imperfect.stop_forces(options.skin_seed, dead)
         if options.pad_stiffness_scale != 1.0 and "pads" not in arm_options:
             base = PadParams()
             arm_options["pads"] = PadParams(
@@ -244,6 +259,7 @@ class SimulatedCell:
         link: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "timeout": 2.0}
         link.update(options.skin_link)
         device: dict[str, Any] = {
+            **options.imperfections.skin_options(),
             "seed": options.skin_seed,
             "noise_seed": options.seed,
             "clock_scale": self.skin_clock_scale,
@@ -275,7 +291,7 @@ class SimulatedCell:
             self.skin_device.start_can(channel, "virtual")
             # CAN carries counts only: forces asked for come from the skin's factory calibration on the host.
             if link["content"] != "counts":
-                self.skin_calibration = self.skin_device.model
+                self.skin_calibration = self.skin_device.factory_calibration
             link["content"] = "counts"
             self.skin_config = SkinConfig(type="can", interface="virtual", channel=channel, **link)
 

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import ConfigError, DeviceError
-from drivers.sim.skin import SimulatedSkin, device_identity
+from drivers.sim.skin import ReportedForces, SimulatedSkin, device_identity
 from drivers.skin.base import N_MODULES
 
 # Layout of the board (float64 slots): a sequence number (odd while a write is under way), the module
@@ -203,6 +203,7 @@ class SkinProcess:
         self.options = options
         # The device's identity and optics follow from its seed: the same on both sides of the pipe.
         self.serial_number, self.model = device_identity(int(options.get("seed", 0)), options.get("serial_number"))
+        self.factory_calibration = ReportedForces.from_options(options).calibration  # the device's on-board conversion
         self._process: Any = None
         self._connection: multiprocessing.connection.Connection | None = None
         self._lock = threading.Lock()

@@ -13,14 +13,15 @@ from calibration.geometry import (
 )
 from calibration.model import SkinCalibration, nominal_calibration, transform_points
 from drivers.arm.base import TOOL_DOWN, pose
+from drivers.sim.imperfections import axis_rotation
 from drivers.sim.pads import PadParams, normal_force
 from drivers.skin.base import DEFAULT_T_EE_SKIN, nominal_module_positions
-from vtac.app.benches import _rotation, calibrate_geometry_on_simulated_bench, perturbed_skin
+from vtac.app.benches import calibrate_geometry_on_simulated_bench, perturbed_skin
 
 
 def test_mounting_fit_recovers_a_rigid_transform() -> None:
     T = DEFAULT_T_EE_SKIN.copy()
-    T[:3, :3] = _rotation(np.array([0.3, -0.2, 1.0]), 0.02)
+    T[:3, :3] = axis_rotation(np.array([0.3, -0.2, 1.0]), 0.02)
     T[:3, 3] += [0.001, -0.0005, 0.0008]
     points = transform_points(T, nominal_module_positions())
     np.testing.assert_allclose(fit_mounting(nominal_module_positions(), points), T, atol=1e-12)

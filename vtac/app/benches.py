@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.geometry import PlateReference, SphereReference
-from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
 
 SPHERE_RADIUS_M = 0.020
 SPHERE_XY = (0.45, -0.07)
@@ -35,12 +34,6 @@ class SimulatedSkinTruth:
         return self.module_positions_skin @ T[:3, :3].T + T[:3, 3]
 
 
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    axis = axis / np.linalg.norm(axis)
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
-
-
 def perturbed_skin(
     seed: int = 0,
     max_offset_m: float = 2e-3,
@@ -48,22 +41,15 @@ def perturbed_skin(
     mounting_translation_m: float = 1e-3,
     mounting_tilt_rad: float = math.radians(0.5),
 ) -> SimulatedSkinTruth:
-    """A skin whose modules and mounting deviate from nominal (seeded; same seed, same skin)."""
-    rng = np.random.default_rng(seed)
-    radius = max_offset_m * np.sqrt(rng.uniform(0.0, 1.0, N_MODULES))
-    angle = rng.uniform(0.0, 2.0 * math.pi, N_MODULES)
-    positions = nominal_module_positions()
-    positions[:, 0] += radius * np.cos(angle)
-    positions[:, 1] += radius * np.sin(angle)
-    positions[:, 2] += rng.uniform(-max_height_m, max_height_m, N_MODULES)
-    T = DEFAULT_T_EE_SKIN.copy()
-    direction = rng.normal(size=3)
-    T[:3, 3] += mounting_translation_m * direction / np.linalg.norm(direction)
-    tilt_axis = np.array([*rng.normal(size=2), 0.0])
-    T[:3, :3] = _rotation(tilt_axis, mounting_tilt_rad) @ _rotation(
-        np.array([0.0, 0.0, 1.0]), rng.uniform(-1, 1) * mounting_tilt_rad
+    """A skin whose modules and mounting deviate from nominal (seeded; same seed, same skin): the draw of
+    :class:`drivers.sim.imperfections.Imperfections` with these amounts."""
+    from drivers.sim.imperfections import Imperfections
+
+    amounts = Imperfections(
+        module_offset_mm=max_offset_m * 1e3, module_height_mm=max_height_m * 1e3,
+        mounting_mm=mounting_translation_m * 1e3, mounting_deg=math.degrees(mounting_tilt_rad),
     )
-    return SimulatedSkinTruth(positions, T)
+    return SimulatedSkinTruth(amounts.true_module_positions(seed), amounts.true_T_ee_skin(seed))
 
 
 def calibration_world(table_height: float = 0.0):  # -> tuple[World, SphereReference, PlateReference]

@@ -10,8 +10,9 @@ from __future__ import annotations
 from typing import Any
 
 from drivers.sim.cell import CellOptions, SimulatedCell
+from drivers.sim.imperfections import Imperfections
 from drivers.sim.world import World
-from exploration.config import SessionConfig
+from exploration.config import IMPERFECTIONS, SessionConfig
 from exploration.devices import Devices, link_options, make_devices, parse_arm, parse_skin
 
 
@@ -30,6 +31,7 @@ def cell_options(config: SessionConfig, **changes: Any) -> CellOptions:
         "pad_stiffness_scale": sim.pad_stiffness_scale,
         "arm": sim.arm_runner,
         "skin_link": link_options(config, "serial"),  # the simulated skin's link: a pty, serial rules
+        "imperfections": Imperfections(**{name: getattr(sim, name) for name in IMPERFECTIONS}),
     }
     options.update(changes)
     return CellOptions(**options)
