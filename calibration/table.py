@@ -37,6 +37,10 @@ class TableCalibrationConfig:
     # A module point this far off the plane of all touches: that touch met something else (an object, a
     # cable) or the table is not flat there. The module points of a flat table scatter by ~5 um. Metres.
     max_residual_m: float = 0.3e-3
+    # The same with the skin on its nominal geometry (no geometric calibration): a hand-assembled skin's modules
+    # lie up to 0.2 mm off its plane and its mounting is tilted up to 0.5 degrees (+-0.18 mm over the skin), the
+    # same at every touch but unknown to the fit. Metres.
+    max_residual_nominal_m: float = 0.8e-3
     descent: DescentConfig = field(default_factory=DescentConfig)
 
 
@@ -77,9 +81,11 @@ class TableCalibration:
         expected_height_m: float = 0.0,
         config: TableCalibrationConfig | None = None,
         settle: Callable[[float], ArmState] | None = None,
+        measured_geometry: bool = True,
     ) -> None:
         self.arm = arm
         self.config = config or TableCalibrationConfig()
+        self.measured_geometry = measured_geometry  # module positions from a geometric calibration, not nominal
         self.expected_height_m = float(expected_height_m)
         self.descent = SkinDescent(arm, read_forces, positions_ee, self.config.descent, settle)
 
@@ -113,11 +119,13 @@ class TableCalibration:
             touches = [self.touch((float(x), float(y))) for x, y in points]
         plane = fit_table_plane(np.vstack([t.points for t in touches]), len(touches))
         worst = [float(np.max(np.abs(t.points @ plane.normal + plane.offset))) for t in touches]
-        if max(worst) > self.config.max_residual_m:
+        limit = self.config.max_residual_m if self.measured_geometry else self.config.max_residual_nominal_m
+        if max(worst) > limit:
             bad = touches[int(np.argmax(worst))]
             raise InsufficientDataError(
                 f"touch at ({bad.xy[0]:.3f}, {bad.xy[1]:.3f}) m lies {max(worst) * 1e3:.2f} mm off the plane of all "
-                f"touches (limit {self.config.max_residual_m * 1e3:.1f} mm): something under the skin there, or "
+                f"touches (limit {limit * 1e3:.1f} mm{'' if self.measured_geometry else ', the skin on its nominal geometry'}): "
+                "something under the skin there, or "
                 "the table is not flat; clear it or touch elsewhere (--at)"
             )
         return TableCalibrationResult(plane, touches, self.presses)
@@ -153,8 +161,13 @@ def calibrate_table(
         if calibration.has_force:
             skin.set_calibration(cast("ForceCalibration", calibration))
         positions = np.asarray(calibration.module_positions_ee, dtype=np.float64)
+        geometry = calibration.records.get("geometry")
+        measured = geometry is not None and geometry.procedure != "nominal"
     else:
+        measured = False
         positions = nominal_module_positions() @ DEFAULT_T_EE_SKIN[:3, :3].T + DEFAULT_T_EE_SKIN[:3, 3]
     settle = getattr(arm, "settle", None)  # a simulated arm advances its clock only while commanded
     reader = SkinForceReader(skin, n_frames=frames_per_reading)
-    return TableCalibration(arm, reader, positions, expected_height_m, config, settle if callable(settle) else None).run(points)
+    return TableCalibration(
+        arm, reader, positions, expected_height_m, config, settle if callable(settle) else None, measured
+    ).run(points)

@@ -117,7 +117,7 @@ def test_cli_writes_the_cell_calibration_and_refuses_bad_input(tmp_path: Path) -
     bad = subprocess.run([*vtac, "-o", str(out), *two], capture_output=True, text=True)
     assert bad.returncode == 2 and "three or more" in bad.stderr and "Traceback" not in bad.stderr and not out.exists()
     done = subprocess.run(
-        [*vtac, "-o", str(out), *two, "--at", "0.55", "0.14", "--sim-table-height", "0.002", "--json"],
+        [*vtac, "-o", str(out), *two, "--at", "0.55", "0.14", "--sim-table-height", "0.002", "--sim-exact", "--json"],
         capture_output=True, text=True,
     )
     assert done.returncode == 0, done.stderr
@@ -132,3 +132,4 @@ def test_cli_writes_the_cell_calibration_and_refuses_bad_input(tmp_path: Path) -
     other = subprocess.run([*vtac, "-o", str(out), "--seed", "1"], capture_output=True, text=True)
     assert other.returncode == 2 and "SK-5C000000" in other.stderr and "SK-5C000001" in other.stderr
     assert out.read_bytes() == before
+

@@ -16,6 +16,12 @@ from exploration.config import IMPERFECTIONS, SessionConfig
 from exploration.devices import Devices, link_options, make_devices, parse_arm, parse_skin
 
 
+def session_imperfections(config: SessionConfig | None = None) -> Imperfections:
+    """The imperfections of the simulated cell a session configuration's ``[sim]`` describes (default: a real cell's)."""
+    sim = (config or SessionConfig()).sim
+    return Imperfections(**{name: getattr(sim, name) for name in IMPERFECTIONS})
+
+
 def cell_options(config: SessionConfig, **changes: Any) -> CellOptions:
     """The simulated cell a session configuration describes (its object, seed, pacing, ``[sim]``, link)."""
     sim = config.sim
@@ -31,7 +37,7 @@ def cell_options(config: SessionConfig, **changes: Any) -> CellOptions:
         "pad_stiffness_scale": sim.pad_stiffness_scale,
         "arm": sim.arm_runner,
         "skin_link": link_options(config, "serial"),  # the simulated skin's link: a pty, serial rules
-        "imperfections": Imperfections(**{name: getattr(sim, name) for name in IMPERFECTIONS}),
+        "imperfections": session_imperfections(config),
     }
     options.update(changes)
     return CellOptions(**options)

@@ -32,6 +32,9 @@ to fit.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 import os
 import time
@@ -324,7 +327,9 @@ def cell_file(settings: DemoSettings) -> Path:
     measured on the first run and loaded by later ones (the same simulated cell); in the output without a cache."""
     if settings.cache is None:
         return Path(settings.output) / "calibration" / "cell.json"
-    return Path(settings.cache) / "cell" / "sim-cell.json"
+    # One file per simulated cell: its [sim] set-up (skin, mounting, imperfections) names it.
+    sim = json.dumps(dataclasses.asdict(SessionConfig().sim), sort_keys=True)
+    return Path(settings.cache) / "cell" / f"sim-cell-{hashlib.sha256(sim.encode()).hexdigest()[:12]}.json"
 
 
 def wait_for_cell(path: Path, timeout_s: float = 600.0) -> None:

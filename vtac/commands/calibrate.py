@@ -106,6 +106,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--sim-table-height", type=argtypes.number(-0.01, 0.1, unit="m"), default=0.0, metavar="M",
         help="simulated cell: the true table height (m), unknown to the procedure",
     )
+    table.add_argument("--sim-exact", action="store_true",
+                        help="simulated cell: exact devices (no imperfections: the skin on its nominal geometry and optics, "
+                             "the arm's measurements exact); default those of [sim] (docs/simulated-cell.md)")
     table.add_argument("--json", action="store_true", help="machine-readable summary")
     table.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
     table.set_defaults(func=run_table)
@@ -129,6 +132,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="simulated cell: how far the camera is off its nominal mounting (default 10 mm, as sessions')")
     camera.add_argument("--sim-camera-error-deg", type=argtypes.number(0.0, 5.0, unit="deg"), default=1.0, metavar="DEG",
                         help="simulated cell: how far it is turned off its nominal mounting (default 1 degree, as sessions')")
+    camera.add_argument("--sim-exact", action="store_true",
+                        help="simulated cell: exact devices (no imperfections: the skin on its nominal geometry and optics, "
+                             "the arm's measurements exact); default those of [sim] (docs/simulated-cell.md)")
     camera.add_argument("--json", action="store_true", help="machine-readable summary")
     camera.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
     camera.set_defaults(func=run_camera)
@@ -258,8 +264,11 @@ def _cell_devices(args: argparse.Namespace, world, **sim_options):  # -> (Device
     from vtac.cli import UsageError
 
     if args.skin == "sim" and args.arm == "sim":
-        from vtac.app.cell import simulated_devices
+        from vtac.app.cell import session_imperfections, simulated_devices
 
+        # The cell the sessions run on: the same skin (its seed) with the same imperfections as [sim]'s defaults.
+        if not getattr(args, "sim_exact", False):
+            sim_options.setdefault("imperfections", session_imperfections())
         devices = simulated_devices(world=world, seed=args.seed, skin_seed=args.seed, **sim_options)
         return devices, devices.cell
     skin, arm = _real_devices(args.skin, args.arm)
