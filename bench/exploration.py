@@ -184,11 +184,14 @@ def main() -> None:
         help="fast: one footprint sample per pad and no shear in the simulated arm's contact model (cheaper physics)",
     )
     parser.add_argument("--live", action="store_true", help="also run a session served live to a Foxglove WebSocket client")
+    parser.add_argument("--exact", action="store_true",
+                        help="exact simulated devices (default: the imperfections of [sim], docs/simulated-cell.md)")
     args = parser.parse_args()
 
+    from drivers.sim.imperfections import Imperfections
     from exploration.config import SessionConfig
     from exploration.session import replay_session, run_session
-    from vtac.app.cell import simulated_cell, simulated_devices
+    from vtac.app.cell import session_imperfections, simulated_cell, simulated_devices
 
     _standard_messages(True)
 
@@ -202,8 +205,10 @@ def main() -> None:
             from drivers.sim.pads import PadParams
 
             arm_options = {"pads": PadParams(footprint_samples=1, shear=False)}
+        imperfect = Imperfections.perfect() if args.exact else session_imperfections()
+        cell_options = {"seed": args.seed, "arm_options": arm_options or {}, "imperfections": imperfect}
         cpu = _cpu_with_children()
-        devices, cell = simulated_cell(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options or {})
+        devices, cell = simulated_cell(args.object, (0.55, 0.0, 0.3), **cell_options)  # type: ignore[arg-type]
         with devices:
             world = cell.world
             result = run_session(config, devices, output)
@@ -211,7 +216,9 @@ def main() -> None:
         assert result.abort is None, result.abort
         sim = result.sim_duration_s or 0.0
         size = result.session.stat().st_size
-        ref_sim, ref_wall, ref_cpu = arm_only_reference(result.session, world, arm_options)
+        ref_sim, ref_wall, ref_cpu = arm_only_reference(
+            result.session, world, {**imperfect.arm_options(0), **(arm_options or {})}
+        )
         replay_wall = time.perf_counter()
         replayed = replay_session(output, Path(directory) / "replay.pcd")
         replay_wall = time.perf_counter() - replay_wall
@@ -219,15 +226,15 @@ def main() -> None:
         # The reference: the same session without standard messages, then with them again (the host's load
         # drifts: the ratio is taken against the mean of the two sessions with them).
         _standard_messages(False)
-        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options or {}) as devices:
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), **cell_options) as devices:  # type: ignore[arg-type]
             without = run_session(config, devices, Path(directory) / "without")
         _standard_messages(True)
-        with simulated_devices(args.object, (0.55, 0.0, 0.3), seed=args.seed, arm_options=arm_options or {}) as devices:
+        with simulated_devices(args.object, (0.55, 0.0, 0.3), **cell_options) as devices:  # type: ignore[arg-type]
             again = run_session(config, devices, Path(directory) / "again")
         live = live_session(config, Path(directory) / "live", args.seed, arm_options, args.object) if args.live else None
 
     what = f"{args.object}, step {args.step * 100:.1f} cm, {result.vertices} vertices, {result.points} points"
-    print(f"exploration benchmark ({args.pads} pads): {what}")
+    print(f"exploration benchmark ({args.pads} pads, {'exact devices' if args.exact else 'imperfect devices'}): {what}")
     print(f"  session real-time duration (sim arm clock)  {sim:8.1f} s")
     print(f"  session wall clock                          {result.duration_s:8.2f} s   (CPU, all processes {cpu:.2f} s)")
     print(f"  faster than real time                       {sim / result.duration_s:8.1f} x   (target >= 20 x)")

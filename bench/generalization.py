@@ -121,15 +121,16 @@ def _toml(sections: dict[str, dict[str, float | None]]) -> str:
 KNOWN_TABLE: dict[str, dict[str, float | None]] = {"table": {"height": 0.0}}
 
 
-def _session_config(root: Path, spec: BenchSpec, cell: Path | None = None) -> Path:
+def _session_config(root: Path, spec: BenchSpec, cell: Path | None = None, skin: Path | None = None) -> Path:
     """The benchmark's session.toml: the configured table (or the cell calibration ``cell``: its table plane and
-    camera pose, as on a calibrated cell), its press policy and skin."""
+    camera pose, as on a calibrated cell), the skin calibration ``skin`` if given, its press policy and skin."""
     path = root / spec.name / "session.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
+    top = "" if skin is None else f"calibration = {json.dumps(str(Path(skin).resolve()))}\n"
     if cell is None:
-        path.write_text(_toml({**KNOWN_TABLE, **spec.session_toml}))
+        path.write_text(top + _toml({**KNOWN_TABLE, **spec.session_toml}))
     else:
-        path.write_text(f"cell_calibration = {json.dumps(str(Path(cell).resolve()))}\n" + _toml(spec.session_toml))
+        path.write_text(top + f"cell_calibration = {json.dumps(str(Path(cell).resolve()))}\n" + _toml(spec.session_toml))
     return path
 
 
@@ -184,7 +185,7 @@ def explore_one(root: Path, spec: BenchSpec, name: str, seed: int, config: Path 
     return summary
 
 
-def build(root: Path, names: list[str], jobs: int, cell: Path | None = None) -> None:
+def build(root: Path, names: list[str], jobs: int, cell: Path | None = None, skin: Path | None = None) -> None:
     specs = [BENCHES[n] for n in names]
     for spec in specs:
         (root / spec.name).mkdir(parents=True, exist_ok=True)
@@ -193,7 +194,7 @@ def build(root: Path, names: list[str], jobs: int, cell: Path | None = None) -> 
     for seed_index in range(max(len(s.tactile_seeds) for s in specs)):  # seed by seed: a partial build covers every object
         for spec in specs:
             if seed_index < len(spec.tactile_seeds):
-                config = _session_config(root, spec, cell)
+                config = _session_config(root, spec, cell, skin)
                 tasks.extend((spec, name, spec.tactile_seeds[seed_index], config) for name in spec.members())
     with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
         visual = [pool.submit(build_visual, root, spec) for spec in specs]
@@ -424,6 +425,7 @@ def main() -> int:
     b.add_argument("--cell-calibration", type=Path, default=None,
                    help="sessions on a calibrated cell: its table plane and camera pose (vtac calibrate table/camera) "
                         "instead of a configured table height")
+    b.add_argument("--calibration", type=Path, default=None, help="the skin calibration the sessions use (vtac calibrate)")
     f = sub.add_parser("freeze", help="write each benchmark's manifest")
     f.add_argument("--bench", nargs="+", default=list(BENCHES), choices=list(BENCHES))
     f.add_argument("--root", type=Path, required=True)
@@ -442,7 +444,7 @@ def main() -> int:
     sp.add_argument("--bench", default="T", choices=list(BENCHES))
     args = parser.parse_args()
     if args.command == "build":
-        build(args.root, args.bench, args.jobs, args.cell_calibration)
+        build(args.root, args.bench, args.jobs, args.cell_calibration, args.calibration)
     elif args.command == "freeze":
         freeze(args.root, args.bench)
     elif args.command == "up":
