@@ -366,6 +366,7 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
     from recognition.cache import DescriptorCache
     from recognition.evaluate import bootstrap_ci, confusion_matrix, plot_confusion
     from recognition.model_io import load_model, save_model
+    from recognition.pipeline import train
 
     report: dict = {}
     cache = DescriptorCache(root / "cache")
@@ -373,9 +374,9 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
         vis, yv, tac, yt = load_bench(root, bench, tactile)
         config = improved.plus_config()
         t0 = time.monotonic()
-        recognizer = improved.train(vis, yv, tac, config=config, workers=workers, cache=cache)
+        recognizer = train(vis, yv, tac, config=config, workers=workers, cache=cache, calibrate=False)
         with tempfile.TemporaryDirectory() as tmp:
-            loaded = improved.as_modal(load_model(save_model(recognizer, Path(tmp) / "plus.npz")))
+            loaded = load_model(save_model(recognizer, Path(tmp) / "plus.npz"))
         predictions = loaded.predict(tac, workers=workers, cache=cache)
         same = predictions.labels == recognizer.predict(tac, workers=workers, cache=cache).labels
         labels = np.asarray(predictions.labels)

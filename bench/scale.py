@@ -260,7 +260,8 @@ def stage_train(library: Path, sizes: list[int], classes: int, predict: int, exa
 
 
 def stage_accuracy(library: Path, class_counts: list[int]) -> None:
-    from recognition.pipeline import build_transfer_classifier, make_config
+    from recognition.composition import build_transfer_classifier
+    from recognition.pipeline import make_config
     from recognition.transfer._base import single_threaded_blas
 
     features = library_features(library)

@@ -20,30 +20,11 @@ allowed; the default is none, as measured in docs/generalization.md.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
-from typing import Any
 
-from recognition.errors import PipelineConfigError
+from recognition.composition import NamedPipeline, PipelineConfig, build_transfer_classifier
 from recognition.geometry import CloudGeometry
-from recognition.pipeline import NamedPipeline, PipelineConfig, build_transfer_classifier, register_pipeline
-
-SENSOR_OF_ROLE = {"source": "camera", "target": "skin"}
-
-
-class BridgeNamedPipeline(NamedPipeline):
-    """A named pipeline whose descriptor knows the modality of each role and the cell's skin and grid."""
-
-    def make_descriptor(self, config: PipelineConfig, role: str) -> Any:
-        if role not in SENSOR_OF_ROLE:
-            raise PipelineConfigError(f"role must be 'source' or 'target', got {role!r}")
-        from recognition.descriptors import make_descriptor
-
-        params = dict(config.descriptor_params)
-        params["sensor"] = SENSOR_OF_ROLE[role]
-        return make_descriptor(config.descriptor, **params)
-
-    def adapt(self, config: PipelineConfig, target_geometries: Sequence[CloudGeometry | None]) -> PipelineConfig:
-        return adapt_to_targets(config, target_geometries)
 
 
 def adapt_to_targets(config: PipelineConfig, target_geometries: Sequence[CloudGeometry | None]) -> PipelineConfig:
@@ -52,8 +33,6 @@ def adapt_to_targets(config: PipelineConfig, target_geometries: Sequence[CloudGe
     Parameters already given explicitly in ``config.descriptor_params`` are kept. When the
     tactile clouds disagree (several grids), the most common value is taken.
     """
-    from collections import Counter
-
     params = dict(config.descriptor_params)
     steps = Counter(round(g.grid_step, 6) for g in target_geometries if g is not None and g.grid_step)
     skins = Counter((g.skin.pitch, g.skin.rows, g.skin.cols) for g in target_geometries if g is not None and g.skin)
@@ -82,24 +61,24 @@ def adapt_to_targets(config: PipelineConfig, target_geometries: Sequence[CloudGe
 GFK_DIMENSION = 10
 
 
-BRIDGE = register_pipeline(
-    BridgeNamedPipeline(
-        name="touch-bridge",
-        summary="table frame -> virtual exploration of visual clouds by the cell's skin -> metric touch-shape features -> "
-        "source z-score -> classifier",
-        uses_target=False,
-        defaults={"descriptor": "touch-shape", "transfer": "none", "classifier": "svm-rbf", "equalize": False},
-        build_feature_model=build_transfer_classifier,
-    )
+BRIDGE = NamedPipeline(
+    name="touch-bridge",
+    summary="table frame -> virtual exploration of visual clouds by the cell's skin -> metric touch-shape features -> "
+    "source z-score -> classifier",
+    uses_target=False,
+    defaults={"descriptor": "touch-shape", "transfer": "none", "classifier": "svm-rbf", "equalize": False},
+    build_feature_model=build_transfer_classifier,
+    role_aware=True,
+    adapter=adapt_to_targets,
 )
 
 #: the same with a geodesic flow kernel fitted on the visual and the unlabelled tactile features (d = GFK_DIMENSION)
-BRIDGE_GFK = register_pipeline(
-    BridgeNamedPipeline(
-        name="touch-bridge-gfk",
-        summary="touch-bridge with a GFK transfer (d = 10) on top, fitted with the unlabelled tactile clouds",
-        uses_target=True,
-        defaults={"descriptor": "touch-shape", "transfer": "gfk", "classifier": "svm-rbf", "equalize": False},
-        build_feature_model=build_transfer_classifier,
-    )
+BRIDGE_GFK = NamedPipeline(
+    name="touch-bridge-gfk",
+    summary="touch-bridge with a GFK transfer (d = 10) on top, fitted with the unlabelled tactile clouds",
+    uses_target=True,
+    defaults={"descriptor": "touch-shape", "transfer": "gfk", "classifier": "svm-rbf", "equalize": False},
+    build_feature_model=build_transfer_classifier,
+    role_aware=True,
+    adapter=adapt_to_targets,
 )

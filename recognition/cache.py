@@ -79,12 +79,20 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
+#: classes that moved, by the path they were first recorded under (caches and feature stores made before stay valid)
+RECORDED_PATHS = {
+    "recognition.descriptors.modal.ModalDescriptor": "recognition.improved.ModalDescriptor",
+    "recognition.descriptors.modal.ModalConcat": "recognition.improved.ModalConcat",
+}
+
+
 def estimator_identity(estimator: Any | None) -> dict[str, Any] | None:
     """Class path and parameters of a descriptor or equalizer, JSON-ready (``None`` stays ``None``)."""
     if estimator is None:
         return None
     cls = type(estimator)
-    return {"class": f"{cls.__module__}.{cls.__qualname__}", "params": _jsonable(estimator.get_params())}
+    path = f"{cls.__module__}.{cls.__qualname__}"
+    return {"class": RECORDED_PATHS.get(path, path), "params": _jsonable(estimator.get_params())}
 
 
 def _key(identity: dict[str, Any]) -> str:

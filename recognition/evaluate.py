@@ -36,22 +36,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sklearn.base import clone
 
 from outputs import atomic_output, atomic_write_text, check_output_dir
 from recognition.cache import DescriptorCache
-from recognition.classifiers import CLASSIFIERS, canonical_classifier_name, classify
+from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+from recognition.composition import FeatureModel, PipelineConfig, TransferClassifier, make_config_descriptor, make_equalizer
 from recognition.errors import DatasetError, PipelineConfigError
 from recognition.features import compute_descriptors
-from recognition.pipeline import (
-    PipelineConfig,
-    TransferClassifier,
-    build_transfer_classifier,
-    make_config,
-    make_config_descriptor,
-    make_equalizer,
-    pipeline_entry,
-)
+from recognition.pipeline import make_config, pipeline_entry
 from recognition.transfer import TRANSFERS, canonical_transfer_name
 from recognition.transfer._base import single_threaded_blas
 
@@ -333,27 +325,17 @@ def _fit_predict_row(
 def _fit_predict_row_unlimited(
     configs: Sequence[PipelineConfig], X_source: np.ndarray, y_source: np.ndarray, X_target: np.ndarray
 ) -> list[np.ndarray]:
-    """Predictions on X_target of each config of one descriptor + transfer row."""
+    """Predictions on X_target of each config of one descriptor + transfer row (one pipeline, one classifier each)."""
     entry = pipeline_entry(configs[0].type)
     X_fit_target = X_target if entry.uses_target else None
-    shareable = all(pipeline_entry(c.type).build_feature_model is build_transfer_classifier for c in configs)
-    if shareable:
+    first = entry.build_feature_model(configs[0])
+    if isinstance(first, TransferClassifier):
         # Same transfer for the whole row: fit it once, then each classifier on the mapped source.
-        first = build_transfer_classifier(configs[0])
-        transfer = clone(first.transfer)
-        mapped_source = transfer.fit_transform(X_source, y_source, X_target=X_fit_target)
-        mapped_target = transfer.transform(X_target)
-        out = []
-        for config in configs:
-            classifier = clone(build_transfer_classifier(config).classifier).fit(mapped_source, y_source)
-            out.append(classify(classifier, mapped_target)[0])
-        return out
-    predictions = []
-    for config in configs:
-        model = pipeline_entry(config.type).build_feature_model(config)
-        model.fit(X_source, y_source, X_fit_target if pipeline_entry(config.type).uses_target else None)
-        predictions.append(model.predict(X_target))
-    return predictions
+        mapped = first.fit_transfer(X_source, y_source, X_fit_target)
+        models: list[FeatureModel] = [first.with_classifier(entry.make_classifier(c), mapped, y_source) for c in configs]
+    else:
+        models = [entry.build_feature_model(config).fit(X_source, y_source, X_fit_target) for config in configs]
+    return [model.predict(X_target) for model in models]
 
 
 def _configs(descriptor: str, transfer: str, classifiers: Sequence[str], equalize: bool, pipeline: str | None,

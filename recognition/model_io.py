@@ -49,8 +49,9 @@ import numpy as np
 
 from outputs import atomic_write_bytes
 from recognition.cache import software_version
+from recognition.composition import PipelineConfig, make_config_descriptor, make_equalizer
 from recognition.errors import ModelError, ModelVersionError, RecognitionError
-from recognition.pipeline import PipelineConfig, Recognizer, fit_recognizer, make_config_descriptor, make_equalizer
+from recognition.pipeline import Recognizer, fit_recognizer
 
 MODEL_FORMAT = "vtac-model"
 MODEL_FORMAT_VERSION = 1

@@ -1,7 +1,8 @@
-"""Named recognition pipelines: CMR and TL-CMR, and the trained :class:`Recognizer`.
+"""The registry of named pipelines, and the trained :class:`Recognizer`.
 
-A pipeline is equalize -> descriptor -> feature model, where the feature model
-maps descriptors to labels:
+A pipeline is equalize -> descriptor -> feature model, where the feature model maps
+descriptors to labels (:mod:`recognition.composition`: how an entry composes its parts).
+:data:`PIPELINES` holds every named pipeline:
 
 ``cmr``
     cross-modal recognition, trained on the source (visual) clouds only:
@@ -9,12 +10,14 @@ maps descriptors to labels:
 ``tl-cmr``
     transfer-learning CMR: transfer (fitted on labelled source and unlabelled
     target descriptors) -> classifier.
+``touch-bridge``, ``touch-bridge-gfk``
+    visual clouds explored virtually by the cell's skin (:mod:`recognition.bridge`).
+``tl-cmr-plus``
+    modality-aware descriptors, then GFK (:mod:`recognition.improved`).
 
-Each name is an entry of :data:`PIPELINES` (:class:`NamedPipeline`): its
-defaults, whether it needs target clouds, and a builder of its feature model
-from a :class:`PipelineConfig`. A new pipeline is one more entry
-(:func:`register_pipeline`) with its own builder; training, model files,
-``vtac train`` and ``vtac evaluate`` pick it up by name.
+The seed's two are declared here; the project's in their own modules, registered below. A new
+pipeline is one more :class:`~recognition.composition.NamedPipeline` passed to
+:func:`register_pipeline`; training, model files, ``vtac train`` and ``vtac evaluate`` pick it up by name.
 
 Training in memory::
 
@@ -25,169 +28,33 @@ Training in memory::
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
-from sklearn.base import BaseEstimator, ClassifierMixin, clone
 
+from recognition.anytime import STRATEGIES, partial_descriptors
+from recognition.bridge import BRIDGE, BRIDGE_GFK
 from recognition.cache import DescriptorCache
-from recognition.classifiers import canonical_classifier_name, class_scores, classify, make_classifier, min_training_samples
-from recognition.errors import InsufficientSamplesError, PipelineConfigError, UnknownNameError
+from recognition.classifiers import min_training_samples
+from recognition.composition import (
+    FeatureModel,
+    NamedPipeline,
+    PipelineConfig,
+    build_transfer_classifier,
+    make_equalizer,
+)
+from recognition.confidence import ConfidenceModel
+from recognition.errors import InsufficientSamplesError, PipelineConfigError, RecognitionWarning, UnknownNameError
 from recognition.features import compute_descriptors
-from recognition.transfer import canonical_transfer_name, make_transfer
+from recognition.improved import PLUS
 from recognition.transfer._base import single_threaded_blas
 
 #: the seed's descriptors, what ``all`` means in evaluations
 SEED_DESCRIPTORS = ("esf", "shot", "clue")
-#: subspace dimension of the seed's transfer methods
-DEFAULT_DIMENSION = 27
-
-
-@dataclass(frozen=True)
-class PipelineConfig:
-    """Everything that defines a pipeline; JSON-serialisable and stored in model files.
-
-    Attributes
-    ----------
-    type : str
-        Registry name in :data:`PIPELINES` ("cmr", "tl-cmr", ...).
-    descriptor, transfer, classifier : str
-        Registry names in :mod:`recognition.descriptors`, :mod:`recognition.transfer`,
-        :mod:`recognition.classifiers`.
-    equalize : bool
-        Apply :class:`recognition.equalize.Equalizer` before the descriptor.
-    *_params : dict
-        Keyword arguments of each part; empty means its defaults (transfer
-        methods other than "none" get ``n_components`` = 27 unless given).
-    """
-
-    type: str = "tl-cmr"
-    descriptor: str = "clue"
-    transfer: str = "gfk"
-    classifier: str = "svm-rbf"
-    equalize: bool = True
-    equalizer_params: dict[str, Any] = field(default_factory=dict)
-    descriptor_params: dict[str, Any] = field(default_factory=dict)
-    transfer_params: dict[str, Any] = field(default_factory=dict)
-    classifier_params: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> PipelineConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise PipelineConfigError(f"unknown pipeline configuration keys: {', '.join(sorted(unknown))}")
-        return cls(**dict(data))
-
-    def replace(self, **changes: Any) -> PipelineConfig:
-        return dataclasses.replace(self, **changes)
-
-
-class FeatureModel(Protocol):
-    """Descriptors in, labels and per-class scores out; what a named pipeline builds."""
-
-    classes_: np.ndarray
-
-    def fit(self, X: np.ndarray, y: np.ndarray, X_target: np.ndarray | None = None) -> FeatureModel: ...
-
-    def predict(self, X: np.ndarray) -> np.ndarray: ...
-
-    def scores(self, X: np.ndarray) -> np.ndarray: ...
-
-
-class TransferClassifier(ClassifierMixin, BaseEstimator):
-    """A transfer transformer followed by a classifier, on descriptor arrays.
-
-    ``fit(X_source, y_source, X_target)`` fits the transfer on both domains and
-    the classifier on the mapped source; ``predict``/``scores`` map their input
-    as target-domain samples (the clouds to recognise).
-    """
-
-    def __init__(self, transfer: Any = None, classifier: Any = None) -> None:
-        self.transfer = transfer
-        self.classifier = classifier
-
-    def fit(self, X: np.ndarray, y: np.ndarray, X_target: np.ndarray | None = None) -> TransferClassifier:
-        y = np.asarray(y)
-        if len(np.unique(y)) < 2:
-            raise PipelineConfigError(f"training needs at least two classes, got {sorted(set(y.tolist()))}")
-        self.transfer_ = clone(self.transfer)
-        mapped = self.transfer_.fit_transform(X, y, X_target=X_target)
-        self.classifier_ = clone(self.classifier).fit(mapped, y)
-        self.classes_ = self.classifier_.classes_
-        return self
-
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        """Labels of target-domain samples (the class of the highest score, see :func:`recognition.classifiers.classify`)."""
-        return classify(self.classifier_, self.transfer_.transform(X))[0]
-
-    def scores(self, X: np.ndarray) -> np.ndarray:
-        """Per-class scores (see :func:`recognition.classifiers.class_scores`), columns in ``classes_`` order."""
-        return class_scores(self.classifier_, self.transfer_.transform(X))
-
-    def predict_with_scores(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Labels and per-class scores, mapping ``X`` once."""
-        return classify(self.classifier_, self.transfer_.transform(X))
-
-    def map_source(self, X: np.ndarray) -> np.ndarray:
-        """What the classifier sees of source-domain samples (the calibration of :mod:`recognition.confidence`)."""
-        return np.asarray(self.transfer_.transform_source(X))
-
-    def map_target(self, X: np.ndarray) -> np.ndarray:
-        """What the classifier sees of target-domain samples."""
-        return np.asarray(self.transfer_.transform(X))
-
-
-def _transfer_params(config: PipelineConfig) -> dict[str, Any]:
-    params = dict(config.transfer_params)
-    if config.transfer != "none":
-        params.setdefault("n_components", DEFAULT_DIMENSION)
-    return params
-
-
-def build_transfer_classifier(config: PipelineConfig) -> TransferClassifier:
-    """Feature model of both seed pipelines: ``make_transfer`` then ``make_classifier``."""
-    return TransferClassifier(
-        make_transfer(config.transfer, **_transfer_params(config)), make_classifier(config.classifier, **config.classifier_params)
-    )
-
-
-@dataclass(frozen=True)
-class NamedPipeline:
-    """A registry entry of :data:`PIPELINES`."""
-
-    name: str
-    summary: str
-    uses_target: bool
-    defaults: dict[str, Any]
-    build_feature_model: Callable[[PipelineConfig], FeatureModel]
-    #: transfer names it accepts (None: any)
-    transfers: tuple[str, ...] | None = None
-
-    def make_descriptor(self, config: PipelineConfig, role: str) -> Any:
-        """The descriptor of ``config`` for clouds of ``role`` ("source": visual, "target": tactile).
-
-        The seed's pipelines describe both roles alike; a modality-aware pipeline overrides this.
-        """
-        return make_config_descriptor(config)
-
-    def adapt(self, config: PipelineConfig, target_geometries: Sequence[Any]) -> PipelineConfig:
-        """``config`` adapted to what the target clouds' geometries say of the cell; the seed's pipelines keep it."""
-        return config
-
-    def validate(self, config: PipelineConfig) -> None:
-        if self.transfers is not None and config.transfer not in self.transfers:
-            raise PipelineConfigError(
-                f"pipeline {self.name!r} does not take transfer {config.transfer!r} (allowed: {', '.join(self.transfers)})"
-            )
-
 
 PIPELINES: dict[str, NamedPipeline] = {}
 
@@ -198,7 +65,7 @@ def register_pipeline(entry: NamedPipeline) -> NamedPipeline:
     return entry
 
 
-register_pipeline(
+CMR = register_pipeline(
     NamedPipeline(
         name="cmr",
         summary="equalize -> descriptor -> classifier, trained on source clouds only",
@@ -208,7 +75,7 @@ register_pipeline(
         transfers=("none",),
     )
 )
-register_pipeline(
+TL_CMR = register_pipeline(
     NamedPipeline(
         name="tl-cmr",
         summary="equalize -> descriptor -> transfer (source + unlabelled target) -> classifier",
@@ -217,6 +84,8 @@ register_pipeline(
         build_feature_model=build_transfer_classifier,
     )
 )
+for _entry in (BRIDGE, BRIDGE_GFK, PLUS):
+    register_pipeline(_entry)
 
 
 def pipeline_entry(name: str) -> NamedPipeline:
@@ -224,15 +93,6 @@ def pipeline_entry(name: str) -> NamedPipeline:
     if key not in PIPELINES:
         raise UnknownNameError(f"unknown pipeline {name!r}; choose from {', '.join(PIPELINES)}")
     return PIPELINES[key]
-
-
-def canonical_descriptor_name(name: str) -> str:
-    from recognition.descriptors import DESCRIPTORS
-
-    key = name.strip().lower()
-    if key not in DESCRIPTORS:
-        raise UnknownNameError(f"unknown descriptor {name!r}; available: {', '.join(sorted(DESCRIPTORS))}")
-    return key
 
 
 def make_config(
@@ -252,35 +112,28 @@ def make_config(
     ``check_descriptor=False`` accepts a descriptor name that is not registered
     (descriptors computed elsewhere, e.g. in an evaluation of given arrays).
     """
-    entry = pipeline_entry(pipeline)
-    allowed = {"equalizer_params", "descriptor_params", "transfer_params", "classifier_params"}
-    if set(params) - allowed:
-        raise PipelineConfigError(f"unknown pipeline parameters: {', '.join(sorted(set(params) - allowed))}")
-    config = PipelineConfig(
-        type=entry.name,
-        descriptor=(canonical_descriptor_name if check_descriptor else str)(descriptor or entry.defaults["descriptor"]),
-        transfer=canonical_transfer_name(transfer or entry.defaults["transfer"]),
-        classifier=canonical_classifier_name(classifier or entry.defaults["classifier"]),
-        # A pipeline that declares ``"equalize": False`` works on the raw clouds (touch-bridge: the module lattice).
-        equalize=bool(equalize and entry.defaults.get("equalize", True)),
-        **{key: dict(value) for key, value in params.items()},
+    return pipeline_entry(pipeline).make_config(
+        descriptor=descriptor, transfer=transfer, classifier=classifier, equalize=equalize,
+        check_descriptor=check_descriptor, **params,
     )
-    entry.validate(config)
-    return config
 
 
-def make_equalizer(config: PipelineConfig) -> Any | None:
-    if not config.equalize:
-        return None
-    from recognition.equalize import Equalizer
+def describe(
+    config: PipelineConfig, clouds: Sequence[np.ndarray], role: str, *, workers: int | None = 1,
+    cache: DescriptorCache | None = None, progress: bool = False, names: Sequence[str | Path] | None = None,
+    geometries: Sequence[Any] | None = None, description: str | None = None,
+) -> np.ndarray:
+    """Descriptors ``(n, dim)`` of raw clouds of ``role`` ("source": visual, "target": tactile) as ``config`` computes them.
 
-    return Equalizer(**config.equalizer_params)
-
-
-def make_config_descriptor(config: PipelineConfig) -> Any:
-    from recognition.descriptors import make_descriptor
-
-    return make_descriptor(config.descriptor, **config.descriptor_params)
+    ``geometries`` (:class:`recognition.geometry.CloudGeometry` or ``None`` per cloud) is what is known
+    of each cloud's frame; descriptors that use it (touch-shape) estimate what is missing.
+    """
+    entry = pipeline_entry(config.type)
+    name = config.descriptor
+    return compute_descriptors(
+        clouds, {name: entry.make_descriptor(config, role)}, entry.make_equalizer(config), workers=workers, cache=cache,
+        progress=progress, names=names, description=description or f"{role} descriptors", geometries=geometries,
+    )[name]
 
 
 #: the label of a cloud the model's unknown-object score rejects
@@ -351,8 +204,6 @@ class Recognizer:
         ``partial_set`` (:class:`recognition.anytime.PartialSet`, groups indexing the source rows) gives the
         anytime posterior; without it only the full explorations' probabilities and the unknown score.
         """
-        from recognition.confidence import ConfidenceModel
-
         if not hasattr(self.feature_model, "map_source"):
             raise PipelineConfigError(f"pipeline {self.config.type!r} has no calibrated scores")
         n = len(self.X_source)
@@ -383,17 +234,12 @@ class Recognizer:
         self, clouds: Sequence[np.ndarray], *, workers: int | None = 1, cache: DescriptorCache | None = None,
         progress: bool = False, names: Sequence[str | Path] | None = None, geometries: Sequence[Any] | None = None,
     ) -> np.ndarray:
-        """Descriptors of raw clouds as this pipeline computes them, ``(n, dim)``.
+        """Descriptors of raw clouds as this pipeline computes them for the clouds to recognise (target role), ``(n, dim)``.
 
-        ``geometries`` (:class:`recognition.geometry.CloudGeometry` or ``None`` per cloud) is what is known
-        of each cloud's frame; pipelines that use it (touch-bridge) estimate what is missing.
+        ``geometries``: see :func:`describe`.
         """
-        name = self.config.descriptor
-        descriptor = pipeline_entry(self.config.type).make_descriptor(self.config, "target")
-        return compute_descriptors(
-            clouds, {name: descriptor}, make_equalizer(self.config),
-            workers=workers, cache=cache, progress=progress, names=names, geometries=geometries,
-        )[name]
+        return describe(self.config, clouds, "target", workers=workers, cache=cache, progress=progress, names=names,
+                        geometries=geometries, description="descriptors")
 
     def predict_features(self, X: np.ndarray) -> Predictions:
         """Recognise descriptors (target domain), ``(n, dim)``."""
@@ -418,8 +264,6 @@ class Recognizer:
         ``strategy``: the press order (``grid`` or ``active``). Needs a model with partial explorations
         (:attr:`has_anytime`).
         """
-        from recognition.anytime import STRATEGIES
-
         if strategy not in STRATEGIES:
             raise PipelineConfigError(f"unknown strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
         if not self.has_anytime:
@@ -521,43 +365,49 @@ def train(
     if len(source_clouds) != len(source_labels):
         raise PipelineConfigError(f"{len(source_clouds)} source clouds but {len(source_labels)} labels")
     check_training_set(config, source_labels)
-    equalizer = make_equalizer(config)
-    name = config.descriptor
-    X_source = compute_descriptors(
-        source_clouds, {name: entry.make_descriptor(config, "source")}, equalizer,
-        workers=workers, cache=cache, progress=progress,
-        names=source_names, description="source descriptors", geometries=source_geometries,
-    )[name]
+    options: dict[str, Any] = {"workers": workers, "cache": cache, "progress": progress}
+    X_source = describe(config, source_clouds, "source", names=source_names, geometries=source_geometries, **options)
     X_target = None
     if entry.uses_target and target_clouds is not None and len(target_clouds):
-        X_target = compute_descriptors(
-            target_clouds, {name: entry.make_descriptor(config, "target")}, equalizer,
-            workers=workers, cache=cache, progress=progress,
-            names=target_names, description="target descriptors", geometries=target_geometries,
-        )[name]
+        X_target = describe(config, target_clouds, "target", names=target_names, geometries=target_geometries, **options)
     recognizer = fit_recognizer(config, X_source, source_labels, X_target)
     if calibrate and hasattr(recognizer.feature_model, "map_source"):
-        partial_set = None
-        source_descriptor = entry.make_descriptor(config, "source")
-        if hasattr(source_descriptor, "presses"):
-            from recognition.anytime import partial_descriptors
-
-            # The first presses of each visual cloud's virtual exploration: what the anytime posterior is trained on.
-            partial_set = partial_descriptors(source_descriptor, source_clouds, source_labels, source_geometries)
-        try:
-            recognizer.calibrate(partial_set)
-        except (PipelineConfigError, ValueError) as exc:
-            import warnings
-
-            from recognition.errors import RecognitionWarning
-
-            # Too few visual clouds to hold some out: the model recognises, without probabilities or an unknown score.
-            recognizer.confidence, recognizer.partial_set = None, None
-            warnings.warn(f"the model is not calibrated ({exc})", RecognitionWarning, stacklevel=2)
+        _calibrate_after_training(recognizer, entry, source_clouds, source_labels, source_geometries)
     return recognizer
 
 
-# The improved, modality-aware pipeline registers itself (tl-cmr-plus), and so does the virtual-exploration
-# pipeline (touch-bridge); imported last, they find the names above.
-from recognition import bridge as _bridge  # noqa: E402,F401
-from recognition import improved as _improved  # noqa: E402,F401
+def _calibrate_after_training(
+    recognizer: Recognizer, entry: NamedPipeline, source_clouds: Sequence[np.ndarray], source_labels: Sequence[str],
+    source_geometries: Sequence[Any] | None,
+) -> None:
+    partial_set = None
+    source_descriptor = entry.make_descriptor(recognizer.config, "source")
+    if hasattr(source_descriptor, "presses"):
+        # The first presses of each visual cloud's virtual exploration: what the anytime posterior is trained on.
+        partial_set = partial_descriptors(source_descriptor, source_clouds, source_labels, source_geometries)
+    try:
+        recognizer.calibrate(partial_set)
+    except (PipelineConfigError, ValueError) as exc:
+        # Too few visual clouds to hold some out: the model recognises, without probabilities or an unknown score.
+        recognizer.confidence, recognizer.partial_set = None, None
+        warnings.warn(f"the model is not calibrated ({exc})", RecognitionWarning, stacklevel=3)
+
+
+__all__ = [
+    "PIPELINES",
+    "SEED_DESCRIPTORS",
+    "UNKNOWN",
+    "FeatureModel",
+    "NamedPipeline",
+    "PipelineConfig",
+    "Predictions",
+    "Recognizer",
+    "check_training_set",
+    "describe",
+    "fit_recognizer",
+    "make_config",
+    "make_equalizer",
+    "pipeline_entry",
+    "register_pipeline",
+    "train",
+]

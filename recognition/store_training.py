@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from recognition.cache import estimator_identity
 from recognition.classifiers import canonical_classifier_name, for_library_size
+from recognition.composition import PipelineConfig, make_equalizer
 from recognition.errors import PipelineConfigError, RecognitionError, StoreError
-from recognition.pipeline import PipelineConfig, make_config, make_equalizer, pipeline_entry
+from recognition.pipeline import make_config, pipeline_entry
 from recognition.store import Features
 
 #: the source-only counterpart of a pipeline that needs target descriptors, for a source store alone

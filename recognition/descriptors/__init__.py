@@ -15,6 +15,7 @@ from typing import Any
 from recognition.descriptors.base import CloudDescriptor, DescriptorError
 from recognition.descriptors.clue import CLUE, Concat
 from recognition.descriptors.esf import ESF
+from recognition.descriptors.modal import ModalConcat, ModalDescriptor
 from recognition.descriptors.pfh import FPFH, PFH
 from recognition.descriptors.shot import SHOT
 from recognition.descriptors.spin import SpinImage
@@ -29,6 +30,8 @@ DESCRIPTORS: dict[str, type[CloudDescriptor]] = {
     "fpfh": FPFH,
     "si": SpinImage,
     "touch-shape": TouchShape,
+    "modal-clue": ModalDescriptor,
+    "modal-concat": ModalConcat,
 }
 
 
@@ -60,6 +63,9 @@ __all__ = [
     "CloudDescriptor",
     "Concat",
     "DescriptorError",
+    "ModalConcat",
+    "ModalDescriptor",
     "SpinImage",
+    "TouchShape",
     "make_descriptor",
 ]

@@ -76,6 +76,8 @@ class CloudDescriptor(TransformerMixin, BaseEstimator):
 
     name: ClassVar[str] = ""
     dim: ClassVar[int] = 0
+    #: takes a ``sensor`` ("camera" or "skin"), which a role-aware pipeline sets from the clouds' role
+    role_aware: ClassVar[bool] = False
 
     def fit(self, X: Iterable[np.ndarray] | None = None, y: Any = None) -> CloudDescriptor:
         """No-op: descriptors learn nothing from data."""

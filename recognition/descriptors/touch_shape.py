@@ -47,6 +47,7 @@ class TouchShape(CloudDescriptor):
     name: ClassVar[str] = "touch-shape"
     dim: ClassVar[int] = SHAPE_DIM
     uses_geometry: ClassVar[bool] = True
+    role_aware: ClassVar[bool] = True
 
     def __init__(
         self, sensor: str | None = None, grid_step: float = 0.01, pitch: float = 0.05 / 6, rows: int = 6, cols: int = 6,

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from recognition.cloud_checks import MAX_EXTENT_M, MIN_POINTS, check_recognisable
+from recognition.composition import make_config_descriptor, make_equalizer
 from recognition.errors import DegenerateCloudError
 from recognition.features import compute_descriptors
-from recognition.pipeline import make_config, make_config_descriptor, make_equalizer
+from recognition.pipeline import make_config
 
 
 def blob(n: int = 300, seed: int = 0) -> np.ndarray:

@@ -9,6 +9,7 @@ import pytest
 from sklearn.metrics import roc_auc_score
 
 from recognition.anytime import grid_indices, partial_descriptors, prefix_lengths, press_order
+from recognition.composition import build_transfer_classifier
 from recognition.confidence import (
     ConfidenceModel,
     auroc,
@@ -17,7 +18,7 @@ from recognition.confidence import (
     softmax_probabilities,
 )
 from recognition.errors import ModelError, PipelineConfigError
-from recognition.pipeline import build_transfer_classifier, make_config
+from recognition.pipeline import make_config
 
 GUARD = Path(__file__).resolve().parents[1] / "fixtures" / "generalization-guard"
 

@@ -9,9 +9,9 @@ import pytest
 
 from recognition import improved
 from recognition.descriptors import DESCRIPTORS, DescriptorError, make_descriptor
+from recognition.descriptors.modal import ModalDescriptor
 from recognition.model_io import load_model, save_model
-from recognition.pipeline import PIPELINES, PipelineConfig, fit_recognizer
-from recognition.pipeline import train as seed_train
+from recognition.pipeline import PIPELINES, PipelineConfig, describe, fit_recognizer, train
 from tests.recognition.test_modality import look_at
 from tests.recognition.test_pipeline import make_clouds
 from tests.recognition.test_transfer import shifted_domains
@@ -19,7 +19,7 @@ from tests.recognition.test_transfer import shifted_domains
 
 def test_pipeline_and_descriptors_are_registered() -> None:
     assert PIPELINES["tl-cmr-plus"] is improved.PLUS and improved.PLUS.uses_target
-    assert DESCRIPTORS["modal-clue"] is improved.ModalDescriptor
+    assert DESCRIPTORS["modal-clue"] is ModalDescriptor
     config = improved.plus_config()
     assert (config.type, config.descriptor, config.transfer) == ("tl-cmr-plus", "modal-clue", "gfk")
     assert PipelineConfig.from_dict(config.to_dict()) == config
@@ -35,16 +35,16 @@ def test_a_modal_descriptor_without_a_sensor_refuses_rather_than_guessing() -> N
         make_descriptor("modal-clue").compute(cloud)
 
 
-def test_the_generic_training_path_describes_each_role_with_its_own_sensor() -> None:
+def test_training_describes_each_role_with_its_own_sensor() -> None:
     clouds, labels = make_clouds("visual", 2, 0)
     tactile, _ = make_clouds("tactile", 2, 1)
     config = improved.plus_config(transfer_params={"n_components": 2})
-    generic = seed_train(clouds, labels, tactile, config=config, workers=1)
-    modal = improved.train(clouds, labels, tactile, config=config, workers=1)
-    np.testing.assert_array_equal(generic.X_source, modal.X_source)
-    np.testing.assert_array_equal(generic.X_target, modal.X_target)
-    # the clouds to recognise are described as skin clouds, as the modal recognizer does
-    np.testing.assert_array_equal(generic.describe(tactile[:2]), modal.describe(tactile[:2]))
+    recognizer = train(clouds, labels, tactile, config=config, workers=1, calibrate=False)
+    np.testing.assert_array_equal(recognizer.X_source, describe(config, clouds, "source"))
+    np.testing.assert_array_equal(recognizer.X_target, describe(config, tactile, "target"))
+    # the clouds to recognise are described as skin clouds
+    np.testing.assert_array_equal(recognizer.describe(tactile[:2]), recognizer.X_target[:2])
+    assert improved.as_modal(recognizer) is recognizer
 
 
 def test_modal_descriptor_is_invariant_to_the_camera_pose() -> None:
@@ -107,14 +107,13 @@ def test_plus_trains_on_clouds_saves_reloads_and_recognises_identically(tmp_path
     visual, labels = camera_frame_clouds(8, 1)
     tactile, tactile_labels = make_clouds("tactile", 8, 2)
     config = improved.plus_config(classifier="1nn")
-    recognizer = improved.train(visual, labels, tactile, config=config, workers=1)
-    assert isinstance(recognizer, improved.ModalRecognizer)
+    recognizer = train(visual, labels, tactile, config=config, workers=1, calibrate=False)
     before = recognizer.predict(tactile)
-    loaded = improved.as_modal(load_model(save_model(recognizer, tmp_path / "plus.npz")))
+    loaded = load_model(save_model(recognizer, tmp_path / "plus.npz"))
     after = loaded.predict(tactile)
     assert after.labels == before.labels
     np.testing.assert_array_equal(after.scores, before.scores)
     # recognising describes the clouds as target (skin) clouds, which differs from describing them as camera clouds
-    np.testing.assert_array_equal(loaded.describe(tactile[:3]), improved.describe(config, tactile[:3], "target"))
-    assert not np.allclose(loaded.describe(tactile[:3]), improved.describe(config, tactile[:3], "source"))
+    np.testing.assert_array_equal(loaded.describe(tactile[:3]), describe(config, tactile[:3], "target"))
+    assert not np.allclose(loaded.describe(tactile[:3]), describe(config, tactile[:3], "source"))
     assert set(after.labels) <= set(tactile_labels)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from recognition.clouds import write_cloud
+from recognition.composition import TransferClassifier, build_transfer_classifier
 from recognition.errors import PipelineConfigError, UnknownNameError
 from recognition.pipeline import (
     PIPELINES,
@@ -17,8 +18,6 @@ from recognition.pipeline import (
     PipelineConfig,
     Predictions,
     Recognizer,
-    TransferClassifier,
-    build_transfer_classifier,
     fit_recognizer,
     make_config,
     register_pipeline,

@@ -184,9 +184,10 @@ def _evaluate_stores(args: argparse.Namespace, bootstrap: dict[str, int]) -> Eva
 def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap: dict[str, int]) -> Evaluation:
     """Every selected descriptor x transfer x classifier combination (cross-modal or k-fold)."""
     from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+    from recognition.composition import canonical_descriptor_name
     from recognition.descriptors import DESCRIPTORS
     from recognition.evaluate import cross_validate_features, describe_dataset, evaluate_features, parse_names
-    from recognition.pipeline import SEED_DESCRIPTORS, canonical_descriptor_name
+    from recognition.pipeline import SEED_DESCRIPTORS
     from recognition.transfer import TRANSFERS, canonical_transfer_name
 
     every_descriptor = [name for name in SEED_DESCRIPTORS if name in DESCRIPTORS] or sorted(DESCRIPTORS)
