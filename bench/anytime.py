@@ -96,8 +96,8 @@ def _summary(runs: dict[str, list[Any]], stop_at: float, min_presses: int,
 
 
 def _ece(recognizer: Any, tactile: Path) -> dict[str, float]:
-    from recognition.confidence import expected_calibration_error
     from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
+    from recognition.metrics import expected_calibration_error
 
     clouds, labels, paths = load_dataset_clouds(tactile)
     predictions = recognizer.predict(clouds, geometries=load_dataset_geometries(paths))
@@ -108,8 +108,8 @@ def _ece(recognizer: Any, tactile: Path) -> dict[str, float]:
 
 
 def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int) -> dict[str, Any]:
-    from recognition.confidence import auroc
     from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
+    from recognition.metrics import auroc
 
     clouds, labels, paths = load_dataset_clouds(tactile)
     geometries = load_dataset_geometries(paths)

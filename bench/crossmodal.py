@@ -364,9 +364,10 @@ def final_report(root: Path, benches: list[str], tactile_sets: tuple[str, ...], 
 
     from recognition import improved
     from recognition.cache import DescriptorCache
-    from recognition.evaluate import bootstrap_ci, confusion_matrix, plot_confusion
+    from recognition.metrics import bootstrap_ci, confusion_matrix
     from recognition.model_io import load_model, save_model
     from recognition.pipeline import train
+    from recognition.reporting import plot_confusion
 
     report: dict = {}
     cache = DescriptorCache(root / "cache")

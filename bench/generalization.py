@@ -248,12 +248,8 @@ def _pipeline_row(pipeline: str, visual: Path, tactile: Path, workers: int | Non
     """Train ``pipeline`` on the visual clouds (and the unlabelled tactile ones if it uses them), score the tactile ones."""
     import numpy as np
 
-    from recognition.evaluate import (
-        adapt_config_to_target,
-        clopper_pearson,
-        cluster_bootstrap_ci,
-        describe_config_dataset,
-    )
+    from recognition.evaluate import adapt_config_to_target, describe_config_dataset
+    from recognition.metrics import clopper_pearson, cluster_bootstrap_ci
     from recognition.pipeline import fit_recognizer, make_config
 
     start = time.monotonic()

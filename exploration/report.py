@@ -245,7 +245,7 @@ def write_report(result: DemoResult) -> Path:
             f"Tactile cloud of {first.truth}",
             render_cloud(first.cloud, figures / f"tactile-{first.truth}.png", f"{first.truth}: live tactile exploration").name,
         ))
-    from recognition.evaluate import plot_confusion  # scikit-learn and the rest: only once a report is written
+    from recognition.reporting import plot_confusion  # scikit-learn and the rest: only once a report is written
 
     cells = _confusion_cells(result)
     for stem, title in CONFUSIONS:

@@ -69,6 +69,7 @@ BRIDGE = NamedPipeline(
     defaults={"descriptor": "touch-shape", "transfer": "none", "classifier": "svm-rbf", "equalize": False},
     build_feature_model=build_transfer_classifier,
     role_aware=True,
+    roles_required=True,
     adapter=adapt_to_targets,
 )
 
@@ -80,5 +81,6 @@ BRIDGE_GFK = NamedPipeline(
     defaults={"descriptor": "touch-shape", "transfer": "gfk", "classifier": "svm-rbf", "equalize": False},
     build_feature_model=build_transfer_classifier,
     role_aware=True,
+    roles_required=True,
     adapter=adapt_to_targets,
 )

@@ -197,6 +197,8 @@ class NamedPipeline:
 
     ``role_aware`` pipelines tell a role-aware descriptor (a class with ``role_aware = True``: it takes a
     ``sensor``) the sensor of the clouds' role (:data:`ROLES`); the others describe both roles alike.
+    ``roles_required`` pipelines pass the sensor to any descriptor, so that one which cannot take it is
+    refused (touch-bridge: a descriptor blind to the modality would defeat the bridge).
     ``adapter`` adapts a configuration to what the target clouds' geometries say of the cell.
     """
 
@@ -208,6 +210,7 @@ class NamedPipeline:
     #: transfer names it accepts (None: any)
     transfers: tuple[str, ...] | None = None
     role_aware: bool = False
+    roles_required: bool = False
     adapter: Callable[[PipelineConfig, Sequence[Any]], PipelineConfig] | None = None
 
     def make_equalizer(self, config: PipelineConfig) -> Equalizer | None:
@@ -217,7 +220,7 @@ class NamedPipeline:
         """The descriptor of ``config`` for clouds of ``role`` ("source": visual, "target": tactile)."""
         check_role(role)
         params = dict(config.descriptor_params)
-        if self.role_aware and getattr(DESCRIPTORS.get(config.descriptor), "role_aware", False):
+        if self.roles_required or (self.role_aware and getattr(DESCRIPTORS.get(config.descriptor), "role_aware", False)):
             params["sensor"] = ROLES[role]
         return make_descriptor(config.descriptor, **params)
 

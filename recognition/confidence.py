@@ -65,38 +65,6 @@ def softmax_probabilities(scores: np.ndarray, temperature: np.ndarray | float) -
     return np.exp(log_softmax(np.asarray(scores, dtype=np.float64) / t, axis=1))
 
 
-def expected_calibration_error(probabilities: np.ndarray, truth: np.ndarray, bins: int = 10) -> float:
-    """Expected calibration error of the top-class probability (equal-width bins over [0, 1]).
-
-    ``truth`` holds each row's true class index into the columns of ``probabilities`` (-1 for a class
-    the model lacks: its top class is then wrong). ECE = sum over bins of (share of rows) x |accuracy -
-    mean confidence| (Naeini et al. 2015).
-    """
-    probabilities = np.asarray(probabilities, dtype=np.float64)
-    if len(probabilities) == 0:
-        return float("nan")
-    confidence = probabilities.max(axis=1)
-    correct = probabilities.argmax(axis=1) == np.asarray(truth)
-    which = np.minimum((confidence * bins).astype(np.int64), bins - 1)
-    total = 0.0
-    for b in range(bins):
-        inside = which == b
-        if inside.any():
-            total += inside.mean() * abs(correct[inside].mean() - confidence[inside].mean())
-    return float(total)
-
-
-def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
-    """Area under the ROC curve of a score that should be higher on ``positive`` (ties count half)."""
-    positive, negative = np.asarray(positive, dtype=np.float64), np.asarray(negative, dtype=np.float64)
-    if len(positive) == 0 or len(negative) == 0:
-        return float("nan")
-    from scipy.stats import rankdata
-
-    ranks = rankdata(np.concatenate([positive, negative]))
-    return float((ranks[: len(positive)].sum() - len(positive) * (len(positive) + 1) / 2) / (len(positive) * len(negative)))
-
-
 @dataclass(frozen=True)
 class Confidence:
     """Calibrated recognition of a batch of descriptors.

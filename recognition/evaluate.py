@@ -1,4 +1,4 @@
-"""The experiment harness: accuracy tables of descriptor x transfer x classifier, as in the seed's tables.
+"""The experiments: accuracy tables of descriptor x transfer x classifier, as in the seed's tables, and the datasets they read.
 
 Cross-modal (:func:`evaluate_features`): every combination is trained on the
 labelled source descriptors (plus the unlabelled target descriptors for
@@ -13,273 +13,50 @@ every fold.
 
 Each combination is fitted through the same registry entries as ``vtac train``
 (:data:`recognition.pipeline.PIPELINES`), so a table cell is the accuracy the
-corresponding trained model would have; for the two seed pipelines the fitted
-transfer is shared across the classifiers of a row. :func:`evaluate_config`
+corresponding trained model would have; where the feature model is a
+:class:`~recognition.composition.TransferClassifier` the fitted transfer is shared across the
+classifiers of a row (:meth:`~recognition.composition.TransferClassifier.with_classifier`). :func:`evaluate_config`
 scores one complete pipeline configuration (e.g. ``tl-cmr-plus``, whose source
 and target descriptors differ: :func:`describe_config_dataset`).
 
 Every cell carries its confusion matrix, the per-class accuracies read from it,
 and a 95 % percentile-bootstrap confidence interval of its accuracy over the
-scored clouds (:func:`bootstrap_ci`, seeded: the same seed gives the same
-interval).
+scored clouds (:func:`recognition.metrics.bootstrap_ci`, seeded: the same seed gives the same
+interval). The results and their reports (tables, CSV, JSON, PNG) are :mod:`recognition.reporting`'s.
+
+Datasets (``DIR/<label>/*.pcd`` and their geometry sidecars) are read and described here:
+:func:`load_dataset_clouds`, :func:`describe_dataset`, :func:`describe_config_dataset`.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sklearn.model_selection import KFold, StratifiedKFold
 
-from outputs import atomic_output, atomic_write_text, check_output_dir
 from recognition.cache import DescriptorCache
 from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+from recognition.clouds import list_dataset, load_points
 from recognition.composition import FeatureModel, PipelineConfig, TransferClassifier, make_config_descriptor, make_equalizer
 from recognition.errors import DatasetError, PipelineConfigError
 from recognition.features import compute_descriptors
-from recognition.pipeline import make_config, pipeline_entry
+from recognition.geometry import read_geometry
+from recognition.metrics import BOOTSTRAP_RESAMPLES, CONFIDENCE, auroc, bootstrap_ci, confusion_matrix, expected_calibration_error
+from recognition.pipeline import fit_recognizer, make_config, pipeline_entry
+from recognition.reporting import CellResult, Evaluation
 from recognition.transfer import TRANSFERS, canonical_transfer_name
 from recognition.transfer._base import single_threaded_blas
 
 #: the pipeline ``vtac evaluate`` (without part flags) and ``vtac train`` (with target clouds) use by default
 DEFAULT_PIPELINE = "touch-bridge-gfk"
+
+
 #: the best pipeline of the descriptor + transfer family (the previous default), what part flags build on
 SEED_FAMILY_PIPELINE = "tl-cmr-plus"
-#: bootstrap resamples of the confidence intervals
-BOOTSTRAP_RESAMPLES = 2000
-#: confidence level of the intervals
-CONFIDENCE = 0.95
-
-
-def bootstrap_ci(
-    correct: Sequence[bool] | np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES, level: float = CONFIDENCE, seed: int = 0
-) -> tuple[float, float]:
-    """Percentile-bootstrap confidence interval of an accuracy over the scored clouds.
-
-    Parameters
-    ----------
-    correct : (n,) bool array
-        Whether each scored cloud was recognised.
-    resamples : int
-        Bootstrap resamples: each draws n clouds with replacement.
-    level : float
-        Confidence level in (0, 1), e.g. 0.95.
-    seed : int
-        Seed of the resampling; the same seed gives the same interval.
-
-    Returns
-    -------
-    (low, high) : floats in [0, 1]
-        The (1 - level) / 2 and (1 + level) / 2 quantiles of the resampled accuracies;
-        ``(acc, acc)`` when every cloud is right (or every one wrong).
-    """
-    hits = np.asarray(correct, dtype=np.float64)
-    if hits.ndim != 1 or len(hits) == 0:
-        raise PipelineConfigError(f"a confidence interval needs at least one scored cloud, got shape {hits.shape}")
-    if resamples < 1:
-        raise PipelineConfigError(f"bootstrap resamples must be >= 1, got {resamples}")
-    if not 0.0 < level < 1.0:
-        raise PipelineConfigError(f"confidence level must be in (0, 1), got {level}")
-    rng = np.random.default_rng(seed)
-    means = np.empty(resamples)
-    chunk = max(1, 2_000_000 // len(hits))  # bounds the (chunk, n) index matrix for large cross-validations
-    for start in range(0, resamples, chunk):
-        stop = min(resamples, start + chunk)
-        means[start:stop] = hits[rng.integers(0, len(hits), size=(stop - start, len(hits)))].mean(axis=1)
-    low, high = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
-    # an interval of a mean of 0/1 values; quantile interpolation cannot leave [min, max], clip the round-off
-    return float(np.clip(low, 0.0, 1.0)), float(np.clip(high, 0.0, 1.0))
-
-
-def clopper_pearson(successes: int, trials: int, level: float = CONFIDENCE) -> tuple[float, float]:
-    """Exact (Clopper-Pearson) binomial confidence interval of ``successes / trials``."""
-    from scipy.stats import beta
-
-    if trials < 1 or not 0 <= successes <= trials:
-        raise PipelineConfigError(f"an exact interval needs 0 <= successes <= trials >= 1, got {successes} of {trials}")
-    alpha = 1.0 - level
-    low = 0.0 if successes == 0 else float(beta.ppf(alpha / 2, successes, trials - successes + 1))
-    high = 1.0 if successes == trials else float(beta.ppf(1 - alpha / 2, successes + 1, trials - successes))
-    return low, high
-
-
-def cluster_bootstrap_ci(
-    correct: Sequence[bool] | np.ndarray, clusters: Sequence[Any], *, resamples: int = BOOTSTRAP_RESAMPLES,
-    level: float = CONFIDENCE, seed: int = 0,
-) -> tuple[float, float]:
-    """Percentile-bootstrap interval of an accuracy when samples come in dependent clusters.
-
-    The explorations of one object are not independent (same shape, same failure modes): each
-    resample draws whole clusters (objects) with replacement and pools their samples.
-    """
-    hits = np.asarray(correct, dtype=np.float64)
-    groups = np.asarray([str(c) for c in clusters])
-    if hits.ndim != 1 or len(hits) == 0 or len(groups) != len(hits):
-        raise PipelineConfigError("a clustered interval needs one cluster per scored sample")
-    names, inverse = np.unique(groups, return_inverse=True)
-    sums = np.bincount(inverse, weights=hits, minlength=len(names))
-    sizes = np.bincount(inverse, minlength=len(names)).astype(np.float64)
-    rng = np.random.default_rng(seed)
-    draws = rng.integers(0, len(names), size=(resamples, len(names)))
-    means = sums[draws].sum(axis=1) / sizes[draws].sum(axis=1)
-    low, high = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
-    return float(np.clip(low, 0.0, 1.0)), float(np.clip(high, 0.0, 1.0))
-
-
-@dataclass(frozen=True)
-class CellResult:
-    """One table cell: a descriptor + transfer + classifier combination."""
-
-    descriptor: str
-    transfer: str
-    classifier: str
-    pipeline: str
-    accuracy: float  # fraction of scored target samples recognised, in [0, 1]
-    n_scored: int
-    labels: tuple[str, ...]  # confusion-matrix axis: the source classes
-    confusion: np.ndarray  # (n_labels, n_labels) counts, rows true label, columns predicted
-    ci95: tuple[float, float] | None = None  # bootstrap confidence interval of ``accuracy`` (level: Evaluation.bootstrap)
-
-    @property
-    def per_class(self) -> dict[str, float]:
-        """Accuracy of each class that has scored clouds: its diagonal count over its row of the confusion matrix."""
-        totals = self.confusion.sum(axis=1)
-        return {
-            label: float(self.confusion[i, i] / totals[i]) for i, label in enumerate(self.labels) if totals[i] > 0
-        }
-
-    @property
-    def per_class_counts(self) -> dict[str, int]:
-        """Scored clouds of each class that has any."""
-        totals = self.confusion.sum(axis=1)
-        return {label: int(totals[i]) for i, label in enumerate(self.labels) if totals[i] > 0}
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "descriptor": self.descriptor,
-            "transfer": self.transfer,
-            "classifier": self.classifier,
-            "pipeline": self.pipeline,
-            "accuracy": self.accuracy,
-            "n_scored": self.n_scored,
-            "ci95": None if self.ci95 is None else [self.ci95[0], self.ci95[1]],
-            "per_class": self.per_class,
-            "confusion": {"labels": list(self.labels), "matrix": self.confusion.tolist()},
-        }
-
-    def ci_text(self) -> str:
-        """``"95 % CI 40.0-66.7 %"``, or an empty string without an interval."""
-        if self.ci95 is None:
-            return ""
-        return f"95 % CI {100 * self.ci95[0]:.1f}-{100 * self.ci95[1]:.1f} %"
-
-    def summary(self) -> str:
-        """Accuracy with its interval, per-class accuracies and the confusion matrix, as text."""
-        ci = f" ({self.ci_text()})" if self.ci95 is not None else ""
-        lines = [
-            f"{self.pipeline}: {self.descriptor} + {self.transfer} + {self.classifier}",
-            f"accuracy {100 * self.accuracy:.1f} %{ci}, {int(np.trace(self.confusion))} of {self.n_scored} clouds",
-            "",
-        ]
-        counts, accuracies = self.per_class_counts, self.per_class
-        width = max(5, *(len(label) for label in self.labels))
-        lines.append(f"{'class':<{width}} {'clouds':>6} {'right':>6} {'accuracy':>9}")
-        for i, label in enumerate(self.labels):
-            if label in counts:
-                lines.append(f"{label:<{width}} {counts[label]:>6} {int(self.confusion[i, i]):>6} "
-                             f"{100 * accuracies[label]:>8.1f}%")
-        lines += ["", "confusion matrix (rows true class, columns predicted class by number, '.' = 0):"]
-        n = len(self.labels)
-        cell = max(2, len(str(n)), len(str(int(self.confusion.max(initial=0)))))
-        lines.append(" " * (width + 4) + " ".join(f"{j + 1:>{cell}}" for j in range(n)))
-        for i, label in enumerate(self.labels):
-            values = " ".join(f"{int(v) if v else '.':>{cell}}" for v in self.confusion[i])
-            lines.append(f"{i + 1:>2} {label:<{width}} {values}")
-        return "\n".join(lines)
-
-
-@dataclass
-class Evaluation:
-    """An accuracy table and what it was computed on."""
-
-    mode: str  # "cross-modal" or "cross-validation"
-    results: list[CellResult]
-    n_source: int
-    n_target: int
-    equalize: bool | None = None
-    folds: int | None = None
-    shared_labels: tuple[str, ...] = ()
-    source_only_labels: tuple[str, ...] = ()
-    target_only_labels: tuple[str, ...] = ()
-    notes: list[str] = field(default_factory=list)
-    #: how the cells' confidence intervals were computed
-    bootstrap: dict[str, Any] = field(
-        default_factory=lambda: {"resamples": BOOTSTRAP_RESAMPLES, "level": CONFIDENCE, "seed": 0}
-    )
-    #: one pipeline (:func:`evaluate_config`): ``{"ece", "bins"}`` of its calibrated probabilities on the scored clouds
-    calibration: dict[str, Any] | None = None
-    #: one pipeline, target labels the source lacks: ``{"auroc", "known_accuracy", "unknown_rejected", ...}``
-    open_set: dict[str, Any] | None = None
-
-    def best(self) -> CellResult:
-        """Highest accuracy (the first in table order on ties)."""
-        if not self.results:
-            raise PipelineConfigError("the evaluation has no results")
-        return max(self.results, key=lambda r: r.accuracy)
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "mode": self.mode,
-            "results": [r.to_dict() for r in self.results],
-            "n_source": self.n_source,
-            "n_target": self.n_target,
-            "equalize": self.equalize,
-            "folds": self.folds,
-            "shared_labels": list(self.shared_labels),
-            "source_only_labels": list(self.source_only_labels),
-            "target_only_labels": list(self.target_only_labels),
-            "notes": list(self.notes),
-            "bootstrap": dict(self.bootstrap),
-            **({"calibration": dict(self.calibration)} if self.calibration is not None else {}),
-            **({"open_set": dict(self.open_set)} if self.open_set is not None else {}),
-        }
-
-    def confidence_text(self) -> str:
-        """The calibration and open-set lines of the text report (empty without them)."""
-        lines = []
-        if self.calibration is not None:
-            lines.append(f"calibration: expected calibration error {self.calibration['ece']:.3f} "
-                         f"({self.calibration['bins']} bins, calibrated on the source only)")
-        if self.open_set is not None:
-            o = self.open_set
-            lines.append(f"open set ({o['n_unknown']} clouds of {len(o['unknown_labels'])} classes the source lacks): "
-                         f"AUROC {o['auroc']:.3f}, known accuracy {100 * o['known_accuracy']:.1f} % "
-                         f"({100 * o['known_rejected']:.1f} % of known rejected), unknown rejected "
-                         f"{100 * o['unknown_rejected']:.1f} %")
-        return "\n".join(lines)
-
-    def table(self) -> str:
-        """Rows descriptor + transfer, columns classifier, accuracies in percent."""
-        classifiers = list(dict.fromkeys(r.classifier for r in self.results))
-        rows = list(dict.fromkeys((r.descriptor, r.transfer) for r in self.results))
-        cell = {(r.descriptor, r.transfer, r.classifier): r.accuracy for r in self.results}
-        titles = [CLASSIFIERS[c].title if c in CLASSIFIERS else c for c in classifiers]
-        width = max(7, *(len(t) for t in titles))
-        header = f"{'descriptor':<11} {'transfer':<9}" + "".join(f" {t:>{width}}" for t in titles)
-        lines = [header, "-" * len(header)]
-        for descriptor, transfer in rows:
-            values = []
-            for c in classifiers:
-                value = cell.get((descriptor, transfer, c))
-                values.append(f" {'-' if value is None else f'{100 * value:.1f}':>{width}}")
-            lines.append(f"{descriptor:<11} {transfer:<9}" + "".join(values))
-        return "\n".join(lines)
 
 
 def parse_names(text: str | Sequence[str] | None, every: Sequence[str], canonical: Any) -> list[str]:
@@ -304,15 +81,6 @@ def _pipeline_for(transfer: str, pipeline: str | None) -> str:
     if pipeline is not None:
         return pipeline
     return "cmr" if transfer == "none" else "tl-cmr"
-
-
-def confusion_matrix(labels: Sequence[str], truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
-    """Counts ``(L, L)``: row the true label, column the predicted one, in the order of ``labels``."""
-    index = {label: i for i, label in enumerate(labels)}
-    matrix = np.zeros((len(labels), len(labels)), dtype=np.int64)
-    for t, p in zip(truth, predicted, strict=True):
-        matrix[index[str(t)], index[str(p)]] += 1
-    return matrix
 
 
 def _fit_predict_row(
@@ -496,8 +264,6 @@ def _confidence_figures(
     with a rejected one counted wrong; the share of unknown ones rejected, at the model's threshold (which
     keeps 95 % of the known visual samples).
     """
-    from recognition.confidence import auroc, expected_calibration_error
-    from recognition.pipeline import fit_recognizer
 
     try:
         recognizer = fit_recognizer(config, Xs, ys, Xt if pipeline_entry(config.type).uses_target else None).calibrate()
@@ -545,8 +311,6 @@ def cross_validate_features(
     plain shuffled folds (noted in :attr:`Evaluation.notes`); ``random_state``
     seeds the folds, ``seed`` the bootstrap intervals over the pooled predictions.
     """
-    from sklearn.model_selection import KFold, StratifiedKFold
-
     labels = _labels(y)
     if folds < 2 or folds > len(labels):
         raise PipelineConfigError(f"--cv needs 2 <= folds <= number of clouds ({len(labels)}), got {folds}")
@@ -580,23 +344,17 @@ def cross_validate_features(
 
 def load_dataset_clouds(directory: str | os.PathLike[str]) -> tuple[list[np.ndarray], list[str], list[Path]]:
     """Clouds, labels and paths of a ``DIR/<label>/*.pcd`` dataset."""
-    from recognition.clouds import list_dataset, load_points
-
     pairs = list_dataset(directory)
     return [load_points(path) for _, path in pairs], [label for label, _ in pairs], [path for _, path in pairs]
 
 
 def load_dataset_geometries(paths: Sequence[Path]) -> list[Any]:
     """The geometry sidecar of every cloud (:func:`recognition.geometry.read_geometry`), ``None`` where absent."""
-    from recognition.geometry import read_geometry
-
     return [read_geometry(path) for path in paths]
 
 
 def adapt_config_to_target(config: PipelineConfig, target_directory: str | os.PathLike[str]) -> PipelineConfig:
     """``config`` adapted to the cell the target dataset's geometry sidecars describe (skin layout, grid step)."""
-    from recognition.clouds import list_dataset
-
     entry = pipeline_entry(config.type)
     geometries = load_dataset_geometries([path for _, path in list_dataset(target_directory)])
     return entry.adapt(config, geometries)
@@ -662,103 +420,3 @@ def describe_config_dataset(
         names=paths, description=f"{role} descriptors", geometries=geometries,
     )
     return features[config.descriptor], labels
-
-
-REPORT_FILES = ("results.csv", "confusion.json", "confusion.png")
-
-
-def check_report_output(directory: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
-    """Check, before the evaluation, that :func:`write_report` may write its files into ``directory``."""
-    return check_output_dir(directory, REPORT_FILES, overwrite=overwrite)
-
-
-def write_report(evaluation: Evaluation, directory: str | os.PathLike[str], *, overwrite: bool = True) -> list[Path]:
-    """Write ``results.csv`` (every cell, with its interval), ``confusion.json`` and ``confusion.png`` (the best cell).
-
-    ``confusion.json`` holds the best cell's fields (:meth:`CellResult.to_dict`: accuracy, ``ci95``,
-    ``per_class``), its matrix as ``labels`` + ``matrix`` (rows true, columns predicted) and the
-    evaluation's ``bootstrap`` settings. Each file is written atomically; existing ones are
-    replaced only with ``overwrite`` (:data:`REPORT_FILES`, checked before the first is written).
-    """
-    out = check_report_output(directory, overwrite=overwrite)
-    csv_path = out / "results.csv"
-    rows = io.StringIO(newline="")
-    writer = csv.writer(rows)
-    writer.writerow(["descriptor", "transfer", "classifier", "pipeline", "accuracy", "n_scored", "ci95_low", "ci95_high"])
-    for r in evaluation.results:
-        low, high = ("", "") if r.ci95 is None else (f"{r.ci95[0]:.6f}", f"{r.ci95[1]:.6f}")
-        writer.writerow([r.descriptor, r.transfer, r.classifier, r.pipeline, f"{r.accuracy:.6f}", r.n_scored, low, high])
-    atomic_write_text(csv_path, rows.getvalue(), overwrite=overwrite)
-    best = evaluation.best()
-    json_path = out / "confusion.json"
-    cell = {key: value for key, value in best.to_dict().items() if key != "confusion"}  # the matrix is given flat below
-    atomic_write_text(json_path, json.dumps({
-        **cell, "mode": evaluation.mode, "labels": list(best.labels), "matrix": best.confusion.tolist(),
-        "rows": "true label", "columns": "predicted label", "bootstrap": dict(evaluation.bootstrap),
-    }, indent=2), overwrite=overwrite)
-    ci = f" ({best.ci_text()})" if best.ci95 is not None else ""
-    title = f"{best.pipeline}: {best.descriptor} + {best.transfer}, {best.classifier}: {100 * best.accuracy:.1f} %{ci}"
-    png_path = plot_confusion(best.confusion, best.labels, out / "confusion.png", title, overwrite=overwrite)
-    return [csv_path, json_path, png_path]
-
-
-def plot_confusion(
-    confusion: np.ndarray, labels: Sequence[str], path: str | os.PathLike[str], title: str, *, overwrite: bool = True
-) -> Path:
-    """A confusion matrix as PNG: each row's share of its true class, coloured, with the counts written in.
-
-    Rows are true labels, columns predicted ones, in the order of ``labels``; returns the path.
-    """
-    # Figure + Agg canvas directly: no pyplot, no global backend switch in a library.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    confusion = np.asarray(confusion)
-    n = len(labels)
-    size = max(4.0, 0.45 * n + 2.0)
-    figure = Figure(figsize=(size, size))
-    FigureCanvasAgg(figure)
-    axes = figure.add_subplot()
-    row_sums = confusion.sum(axis=1, keepdims=True)
-    normalised = np.divide(confusion, row_sums, out=np.zeros(confusion.shape), where=row_sums > 0)
-    image = axes.imshow(normalised, vmin=0.0, vmax=1.0, cmap="Blues")
-    axes.set_xticks(range(n), list(labels), rotation=90)
-    axes.set_yticks(range(n), list(labels))
-    axes.set_xlabel("predicted")
-    axes.set_ylabel("true")
-    for i in range(n):
-        for j in range(n):
-            if confusion[i, j]:
-                axes.text(j, i, str(int(confusion[i, j])), ha="center", va="center",
-                          color="white" if normalised[i, j] > 0.5 else "black", fontsize=8)
-    axes.set_title(title, fontsize=9)
-    figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04, label="share of the true class's clouds")
-    figure.tight_layout()
-    path = Path(path)
-    with atomic_output(path, overwrite=overwrite) as tmp:
-        figure.savefig(tmp, dpi=100)
-    return path
-
-
-__all__ = [
-    "BOOTSTRAP_RESAMPLES",
-    "CONFIDENCE",
-    "DEFAULT_PIPELINE",
-    "SEED_FAMILY_PIPELINE",
-    "REPORT_FILES",
-    "CellResult",
-    "Evaluation",
-    "TransferClassifier",
-    "bootstrap_ci",
-    "check_report_output",
-    "confusion_matrix",
-    "cross_validate_features",
-    "describe_config_dataset",
-    "describe_dataset",
-    "evaluate_config",
-    "evaluate_features",
-    "load_dataset_clouds",
-    "parse_names",
-    "plot_confusion",
-    "write_report",
-]

@@ -10,14 +10,9 @@ from sklearn.metrics import roc_auc_score
 
 from recognition.anytime import grid_indices, partial_descriptors, prefix_lengths, press_order
 from recognition.composition import build_transfer_classifier
-from recognition.confidence import (
-    ConfidenceModel,
-    auroc,
-    expected_calibration_error,
-    fit_temperature,
-    softmax_probabilities,
-)
+from recognition.confidence import ConfidenceModel, fit_temperature, softmax_probabilities
 from recognition.errors import ModelError, PipelineConfigError
+from recognition.metrics import auroc, expected_calibration_error
 from recognition.pipeline import make_config
 
 GUARD = Path(__file__).resolve().parents[1] / "fixtures" / "generalization-guard"

@@ -12,15 +12,10 @@ import pytest
 
 from recognition.classifiers import CLASSIFIERS
 from recognition.errors import DatasetError, PipelineConfigError
-from recognition.evaluate import (
-    bootstrap_ci,
-    cross_validate_features,
-    evaluate_config,
-    evaluate_features,
-    parse_names,
-    write_report,
-)
+from recognition.evaluate import cross_validate_features, evaluate_config, evaluate_features, parse_names
+from recognition.metrics import bootstrap_ci
 from recognition.pipeline import fit_recognizer, make_config
+from recognition.reporting import write_report
 from recognition.transfer import TRANSFERS, canonical_transfer_name
 from tests.recognition.test_transfer import shifted_domains
 

@@ -146,12 +146,12 @@ def test_cross_validation_without_part_flags_is_the_monomodal_seed_table(
 
 
 def test_command_defaults_equal_the_library_constants() -> None:
-    from recognition import evaluate
+    from recognition import evaluate, metrics
     from vtac.commands import evaluate as command
     from vtac.commands import train
 
     assert command.DEFAULT_PIPELINE == train.DEFAULT_PIPELINE == evaluate.DEFAULT_PIPELINE
-    assert command.BOOTSTRAP_RESAMPLES == evaluate.BOOTSTRAP_RESAMPLES
+    assert command.BOOTSTRAP_RESAMPLES == metrics.BOOTSTRAP_RESAMPLES
 
 
 def test_json_has_every_cell(datasets: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,10 +10,10 @@ from typing import TYPE_CHECKING, Any
 from vtac import argtypes
 
 if TYPE_CHECKING:
-    from recognition.evaluate import Evaluation
+    from recognition.reporting import Evaluation
 
 # Written out here so that building the parser imports no numerical library; equal to
-# recognition.evaluate.DEFAULT_PIPELINE and BOOTSTRAP_RESAMPLES (a test checks it).
+# recognition.evaluate.DEFAULT_PIPELINE and recognition.metrics.BOOTSTRAP_RESAMPLES (a test checks it).
 DEFAULT_PIPELINE = "touch-bridge-gfk"
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -76,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from recognition.cache import DescriptorCache
     from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
-    from recognition.evaluate import check_report_output, write_report
+    from recognition.reporting import check_report_output, write_report
     from vtac.cli import UsageError
 
     if args.anytime is not None:
