@@ -207,6 +207,34 @@ def virtual_exploration(points_table: np.ndarray, **options: Any) -> np.ndarray:
     return virtual_presses(points_table, **options).points
 
 
+def _pad_height_map(
+    xy: np.ndarray, z: np.ndarray, low: np.ndarray, high: np.ndarray, reach: float, pad: float, cell: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The highest surface under a pad centred on each cell of a height map over ``low``-``high`` grown by ``reach``,
+    and the map's origin (its lower corner)."""
+    origin = low - reach - cell
+    shape = tuple(np.ceil((high - low + 2 * (reach + cell)) / cell).astype(int) + 1)
+    index = np.floor((xy - origin) / cell).astype(np.int64)
+    inside = (index >= 0).all(axis=1) & (index[:, 0] < shape[0]) & (index[:, 1] < shape[1])
+    # Mean height per cell, the table wherever nothing was seen; a 3 x 3 median then takes out the depth noise's
+    # outliers (+-1.5 mm at 1 m for an Xtion), which the pads' maximum below would otherwise pick.
+    sums, counts = np.zeros(shape), np.zeros(shape)
+    np.add.at(sums, (index[inside, 0], index[inside, 1]), np.maximum(z[inside], 0.0))
+    np.add.at(counts, (index[inside, 0], index[inside, 1]), 1.0)
+    heights = ndimage.median_filter(np.divide(sums, counts, out=np.zeros(shape), where=counts > 0), size=3, mode="constant")
+    window = max(1, int(round(pad / cell)) + 1)
+    return ndimage.maximum_filter(heights, size=window, mode="constant", cval=0.0), origin
+
+
+def _under_modules(under_pad: np.ndarray, origin: np.ndarray, modules: np.ndarray, cell: float) -> np.ndarray:
+    """``(V, K)``: the highest surface under each module of each press (``modules``: (V, K, 2) positions)."""
+    shape = under_pad.shape
+    mi = np.floor((modules - origin) / cell).astype(np.int64)
+    mi[..., 0] = np.clip(mi[..., 0], 0, shape[0] - 1)
+    mi[..., 1] = np.clip(mi[..., 1], 0, shape[1] - 1)
+    return under_pad[mi[..., 0], mi[..., 1]]
+
+
 def virtual_presses(
     points_table: np.ndarray,
     *,
@@ -257,8 +285,7 @@ def virtual_presses(
     cloud = _checked(points_table, "virtual_exploration")
     if not (step > 0 and cell > 0 and pad >= 0 and stiffness > 0 and report_margin > 0):
         raise TouchError("virtual_exploration: step, cell, stiffness and margin must be positive, pad non-negative")
-    skin = skin or SkinGeometry()
-    policy = policy or PressPolicy()
+    skin, policy = skin or SkinGeometry(), policy or PressPolicy()
     c, s = math.cos(yaw), math.sin(yaw)
     xy = cloud[:, :2] @ np.array([[c, -s], [s, c]])
     z = cloud[:, 2]
@@ -266,27 +293,12 @@ def virtual_presses(
     if above.sum() < 3:
         raise TouchError("virtual_exploration: nothing stands above the table")
     low, high = xy[above].min(axis=0), xy[above].max(axis=0)
-    reach = np.max(np.abs(skin.module_offsets())) + pad
-    origin = low - reach - cell
-    shape = tuple(np.ceil((high - low + 2 * (reach + cell)) / cell).astype(int) + 1)
-    index = np.floor((xy - origin) / cell).astype(np.int64)
-    inside = (index >= 0).all(axis=1) & (index[:, 0] < shape[0]) & (index[:, 1] < shape[1])
-    # Mean height per cell, the table wherever nothing was seen; a 3 x 3 median then takes out the depth noise's
-    # outliers (+-1.5 mm at 1 m for an Xtion), which the pads' maximum below would otherwise pick.
-    sums, counts = np.zeros(shape), np.zeros(shape)
-    np.add.at(sums, (index[inside, 0], index[inside, 1]), np.maximum(z[inside], 0.0))
-    np.add.at(counts, (index[inside, 0], index[inside, 1]), 1.0)
-    heights = ndimage.median_filter(np.divide(sums, counts, out=np.zeros(shape), where=counts > 0), size=3, mode="constant")
-    window = max(1, int(round(pad / cell)) + 1)
-    under_pad = ndimage.maximum_filter(heights, size=window, mode="constant", cval=0.0)
+    under_pad, origin = _pad_height_map(xy, z, low, high, np.max(np.abs(skin.module_offsets())) + pad, pad, cell)
     xs, ys = _axis(low[0], high[0], step), _axis(low[1], high[1], step)
     vx, vy = np.meshgrid(xs, ys, indexing="ij")
     vertices = np.column_stack([vx.ravel(), vy.ravel()])
     modules = vertices[:, None, :] + skin.module_offsets()[None, :, :]  # (V, K, 2)
-    mi = np.floor((modules - origin) / cell).astype(np.int64)
-    mi[..., 0] = np.clip(mi[..., 0], 0, shape[0] - 1)
-    mi[..., 1] = np.clip(mi[..., 1], 0, shape[1] - 1)
-    surface = under_pad[mi[..., 0], mi[..., 1]]  # (V, K) highest surface under each module
+    surface = _under_modules(under_pad, origin, modules, cell)
     touching = surface.max(axis=1) > TABLE_BAND
     surface, modules = surface[touching], modules[touching]
     if len(surface) == 0:
