@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from recognition.descriptors.base import DescriptorError
 from recognition.errors import PipelineConfigError
 
 STRATEGIES = ("grid", "active")
@@ -152,8 +153,6 @@ def partial_descriptors(
 
     Clouds that cannot be explored, and prefixes that feel fewer than three places, give no rows.
     """
-    from recognition.descriptors.base import DescriptorError
-
     if not hasattr(descriptor, "presses"):
         raise PipelineConfigError(f"descriptor {getattr(descriptor, 'name', descriptor)!r} has no virtual exploration")
     rng = np.random.default_rng(seed)

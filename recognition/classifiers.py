@@ -165,8 +165,8 @@ def ovo_to_ovr(decision: np.ndarray, n_classes: int) -> np.ndarray:
 
 #: Past these sizes an exact classifier is replaced by its scalable counterpart (:func:`for_library_size`).
 #: The SVMs' one-vs-one machines grow as K^2 / 2 in the number of classes K, and so does their prediction's
-#: memory (n x K (K - 1) / 2 decision values): at 500 classes, 500 clouds took 20 s to predict, the Nystroem
-#: ridge 0.16 s (docs/scale.md). k-NN's brute-force distances grow as n_train x n_query.
+#: memory (n x K (K - 1) / 2 decision values; measured in docs/scale.md). k-NN's brute-force distances grow
+#: as n_train x n_query.
 EXACT_LIMITS = {"svm_classes": 100, "svm_samples": 5000, "knn_samples": 50_000}
 _SCALABLE = {"svm-lin": "nystroem", "svm-rbf": "nystroem", "1nn": "ann-1nn", "3nn": "ann-3nn", "5nn": "ann-5nn"}
 

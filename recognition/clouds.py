@@ -26,6 +26,7 @@ import numpy as np
 
 from outputs import atomic_output, check_output
 from recognition.errors import CloudError, DatasetError
+from recognition.pcd_ply import read_pcd, read_ply
 
 CLOUD_SUFFIXES = (".pcd", ".ply", ".xyz", ".txt", ".npy")
 
@@ -76,8 +77,6 @@ def _read_raw(path: Path, suffix: str) -> np.ndarray:
             raise CloudError(f"{path}: expected a numeric (N, 3) array, got shape {array.shape} of {array.dtype}")
         return array.astype(np.float64)
     # .pcd / .ply: the body is checked against the header first (open3d trusts the header blindly).
-    from recognition.pcd_ply import read_pcd, read_ply
-
     return read_ply(path) if suffix == ".ply" else read_pcd(path)
 
 
@@ -135,7 +134,7 @@ def write_cloud(path: str | os.PathLike[str], points: np.ndarray, *, overwrite: 
             with open(tmp, "wb") as handle:
                 np.save(handle, points, allow_pickle=False)
         else:
-            import open3d as o3d
+            import open3d as o3d  # most of a second to import: only where a cloud is written through it
 
             cloud = o3d.geometry.PointCloud()
             cloud.points = o3d.utility.Vector3dVector(points)

@@ -260,8 +260,8 @@ class ConfidenceModel:
     def _nearest(self, Z: np.ndarray) -> np.ndarray:
         """Distance of each row of ``Z`` to the nearest library row.
 
-        Plain numpy, in blocks: scikit-learn's parallel neighbour search spins its threads for 100 ms on a
-        loaded 2-core machine, where one query against a few thousand rows is well under a millisecond.
+        Plain numpy, in blocks: scikit-learn's parallel neighbour search spins its threads on a loaded
+        machine far longer than one query against a few thousand rows takes (docs/anytime.md).
         """
         Z = np.asarray(Z, dtype=np.float64)
         library = self.library_

@@ -13,6 +13,8 @@ workers: descriptors are deterministic functions of cloud and parameters.
 
 from __future__ import annotations
 
+import hashlib
+import importlib
 import multiprocessing
 import os
 import warnings
@@ -28,6 +30,7 @@ import numpy as np
 from recognition.cache import DescriptorCache, cloud_digest
 from recognition.cloud_checks import check_recognisable
 from recognition.errors import RecognitionError, RecognitionWarning, WorkerError
+from recognition.transfer._base import single_threaded_blas
 
 # Below this many clouds to compute, starting worker processes costs more than it saves.
 _MIN_PARALLEL_JOBS = 8
@@ -51,8 +54,6 @@ def _equalize(equalizer: Any, points: np.ndarray) -> np.ndarray:
 
 def _compute_chunk(jobs: list[_Job], equalizer: Any | None, descriptors: Mapping[str, Any]) -> list[_Outcome]:
     """Worker body: equalize (unless already equalized) and describe each cloud of the chunk."""
-    from recognition.transfer._base import single_threaded_blas
-
     with single_threaded_blas():
         return _compute_chunk_unlimited(jobs, equalizer, descriptors)
 
@@ -104,8 +105,6 @@ def _digest(points: np.ndarray, geometry: Any) -> str:
     digest = cloud_digest(points)
     if geometry is None:
         return digest
-    import hashlib
-
     return digest[:48] + hashlib.sha256(geometry.identity().encode()).hexdigest()[:16]
 
 
@@ -114,8 +113,6 @@ def _equalizer_module(equalizer: Any | None) -> list[str]:
 
 
 def _reraise(error: tuple[str, str], where: str) -> None:
-    import importlib
-
     module_name, _, qualname = error[0].partition(":")
     cls: Any = RecognitionError
     try:
@@ -310,6 +307,7 @@ class _progress_bar:
     def __enter__(self) -> Any:
         if not self.enabled:
             return lambda k: None
+        # rich's progress machinery, a sixth of a second to import: only when a bar is shown
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 

@@ -25,7 +25,9 @@ from typing import Any
 import numpy as np
 
 from recognition.cache import estimator_identity
-from recognition.errors import RecognitionError, StoreError
+from recognition.cloud_checks import check_recognisable
+from recognition.clouds import list_dataset, load_points
+from recognition.errors import PipelineConfigError, RecognitionError, StoreError
 from recognition.features import (
     _compute_chunk,
     _digest,
@@ -35,6 +37,8 @@ from recognition.features import (
     local_executor,
     run_chunks,
 )
+from recognition.geometry import read_geometry
+from recognition.pipeline import make_config, make_equalizer, pipeline_entry
 from recognition.store import FeatureStore, StoreRows, make_manifest
 
 #: clouds per batch: one task and one part file each (at ~10-200 ms a cloud, seconds of work per task)
@@ -83,10 +87,6 @@ def describe_files(
     A cloud that cannot be read or described is reported in its outcome (error text) and the
     others go on; anything else is a defect and raised.
     """
-    from recognition.cloud_checks import check_recognisable
-    from recognition.clouds import load_points
-    from recognition.geometry import read_geometry
-
     outcomes: list[_FileOutcome] = []
     uses_geometry = getattr(descriptor, "uses_geometry", False)
     for relative, label in files:
@@ -111,8 +111,6 @@ def describe_files(
 
 def pending_files(root: Path, store: FeatureStore) -> tuple[list[tuple[str, str]], int]:
     """``(relative path, label)`` of the clouds of ``root`` not yet in ``store``, and how many are."""
-    from recognition.clouds import list_dataset
-
     done = store.keys() if store.exists() else {}
     todo = []
     for label, path in list_dataset(root):
@@ -236,9 +234,6 @@ def make_featurizer(
     ``cell_geometries`` are the tactile clouds' geometries (``None`` each where unknown), as
     ``vtac train`` adapts a pipeline to its ``--target`` clouds; ``None``: the nominal cell.
     """
-    from recognition.errors import PipelineConfigError
-    from recognition.pipeline import make_config, make_equalizer, pipeline_entry
-
     if role not in ("source", "target"):
         raise PipelineConfigError(f"role must be 'source' or 'target', got {role!r}")
     entry = pipeline_entry(pipeline)

@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from outputs import atomic_write_bytes
+from recognition.anytime import PartialSet
 from recognition.cache import software_version
 from recognition.composition import PipelineConfig, make_config_descriptor, make_equalizer
 from recognition.errors import ModelError, ModelVersionError, RecognitionError
@@ -261,8 +262,6 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
 
 def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarray], classes: list[str]) -> None:
     """Refit the confidence model of a calibrated file and check it gives the recorded probabilities."""
-    from recognition.anytime import PartialSet
-
     missing = [key for key in _PARTIAL if key not in arrays]
     if missing:
         raise ModelError(f"{path}: a calibrated model without {', '.join(missing)}")

@@ -23,14 +23,11 @@ conventions fixes it:
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from recognition.errors import RecognitionError
 
-NormalOrientation = Literal["viewpoint", "centroid", "up"]
 ORIENTATIONS: tuple[str, ...] = ("viewpoint", "centroid", "up")
 MIN_NEIGHBOURS = 3
 

@@ -82,7 +82,7 @@ def _floats(path: Path, tokens: list[str], line_number: int) -> list[float]:
 
 
 def _read_open3d(path: Path, declared: int) -> np.ndarray:
-    import open3d as o3d
+    import open3d as o3d  # most of a second to import: only for the binary bodies it reads
 
     cloud = o3d.io.read_point_cloud(path, format="auto", remove_nan_points=False, remove_infinite_points=False)
     points = np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)

@@ -220,7 +220,8 @@ def plot_confusion(
 
     Rows are true labels, columns predicted ones, in the order of ``labels``; returns the path.
     """
-    # Figure + Agg canvas directly: no pyplot, no global backend switch in a library.
+    # Figure + Agg canvas directly: no pyplot, no global backend switch in a library; matplotlib (over half a
+    # second to import) only once a figure is drawn.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -99,7 +99,7 @@ class HNSWNeighborsClassifier(ClassifierMixin, BaseEstimator):
         self.ef_search = ef_search
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> HNSWNeighborsClassifier:
-        import faiss
+        import faiss  # loads its OpenMP runtime: only in processes that use an HNSW graph (here and below)
 
         X = np.ascontiguousarray(X, dtype=np.float32)  # faiss indexes float32; descriptors are O(1e-3..1e1)
         if not 1 <= self.n_neighbors <= len(X):

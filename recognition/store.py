@@ -96,6 +96,7 @@ def make_manifest(
 
 
 def _pyarrow() -> tuple[Any, Any]:
+    # pyarrow starts its allocator and thread pools on import: only in processes that read or write a store
     import pyarrow as pa
     import pyarrow.parquet as pq
 

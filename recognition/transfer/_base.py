@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
+from threadpoolctl import ThreadpoolController
 
 from recognition.errors import InsufficientSamplesError, PipelineConfigError
 
@@ -38,9 +39,8 @@ def single_threaded_blas() -> Iterator[None]:
     """Run BLAS/LAPACK on one thread inside the block.
 
     The matrices here are small (hundreds of samples); OpenBLAS's spinning
-    worker threads then cost far more than they save, and on a busy 2-core
-    machine an SVD of a 675 x 120 matrix was measured 40x slower with two
-    threads than with one. threadpoolctl ships with scikit-learn.
+    worker threads then cost far more than they save on a busy machine
+    (measured in docs/recognition.md). threadpoolctl ships with scikit-learn.
     """
     if getattr(_blas_state, "depth", 0):
         yield  # already limited by an enclosing block
@@ -48,8 +48,6 @@ def single_threaded_blas() -> Iterator[None]:
     global _controller
     if _controller is None:
         # Inspecting the loaded libraries costs about a millisecond: do it once per process.
-        from threadpoolctl import ThreadpoolController
-
         _controller = ThreadpoolController()
     _blas_state.depth = 1
     try:
@@ -230,7 +228,7 @@ def pca_basis(Z: np.ndarray, d: int, *, incremental_above: int = INCREMENTAL_PCA
     is within milliradians of the exact one where the spectrum has a gap (tests/recognition/test_incremental_pca.py).
     """
     if Z.size > incremental_above:
-        from sklearn.decomposition import IncrementalPCA
+        from sklearn.decomposition import IncrementalPCA  # a quarter of a second to import, for large Z only
 
         batch = max(INCREMENTAL_PCA_BATCH, d)
         ipca = IncrementalPCA(n_components=d, batch_size=batch).fit(Z)
