@@ -20,6 +20,7 @@ allowed; the default is none, as measured in docs/generalization.md.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from collections.abc import Sequence
 
@@ -74,13 +75,10 @@ BRIDGE = NamedPipeline(
 )
 
 #: the same with a geodesic flow kernel fitted on the visual and the unlabelled tactile features (d = GFK_DIMENSION)
-BRIDGE_GFK = NamedPipeline(
+BRIDGE_GFK = dataclasses.replace(
+    BRIDGE,
     name="touch-bridge-gfk",
     summary="touch-bridge with a GFK transfer (d = 10) on top, fitted with the unlabelled tactile clouds",
     uses_target=True,
-    defaults={"descriptor": "touch-shape", "transfer": "gfk", "classifier": "svm-rbf", "equalize": False},
-    build_feature_model=build_transfer_classifier,
-    role_aware=True,
-    roles_required=True,
-    adapter=adapt_to_targets,
+    defaults={**BRIDGE.defaults, "transfer": "gfk"},
 )
