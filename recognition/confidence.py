@@ -1,7 +1,7 @@
 """Calibrated class probabilities, the anytime posterior, and the "unknown object" score.
 
 Everything here is fitted on the labelled visual side only; the tactile clouds are never
-labelled. :class:`ConfidenceModel` sits on a fitted :class:`~recognition.pipeline.TransferClassifier`
+labelled. :class:`ConfidenceModel` sits on a fitted :class:`~recognition.composition.TransferClassifier`
 (its transfer stays as fitted) and learns three things:
 
 **Calibrated scores.** The classifier's per-class scores ``s`` (one-vs-rest votes for the

@@ -46,7 +46,7 @@ from recognition.errors import DatasetError, PipelineConfigError
 from recognition.features import compute_descriptors
 from recognition.geometry import read_geometry
 from recognition.metrics import BOOTSTRAP_RESAMPLES, CONFIDENCE, auroc, bootstrap_ci, confusion_matrix, expected_calibration_error
-from recognition.pipeline import fit_recognizer, make_config, pipeline_entry
+from recognition.pipeline import describe, fit_recognizer, make_config, pipeline_entry
 from recognition.reporting import CellResult, Evaluation
 from recognition.transfer import TRANSFERS, canonical_transfer_name
 from recognition.transfer._base import single_threaded_blas
@@ -86,24 +86,18 @@ def _pipeline_for(transfer: str, pipeline: str | None) -> str:
 def _fit_predict_row(
     configs: Sequence[PipelineConfig], X_source: np.ndarray, y_source: np.ndarray, X_target: np.ndarray
 ) -> list[np.ndarray]:
-    with single_threaded_blas():
-        return _fit_predict_row_unlimited(configs, X_source, y_source, X_target)
-
-
-def _fit_predict_row_unlimited(
-    configs: Sequence[PipelineConfig], X_source: np.ndarray, y_source: np.ndarray, X_target: np.ndarray
-) -> list[np.ndarray]:
     """Predictions on X_target of each config of one descriptor + transfer row (one pipeline, one classifier each)."""
     entry = pipeline_entry(configs[0].type)
     X_fit_target = X_target if entry.uses_target else None
-    first = entry.build_feature_model(configs[0])
-    if isinstance(first, TransferClassifier):
-        # Same transfer for the whole row: fit it once, then each classifier on the mapped source.
-        mapped = first.fit_transfer(X_source, y_source, X_fit_target)
-        models: list[FeatureModel] = [first.with_classifier(entry.make_classifier(c), mapped, y_source) for c in configs]
-    else:
-        models = [entry.build_feature_model(config).fit(X_source, y_source, X_fit_target) for config in configs]
-    return [model.predict(X_target) for model in models]
+    with single_threaded_blas():
+        first = entry.build_feature_model(configs[0])
+        if isinstance(first, TransferClassifier):
+            # Same transfer for the whole row: fit it once, then each classifier on the mapped source.
+            mapped = first.fit_transfer(X_source, y_source, X_fit_target)
+            models: list[FeatureModel] = [first.with_classifier(entry.make_classifier(c), mapped, y_source) for c in configs]
+        else:
+            models = [entry.build_feature_model(config).fit(X_source, y_source, X_fit_target) for config in configs]
+        return [model.predict(X_target) for model in models]
 
 
 def _configs(descriptor: str, transfer: str, classifiers: Sequence[str], equalize: bool, pipeline: str | None,
@@ -377,7 +371,7 @@ def describe_dataset(
     """Descriptor matrices (one per name) and labels of a dataset directory.
 
     With ``pipeline``, each descriptor is the one that pipeline gives clouds of ``role``
-    ("source": visual, "target": tactile; see :meth:`recognition.pipeline.NamedPipeline.make_descriptor`);
+    ("source": visual, "target": tactile; see :meth:`recognition.composition.NamedPipeline.make_descriptor`);
     without, the seed's role-independent descriptors.
     """
     clouds, labels, paths = load_dataset_clouds(directory)
@@ -413,10 +407,7 @@ def describe_config_dataset(
     equalizer and descriptor parameters are the configuration's.
     """
     clouds, labels, paths = load_dataset_clouds(directory)
-    descriptor = pipeline_entry(config.type).make_descriptor(config, role)
-    geometries = load_dataset_geometries(paths) if getattr(descriptor, "uses_geometry", False) else None
-    features = compute_descriptors(
-        clouds, {config.descriptor: descriptor}, make_equalizer(config), workers=workers, cache=cache, progress=progress,
-        names=paths, description=f"{role} descriptors", geometries=geometries,
-    )
-    return features[config.descriptor], labels
+    uses_geometry = getattr(pipeline_entry(config.type).make_descriptor(config, role), "uses_geometry", False)
+    geometries = load_dataset_geometries(paths) if uses_geometry else None
+    return describe(config, clouds, role, workers=workers, cache=cache, progress=progress, names=paths,
+                    geometries=geometries), labels

@@ -8,7 +8,7 @@ the file keeps what rebuilds them exactly, and loading refits:
 ``meta`` (uint8, UTF-8 JSON)
     ``format`` ("vtac-model"), ``format_version``, ``software_version``
     (``importlib.metadata.version("vtac")`` at save time), ``config``
-    (:class:`~recognition.pipeline.PipelineConfig` as a dict), ``classes``,
+    (:class:`~recognition.composition.PipelineConfig` as a dict), ``classes``,
     ``n_source``, ``n_target``, ``descriptor_dim``, ``created`` (UTC, ISO 8601).
 ``X_source`` (float64, n_source x dim), ``y_source`` (int64 indices into ``classes``)
     The training descriptors and labels.

@@ -8,7 +8,7 @@ Layout of a store ``STORE/``::
 ``manifest.json`` holds ``format`` ("vtac-features"), ``format_version``, ``descriptor_version``
 (the vtac version that computed the values: a descriptor's numbers may change between
 versions, as the descriptor cache's keys assume), ``pipeline``, ``role`` ("source": visual,
-"target": tactile), ``config`` (the :class:`~recognition.pipeline.PipelineConfig` the
+"target": tactile), ``config`` (the :class:`~recognition.composition.PipelineConfig` the
 descriptors were computed for, as a dict), ``descriptor`` (class path and parameters of the
 descriptor object, with its role's sensor), ``equalizer`` (the same, or null), ``dim``, and
 ``dataset`` (the directory featurized, for people).
