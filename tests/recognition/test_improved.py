@@ -117,3 +117,11 @@ def test_plus_trains_on_clouds_saves_reloads_and_recognises_identically(tmp_path
     np.testing.assert_array_equal(loaded.describe(tactile[:3]), describe(config, tactile[:3], "target"))
     assert not np.allclose(loaded.describe(tactile[:3]), describe(config, tactile[:3], "source"))
     assert set(after.labels) <= set(tactile_labels)
+
+
+def test_the_modal_descriptors_keep_the_identity_caches_and_stores_recorded() -> None:
+    from recognition.cache import estimator_identity
+
+    # they moved to recognition.descriptors.modal; descriptor caches and feature stores made before stay valid
+    assert estimator_identity(make_descriptor("modal-clue"))["class"] == "recognition.improved.ModalDescriptor"
+    assert estimator_identity(make_descriptor("modal-concat"))["class"] == "recognition.improved.ModalConcat"
