@@ -168,36 +168,13 @@ def compute_descriptors(
     if geometries is not None and len(geometries) != n:
         raise RecognitionError(f"{n} clouds but {len(geometries)} geometries")
     geometry_of = list(geometries) if geometries is not None else [None] * n
-    wanted_names = tuple(descriptors)
-    results: dict[str, list[np.ndarray | None]] = {name: [None] * n for name in wanted_names}
-    digests = [_digest(points, geometry_of[i]) for i, points in enumerate(clouds)] if cache is not None else []
-    descriptor_spaces = (
-        {name: cache.descriptor_namespace(name, descriptors[name], equalizer) for name in wanted_names} if cache else {}
-    )
-    equalized_space = cache.equalized_namespace(equalizer) if cache is not None and equalizer is not None else None
+    results: dict[str, list[np.ndarray | None]] = {name: [None] * n for name in descriptors}
+    rows = _CachedRows(cache, clouds, geometry_of, descriptors, equalizer)
 
     def where(index: int) -> str:
         return str(names[index]) if names is not None else f"cloud {index}"
 
-    for index, points in enumerate(clouds):  # before any work: a degenerate cloud would still get a descriptor
-        check_recognisable(points, where(index))
-    jobs: list[_Job] = []
-    for index, points in enumerate(clouds):
-        missing: list[str] = []
-        for name in wanted_names:
-            vector = cache.load(descriptor_spaces[name], digests[index]) if cache is not None else None
-            if vector is None:
-                missing.append(name)
-            else:
-                results[name][index] = vector
-        if not missing:
-            continue
-        source, is_equalized = np.asarray(points, dtype=np.float64), False
-        if equalized_space is not None and cache is not None:
-            stored = cache.load(equalized_space, digests[index])
-            if stored is not None and stored.ndim == 2 and stored.shape[1] == 3:
-                source, is_equalized = stored, True
-        jobs.append((index, source, is_equalized, tuple(missing), where(index), geometry_of[index]))
+    jobs = _planned_jobs(clouds, rows, results, where, geometry_of)
 
     def absorb(outcomes: list[_Outcome]) -> None:
         for index, equalized, vectors, error, notes in outcomes:
@@ -205,11 +182,7 @@ def compute_descriptors(
                 warnings.warn(category(f"{where(index)}: {note}"), stacklevel=3)
             if error is not None:
                 _reraise(error, where(index))
-            if cache is not None:
-                if equalized is not None and equalized_space is not None:
-                    cache.store(equalized_space, digests[index], equalized)
-                for name, vector in vectors.items():
-                    cache.store(descriptor_spaces[name], digests[index], vector)
+            rows.store(index, equalized, vectors)
             for name, vector in vectors.items():
                 results[name][index] = vector
 
@@ -227,13 +200,63 @@ def compute_descriptors(
                 for done, outcomes in run_chunks(pool, _compute_chunk, chunks, equalizer, dict(descriptors)):
                     absorb(outcomes)
                     advance(len(done))
+    return {
+        name: np.vstack([v for v in vectors if v is not None]) if n else np.zeros((0, getattr(descriptors[name], "dim", 0)))
+        for name, vectors in results.items()
+    }
 
-    matrices: dict[str, np.ndarray] = {}
-    for name in wanted_names:
-        rows = results[name]
-        dim = getattr(descriptors[name], "dim", 0)
-        matrices[name] = np.vstack([r for r in rows if r is not None]) if n else np.zeros((0, dim))
-    return matrices
+
+class _CachedRows:
+    """What the cache holds for one call: each cloud's digest, the descriptors' and the equalized clouds' namespaces."""
+
+    def __init__(self, cache: DescriptorCache | None, clouds: Sequence[np.ndarray], geometry_of: list[Any],
+                 descriptors: Mapping[str, Any], equalizer: Any | None) -> None:
+        self.cache = cache
+        self.digests = [_digest(points, geometry_of[i]) for i, points in enumerate(clouds)] if cache is not None else []
+        self.spaces = {name: cache.descriptor_namespace(name, d, equalizer) for name, d in descriptors.items()} if cache else {}
+        self.equalized_space = cache.equalized_namespace(equalizer) if cache is not None and equalizer is not None else None
+
+    def vector(self, name: str, index: int) -> np.ndarray | None:
+        return self.cache.load(self.spaces[name], self.digests[index]) if self.cache is not None else None
+
+    def equalized(self, index: int) -> np.ndarray | None:
+        if self.equalized_space is None or self.cache is None:
+            return None
+        stored = self.cache.load(self.equalized_space, self.digests[index])
+        return stored if stored is not None and stored.ndim == 2 and stored.shape[1] == 3 else None
+
+    def store(self, index: int, equalized: np.ndarray | None, vectors: Mapping[str, np.ndarray]) -> None:
+        if self.cache is None:
+            return
+        if equalized is not None and self.equalized_space is not None:
+            self.cache.store(self.equalized_space, self.digests[index], equalized)
+        for name, vector in vectors.items():
+            self.cache.store(self.spaces[name], self.digests[index], vector)
+
+
+def _planned_jobs(
+    clouds: Sequence[np.ndarray], rows: _CachedRows, results: dict[str, list[np.ndarray | None]],
+    where: Callable[[int], str], geometry_of: list[Any],
+) -> list[_Job]:
+    """The clouds with descriptors the cache lacks, on their equalized cloud where the cache has it; ``results``
+    takes the cached vectors. Every cloud is checked first."""
+    for index, points in enumerate(clouds):  # before any work: a degenerate cloud would still get a descriptor
+        check_recognisable(points, where(index))
+    jobs: list[_Job] = []
+    for index, points in enumerate(clouds):
+        missing: list[str] = []
+        for name in results:
+            vector = rows.vector(name, index)
+            if vector is None:
+                missing.append(name)
+            else:
+                results[name][index] = vector
+        if not missing:
+            continue
+        stored = rows.equalized(index)
+        source, is_equalized = (stored, True) if stored is not None else (np.asarray(points, dtype=np.float64), False)
+        jobs.append((index, source, is_equalized, tuple(missing), where(index), geometry_of[index]))
+    return jobs
 
 
 def local_executor(workers: int, equalizer: Any | None = None) -> ProcessPoolExecutor:

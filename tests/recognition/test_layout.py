@@ -15,9 +15,6 @@ MAX_FUNCTION_LINES = 80
 LONG_FUNCTIONS = {
     "recognition/descriptors/shot.py::shot_descriptor":
         "PCL's four SHOT interpolations in PCL's order: one weight accumulates across them (bit-level parity with pclref)",
-    "recognition/features.py::compute_descriptors":
-        "cache lookups, local or pooled computation and cache stores in one pass sharing the call's namespaces; "
-        "a third of it documents the parameters",
 }
 
 
