@@ -1,7 +1,7 @@
 """Calibrated class probabilities, the anytime posterior, and the "unknown object" score.
 
 Everything here is fitted on the labelled visual side only; the tactile clouds are never
-labelled. :class:`ConfidenceModel` sits on a fitted :class:`~recognition.pipeline.TransferClassifier`
+labelled. :class:`ConfidenceModel` sits on a fitted :class:`~recognition.composition.TransferClassifier`
 (its transfer stays as fitted) and learns three things:
 
 **Calibrated scores.** The classifier's per-class scores ``s`` (one-vs-rest votes for the
@@ -63,38 +63,6 @@ def softmax_probabilities(scores: np.ndarray, temperature: np.ndarray | float) -
     t = np.asarray(temperature, dtype=np.float64)
     t = t[:, None] if t.ndim == 1 else t
     return np.exp(log_softmax(np.asarray(scores, dtype=np.float64) / t, axis=1))
-
-
-def expected_calibration_error(probabilities: np.ndarray, truth: np.ndarray, bins: int = 10) -> float:
-    """Expected calibration error of the top-class probability (equal-width bins over [0, 1]).
-
-    ``truth`` holds each row's true class index into the columns of ``probabilities`` (-1 for a class
-    the model lacks: its top class is then wrong). ECE = sum over bins of (share of rows) x |accuracy -
-    mean confidence| (Naeini et al. 2015).
-    """
-    probabilities = np.asarray(probabilities, dtype=np.float64)
-    if len(probabilities) == 0:
-        return float("nan")
-    confidence = probabilities.max(axis=1)
-    correct = probabilities.argmax(axis=1) == np.asarray(truth)
-    which = np.minimum((confidence * bins).astype(np.int64), bins - 1)
-    total = 0.0
-    for b in range(bins):
-        inside = which == b
-        if inside.any():
-            total += inside.mean() * abs(correct[inside].mean() - confidence[inside].mean())
-    return float(total)
-
-
-def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
-    """Area under the ROC curve of a score that should be higher on ``positive`` (ties count half)."""
-    positive, negative = np.asarray(positive, dtype=np.float64), np.asarray(negative, dtype=np.float64)
-    if len(positive) == 0 or len(negative) == 0:
-        return float("nan")
-    from scipy.stats import rankdata
-
-    ranks = rankdata(np.concatenate([positive, negative]))
-    return float((ranks[: len(positive)].sum() - len(positive) * (len(positive) + 1) / 2) / (len(positive) * len(negative)))
 
 
 @dataclass(frozen=True)
@@ -292,8 +260,8 @@ class ConfidenceModel:
     def _nearest(self, Z: np.ndarray) -> np.ndarray:
         """Distance of each row of ``Z`` to the nearest library row.
 
-        Plain numpy, in blocks: scikit-learn's parallel neighbour search spins its threads for 100 ms on a
-        loaded 2-core machine, where one query against a few thousand rows is well under a millisecond.
+        Plain numpy, in blocks: scikit-learn's parallel neighbour search spins its threads on a loaded
+        machine far longer than one query against a few thousand rows takes (docs/anytime.md).
         """
         Z = np.asarray(Z, dtype=np.float64)
         library = self.library_

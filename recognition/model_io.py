@@ -8,7 +8,7 @@ the file keeps what rebuilds them exactly, and loading refits:
 ``meta`` (uint8, UTF-8 JSON)
     ``format`` ("vtac-model"), ``format_version``, ``software_version``
     (``importlib.metadata.version("vtac")`` at save time), ``config``
-    (:class:`~recognition.pipeline.PipelineConfig` as a dict), ``classes``,
+    (:class:`~recognition.composition.PipelineConfig` as a dict), ``classes``,
     ``n_source``, ``n_target``, ``descriptor_dim``, ``created`` (UTC, ISO 8601).
 ``X_source`` (float64, n_source x dim), ``y_source`` (int64 indices into ``classes``)
     The training descriptors and labels.
@@ -48,9 +48,11 @@ from typing import Any
 import numpy as np
 
 from outputs import atomic_write_bytes
+from recognition.anytime import PartialSet
 from recognition.cache import software_version
+from recognition.composition import PipelineConfig, make_config_descriptor, make_equalizer
 from recognition.errors import ModelError, ModelVersionError, RecognitionError
-from recognition.pipeline import PipelineConfig, Recognizer, fit_recognizer, make_config_descriptor, make_equalizer
+from recognition.pipeline import Recognizer, fit_recognizer
 
 MODEL_FORMAT = "vtac-model"
 MODEL_FORMAT_VERSION = 1
@@ -260,8 +262,6 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
 
 def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarray], classes: list[str]) -> None:
     """Refit the confidence model of a calibrated file and check it gives the recorded probabilities."""
-    from recognition.anytime import PartialSet
-
     missing = [key for key in _PARTIAL if key not in arrays]
     if missing:
         raise ModelError(f"{path}: a calibrated model without {', '.join(missing)}")

@@ -254,9 +254,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
 
     plus = load_model(tmp_path / "demo" / "models" / "tl-cmr-plus.npz")
     assert plus.config.type == "tl-cmr-plus" and plus.X_source.shape == (12, 642) and plus.X_target.shape == (6, 642)
-    from recognition.improved import as_modal
-
-    again = as_modal(plus).predict([live.cloud])
+    again = plus.predict([live.cloud])
     assert again.labels[0] == live.predictions["tl-cmr-plus"]["label"]
     assert np.isclose(max(again.scores[0]), live.predictions["tl-cmr-plus"]["score"])
     cmr = load_model(tmp_path / "demo" / "models" / "cmr.npz")

@@ -495,10 +495,10 @@ class Trained:
     """The trained models (by :data:`MODELS` name) and the accuracy tables on the demo's data."""
 
     models: dict[str, Any]
-    table: Any  # recognition.evaluate.Evaluation: the seed's CLUE, no transfer and GFK, every classifier
-    plus: Any  # recognition.evaluate.Evaluation: tl-cmr-plus, one cell with its bootstrap CI
-    monomodal: Any  # recognition.evaluate.Evaluation: k-fold on the visual clouds (CLUE)
-    bridge: Any = None  # recognition.evaluate.Evaluation: touch-bridge, one cell with its bootstrap CI
+    table: Any  # recognition.reporting.Evaluation: the seed's CLUE, no transfer and GFK, every classifier
+    plus: Any  # recognition.reporting.Evaluation: tl-cmr-plus, one cell with its bootstrap CI
+    monomodal: Any  # recognition.reporting.Evaluation: k-fold on the visual clouds (CLUE)
+    bridge: Any = None  # recognition.reporting.Evaluation: touch-bridge, one cell with its bootstrap CI
 
 
 @dataclass
@@ -535,10 +535,10 @@ class DemoResult:
     visual: dict[str, list[np.ndarray]]
     tactile: dict[str, list[np.ndarray]]
     live: list[LiveResult]
-    table: Any  # recognition.evaluate.Evaluation: the seed's pipelines on the unlabelled tactile clouds
-    monomodal: Any  # recognition.evaluate.Evaluation, k-fold on the visual clouds
-    plus: Any = None  # recognition.evaluate.Evaluation: tl-cmr-plus on the unlabelled tactile clouds
-    bridge: Any = None  # recognition.evaluate.Evaluation: touch-bridge on the unlabelled tactile clouds
+    table: Any  # recognition.reporting.Evaluation: the seed's pipelines on the unlabelled tactile clouds
+    monomodal: Any  # recognition.reporting.Evaluation, k-fold on the visual clouds
+    plus: Any = None  # recognition.reporting.Evaluation: tl-cmr-plus on the unlabelled tactile clouds
+    bridge: Any = None  # recognition.reporting.Evaluation: touch-bridge on the unlabelled tactile clouds
     timings: dict[str, float] = field(default_factory=dict)  # wall time of each step, seconds
     work: dict[str, float] = field(default_factory=dict)  # wall time spent in the worker processes by kind, seconds
     cpu: dict[str, float] = field(default_factory=dict)  # CPU time of the same work (with the simulators' processes), s
@@ -675,7 +675,6 @@ class Demo:
     def train(self, visual: Dataset, tactile: Dataset) -> Trained:
         """Fit the four models on the descriptors, save them, and score them on the unlabelled tactile clouds."""
         from recognition.evaluate import cross_validate_features, evaluate_config, evaluate_features
-        from recognition.improved import as_modal
         from recognition.model_io import save_model
         from recognition.pipeline import fit_recognizer, pipeline_entry
 
@@ -693,7 +692,7 @@ class Demo:
                                         X_target[config.descriptor] if uses_target else None)
             if name == PRIMARY_MODEL and s.stop_at is not None:
                 recognizer.calibrate(self._partial_set(visual, config))
-            models[name] = as_modal(recognizer) if name == "tl-cmr-plus" else recognizer
+            models[name] = recognizer
             save_model(recognizer, directory / f"{name}.npz")
         self._step(STEP_TRAINING, 1, 3)
         # The paper-style table: the seed's CLUE without transfer (CMR) and with GFK (TL-CMR), every classifier,

@@ -10,10 +10,10 @@ from typing import TYPE_CHECKING, Any
 from vtac import argtypes
 
 if TYPE_CHECKING:
-    from recognition.evaluate import Evaluation
+    from recognition.reporting import Evaluation
 
 # Written out here so that building the parser imports no numerical library; equal to
-# recognition.evaluate.DEFAULT_PIPELINE and BOOTSTRAP_RESAMPLES (a test checks it).
+# recognition.evaluate.DEFAULT_PIPELINE and recognition.metrics.BOOTSTRAP_RESAMPLES (a test checks it).
 DEFAULT_PIPELINE = "touch-bridge-gfk"
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -76,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from recognition.cache import DescriptorCache
     from recognition.evaluate import DEFAULT_PIPELINE as default_pipeline
-    from recognition.evaluate import check_report_output, write_report
+    from recognition.reporting import check_report_output, write_report
     from vtac.cli import UsageError
 
     if args.anytime is not None:
@@ -184,9 +184,10 @@ def _evaluate_stores(args: argparse.Namespace, bootstrap: dict[str, int]) -> Eva
 def _evaluate_table(args: argparse.Namespace, common: dict[str, Any], bootstrap: dict[str, int]) -> Evaluation:
     """Every selected descriptor x transfer x classifier combination (cross-modal or k-fold)."""
     from recognition.classifiers import CLASSIFIERS, canonical_classifier_name
+    from recognition.composition import canonical_descriptor_name
     from recognition.descriptors import DESCRIPTORS
     from recognition.evaluate import cross_validate_features, describe_dataset, evaluate_features, parse_names
-    from recognition.pipeline import SEED_DESCRIPTORS, canonical_descriptor_name
+    from recognition.pipeline import SEED_DESCRIPTORS
     from recognition.transfer import TRANSFERS, canonical_transfer_name
 
     every_descriptor = [name for name in SEED_DESCRIPTORS if name in DESCRIPTORS] or sorted(DESCRIPTORS)
