@@ -70,7 +70,7 @@ def _sessions(bench: Path) -> list[Path]:
 
 def _offline(recognizer: Any, sessions: list[Path]) -> dict[str, list[Any]]:
     from exploration.anytime import StopRule, anytime_offline
-    from exploration.session import read_recorded_session
+    from exploration.sessiondir import read_recorded_session
 
     runs: dict[str, list[Any]] = {"grid": [], "active": []}
     for session in sessions:

@@ -190,7 +190,8 @@ def main() -> None:
 
     from drivers.sim.imperfections import Imperfections
     from exploration.config import SessionConfig
-    from exploration.session import replay_session, run_session
+    from exploration.replaying import replay_session
+    from exploration.session import run_session
     from vtac.app.cell import session_imperfections, simulated_cell, simulated_devices
 
     _standard_messages(True)

@@ -306,9 +306,9 @@ def evaluate(root: Path, names: list[str], pipelines: list[str], workers: int | 
             print(f"[{name}] {pipeline:13s} {100 * row['accuracy']:5.1f} % ({row['correct']}/{row['n']}; exact 95 % "
                   f"{100 * lo:.1f}-{100 * hi:.1f}; by object {100 * blo:.1f}-{100 * bhi:.1f}) {row['wall_s']} s", flush=True)
         tactile_folds = min(3, min(len(list(p.glob("*.pcd"))) for p in tactile.iterdir() if p.is_dir()))
-        result["tactile_only"] = [
+        result["tactile_only"] = [  # k-fold within the tactile clouds needs two explorations of every object
             _monomodal(p, tactile, "target", tactile_folds, workers, cache) for p in ("touch-bridge", "cmr")
-        ]
+        ] if tactile_folds >= 2 else []
         result["visual_only"] = [_monomodal(p, visual, "source", 10, workers, cache) for p in ("touch-bridge", "cmr")]
         for key in ("tactile_only", "visual_only"):
             for row in result[key]:

@@ -17,9 +17,9 @@ from typing import Any
 
 _EXPORTS = {
     "run_session": "exploration.session",
-    "replay_session": "exploration.session",
-    "SessionResult": "exploration.session",
-    "Progress": "exploration.session",
+    "replay_session": "exploration.replaying",
+    "SessionResult": "exploration.sessiondir",
+    "Progress": "exploration.sessiondir",
     "make_devices": "exploration.devices",
     "Devices": "exploration.devices",
     "load_config": "exploration.config",

@@ -120,7 +120,7 @@ class AnytimeRecognizer:
 
     def cloud_so_far(self, contacts: Mapping[int, Contacts]) -> tuple[np.ndarray, Any]:
         """The object's points of the presses so far (table filtered as the session does) and their geometry."""
-        from exploration.session import cloud_geometry
+        from exploration.sessiondir import cloud_geometry
 
         points = np.vstack([contacts[v].points for v in sorted(contacts)]) if contacts else np.zeros((0, 3))
         fit = remove_table(points, self.config.table, seed=self.config.seed)
@@ -253,7 +253,8 @@ def anytime_offline(
     and takes each vertex's recorded contacts. Only vertices the session completed are pressed (a session the rule
     stopped early, or an aborted one, has fewer).
     """
-    from exploration.session import read_recorded_session, recognise
+    from exploration.session import recognise
+    from exploration.sessiondir import read_recorded_session
     from recognition.anytime import press_order
 
     recorded = read_recorded_session(session) if isinstance(session, str | bytes) or hasattr(session, "__fspath__") else session
@@ -341,7 +342,7 @@ def anytime_report(
     ``press_seconds``: robot time of one press (s), to state the time saved; default the sessions' own mean
     (their simulated duration over their presses) when they recorded it.
     """
-    from exploration.session import read_recorded_session
+    from exploration.sessiondir import read_recorded_session
 
     sessions = find_sessions(directory)
     runs: dict[str, list[OfflineRun]] = {s: [] for s in strategies}

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from drivers.skin.base import N_COLS, N_ROWS, Skin
-from exploration.session import Progress
+from exploration.sessiondir import Progress
 
 _SHADES = " .:-=+*#%@"
 

@@ -323,9 +323,9 @@ def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
 
 
 def feed_recording(builder: ViewBuilder, recorded: Any, cloud: np.ndarray) -> None:
-    """Every file of a read-back session (:class:`~exploration.session.RecordedSession`), then its cloud."""
+    """Every file of a read-back session (:class:`~exploration.sessiondir.RecordedSession`), then its cloud."""
     from exploration.recording import VERTEX_DONE
-    from exploration.session import calibration_from_record
+    from exploration.setup import calibration_from_record
 
     last = 0
     for log in recorded.logs:
@@ -356,7 +356,7 @@ def write_view(
     recorded contacts as the session does). Atomic: the file appears complete or not at all.
     """
     from exploration.recording import session_segments
-    from exploration.session import assemble_cloud, read_recorded_session
+    from exploration.sessiondir import assemble_cloud, read_recorded_session
     from outputs import PendingOutput
 
     segments = session_segments(session)

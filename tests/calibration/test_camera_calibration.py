@@ -79,7 +79,7 @@ def test_a_calibrated_camera_pose_plans_where_the_object_is() -> None:
     from drivers.sim.world import World
     from exploration.config import SessionConfig
     from exploration.contacts import nominal_positions_ee
-    from exploration.session import resolve_box
+    from exploration.setup import resolve_box
     from vtac.app.cell import simulated_devices
 
     world = World(table_height=0.0, raster_resolution=0.0002)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from exploration.config import SessionConfig
-from exploration.session import SessionResult, run_session
+from exploration.session import run_session
+from exploration.sessiondir import SessionResult
 from vtac.app.cell import simulated_devices
 
 # Small objects and a coarse grid keep every session to a few seconds.

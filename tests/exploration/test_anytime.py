@@ -12,7 +12,7 @@ from exploration.anytime import MIN_PRESSES, AnytimeRecognizer, StopRule
 from exploration.errors import ConfigError
 from exploration.grid import Box, plan_grid
 from exploration.recording import RECOGNITION
-from exploration.session import read_recorded_session
+from exploration.sessiondir import read_recorded_session
 from vtac.cli import main
 
 GUARD = Path(__file__).resolve().parents[1] / "fixtures" / "generalization-guard"

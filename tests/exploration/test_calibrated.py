@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from exploration.recording import read_session_file
-from exploration.session import SessionResult, replay_session
+from exploration.replaying import replay_session
+from exploration.sessiondir import SessionResult
 from tests.exploration.conftest import run_simulated, session_config
 
 

@@ -12,7 +12,8 @@ import pytest
 
 from calibration.cell import CellCalibration
 from calibration.errors import SerialMismatchError
-from exploration.session import read_recorded_session, replay_session
+from exploration.replaying import replay_session
+from exploration.sessiondir import read_recorded_session
 from tests.exploration.conftest import run_simulated, session_config
 
 SEED = 5  # session_config's seed (the noise); the cell's skin is the simulated skin 0 whatever the seed

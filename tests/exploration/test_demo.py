@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from exploration.errors import ConfigError
-from exploration.session import read_recorded_session
+from exploration.sessiondir import read_recorded_session
 from recognition.clouds import list_dataset
 from recognition.geometry import CloudGeometry, read_geometry
 from recognition.shape import SHAPE_DIM
@@ -231,7 +231,9 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
     # the cell was calibrated first, as on a new cell, and every session took its table and camera from it
     calibration = result.cell_calibration
     assert calibration["loaded"] is False and Path(calibration["file"]) == tmp_path / "demo" / "calibration" / "cell.json"
-    assert abs(calibration["table"]["height_error_mm"]) < 0.2 and calibration["table"]["tilt_deg"] < 0.05
+    # the table through the skin's nominal geometry (the demo does not calibrate the skin): the skin's own
+    # mounting error, under a millimetre (docs/simulated-cell.md), tilt within the target
+    assert abs(calibration["table"]["height_error_mm"]) < 1.5 and calibration["table"]["tilt_deg"] < 0.05
     assert calibration["camera"]["error_mm"] < 2.0 and calibration["camera"]["error_deg"] < 0.5
     assert calibration["camera"]["nominal_error_mm"] == pytest.approx(10.0)  # the mounting it corrected
     assert "## Cell calibration" in (tmp_path / "demo" / "summary.md").read_text()
@@ -326,7 +328,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
 
 def test_demo_recognises_live_with_an_early_stop(tmp_path: Path) -> None:
     from exploration.recording import RECOGNITION
-    from exploration.session import read_recorded_session
+    from exploration.sessiondir import read_recorded_session
     from recognition.model_io import load_model
 
     catalog = ("allen_key", "small_tape", "ruler")

@@ -17,7 +17,9 @@ from drivers.sim.objects import ObjectModel, box
 from drivers.sim.world import World
 from exploration.grid import Box
 from exploration.recording import read_session_file
-from exploration.session import Progress, make_plan, read_recorded_session, run_session
+from exploration.session import run_session
+from exploration.sessiondir import Progress, read_recorded_session
+from exploration.setup import make_plan
 from tests.exploration.conftest import session_config
 from vtac.app.cell import simulated_cell, simulated_devices
 

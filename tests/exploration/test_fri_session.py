@@ -11,7 +11,8 @@ from drivers.arm.fri.client import FriArm
 from drivers.sim.objects import builtin_object
 from drivers.sim.world import World
 from exploration.config import SessionConfig
-from exploration.session import replay_session, run_session
+from exploration.replaying import replay_session
+from exploration.session import run_session
 from tests.exploration.conftest import POSES, top_surface_errors
 from vtac.app.cell import simulated_cell
 

@@ -81,7 +81,7 @@ def test_box_from_a_simulated_camera_view_of_the_object(tmp_path: Path) -> None:
     from drivers.sim.objects import builtin_object
     from drivers.sim.world import World
     from exploration.config import SessionConfig
-    from exploration.session import resolve_box
+    from exploration.setup import resolve_box
     from recognition.clouds import write_cloud
 
     world = World()

@@ -12,7 +12,7 @@ import pytest
 
 from exploration.errors import SessionFileError
 from exploration.recording import VERTEX_DONE, read_session_file
-from exploration.session import SessionResult, read_recorded_session
+from exploration.sessiondir import SessionResult, read_recorded_session
 from tests.exploration.conftest import run_simulated, session_config
 from vtac.cli import main
 

@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from exploration.errors import SessionFileError
-from exploration.session import RecordedSession, read_recorded_session
+from exploration.sessiondir import RecordedSession, read_recorded_session
 from tests.exploration.conftest import run_simulated, session_config
 from vtac.cli import main
 

@@ -9,7 +9,8 @@ import pytest
 
 from exploration.errors import SessionFileError
 from exploration.recording import read_session_file
-from exploration.session import SessionResult, read_recorded_session, replay_session
+from exploration.replaying import replay_session
+from exploration.sessiondir import SessionResult, read_recorded_session
 from recognition.clouds import load_points
 from tests.exploration.conftest import POSES, run_simulated, session_config, top_surface_errors
 
@@ -157,7 +158,7 @@ def test_live_view_marks_modules_at_or_above_beta() -> None:
 @pytest.mark.slow
 def test_table_contacts_are_filtered_by_a_known_height_and_by_ransac(tmp_path: Path) -> None:
     from exploration.config import TableConfig
-    from exploration.session import assemble_cloud
+    from exploration.sessiondir import assemble_cloud
 
     # A light beta and a grid reaching past the tape: presses beside it end on the table with contacts.
     config = session_config("small_tape", grid__step=0.03, grid__margin=0.02, press__beta=0.12)
@@ -176,3 +177,17 @@ def test_table_contacts_are_filtered_by_a_known_height_and_by_ransac(tmp_path: P
     cloud, fit, _ = assemble_cloud(contacts, unknown)
     assert fit.method == "ransac"
     np.testing.assert_array_equal(cloud, result.cloud_points)
+
+
+def test_a_finished_session_leaves_no_listener_on_the_skin(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from exploration.session import run_session
+    from vtac.app.cell import simulated_devices
+
+    config = session_config("small_tape")
+    assert config.object.name is not None
+    with simulated_devices(config.object.name, config.object.pose, seed=config.seed) as devices:
+        result = run_session(config, devices, tmp_path)
+        assert result.abort is None
+        with caplog.at_level("ERROR"):
+            devices.skin.wait_frames(20, timeout=5.0)  # the stream goes on after the session's file is closed
+    assert not [r for r in caplog.records if "listener" in r.getMessage()], [r.getMessage() for r in caplog.records]

@@ -14,7 +14,7 @@ import pytest
 
 from exploration.errors import SessionFileError
 from exploration.recording import VERTEX_DONE, read_session_file
-from exploration.session import read_recorded_session
+from exploration.sessiondir import read_recorded_session
 from recognition.clouds import load_points
 from vtac.cli import main
 

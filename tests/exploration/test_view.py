@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from exploration.session import SessionResult
+from exploration.sessiondir import SessionResult
 from exploration.viewlog import TOPICS
 from tests.exploration.conftest import run_simulated, session_config
 from vtac.cli import main
@@ -265,7 +265,7 @@ def test_the_live_rerun_view_saves_a_recording_rerun_verifies(explored: dict[str
 
     cli = _rerun_cli()
     from exploration.live import open_live
-    from exploration.session import read_recorded_session
+    from exploration.sessiondir import read_recorded_session
     from exploration.viewlog import feed_recording
 
     result = explored["small_tape"]

@@ -171,9 +171,9 @@ def random_pose(seed: Sequence[int]) -> tuple[float, float, float]:
 
 
 def live_cell_geometry(step: float) -> Any:
-    """What a live session of the demo will know of its cloud's cell (:func:`exploration.session.cloud_geometry`):
+    """What a live session of the demo will know of its cloud's cell (:func:`exploration.sessiondir.cloud_geometry`):
     the skin at the session's contact threshold, the grid ``step``, the press policy; no table plane yet."""
-    from exploration.session import cloud_geometry
+    from exploration.sessiondir import cloud_geometry
     from exploration.table import TableFit
 
     config = SessionConfig().replace(grid__step=step)

@@ -178,7 +178,8 @@ def _terminated_as_interrupted(run: Callable[[argparse.Namespace], int]) -> Call
 @_terminated_as_interrupted
 def run_explore(args: argparse.Namespace) -> int:
     from exploration.errors import ConfigError
-    from exploration.session import check_session_output, read_recorded_session, recognise, run_session
+    from exploration.session import recognise, run_session
+    from exploration.sessiondir import check_session_output, read_recorded_session
     from exploration.view import LiveView
     from vtac.app.cell import session_devices
 
@@ -264,13 +265,13 @@ def run_explore(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from exploration.session import replay_session
+    from exploration.replaying import replay_session
 
     anytime = records = None
     if args.model:
         from exploration.anytime import AnytimeRecognizer, check_anytime_model, recorded_rule
         from exploration.recording import RECOGNITION
-        from exploration.session import read_recorded_session
+        from exploration.sessiondir import read_recorded_session
         from recognition.model_io import load_model
 
         recognizer = load_model(args.model)
