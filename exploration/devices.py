@@ -11,7 +11,6 @@ mounting. Nothing here knows whether the devices are simulated.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
@@ -19,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from drivers.arm.base import Arm, SkinMeasure
+from drivers.closing import close_all
 from drivers.skin.base import Skin
 from exploration.config import SessionConfig
 from exploration.errors import ConfigError, ExplorationError
@@ -28,7 +28,6 @@ if TYPE_CHECKING:
     from drivers.skin.config import SkinConfig
 
 RawListener = Callable[[int, Any], None]
-log = logging.getLogger(__name__)
 
 
 class Cell(Protocol):
@@ -123,11 +122,7 @@ class Devices:
     def close(self) -> None:
         """Close the skin, then the arm, then whatever the devices were built on; idempotent."""
         closers, self._closers = self._closers, []
-        for close in closers:
-            try:
-                close()
-            except Exception:  # closing the rest matters more than one failing close; say which failed
-                log.exception("closing %s failed", getattr(close, "__qualname__", close))
+        close_all(closers)
 
     def __enter__(self) -> Devices:
         return self

@@ -16,7 +16,6 @@ the sensors report.
 
 from __future__ import annotations
 
-import logging
 import math
 import socket
 from collections.abc import Callable
@@ -27,6 +26,7 @@ import numpy as np
 
 from drivers.arm.base import Arm
 from drivers.arm.config import ArmConfig
+from drivers.closing import close_all
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
 from drivers.sim.camera import SimCamera, look_at, perturbed_pose
@@ -35,8 +35,6 @@ from drivers.sim.objects import builtin_object, builtin_object_names
 from drivers.sim.pads import PadParams
 from drivers.sim.world import World
 from drivers.skin.config import SkinConfig
-
-log = logging.getLogger(__name__)
 
 # The cell's camera: 0.45 m in front of the exploration area's centre and 0.55 m up (about 0.7 m away,
 # 50 degrees of elevation), a fixed RGB-D camera's usual place on a tabletop cell. Metres, base frame.
@@ -323,11 +321,7 @@ class SimulatedCell:
     def close(self) -> None:
         """Stop the KRC, the skin device and whatever else the cell started; idempotent."""
         closers, self._closers = self._closers, []
-        for close in closers:
-            try:
-                close()
-            except Exception:  # closing the rest matters more than one failing close; say which failed
-                log.exception("closing %s failed", getattr(close, "__qualname__", close))
+        close_all(closers)
 
     def __enter__(self) -> SimulatedCell:
         return self
