@@ -222,7 +222,19 @@ def plot_posterior(live: Any, path: Path) -> Path:
 
 def write_report(result: DemoResult) -> Path:
     """Write ``summary.md``, ``summary.html``, ``summary.json`` and the PNGs into the demo's directory."""
-    from vtac.app.demo import MODELS, PRIMARY_MODEL
+    out = result.settings.output
+    images = _figures(result)
+    rows = comparison_rows(result)
+    md = _markdown(result, rows, images)
+    atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "summary.html", _html(result, rows, images, md[2]))
+    atomic_write_text(out / "summary.json", json.dumps(_summary(result, rows), indent=2) + "\n")
+    return out / "summary.md"
+
+
+def _figures(result: DemoResult) -> list[tuple[str, str]]:
+    """The report's PNGs, written: (title, file name) each."""
+    from vtac.app.demo import PRIMARY_MODEL
 
     out = result.settings.output
     figures = out / "figures"
@@ -260,21 +272,31 @@ def write_report(result: DemoResult) -> Path:
     for r in result.live:
         if r.posteriors:
             images.append((f"Anytime recognition of {r.truth}", plot_posterior(r, figures / f"anytime-{r.truth}.png").name))
-    rows = comparison_rows(result)
+    return images
+
+
+def _note(result: DemoResult) -> str:
+    return (
+        "touch-bridge-gfk gives the demo's answer. It learns from the visual clouds, each explored virtually by "
+        f"the cell's skin on the live sessions' {result.settings.step * 100:.1f} cm grid; the tactile clouds are the "
+        "unlabelled target of the transfers (touch-bridge-gfk, tl-cmr-plus, TL-CMR) and are recognised by every trained "
+        "model (transductive, as in the seed); their labels only score. The seed's figure beside touch-bridge-gfk and "
+        "tl-cmr-plus is its TL-CMR's. The intervals are percentile bootstraps over the scored clouds."
+    )
+
+
+def _markdown(result: DemoResult, rows: list[ComparisonRow], images: list[tuple[str, str]]) -> list[str]:
+    """``summary.md``, line by line (the third line is the run's one-line description)."""
+    from vtac.app.demo import MODELS
+
+    cells = _confusion_cells(result)
     s = result.settings
     n_visual = sum(len(v) for v in result.visual.values())
     n_tactile = sum(len(v) for v in result.tactile.values())
     plus_cell = cells.get("tl-cmr-plus")
     bridge_cell = cells.get("touch-bridge-gfk")
     titles = [MODEL_TITLES[m] for m in MODELS]
-    note = (
-        "touch-bridge-gfk gives the demo's answer. It learns from the visual clouds, each explored virtually by "
-        f"the cell's skin on the live sessions' {s.step * 100:.1f} cm grid; the tactile clouds are the unlabelled "
-        "target of the transfers (touch-bridge-gfk, tl-cmr-plus, TL-CMR) and are recognised by every trained model "
-        "(transductive, as "
-        "in the seed); their labels only score. The seed's figure beside touch-bridge-gfk and tl-cmr-plus is its "
-        "TL-CMR's. The intervals are percentile bootstraps over the scored clouds."
-    )
+    note = _note(result)
     md = [
         "# vtac demo report",
         "",
@@ -342,10 +364,19 @@ def write_report(result: DemoResult) -> Path:
         "",
     ]
     md += [f"![{title}](figures/{name})" for title, name in images]
-    atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
+    return md
 
+
+def _html(result: DemoResult, rows: list[ComparisonRow], images: list[tuple[str, str]], intro: str) -> str:
+    """``summary.html``: the markdown report's tables and figures."""
+    from vtac.app.demo import MODELS
+
+    cells = _confusion_cells(result)
+    plus_cell, bridge_cell = cells.get("tl-cmr-plus"), cells.get("touch-bridge-gfk")
+    titles = [MODEL_TITLES[m] for m in MODELS]
+    note = _note(result)
     body = [
-        f"<h1>vtac demo report</h1><p>{html.escape(md[2])}</p>",
+        f"<h1>vtac demo report</h1><p>{html.escape(intro)}</p>",
         "<h2>Accuracy beside the seed (Falco et al. 2019)</h2>"
         "<table><tr><th>pipeline</th><th>this run</th><th>95 % CI</th><th>seed</th></tr>",
     ]
@@ -372,13 +403,21 @@ def write_report(result: DemoResult) -> Path:
         for t, n in images
     ]
     style = "body{font-family:sans-serif;max-width:60em;margin:2em auto}td,th{padding:.2em .8em;border-bottom:1px solid #ccc}"
-    atomic_write_text(
-        out / "summary.html",
+    return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>vtac demo</title><style>{style}</style></head>"
-        f"<body>{''.join(body)}</body></html>\n",
+        f"<body>{''.join(body)}</body></html>\n"
     )
 
-    summary = {
+
+
+def _summary(result: DemoResult, rows: list[ComparisonRow]) -> dict[str, Any]:
+    """``summary.json``."""
+    from vtac.app.demo import MODELS, PRIMARY_MODEL
+
+    s = result.settings
+    n_visual = sum(len(v) for v in result.visual.values())
+    n_tactile = sum(len(v) for v in result.tactile.values())
+    return {
         "objects": list(s.objects),
         "seed": s.seed,
         "n_visual": n_visual,
@@ -413,8 +452,6 @@ def write_report(result: DemoResult) -> Path:
         "training_sessions": result.sessions,
         "cell_calibration": result.cell_calibration,
     }
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    return out / "summary.md"
 
 
 def cell_calibration_lines(result: DemoResult) -> list[str]:
