@@ -15,19 +15,9 @@ from exploration.sessiondir import read_recorded_session
 from recognition.clouds import list_dataset
 from recognition.geometry import CloudGeometry, read_geometry
 from recognition.shape import SHAPE_DIM
-from vtac.app.demo import (
-    MODELS,
-    PRIMARY_MODEL,
-    Demo,
-    DemoSettings,
-    describe_clouds,
-    grid_vertices,
-    live_cell_geometry,
-    model_configs,
-    random_pose,
-    resolve_objects,
-    role_descriptors,
-)
+from vtac.app.demo import Demo
+from vtac.app.demo_jobs import describe_clouds, grid_vertices, live_cell_geometry, model_configs, role_descriptors
+from vtac.app.demo_types import MODELS, PRIMARY_MODEL, DemoSettings, random_pose, resolve_objects
 
 
 def test_resolve_objects() -> None:
@@ -382,7 +372,7 @@ def test_the_printed_result_gives_touch_bridges_answer_with_the_others_beside(
 ) -> None:
     from types import SimpleNamespace
 
-    from vtac.app.demo import DemoResult, LiveResult
+    from vtac.app.demo_types import DemoResult, LiveResult
     from vtac.cli import main
 
     def cell(transfer: str, classifier: str, accuracy: float) -> SimpleNamespace:

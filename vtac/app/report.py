@@ -6,14 +6,12 @@ import html
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from outputs import atomic_output, atomic_write_text
-
-if TYPE_CHECKING:
-    from vtac.app.demo import DemoResult
+from vtac.app.demo_types import MODELS, PRIMARY_MODEL, SEED_FIGURES, DemoResult
 
 
 def _pyplot() -> Any:
@@ -130,7 +128,6 @@ def _single(evaluation: Any) -> Any:
 def comparison_rows(result: DemoResult) -> list[ComparisonRow]:
     """The summary table's rows: touch-bridge, tl-cmr-plus and the seed's pipelines on the demo's tactile clouds, the
     monomodal visual accuracy, then the live sessions of every model (:data:`vtac.app.demo.MODELS` order)."""
-    from vtac.app.demo import MODELS, SEED_FIGURES
 
     mono = max((r.accuracy for r in result.monomodal.results), default=None)
     plus = _single(result.plus)
@@ -173,7 +170,6 @@ def _confusion_cells(result: DemoResult) -> dict[str, Any]:
 
 def anytime_lines(result: DemoResult) -> list[str]:
     """The report's anytime section: presses made against planned, the decision, the robot time saved."""
-    from vtac.app.demo import PRIMARY_MODEL
 
     s = result.settings
     if s.stop_at is None:
@@ -234,7 +230,6 @@ def write_report(result: DemoResult) -> Path:
 
 def _figures(result: DemoResult) -> list[tuple[str, str]]:
     """The report's PNGs, written: (title, file name) each."""
-    from vtac.app.demo import PRIMARY_MODEL
 
     out = result.settings.output
     figures = out / "figures"
@@ -287,7 +282,6 @@ def _note(result: DemoResult) -> str:
 
 def _markdown(result: DemoResult, rows: list[ComparisonRow], images: list[tuple[str, str]]) -> list[str]:
     """``summary.md``, line by line (the third line is the run's one-line description)."""
-    from vtac.app.demo import MODELS
 
     cells = _confusion_cells(result)
     s = result.settings
@@ -369,7 +363,6 @@ def _markdown(result: DemoResult, rows: list[ComparisonRow], images: list[tuple[
 
 def _html(result: DemoResult, rows: list[ComparisonRow], images: list[tuple[str, str]], intro: str) -> str:
     """``summary.html``: the markdown report's tables and figures."""
-    from vtac.app.demo import MODELS
 
     cells = _confusion_cells(result)
     plus_cell, bridge_cell = cells.get("tl-cmr-plus"), cells.get("touch-bridge-gfk")
@@ -412,7 +405,6 @@ def _html(result: DemoResult, rows: list[ComparisonRow], images: list[tuple[str,
 
 def _summary(result: DemoResult, rows: list[ComparisonRow]) -> dict[str, Any]:
     """``summary.json``."""
-    from vtac.app.demo import MODELS, PRIMARY_MODEL
 
     s = result.settings
     n_visual = sum(len(v) for v in result.visual.values())

@@ -90,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
 
     from exploration.view import LiveView
     from outputs import check_output_dir
-    from vtac.app.demo import MODELS, PRIMARY_MODEL, Demo, DemoSettings, resolve_objects
+    from vtac.app.demo import Demo
+    from vtac.app.demo_types import MODELS, PRIMARY_MODEL, DemoSettings, resolve_objects
     from vtac.app.report import MODEL_TITLES, comparison_rows
     from vtac.cli import UsageError
 
