@@ -22,7 +22,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calibrate", help="calibrate the skin (force, geometry, tare) and inspect calibrations", description=__doc__
     )
     sub = parser.add_subparsers(dest="calibrate_command", metavar="STEP", required=True)
+    _register_record(sub)
+    _register_force(sub)
+    _register_geometry(sub)
+    _register_tare(sub)
+    _register_table(sub)
+    _register_camera(sub)
+    _register_show(sub)
 
+
+def _register_record(sub: argparse._SubParsersAction) -> None:
     record = sub.add_parser("record-force", help="record a force-calibration run on the simulated indenter rig")
     record.add_argument("-o", "--output", required=True, metavar="FILE", help="recording (.npz)")
     record.add_argument("--seed", type=argtypes.seed, default=0, help="simulated skin (optics and serial number)")
@@ -33,6 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     record.add_argument("--force", action="store_true", help="replace FILE if it exists")
     record.set_defaults(func=run_record_force)
 
+
+def _register_force(sub: argparse._SubParsersAction) -> None:
     force = sub.add_parser("force", help="fit per-module force models from a recording")
     force.add_argument("--recording", required=True, metavar="FILE", help="force recording (.npz from record-force)")
     force.add_argument("--calibration", metavar="CAL", help="calibration to update (geometry kept); nominal if omitted")
@@ -42,6 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="replace CAL if it exists (updating --calibration in place needs none)")
     force.set_defaults(func=run_force)
 
+
+def _register_geometry(sub: argparse._SubParsersAction) -> None:
     geometry = sub.add_parser("geometry", help="estimate module positions and mounting from plate and sphere presses")
     geometry.add_argument("--arm", default="sim", metavar="ARM", help="sim (default: carries a perturbed skin) or fri:HOST:PORT")
     geometry.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
@@ -64,6 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           help="replace CAL and --png if they exist (updating --calibration in place needs none)")
     geometry.set_defaults(func=run_geometry)
 
+
+def _register_tare(sub: argparse._SubParsersAction) -> None:
     tare = sub.add_parser("tare", help="take a tare with the skin off contact")
     tare.add_argument(
         "--skin", default="sim", metavar="SKIN", help="sim (default, unloaded), serial:URL or can:INTERFACE:CHANNEL"
@@ -83,6 +98,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     tare.add_argument("--force", action="store_true", help="replace CAL if it exists and is not --calibration")
     tare.set_defaults(func=run_tare)
 
+
+def _register_table(sub: argparse._SubParsersAction) -> None:
     table = sub.add_parser(
         "table", help="touch the bare table at three or more points and fit its plane (a cell calibration)",
         description="Touch the bare table with the skin at each --at point (default: four corners around the "
@@ -113,6 +130,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     table.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
     table.set_defaults(func=run_table)
 
+
+def _register_camera(sub: argparse._SubParsersAction) -> None:
     camera = sub.add_parser(
         "camera", help="find the depth camera's pose: a ball seen by the camera and touched by the skin",
         description="Put a ball at three to six places; at each the camera sees it and the skin touches it, and the "
@@ -139,6 +158,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     camera.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
     camera.set_defaults(func=run_camera)
 
+
+def _register_show(sub: argparse._SubParsersAction) -> None:
     show = sub.add_parser("show", help="summarise a calibration file")
     show.add_argument("calibration", metavar="CAL")
     show.add_argument("--png", metavar="PATH", help="figure of module positions, nominal vs calibrated")

@@ -8,6 +8,7 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from vtac import argtypes
 
@@ -175,13 +176,10 @@ def _terminated_as_interrupted(run: Callable[[argparse.Namespace], int]) -> Call
     return wrapped
 
 
-@_terminated_as_interrupted
-def run_explore(args: argparse.Namespace) -> int:
+def _session_config(args: argparse.Namespace) -> tuple[Any, str]:
+    """The session's configuration and directory: the recorded ones for ``--resume``, else from the flags."""
     from exploration.errors import ConfigError
-    from exploration.session import recognise, run_session
     from exploration.sessiondir import check_session_output, read_recorded_session
-    from exploration.view import LiveView
-    from vtac.app.cell import session_devices
 
     if args.resume:
         if args.output and args.output != args.resume:
@@ -205,6 +203,13 @@ def run_explore(args: argparse.Namespace) -> int:
         output = args.output
         config = _config(args)
         check_session_output(output, overwrite=args.force)  # before the devices are opened
+    return config, output
+
+
+def _recognizer(args: argparse.Namespace, config: Any) -> tuple[Any, Any]:
+    """``--model``'s recognizer and, with a calibrated model, the anytime recognizer of the session (or None)."""
+    from exploration.errors import ConfigError
+
     if (args.stop_at is not None or args.min_presses is not None) and not args.model:
         raise ConfigError("--stop-at and --min-presses decide with a model: give --model MODEL")
     rule = None
@@ -223,6 +228,17 @@ def run_explore(args: argparse.Namespace) -> int:
             check_anytime_model(recognizer, args.model)
         if recognizer.has_anytime:
             anytime = AnytimeRecognizer(recognizer, config, rule)
+    return recognizer, anytime
+
+
+@_terminated_as_interrupted
+def run_explore(args: argparse.Namespace) -> int:
+    from exploration.session import recognise, run_session
+    from exploration.view import LiveView
+    from vtac.app.cell import session_devices
+
+    config, output = _session_config(args)
+    recognizer, anytime = _recognizer(args, config)
     live = None
     if args.live:  # before the devices: a port in use or a missing Rerun SDK is refused before the arm moves
         from exploration.live import open_live
