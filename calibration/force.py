@@ -365,28 +365,7 @@ def _fit_module(
     if heldout.sum() < 5 or (~heldout).sum() < 10:
         raise InsufficientDataError(f"module {module}: too few load trials for a held-out split")
 
-    candidates: dict[str, tuple[float, int, float, str, int]] = {}  # name -> (held-out RMSE, n_features, alpha, kind, degree)
-    for kind, degree in config.families:
-        exponents = model_exponents(kind, degree)
-        phi_train = polynomial_features(z[~heldout], exponents)
-        phi_test = polynomial_features(z[heldout], exponents)
-        if phi_train.shape[0] <= 2 * exponents.shape[0]:
-            continue
-        for alpha in (0.0,) if kind == "affine" else config.ridge_alphas:
-            coef = _ridge(phi_train, forces[~heldout], alpha)
-            rmse = float(np.sqrt(np.mean((phi_test @ coef.T - forces[heldout]) ** 2)))
-            name = "affine" if kind == "affine" else f"{kind}{degree}(alpha={alpha:g})"
-            candidates[name] = (rmse, exponents.shape[0], alpha, kind, degree)
-    if not candidates:
-        raise InsufficientDataError(f"module {module}: too few samples for any force model")
-
-    best_name = min(candidates, key=lambda k: candidates[k][0])
-    # Prefer the simplest model (fewest features, strongest regularisation) within min_improvement of the best.
-    for name in sorted(candidates, key=lambda k: (candidates[k][1], -candidates[k][2])):
-        if candidates[name][0] <= candidates[best_name][0] * (1 + config.min_improvement):
-            best_name = name
-            break
-    _, _, alpha, kind, degree = candidates[best_name]
+    candidates, (alpha, kind, degree) = _select_model(z, forces, heldout, config, module)
     exponents = model_exponents(kind, degree)
 
     coef_split = _ridge(polynomial_features(z[~heldout], exponents), forces[~heldout], alpha)
@@ -422,6 +401,36 @@ def _fit_module(
     if not (np.isfinite(r2[2]) and r2[2] >= config.min_r2_normal):
         return ModuleForceModel.uncalibrated(stats=stats)
     return model
+
+
+def _select_model(
+    z: np.ndarray, forces: np.ndarray, heldout: np.ndarray, config: ForceFitConfig, module: int
+) -> tuple[dict[str, tuple[float, int, float, str, int]], tuple[float, str, int]]:
+    """Every candidate family's held-out RMSE, and the chosen (ridge alpha, kind, degree): the simplest within
+    ``min_improvement`` of the best."""
+    candidates: dict[str, tuple[float, int, float, str, int]] = {}  # name -> (held-out RMSE, n_features, alpha, kind, degree)
+    for kind, degree in config.families:
+        exponents = model_exponents(kind, degree)
+        phi_train = polynomial_features(z[~heldout], exponents)
+        phi_test = polynomial_features(z[heldout], exponents)
+        if phi_train.shape[0] <= 2 * exponents.shape[0]:
+            continue
+        for alpha in (0.0,) if kind == "affine" else config.ridge_alphas:
+            coef = _ridge(phi_train, forces[~heldout], alpha)
+            rmse = float(np.sqrt(np.mean((phi_test @ coef.T - forces[heldout]) ** 2)))
+            name = "affine" if kind == "affine" else f"{kind}{degree}(alpha={alpha:g})"
+            candidates[name] = (rmse, exponents.shape[0], alpha, kind, degree)
+    if not candidates:
+        raise InsufficientDataError(f"module {module}: too few samples for any force model")
+
+    best_name = min(candidates, key=lambda k: candidates[k][0])
+    # Prefer the simplest model (fewest features, strongest regularisation) within min_improvement of the best.
+    for name in sorted(candidates, key=lambda k: (candidates[k][1], -candidates[k][2])):
+        if candidates[name][0] <= candidates[best_name][0] * (1 + config.min_improvement):
+            best_name = name
+            break
+    _, _, alpha, kind, degree = candidates[best_name]
+    return candidates, (alpha, kind, degree)
 
 
 def _inliers(z: np.ndarray, forces: np.ndarray, sigmas: float) -> np.ndarray:
