@@ -16,7 +16,7 @@ from _figures import figure
 
 from drivers.arm.base import ImpedanceParams, StopCondition, pose
 from drivers.sim.arm import SimArm
-from drivers.sim.objects import builtin_object
+from drivers.sim.catalog import builtin_object
 from drivers.sim.world import World
 from drivers.skin.base import DEFAULT_T_EE_SKIN
 

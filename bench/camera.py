@@ -20,7 +20,8 @@ from _figures import figure
 
 from drivers.camera.segmentation import segment_object
 from drivers.sim.camera import SimCamera, capture_object_views, look_at
-from drivers.sim.objects import builtin_object, builtin_object_names
+from drivers.sim.catalog import builtin_object
+from drivers.sim.objects import builtin_object_names
 from drivers.sim.world import World
 
 

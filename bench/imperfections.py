@@ -20,8 +20,8 @@ import numpy as np
 
 from drivers.arm.base import ImpedanceParams, StopCondition, pose
 from drivers.sim.arm import SimArm
+from drivers.sim.catalog import builtin_object
 from drivers.sim.imperfections import Imperfections
-from drivers.sim.objects import builtin_object
 from drivers.sim.skin import ReportedForces
 from drivers.sim.world import World
 

@@ -142,7 +142,8 @@ def write_synthetic(root: Path, n_visual: int, n_tactile: int, seed: int = 0) ->
 
 def write_sim(root: Path, n_visual: int, n_tactile: int, seed: int = 0) -> None:
     from drivers.sim.camera import capture_object_views, object_placements
-    from drivers.sim.objects import builtin_object, builtin_object_names
+    from drivers.sim.catalog import builtin_object
+    from drivers.sim.objects import builtin_object_names
     from drivers.sim.world import World
     from recognition.clouds import write_cloud
 

@@ -359,7 +359,8 @@ def capture_object_views(
     depth noise far away) is retaken from closer and higher up, up to five times.
     """
     from drivers.camera.segmentation import SegmentationError
-    from drivers.sim.objects import BUILTIN_OBJECTS, builtin_object
+    from drivers.sim.catalog import builtin_object
+    from drivers.sim.objects import BUILTIN_OBJECTS
 
     if frame not in ("camera", "base"):
         raise ConfigError("frame must be 'camera' or 'base'")

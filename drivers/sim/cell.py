@@ -30,8 +30,9 @@ from drivers.closing import close_all
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
 from drivers.sim.camera import SimCamera, look_at, perturbed_pose
+from drivers.sim.catalog import builtin_object
 from drivers.sim.imperfections import Imperfections
-from drivers.sim.objects import builtin_object, builtin_object_names
+from drivers.sim.objects import builtin_object_names
 from drivers.sim.pads import PadParams
 from drivers.sim.world import World
 from drivers.skin.config import SkinConfig

@@ -8,7 +8,7 @@ than the 5 x 5 cm skin, and pairs that differ only in size.
 
 ``shapes-a`` and ``shapes-b`` cover the same categories with different objects, so a
 design tuned on one can be tested on the other. Objects are named ``<set>/<name>``
-(``shapes-a/tower``); :func:`drivers.sim.objects.builtin_object` resolves those names,
+(``shapes-a/tower``); :func:`drivers.sim.catalog.builtin_object` resolves those names,
 and ``vtac capture --object set:shapes-a`` / ``vtac explore --object shapes-a/tower``
 use them. Like the built-ins, they model geometry only (rigid, no texture).
 """

@@ -442,32 +442,6 @@ def builtin_object_names() -> list[str]:
     return list(BUILTIN_OBJECTS)
 
 
-def builtin_object(name: str) -> ObjectModel:
-    """One of the fifteen built-in objects by name (see :data:`BUILTIN_OBJECTS`), or ``set/object`` of a procedural set.
-
-    The procedural sets (:mod:`drivers.sim.object_sets`) hold the generalization benchmarks' objects.
-    """
-    if name in BUILTIN_OBJECTS:
-        return BUILTIN_OBJECTS[name]()
-    if "/" in name:
-        from drivers.sim.object_sets import set_object
-
-        return set_object(name)
-    raise ConfigError(
-        f"unknown object {name!r}; built-in objects: {', '.join(BUILTIN_OBJECTS)} (or set/object, see vtac objects)"
-    )
-
-
-def is_object_name(name: str) -> bool:
-    """Whether ``name`` is a built-in object or an object of a procedural set."""
-    if name in BUILTIN_OBJECTS:
-        return True
-    from drivers.sim.object_sets import OBJECT_SETS
-
-    set_name, _, member = name.partition("/")
-    return member in OBJECT_SETS.get(set_name, {})
-
-
 def load_object(path: str | os.PathLike[str], name: str | None = None, scale: float = 1.0) -> ObjectModel:
     """Load a user's mesh (STL, OBJ, PLY, ...) as one part, resting on z = 0 and centred.
 

@@ -32,7 +32,6 @@ Fault injection: :meth:`corrupt_next`, :meth:`drop_next`, :meth:`disconnect` /
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import os
@@ -43,7 +42,7 @@ import threading
 import time
 import tty
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -79,7 +78,7 @@ from drivers.skin.codec import (
 from drivers.skin.optics import FULL_SCALE_NORMAL_N, FULL_SCALE_SHEAR_N, OptoelectronicModel
 
 if TYPE_CHECKING:
-    from drivers.skin.stream import StreamingSkin
+    pass
 
 log = logging.getLogger(__name__)
 
@@ -875,52 +874,3 @@ class ReportedForces:
         forces = np.asarray(self.calibration.counts_to_force(counts), dtype=np.float64)
         forces[self.dead] = 0.0
         return forces
-
-
-@contextlib.contextmanager
-def open_simulated_skin(
-    force_source: ForceSource | None = None,
-    *,
-    transport: str = "pty",
-    process: bool = False,
-    link: dict[str, Any] | None = None,
-    **device_options: Any,
-) -> Iterator[tuple[StreamingSkin, Any]]:
-    """A simulated skin device started on a pty (or a virtual CAN channel), read by the host's real driver.
-
-    Yields ``(skin, device)``: the connected driver (:class:`~drivers.skin.serial_skin.SerialSkin` or
-    :class:`~drivers.skin.can_skin.CanSkin`, which know nothing of the simulator) and the device, for
-    fault injection and its truth (``device.model``). ``process`` runs the device in a child process
-    (:class:`~drivers.sim.skin_process.SkinProcess`; forces from a ``ForceBoard`` or its scripted load).
-    ``link``: :class:`~drivers.skin.config.SkinConfig` fields for the driver; ``device_options``:
-    :class:`SimulatedSkin` arguments. Both are closed on exit, the driver first.
-    """
-    from drivers.skin.config import SkinConfig, make_skin
-
-    options = {"timeout": 2.0, **(link or {})}  # generous: the simulation shares a possibly loaded host
-    if process:
-        from drivers.sim.skin_process import SkinProcess
-
-        if transport != "pty":
-            raise ConfigError("a simulated skin in its own process speaks over a pty only")
-        device: Any = SkinProcess(force_source, **device_options)  # type: ignore[arg-type]
-    else:
-        device = SimulatedSkin(force_source, **device_options)
-    with contextlib.ExitStack() as stack:
-        stack.callback(device.close)
-        if transport == "pty":
-            config = SkinConfig(type="serial", url=device.start_pty(), **options)
-        elif transport == "can":
-            channel = options.pop("channel", None) or f"vtac-sim-skin-{id(device):x}"
-            device.start_can(channel, "virtual")
-            content = options.pop("content", "counts")
-            config = SkinConfig(type="can", interface="virtual", channel=channel, **options)
-        else:
-            raise ConfigError(f"unknown simulated skin transport {transport!r} (pty or can)")
-        skin = make_skin(config)
-        if transport == "can" and content != "counts":
-            # CAN carries counts only: forces come from the skin's factory calibration on the host.
-            skin.set_calibration(device.factory_calibration)
-        skin.connect()
-        stack.callback(skin.close)
-        yield skin, device

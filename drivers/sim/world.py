@@ -336,7 +336,7 @@ def world_with_object(
     name: str, position: tuple[float, float] = (0.55, 0.0), yaw: float = 0.0, table_height: float = 0.0
 ) -> World:
     """A table with one built-in object on it."""
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
 
     world = World(table_height=table_height)
     world.add(builtin_object(name), position, yaw)

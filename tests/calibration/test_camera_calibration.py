@@ -75,7 +75,8 @@ def test_a_calibrated_camera_pose_plans_where_the_object_is() -> None:
     from calibration.camera import CameraCalibration
     from calibration.sampling import SkinForceReader
     from drivers.camera.segmentation import segment_object
-    from drivers.sim.objects import builtin_object, sphere_fixture
+    from drivers.sim.catalog import builtin_object
+    from drivers.sim.objects import sphere_fixture
     from drivers.sim.world import World
     from exploration.config import SessionConfig
     from exploration.contacts import nominal_positions_ee

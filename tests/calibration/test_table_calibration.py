@@ -62,7 +62,7 @@ def test_too_few_or_collinear_touch_points_are_refused_before_any_motion() -> No
 
 def test_a_touch_onto_an_object_is_refused() -> None:
     """A tape roll under the skin at one touch: its points lie 12 mm off the plane of the others."""
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
     from drivers.sim.world import World
     from vtac.app.cell import simulated_devices
 

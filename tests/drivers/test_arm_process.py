@@ -11,7 +11,7 @@ from drivers.arm.base import ImpedanceParams, StopCondition, pose
 from drivers.errors import ArmFault, DeviceError, DeviceNotConnected, MotionAborted, SafetyLimitExceeded
 from drivers.sim.arm import SimArm
 from drivers.sim.arm_process import SimArmProcess
-from drivers.sim.objects import builtin_object
+from drivers.sim.catalog import builtin_object
 from drivers.sim.world import World
 
 IMPEDANCE = ImpedanceParams(stiffness=(2000.0, 2000.0, 1000.0, 200.0, 200.0, 200.0))

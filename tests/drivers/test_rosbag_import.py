@@ -12,7 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from drivers.camera.base import _cached_pixel_rays
 from drivers.sim.camera import SimCamera, handheld_views
-from drivers.sim.objects import builtin_object
+from drivers.sim.catalog import builtin_object
 from drivers.sim.world import World
 from recognition.clouds import load_points
 from vtac.cli import main

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceTimeout
-from drivers.sim.skin import open_simulated_skin
+from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.can_skin import CanSkin

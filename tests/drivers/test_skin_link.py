@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from drivers.errors import ConfigError
-from drivers.sim.skin import SimulatedSkin, open_simulated_skin
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, make_skin
 from drivers.skin.serial_skin import SerialSkin
 from vtac.cli import main

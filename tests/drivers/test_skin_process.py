@@ -7,7 +7,7 @@ import pytest
 
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
-from drivers.sim.skin import open_simulated_skin
+from drivers.sim.skin_driver import open_simulated_skin
 from drivers.sim.skin_process import ForceBoard, SkinProcess
 from drivers.sim.world import World
 from drivers.skin.serial_skin import SerialSkin

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError, DeviceError, EndOfStream
-from drivers.sim.skin import open_simulated_skin
+from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, SkinFrame, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.codec import encode_sample

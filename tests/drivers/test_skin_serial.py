@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
-from drivers.sim.skin import SimulatedSkin, open_simulated_skin
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, SkinFrame, make_skin
 from drivers.skin.base import Skin
 from drivers.skin.codec import STATUS_MODULE_FAULT, encode_sample

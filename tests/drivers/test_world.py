@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError
+from drivers.sim.catalog import builtin_object
 from drivers.sim.objects import (
     BUILTIN_OBJECTS,
     ObjectModel,
     box,
-    builtin_object,
     extrude_polygon,
     load_object,
     pin_fixture,

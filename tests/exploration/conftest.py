@@ -48,7 +48,7 @@ def top_surface_errors(name: str, points: np.ndarray) -> tuple[np.ndarray, np.nd
     """(signed distance of each point to the object, over-the-object mask, distance of the object's top to the cloud)."""
     from scipy.spatial import cKDTree
 
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
     from drivers.sim.world import World
 
     world = World()

@@ -86,7 +86,7 @@ def test_without_a_box_the_cells_camera_plans_the_grid_and_the_world_is_not_read
     simulator itself asks the world for its objects' bounds (its height raster), never the session."""
     import inspect
 
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
     from drivers.sim.world import PlacedObject, World
 
     world = World(table_height=0.0)

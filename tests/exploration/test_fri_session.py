@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drivers.arm.fri.client import FriArm
-from drivers.sim.objects import builtin_object
+from drivers.sim.catalog import builtin_object
 from drivers.sim.world import World
 from exploration.config import SessionConfig
 from exploration.replaying import replay_session

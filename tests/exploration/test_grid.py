@@ -78,7 +78,7 @@ def test_workspace_check_names_the_vertex_outside() -> None:
 def test_box_from_a_simulated_camera_view_of_the_object(tmp_path: Path) -> None:
     from drivers.camera.segmentation import segment_object
     from drivers.sim.camera import SimCamera, look_at
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
     from drivers.sim.world import World
     from exploration.config import SessionConfig
     from exploration.setup import resolve_box

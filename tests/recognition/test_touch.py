@@ -64,7 +64,7 @@ def _rendered_tall_box(elevation_deg: float, seed: int) -> tuple[np.ndarray, np.
     """A 30 x 30 x 45 mm box rendered by the simulated camera and segmented: (camera-frame points, true up)."""
     from drivers.camera.segmentation import segment_object
     from drivers.sim.camera import SimCamera, look_at
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
     from drivers.sim.world import World
 
     world = World()

@@ -74,7 +74,7 @@ def simulated_skin(
 ):  # -> Iterator[StreamingSkin]
     """The simulated skin of ``seed`` (its optics and serial number follow from the seed) on a pty, read by the
     real serial driver (connected); ``force_source``: ``() -> (36, 3)`` module forces, N."""
-    from drivers.sim.skin import open_simulated_skin
+    from drivers.sim.skin_driver import open_simulated_skin
 
     with open_simulated_skin(
         force_source, seed=seed, clock_scale=clock_scale, dead_modules=tuple(dead_modules), noise_counts=noise_counts

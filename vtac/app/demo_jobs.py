@@ -270,7 +270,7 @@ def anytime_runner(recognizer: Any, config: SessionConfig, rule: tuple[float, in
 
 def grid_vertices(name: str, yaw: float, step: float) -> int:
     """About how many vertices a session plans over an object at ``yaw`` (its rotated box / step): its cost, for ordering."""
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
 
     low, high = (np.asarray(v, dtype=float) for v in builtin_object(name).bounds)
     length, width = (high - low)[:2]

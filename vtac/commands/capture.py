@@ -64,8 +64,9 @@ def run_capture(args: argparse.Namespace) -> int:
 
     from drivers.errors import ConfigError
     from drivers.sim.camera import ViewRig, capture_dataset
+    from drivers.sim.catalog import is_object_name
     from drivers.sim.object_sets import object_set_names, set_members
-    from drivers.sim.objects import MESH_SUFFIXES, ObjectModel, builtin_object_names, is_object_name, load_object
+    from drivers.sim.objects import MESH_SUFFIXES, ObjectModel, builtin_object_names, load_object
     from vtac.cli import UsageError
 
     models: dict[str, ObjectModel | None]
