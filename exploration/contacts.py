@@ -8,13 +8,12 @@ not what was commanded): ``p_i = T_base_ee @ p_ee_i``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, SkinFrame, nominal_module_positions
+from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
 from exploration.errors import ExplorationError
 
 
@@ -37,20 +36,6 @@ def module_positions_ee(calibration: Any | None, T_ee_skin: np.ndarray = DEFAULT
     if positions.shape != (N_MODULES, 3) or not np.isfinite(positions).all():
         raise ExplorationError(f"calibration module positions must be finite (36, 3) metres, got shape {positions.shape}")
     return positions
-
-
-def mean_forces(frames: Sequence[SkinFrame]) -> np.ndarray:
-    """Per-module force averaged over frames, ``(36, 3)`` newtons (skin frame)."""
-    if not frames:
-        raise ExplorationError("no skin frames to average")
-    stack = []
-    for frame in frames:
-        if frame.forces is None:
-            raise ExplorationError(
-                f"skin frame {frame.sequence} has no forces: load a calibration or use a skin that streams forces"
-            )
-        stack.append(np.asarray(frame.forces, dtype=np.float64))
-    return np.stack(stack).mean(axis=0)
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import pytest
 from drivers.arm.base import pose
 from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinFrame
 from exploration.config import TableConfig
-from exploration.contacts import extract_contacts, mean_forces, module_positions_ee, nominal_positions_ee
+from exploration.contacts import extract_contacts, module_positions_ee, nominal_positions_ee
 from exploration.errors import ExplorationError
 from exploration.table import remove_table
 
@@ -20,7 +20,7 @@ def test_contacts_are_modules_at_or_above_beta_on_the_averaged_force() -> None:
     forces[:, 7, 2] = -1.0  # steady contact
     forces[0, 8, 2], forces[1, 8, 2] = -1.5, 0.0  # mean 0.75 N: below beta although one frame is above
     forces[:, 9] = [0.48, 0.0, -0.64]  # norm exactly 0.8 N
-    mean = mean_forces([frame(forces[0]), frame(forces[1])])
+    mean = forces.mean(axis=0)  # what the controller averages over a press's frames
     contacts = extract_contacts(mean, np.eye(4), nominal_positions_ee(), beta=0.8, vertex=3)
     assert list(contacts.modules) == [7, 9]
     np.testing.assert_allclose(contacts.force_norms, [1.0, 0.8])
@@ -51,12 +51,6 @@ def test_calibrated_positions_replace_the_nominal_grid() -> None:
 
     with pytest.raises(ExplorationError):
         module_positions_ee(Broken())
-
-
-def test_frames_without_forces_are_an_error() -> None:
-    with pytest.raises(ExplorationError, match="no forces"):
-        mean_forces([frame(None)])
-
 
 def _scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     table = np.column_stack([rng.uniform(0.4, 0.7, 400), rng.uniform(-0.1, 0.1, 400), rng.normal(0.01, 0.0003, 400)])
