@@ -11,10 +11,6 @@ from exploration.errors import ExplorationError
 from exploration.table import remove_table
 
 
-def frame(forces: np.ndarray | None, sequence: int = 0) -> SkinFrame:
-    return SkinFrame(sequence, 0, 0, np.zeros((36, 4), np.uint16), forces)
-
-
 def test_contacts_are_modules_at_or_above_beta_on_the_averaged_force() -> None:
     forces = np.zeros((2, 36, 3))
     forces[:, 7, 2] = -1.0  # steady contact
