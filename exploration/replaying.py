@@ -79,28 +79,7 @@ def replay_session(
         if not done:
             continue
         start = log.first("/session/config")
-        skin_record = start.get("skin", {})
-        identity = SkinIdentity(str(skin_record.get("serial_number", "")), str(skin_record.get("firmware_version", "")), 36)
-        if calibration is not None:
-            cal = load_calibration(calibration, identity.serial_number)
-        else:
-            cal = calibration_from_record(log.first("/session/calibration"))
-        T_ee_skin = np.asarray(getattr(cal, "T_ee_skin", start.get("T_ee_skin", DEFAULT_T_EE_SKIN)), dtype=np.float64)
-        positions = module_positions_ee(cal, T_ee_skin)
-        arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
-        frames = decode_recording(log.topic("/skin/raw"), skin_record.get("transport", "serial"))
-        skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
-        recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
-        controller = Controller(
-            arm,
-            skin,
-            recorded.plan,
-            config.press,
-            positions,
-            T_ee_skin,
-            calibration=cal,
-            tare=recorded_tare,  # type: ignore[arg-type]
-        )
+        controller = _replay_controller(log, start, recorded.plan, config, calibration)
         controller.prepare()
         for vertex in range(int(start["first_vertex"]), max(done) + 1):
             result = controller.explore_vertex(vertex)
@@ -134,6 +113,33 @@ def replay_session(
         stopped_early=recorded.stopped_early,
         posteriors=list(anytime.history) if anytime is not None else [],
         geometry=cloud_geometry(config, fit),
+    )
+
+
+def _replay_controller(log: Any, start: dict[str, Any], plan: Any, config: Any, calibration: str | None) -> Controller:
+    """The controller of one recorded segment on its replay devices: the recorded arm, the skin decoded from its
+    raw stream, the recorded calibration (or ``calibration``, a file, instead)."""
+    skin_record = start.get("skin", {})
+    identity = SkinIdentity(str(skin_record.get("serial_number", "")), str(skin_record.get("firmware_version", "")), 36)
+    if calibration is not None:
+        cal = load_calibration(calibration, identity.serial_number)
+    else:
+        cal = calibration_from_record(log.first("/session/calibration"))
+    T_ee_skin = np.asarray(getattr(cal, "T_ee_skin", start.get("T_ee_skin", DEFAULT_T_EE_SKIN)), dtype=np.float64)
+    positions = module_positions_ee(cal, T_ee_skin)
+    arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
+    frames = decode_recording(log.topic("/skin/raw"), skin_record.get("transport", "serial"))
+    skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
+    recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
+    return Controller(
+        arm,
+        skin,
+        plan,
+        config.press,
+        positions,
+        T_ee_skin,
+        calibration=cal,
+        tare=recorded_tare,  # type: ignore[arg-type]
     )
 
 
