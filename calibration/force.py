@@ -34,18 +34,15 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import CalibrationFormatError, InsufficientDataError, SerialMismatchError, UnsupportedVersionError
-from calibration.model import (
+from calibration.force_model import (
     FORCE_AXES,
     FitStatistics,
     ModuleForceModel,
-    ProcedureRecord,
-    SkinCalibration,
     model_exponents,
     monomial_exponents,
-    nominal_calibration,
     polynomial_features,
-    utc_now,
 )
+from calibration.model import ProcedureRecord, SkinCalibration, nominal_calibration, utc_now
 from drivers.skin.base import COUNTS_MAX, N_CHANNELS, N_MODULES
 from outputs import atomic_output
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.model import FORCE_AXES, SkinCalibration, transform_points
+from calibration.force_model import FORCE_AXES
+from calibration.model import SkinCalibration, transform_points
 from drivers.skin.base import DEFAULT_T_EE_SKIN
 from outputs import atomic_output
 

@@ -50,7 +50,8 @@ def test_missing_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[
 def _unusable_calibration(path: Path, serial: str) -> Path:
     import numpy as np
 
-    from calibration.model import ModuleForceModel, ProcedureRecord
+    from calibration.force_model import ModuleForceModel
+    from calibration.model import ProcedureRecord
 
     models = [ModuleForceModel.uncalibrated()] * 36
     return nominal_calibration(serial).with_force(models, np.full((36, 4), 2800.0), ProcedureRecord("", "force-fit")).save(path)

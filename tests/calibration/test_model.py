@@ -8,16 +8,8 @@ import numpy as np
 import pytest
 
 from calibration.errors import CalibrationFormatError, NotCalibratedError, SerialMismatchError, UnsupportedVersionError
-from calibration.model import (
-    FORMAT_VERSION,
-    GridSpec,
-    SkinCalibration,
-    calibration_path,
-    model_exponents,
-    monomial_exponents,
-    nominal_calibration,
-    polynomial_features,
-)
+from calibration.force_model import model_exponents, monomial_exponents, polynomial_features
+from calibration.model import FORMAT_VERSION, GridSpec, SkinCalibration, calibration_path, nominal_calibration
 from drivers.skin.base import DEFAULT_T_EE_SKIN, ForceCalibration, nominal_module_positions
 
 
@@ -91,7 +83,7 @@ def test_malformed_files_are_typed_errors(tmp_path: Path) -> None:
 
 def test_dead_module_reports_zero_and_is_not_usable(fitted: SkinCalibration) -> None:
     models = list(fitted.force_models or ())
-    from calibration.model import ModuleForceModel
+    from calibration.force_model import ModuleForceModel
 
     models[4] = ModuleForceModel.uncalibrated(dead=True)
     cal = fitted.with_force(models, fitted.tare_counts, fitted.records["force"])  # type: ignore[arg-type]
@@ -146,7 +138,8 @@ def test_malformed_calibration_files_are_format_errors(tmp_path: Path, change, f
 
 
 def test_a_calibration_without_usable_module_is_refused_for_use() -> None:
-    from calibration.model import ModuleForceModel, ProcedureRecord
+    from calibration.force_model import ModuleForceModel
+    from calibration.model import ProcedureRecord
 
     base = nominal_calibration("SK-5C000000")
     base.require_usable_forces()  # no force models: the device's own forces are used
