@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.arm.base import Arm, ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
-from drivers.errors import DeviceError
+from drivers.arm.base import Arm, ArmBase, ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
+from drivers.errors import ArmError, DeviceError
 from exploration.errors import ReplayMismatch
 from exploration.recording import SessionWriter
 
@@ -85,7 +85,7 @@ def limits_from_dict(data: dict[str, Any]) -> SafetyLimits:
     )
 
 
-class RecordingArm:
+class RecordingArm(ArmBase):
     """An arm that records every call made to the arm it wraps (what was asked and what was executed)."""
 
     def __init__(self, arm: Arm, writer: SessionWriter) -> None:
@@ -123,11 +123,6 @@ class RecordingArm:
     def close(self) -> None:
         self._arm.close()
 
-    def __enter__(self) -> RecordingArm:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def state(self) -> ArmState:
         return self._call("state", {}, self._arm.state)  # type: ignore[no-any-return]
@@ -156,7 +151,7 @@ class RecordingArm:
         self._call("recover", {}, self._arm.recover)
 
 
-class ReplayArm:
+class ReplayArm(ArmBase):
     """An :class:`~drivers.arm.base.Arm` that returns a recording's results in order.
 
     Parameters
@@ -203,7 +198,7 @@ class ReplayArm:
         self._position += 1
         if result.get("error"):
             error = result["error"]
-            raise DeviceError(f"recorded {error['type']}: {error['message']}")
+            raise ArmError(f"recorded {error['type']}: {error['message']}")
         return {"command": command, "result": result}
 
     def connect(self) -> None:
@@ -212,12 +207,6 @@ class ReplayArm:
     def close(self) -> None:
         self._connected = False
 
-    def __enter__(self) -> ReplayArm:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def state(self) -> ArmState:
         return state_from_dict(self._next("state")["result"]["state"])

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from drivers.arm.base import Arm, ArmState, ImpedanceParams, PressResult, StopCondition
-from drivers.errors import DeviceError, DeviceTimeout
+from drivers.errors import DeviceError, SkinTimeout
 from drivers.skin.base import Skin, SkinFrame
 from exploration.config import PressConfig
 from exploration.contacts import Contacts, extract_contacts
@@ -175,9 +175,7 @@ class Controller:
         """The press's skin measure: the latest frame's forces, refused once the stream has gone quiet."""
         frame = self.skin.latest()
         if frame is None or time.monotonic_ns() - frame.host_time_ns > self.press_config.frame_timeout * 1e9:
-            error = DeviceTimeout(f"no skin frame for {self.press_config.frame_timeout} s during a press")
-            error._vtac_skin = True  # type: ignore[attr-defined]
-            raise error
+            raise SkinTimeout(f"no skin frame for {self.press_config.frame_timeout} s during a press")
         if frame is not self._measure_frame:
             self._measure_frame = frame
             self._measure_forces = frame_forces([frame], self.calibration)[0]

@@ -19,15 +19,14 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from drivers.arm.base import Arm, SkinMeasure
-from drivers.skin.base import Skin
+from drivers.skin.base import RawListener, Skin
 from exploration.config import SessionConfig
-from exploration.errors import ConfigError, ExplorationError
+from exploration.errors import ConfigError
 
 if TYPE_CHECKING:
     from drivers.arm.config import ArmConfig
     from drivers.skin.config import SkinConfig
 
-RawListener = Callable[[int, Any], None]
 log = logging.getLogger(__name__)
 
 
@@ -110,15 +109,10 @@ class Devices:
 
     def add_raw_listener(self, callback: RawListener) -> None:
         """Receive every raw chunk of the skin's transport (the recording hook)."""
-        add = getattr(self.skin, "add_raw_listener", None)
-        if add is None:
-            raise ExplorationError(f"{type(self.skin).__name__} has no raw-chunk hook: its stream cannot be recorded")
-        add(callback)
+        self.skin.add_raw_listener(callback)
 
     def remove_raw_listener(self, callback: RawListener) -> None:
-        remove = getattr(self.skin, "remove_raw_listener", None)
-        if remove is not None:
-            remove(callback)
+        self.skin.remove_raw_listener(callback)
 
     def close(self) -> None:
         """Close the skin, then the arm, then whatever the devices were built on; idempotent."""

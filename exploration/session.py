@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from drivers.arm.base import TOOL_DOWN
-from drivers.errors import DeviceError, SafetyLimitExceeded
+from drivers.errors import DeviceError, SafetyLimitExceeded, SkinError
 from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
 from exploration.armlog import RecordingArm, ReplayArm, limits_from_dict, limits_to_dict
 from exploration.config import ObjectConfig, SessionConfig, config_from_dict
@@ -46,7 +46,7 @@ from exploration.recording import (
     read_session_file,
     session_segments,
 )
-from exploration.replay import ReplaySkin, decode_recording, encode_raw_chunk
+from exploration.replay import encode_raw_chunk, session_skin
 from exploration.table import TableFit, remove_table
 from outputs import atomic_output, check_output, check_output_dir, same_file
 
@@ -490,29 +490,8 @@ def _abort_reason(exc: BaseException) -> str:
     if isinstance(exc, SafetyLimitExceeded):
         return "force" if "force" in str(exc).lower() else "arm"
     if isinstance(exc, DeviceError):
-        # Skin errors come from wait_frames / the press measure; everything else is the arm's.
-        return "skin" if getattr(exc, "_vtac_skin", False) else "arm"
+        return "skin" if isinstance(exc, SkinError) else "arm"
     return "error"
-
-
-class _SkinErrorTag:
-    """Marks DeviceErrors raised by the skin so the abort message can say which device failed."""
-
-    def __init__(self, skin: Any) -> None:
-        self._skin = skin
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._skin, name)
-
-    def wait_frames(self, n: int, timeout: float) -> list:
-        try:
-            return self._skin.wait_frames(n, timeout)  # type: ignore[no-any-return]
-        except DeviceError as exc:
-            exc._vtac_skin = True  # type: ignore[attr-defined]
-            raise
-
-    def latest(self) -> Any:
-        return self._skin.latest()
 
 
 def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float) -> DeviceClock:
@@ -693,7 +672,7 @@ def run_session(
 
     controller = Controller(
         arm,  # type: ignore[arg-type]
-        _SkinErrorTag(devices.skin),  # type: ignore[arg-type]
+        devices.skin,
         plan,
         config.press,
         positions,
@@ -861,8 +840,8 @@ def replay_session(
         T_ee_skin = np.asarray(getattr(cal, "T_ee_skin", start.get("T_ee_skin", DEFAULT_T_EE_SKIN)), dtype=np.float64)
         positions = module_positions_ee(cal, T_ee_skin)
         arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
-        frames = decode_recording(log.topic("/skin/raw"), skin_record.get("transport", "serial"))
-        skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
+        transport = skin_record.get("transport", "serial")
+        skin = session_skin(log.topic("/skin/raw"), log.topic("/skin/acquisition"), identity, transport)
         recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
         controller = Controller(
             arm,

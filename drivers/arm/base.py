@@ -1,14 +1,17 @@
-"""The arm's device protocol and the types every arm backend shares.
+"""The arm's device protocol, the base class of its backends and the types they share.
 
 The arm carries the skin on its end effector and runs a Cartesian impedance
-controller: compliant along base z for exploration, stiff elsewhere.
+controller: compliant along base z for exploration, stiff elsewhere. Every backend
+(:class:`~drivers.arm.fri.client.FriArm`, the simulated arms, a session's recording and
+replaying arms) derives from :class:`ArmBase`, which holds the lifecycle.
 """
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from typing import Literal, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -119,4 +122,55 @@ class Arm(Protocol):
 
     def stop(self) -> None: ...
 
+    def recover(self) -> None: ...
+
+
+_A = TypeVar("_A", bound="ArmBase")
+
+
+class ArmBase(abc.ABC):
+    """Base of the arm backends: the context manager connects and closes; a backend implements the rest.
+
+    ``connect`` is idempotent (a connected arm stays as it is) and ``close`` too (a closed arm stays closed).
+    """
+
+    limits: SafetyLimits
+
+    def __enter__(self: _A) -> _A:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the link (or start the arm) and make it ready for commands."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Stop commanding and close the link."""
+
+    @abc.abstractmethod
+    def state(self) -> ArmState: ...
+
+    @abc.abstractmethod
+    def set_impedance(self, params: ImpedanceParams) -> None: ...
+
+    @abc.abstractmethod
+    def move_to(self, T_base_ee: np.ndarray, speed: float, timeout: float = 30.0) -> ArmState: ...
+
+    @abc.abstractmethod
+    def press(
+        self,
+        stop: StopCondition,
+        speed: float = 0.01,
+        direction: tuple[float, float, float] = (0.0, 0.0, -1.0),
+        skin: SkinMeasure | None = None,
+    ) -> PressResult: ...
+
+    @abc.abstractmethod
+    def stop(self) -> None: ...
+
+    @abc.abstractmethod
     def recover(self) -> None: ...

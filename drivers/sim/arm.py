@@ -66,7 +66,17 @@ from typing import Any
 
 import numpy as np
 
-from drivers.arm.base import ArmState, ImpedanceParams, PressReason, PressResult, SafetyLimits, SkinMeasure, StopCondition, pose
+from drivers.arm.base import (
+    ArmBase,
+    ArmState,
+    ImpedanceParams,
+    PressReason,
+    PressResult,
+    SafetyLimits,
+    SkinMeasure,
+    StopCondition,
+    pose,
+)
 from drivers.arm.motion import (
     PressMonitor,
     TrapezoidProfile,
@@ -77,7 +87,14 @@ from drivers.arm.motion import (
     rotation_log,
     validate_impedance,
 )
-from drivers.errors import ArmFault, ConfigError, DeviceNotConnected, DeviceTimeout, MotionAborted, SafetyLimitExceeded
+from drivers.errors import (
+    ArmFault,
+    ArmNotConnected,
+    ArmTimeout,
+    ConfigError,
+    MotionAborted,
+    SafetyLimitExceeded,
+)
 from drivers.sim.coasting import accumulate_time, coast, coast_groups
 from drivers.sim.pads import PadArray, PadParams
 from drivers.sim.world import World
@@ -105,7 +122,7 @@ def _flushes_board(method):  # type: ignore[no-untyped-def]
     return wrapper
 
 
-class SimArm:
+class SimArm(ArmBase):
     """A simulated Cartesian-impedance arm with the skin on its flange; implements :class:`~drivers.arm.base.Arm`.
 
     Parameters
@@ -411,7 +428,7 @@ class SimArm:
         if self._stop_event.is_set():
             self._abort("stopped")
         if len(ends) and not settled[run - 1]:
-            raise DeviceTimeout(f"move did not settle within {timeout} s")
+            raise ArmTimeout(f"move did not settle within {timeout} s")
         return run, bool(len(ends))
 
     def _coast_press(
@@ -519,16 +536,10 @@ class SimArm:
     def close(self) -> None:
         self._connected = False
 
-    def __enter__(self) -> SimArm:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _require_ready(self) -> None:
         if not self._connected:
-            raise DeviceNotConnected("simulated arm is not connected")
+            raise ArmNotConnected("simulated arm is not connected")
         if self._fault is not None:
             raise ArmFault(f"arm is faulted ({self._fault}); call recover()")
 
@@ -624,7 +635,7 @@ class SimArm:
                     if (slow and arrived) or elapsed > profile.duration + MAX_SETTLE_TIME:
                         break
                 if elapsed > timeout:
-                    raise DeviceTimeout(f"move did not settle within {timeout} s")
+                    raise ArmTimeout(f"move did not settle within {timeout} s")
                 pacer(self._t - t0)
             return self.state()
 

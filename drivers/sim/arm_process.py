@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.arm.base import ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
-from drivers.errors import DeviceError, DeviceNotConnected
+from drivers.arm.base import ArmBase, ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
+from drivers.errors import ArmError, ArmNotConnected, DeviceError
 from drivers.sim.skin_process import end_with_parent
 
 _CALLS = ("connect", "close", "state", "set_impedance", "move_to", "press", "recover")
@@ -80,7 +80,7 @@ def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: m
             break
         try:
             if call not in _CALLS:
-                raise DeviceError(f"simulated arm process: unknown call {call!r}")
+                raise ArmError(f"simulated arm process: unknown call {call!r}")
             reply: tuple[Any, ...] = (number, "ok", getattr(arm, call)(*args, **kwargs))
         except Exception as exc:  # the caller gets the same exception type as in-process
             reply = (number, "error", exc)
@@ -93,11 +93,11 @@ def _serve(arm: Any, connection: multiprocessing.connection.Connection, stops: m
 
 def _fork_context() -> multiprocessing.context.BaseContext:
     if "fork" not in multiprocessing.get_all_start_methods():
-        raise DeviceError("a simulated arm in its own process needs the fork start method (POSIX)")
+        raise ArmError("a simulated arm in its own process needs the fork start method (POSIX)")
     return multiprocessing.get_context("fork")
 
 
-class SimArmProcess:
+class SimArmProcess(ArmBase):
     """A :class:`~drivers.sim.arm.SimArm` run in a child process (see the module docstring).
 
     Parameters
@@ -110,7 +110,7 @@ class SimArmProcess:
 
     def __init__(self, arm: Any) -> None:
         if getattr(arm, "pacing", False):
-            raise DeviceError("a paced simulated arm runs in the host's process (its skin measure is a callable)")
+            raise ArmError("a paced simulated arm runs in the host's process (its skin measure is a callable)")
         self.limits: SafetyLimits = arm.limits
         context = _fork_context()
         self._connection, child_end = context.Pipe()
@@ -129,18 +129,18 @@ class SimArmProcess:
     def _call(self, call: str, *args: Any, **kwargs: Any) -> Any:
         with self._lock:
             if self._closed:
-                raise DeviceNotConnected("simulated arm process is closed")
+                raise ArmNotConnected("simulated arm process is closed")
             number = next(self._numbers)
             try:
                 self._connection.send((number, call, args, kwargs))
                 while True:
                     if not self._connection.poll(_ANSWER_TIMEOUT_S):
-                        raise DeviceError(f"simulated arm process did not answer {call} within {_ANSWER_TIMEOUT_S:.0f} s")
+                        raise ArmError(f"simulated arm process did not answer {call} within {_ANSWER_TIMEOUT_S:.0f} s")
                     answer, status, result = self._connection.recv()
                     if answer == number:
                         break  # earlier numbers: replies to calls whose callers were interrupted
             except (EOFError, OSError, BrokenPipeError) as exc:
-                raise DeviceError(f"simulated arm process ended: {exc!r}") from exc
+                raise ArmError(f"simulated arm process ended: {exc!r}") from exc
         if status == "error":
             raise result
         return result
@@ -169,12 +169,6 @@ class SimArmProcess:
             self._process.kill()
             self._process.join(timeout=2.0)
 
-    def __enter__(self) -> SimArmProcess:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def state(self) -> ArmState:
         return self._call("state")  # type: ignore[no-any-return]
@@ -205,10 +199,10 @@ class SimArmProcess:
                 # The child's stop listener answers once the arm has stopped: a call sent after this one
                 # cannot overtake the stop (the listener runs beside the thread serving calls).
                 if not self._stops.poll(_ANSWER_TIMEOUT_S):
-                    raise DeviceError(f"simulated arm process did not stop within {_ANSWER_TIMEOUT_S:.0f} s")
+                    raise ArmError(f"simulated arm process did not stop within {_ANSWER_TIMEOUT_S:.0f} s")
                 self._stops.recv()
             except (EOFError, OSError, ValueError) as exc:
-                raise DeviceError(f"simulated arm process ended: {exc!r}") from exc
+                raise ArmError(f"simulated arm process ended: {exc!r}") from exc
 
     def recover(self) -> None:
         self._call("recover")

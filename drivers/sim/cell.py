@@ -34,7 +34,7 @@ from drivers.sim.imperfections import Imperfections
 from drivers.sim.objects import builtin_object, builtin_object_names
 from drivers.sim.pads import PadParams
 from drivers.sim.world import World
-from drivers.skin.config import SkinConfig
+from drivers.skin.config import CanSkinConfig, SerialSkinConfig, SkinConfig
 
 log = logging.getLogger(__name__)
 
@@ -285,7 +285,7 @@ class SimulatedCell:
         if options.skin_transport == "pty":
             if not separate:
                 url = self.skin_device.start_pty()
-            self.skin_config = SkinConfig(type="serial", url=url, **link)
+            self.skin_config: SkinConfig = SerialSkinConfig(url=url, **link)
         else:
             channel = f"vtac-sim-cell-{id(self):x}"
             self.skin_device.start_can(channel, "virtual")
@@ -293,7 +293,7 @@ class SimulatedCell:
             if link["content"] != "counts":
                 self.skin_calibration = self.skin_device.factory_calibration
             link["content"] = "counts"
-            self.skin_config = SkinConfig(type="can", interface="virtual", channel=channel, **link)
+            self.skin_config = CanSkinConfig(interface="virtual", channel=channel, **link)
 
     def _start_krc(self) -> None:
         from drivers.sim.krc import KrcSim

@@ -895,7 +895,7 @@ def open_simulated_skin(
     ``link``: :class:`~drivers.skin.config.SkinConfig` fields for the driver; ``device_options``:
     :class:`SimulatedSkin` arguments. Both are closed on exit, the driver first.
     """
-    from drivers.skin.config import SkinConfig, make_skin
+    from drivers.skin.config import CanSkinConfig, SerialSkinConfig, SkinConfig, make_skin
 
     options = {"timeout": 2.0, **(link or {})}  # generous: the simulation shares a possibly loaded host
     if process:
@@ -909,12 +909,12 @@ def open_simulated_skin(
     with contextlib.ExitStack() as stack:
         stack.callback(device.close)
         if transport == "pty":
-            config = SkinConfig(type="serial", url=device.start_pty(), **options)
+            config: SkinConfig = SerialSkinConfig(url=device.start_pty(), **options)
         elif transport == "can":
             channel = options.pop("channel", None) or f"vtac-sim-skin-{id(device):x}"
             device.start_can(channel, "virtual")
             content = options.pop("content", "counts")
-            config = SkinConfig(type="can", interface="virtual", channel=channel, **options)
+            config = CanSkinConfig(interface="virtual", channel=channel, **options)
         else:
             raise ConfigError(f"unknown simulated skin transport {transport!r} (pty or can)")
         skin = make_skin(config)

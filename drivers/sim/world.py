@@ -330,14 +330,3 @@ def sample_raster(raster: HeightRaster, xy: np.ndarray, outside_height: float) -
     height = np.where(inside, height, outside_height)
     normal[~inside] = (0.0, 0.0, 1.0)
     return height, normal
-
-
-def world_with_object(
-    name: str, position: tuple[float, float] = (0.55, 0.0), yaw: float = 0.0, table_height: float = 0.0
-) -> World:
-    """A table with one built-in object on it."""
-    from drivers.sim.objects import builtin_object
-
-    world = World(table_height=table_height)
-    world.add(builtin_object(name), position, yaw)
-    return world

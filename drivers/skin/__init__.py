@@ -1,7 +1,10 @@
 """The tactile skin: protocol, wire codecs, serial and CAN drivers, recording and replay.
 
-Build one with :func:`make_skin` from a :class:`SkinConfig`; every backend implements
-:class:`~drivers.skin.base.Skin`. The wire protocol is docs/skin-protocol.md.
+Build one with :func:`make_skin` from its backend's configuration (:class:`SerialSkinConfig`,
+:class:`CanSkinConfig`, :class:`ReplaySkinConfig`, or ``SkinConfig(type=...)``, which builds the
+one registered under that type); every backend derives from
+:class:`~drivers.skin.stream.StreamingSkin` and implements :class:`~drivers.skin.base.Skin`.
+The wire protocol is docs/skin-protocol.md.
 """
 
 from drivers.skin.base import (
@@ -14,13 +17,24 @@ from drivers.skin.base import (
     N_ROWS,
     SKIN_SIDE_M,
     ForceCalibration,
+    RawListener,
     Skin,
     SkinCounters,
     SkinFrame,
     SkinIdentity,
     nominal_module_positions,
 )
-from drivers.skin.config import SKIN_REGISTRY, SkinConfig, make_skin
+from drivers.skin.config import (
+    SKIN_CONFIGS,
+    SKIN_REGISTRY,
+    CanSkinConfig,
+    LiveSkinConfig,
+    ReplaySkinConfig,
+    SerialSkinConfig,
+    SkinConfig,
+    make_skin,
+    register_skin_config,
+)
 
 __all__ = [
     "COUNTS_MAX",
@@ -30,9 +44,15 @@ __all__ = [
     "N_COLS",
     "N_MODULES",
     "N_ROWS",
+    "SKIN_CONFIGS",
     "SKIN_REGISTRY",
     "SKIN_SIDE_M",
+    "CanSkinConfig",
     "ForceCalibration",
+    "LiveSkinConfig",
+    "RawListener",
+    "ReplaySkinConfig",
+    "SerialSkinConfig",
     "Skin",
     "SkinConfig",
     "SkinCounters",
@@ -40,4 +60,5 @@ __all__ = [
     "SkinIdentity",
     "make_skin",
     "nominal_module_positions",
+    "register_skin_config",
 ]

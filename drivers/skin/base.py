@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -90,6 +90,7 @@ class SkinCounters:
 
 
 FrameCallback = Callable[[SkinFrame], None]
+RawListener = Callable[[int, Any], None]  # (host_time_ns, bytes for serial | can.Message for CAN)
 
 
 @runtime_checkable
@@ -113,6 +114,14 @@ class Skin(Protocol):
         ...
 
     def add_listener(self, callback: FrameCallback) -> None: ...
+
+    def remove_listener(self, callback: FrameCallback) -> None: ...
+
+    def add_raw_listener(self, callback: RawListener) -> None:
+        """Call ``callback(host_time_ns, chunk)`` for every raw chunk before decoding: the recording hook."""
+        ...
+
+    def remove_raw_listener(self, callback: RawListener) -> None: ...
 
     def latest(self) -> SkinFrame | None: ...
 

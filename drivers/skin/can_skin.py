@@ -32,7 +32,14 @@ from typing import Any
 
 import can
 
-from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
+from drivers.errors import (
+    ConfigError,
+    DeviceError,
+    SkinDisconnected,
+    SkinError,
+    SkinNotConnected,
+    SkinTimeout,
+)
 from drivers.skin.base import SkinIdentity
 from drivers.skin.codec import (
     CAN_COMMAND_ID,
@@ -47,7 +54,7 @@ from drivers.skin.codec import (
     decode_can_response,
     encode_can_command,
 )
-from drivers.skin.config import SkinConfig
+from drivers.skin.config import CanSkinConfig
 from drivers.skin.stream import Backoff, StreamingSkin
 
 log = logging.getLogger(__name__)
@@ -65,7 +72,7 @@ class _SkinListener(can.Listener):
         self._skin._on_bus_error(exc)
 
 
-def _bus_config(config: SkinConfig, interface: str | None, channel: str | None) -> dict[str, Any]:
+def _bus_config(config: CanSkinConfig, interface: str | None, channel: str | None) -> dict[str, Any]:
     """The keyword arguments of ``can.Bus``: what ``config`` gives, completed by python-can's configuration."""
     given: dict[str, Any] = {"interface": interface, "channel": channel, "bitrate": config.bitrate}
     if config.data_bitrate is not None:
@@ -87,7 +94,7 @@ def _bus_config(config: SkinConfig, interface: str | None, channel: str | None) 
 class CanSkin(StreamingSkin):
     """A :class:`~drivers.skin.base.Skin` on a python-can bus (``virtual`` for an in-process one)."""
 
-    def __init__(self, config: SkinConfig) -> None:
+    def __init__(self, config: CanSkinConfig) -> None:
         self.bus_config = _bus_config(config, config.interface, config.channel)
         interface, channel = self.bus_config.get("interface"), self.bus_config.get("channel")
         if not interface or channel is None:
@@ -120,7 +127,7 @@ class CanSkin(StreamingSkin):
         try:
             self._open_bus()
         except (can.CanError, OSError, ValueError) as exc:
-            raise DeviceNotConnected(f"cannot open CAN {self.interface}:{self.channel}: {exc}") from exc
+            raise SkinNotConnected(f"cannot open CAN {self.interface}:{self.channel}: {exc}") from exc
         self._stop.clear()
         self._connected = True
         self._last_frame = time.monotonic()
@@ -169,18 +176,18 @@ class CanSkin(StreamingSkin):
         if not isinstance(exc, (can.CanError, OSError)):
             # Not the bus: our own frame handling failed. Restarting would fail again; report the death.
             log.error("CAN skin frame handling failed", exc_info=exc)
-            self._post_fatal(DeviceError(f"CAN skin frame handling died: {exc!r}"))
+            self._post_fatal(SkinError(f"CAN skin frame handling died: {exc!r}"))
             self._stop.set()
             return
         self._bus_failed.set()
-        self._post_error(DeviceDisconnected(f"CAN {self.interface}:{self.channel} receive failed: {exc}"))
+        self._post_error(SkinDisconnected(f"CAN {self.interface}:{self.channel} receive failed: {exc}"))
 
     def _supervise(self) -> None:
         try:
             self._supervise_loop()
         except Exception as exc:  # report the supervisor's death to the consumers
             log.exception("CAN skin supervisor died")
-            self._post_fatal(DeviceError(f"CAN skin supervisor died: {exc!r}"))
+            self._post_fatal(SkinError(f"CAN skin supervisor died: {exc!r}"))
 
     def _supervise_loop(self) -> None:
         next_restart = 0.0
@@ -209,7 +216,7 @@ class CanSkin(StreamingSkin):
             if now - self._last_frame > self.config.timeout:
                 if not self._silent:
                     self._silent = True
-                    self._post_error(DeviceTimeout(f"skin silent on CAN {self.channel} for {self.config.timeout} s"))
+                    self._post_error(SkinTimeout(f"skin silent on CAN {self.channel} for {self.config.timeout} s"))
                 if now >= next_restart:
                     next_restart = now + self._backoff.next()
                     try:
@@ -258,7 +265,7 @@ class CanSkin(StreamingSkin):
             slot[1].append(value)
             slot[0].set()
         elif isinstance(value, tuple) and value[1] != AckResult.OK:
-            self._post_error(DeviceError(f"skin rejected command 0x{value[0]:02X}"))
+            self._post_error(SkinError(f"skin rejected command 0x{value[0]:02X}"))
 
     # ------------------------------------------------------------------------------ commands
     def _start_streaming(self, wait: bool) -> None:
@@ -275,7 +282,7 @@ class CanSkin(StreamingSkin):
         if value[1] == AckResult.BAD_ARGUMENT:
             raise ConfigError(f"skin rejected {msg_type.name} {payload.hex()} (argument out of range for its bus)")
         if value[1] != AckResult.OK:
-            raise DeviceError(f"skin answered {msg_type.name} with result {value[1]}")
+            raise SkinError(f"skin answered {msg_type.name} with result {value[1]}")
 
     def _request(self, msg_type: MessageType, payload: bytes, answer: int, key: int = 0) -> Any:
         slot_key = answer << 8 | key
@@ -286,7 +293,7 @@ class CanSkin(StreamingSkin):
         try:
             self._send_command(msg_type, payload)
             if not event.wait(self.config.timeout):
-                raise DeviceTimeout(f"skin did not answer {msg_type.name} on CAN within {self.config.timeout} s")
+                raise SkinTimeout(f"skin did not answer {msg_type.name} on CAN within {self.config.timeout} s")
         finally:
             with self._answers_lock:
                 self._answers.pop(slot_key, None)
@@ -295,13 +302,9 @@ class CanSkin(StreamingSkin):
     def _send_command(self, msg_type: MessageType, payload: bytes = b"") -> None:
         bus = self._bus
         if bus is None:
-            raise DeviceDisconnected("CAN bus is down")
+            raise SkinDisconnected("CAN bus is down")
         message = can.Message(arbitration_id=CAN_COMMAND_ID, data=encode_can_command(msg_type, payload), is_extended_id=False)
         try:
             bus.send(message, timeout=self.config.timeout)
         except can.CanError as exc:
-            raise DeviceDisconnected(f"CAN send failed: {exc}") from exc
-
-
-def make_can_skin(config: SkinConfig, **_: Any) -> CanSkin:
-    return CanSkin(config)
+            raise SkinDisconnected(f"CAN send failed: {exc}") from exc

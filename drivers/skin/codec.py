@@ -24,7 +24,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from drivers.errors import FrameError
+from drivers.errors import FrameError, SkinFrameError
 from drivers.skin.base import COUNTS_MAX, N_CHANNELS, N_MODULES
 
 PROTOCOL_VERSION = 1
@@ -127,20 +127,20 @@ def cobs_decode(encoded: bytes | bytearray | memoryview) -> bytearray:
     """Invert :func:`cobs_encode`; raises :class:`FrameError` on a structurally invalid block chain."""
     n = len(encoded)
     if n == 0:
-        raise FrameError("empty COBS block")
+        raise SkinFrameError("empty COBS block")
     codes = []
     position = 0
     has_long_block = False
     while position < n:
         code = encoded[position]
         if code == 0:
-            raise FrameError("zero byte inside a COBS frame")
+            raise SkinFrameError("zero byte inside a COBS frame")
         if code == 0xFF:
             has_long_block = True
         codes.append(position)
         position += code
     if position != n:
-        raise FrameError("COBS block runs past the end of the frame")
+        raise SkinFrameError("COBS block runs past the end of the frame")
     if not has_long_block:
         # Common case: every code byte after the first stands for a zero in the decoded data.
         out = bytearray(encoded)
@@ -278,7 +278,7 @@ def format_serial_number(serial_number: int) -> str:
 
 def parse_identity(payload: bytes) -> IdentityInfo:
     if len(payload) != IDENTITY_PAYLOAD.size:
-        raise FrameError(f"identity payload of {len(payload)} bytes, expected {IDENTITY_PAYLOAD.size}")
+        raise SkinFrameError(f"identity payload of {len(payload)} bytes, expected {IDENTITY_PAYLOAD.size}")
     serial, major, minor, patch, modules, channels, rate, content = IDENTITY_PAYLOAD.unpack(payload)
     return IdentityInfo(serial, (major, minor, patch), modules, channels, rate, content)
 
@@ -286,7 +286,7 @@ def parse_identity(payload: bytes) -> IdentityInfo:
 def parse_ack(payload: bytes) -> tuple[int, int]:
     """``(acknowledged command type, result code)``."""
     if len(payload) != 2:
-        raise FrameError("ack payload must be 2 bytes")
+        raise SkinFrameError("ack payload must be 2 bytes")
     return payload[0], payload[1]
 
 
@@ -298,16 +298,16 @@ def decode_frame(encoded: bytes | bytearray | memoryview) -> Message:
     """
     decoded = cobs_decode(encoded)
     if len(decoded) < HEADER_SIZE + CRC_SIZE:
-        raise FrameError(f"frame of {len(decoded)} bytes is shorter than header and CRC")
+        raise SkinFrameError(f"frame of {len(decoded)} bytes is shorter than header and CRC")
     expected = _DECODED_SIZE.get(decoded[1])
     if expected is None:
-        raise FrameError(f"unknown message type 0x{decoded[1]:02X}")
+        raise SkinFrameError(f"unknown message type 0x{decoded[1]:02X}")
     if len(decoded) != expected:
-        raise FrameError(f"message type 0x{decoded[1]:02X} needs {expected} bytes, got {len(decoded)}")
+        raise SkinFrameError(f"message type 0x{decoded[1]:02X} needs {expected} bytes, got {len(decoded)}")
     if crc16_ccitt(decoded) != 0:
         raise CrcError("CRC mismatch")
     if decoded[0] != PROTOCOL_VERSION:
-        raise FrameError(f"protocol version {decoded[0]}, this decoder speaks {PROTOCOL_VERSION}")
+        raise SkinFrameError(f"protocol version {decoded[0]}, this decoder speaks {PROTOCOL_VERSION}")
     return _interpret(decoded)
 
 
@@ -428,11 +428,6 @@ class SerialStreamDecoder:
         return messages
 
 
-def decode_stream(data: bytes | bytearray, decoder: SerialStreamDecoder | None = None) -> list[Message]:
-    """Decode a whole byte string (convenience around :class:`SerialStreamDecoder`)."""
-    return (decoder or SerialStreamDecoder()).feed(data)
-
-
 # ------------------------------------------------------------------------------------------- CAN
 
 CAN_COMMAND_ID = 0x040  # host -> device: command byte + arguments
@@ -453,12 +448,6 @@ def encode_can_module(counts: np.ndarray | Iterable[int], sequence: int, module_
     c0, c1, c2, c3 = (min(max(int(v), 0), COUNTS_MAX) for v in counts)
     packed = c0 | (c1 << 12) | (c2 << 24) | (c3 << 36) | ((sequence & 0xFF) << 48) | ((module_status & 0xFF) << 56)
     return packed.to_bytes(8, "little")
-
-
-def decode_can_module(data: bytes | bytearray) -> tuple[tuple[int, int, int, int], int, int]:
-    """``((c0, c1, c2, c3), sequence low byte, module status)`` of a module frame's data."""
-    v = int.from_bytes(data, "little")
-    return (v & 0xFFF, (v >> 12) & 0xFFF, (v >> 24) & 0xFFF, (v >> 36) & 0xFFF), (v >> 48) & 0xFF, v >> 56
 
 
 def module_status_of(counts: np.ndarray, faulty: bool = False) -> int:
@@ -485,7 +474,7 @@ def encode_can_command(msg_type: MessageType, payload: bytes = b"") -> bytes:
 
 def decode_can_command(data: bytes | bytearray) -> tuple[int, bytes]:
     if not data:
-        raise FrameError("empty CAN command frame")
+        raise SkinFrameError("empty CAN command frame")
     return data[0], bytes(data[1:])
 
 
@@ -509,7 +498,7 @@ def decode_can_response(data: bytes | bytearray) -> tuple[int, IdentityInfo | tu
         return int(MessageType.IDENTITY), IdentityInfo(serial, (major, minor, patch), N_MODULES)
     if len(data) == CAN_DLC and data[0] == MessageType.ACK:
         return int(MessageType.ACK), (data[1], data[2])
-    raise FrameError("malformed CAN response frame")
+    raise SkinFrameError("malformed CAN response frame")
 
 
 @dataclass

@@ -1,106 +1,187 @@
-"""Skin configuration and the ``make_skin`` factory (a dict registry with lazy imports)."""
+"""Skin configurations, one registered subclass per backend, and the ``make_skin`` factory.
+
+Each backend has its configuration class, registered under its type name
+(:func:`register_skin_config`): :class:`SerialSkinConfig` (``"serial"``), :class:`CanSkinConfig`
+(``"can"``) and :class:`ReplaySkinConfig` (``"replay"``). ``SkinConfig(type=NAME, **fields)``
+builds the one registered under ``NAME`` (``"serial"`` when not given), so a configuration read from
+a file or a command line stays one call; a field the backend does not have is a
+:class:`~drivers.errors.ConfigError`. Configurations are plain data: what a backend needs beside
+them (a replay's source of chunks, its clock) are typed arguments of :func:`make_skin` and of the
+backend's constructor. Backends are imported on first use (``SKIN_REGISTRY``), so that e.g.
+python-can loads only for CAN skins.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, TypeVar
 
 from drivers.errors import ConfigError
 from drivers.skin.codec import DEFAULT_BAUDRATE, DEFAULT_CAN_BITRATE
 
 if TYPE_CHECKING:
+    from drivers.skin.replay import Clock
     from drivers.skin.stream import StreamingSkin
 
-SkinType = Literal["serial", "can", "replay"]
 StreamContentName = Literal["counts", "forces", "counts+forces"]
+
+#: type name -> configuration class (filled by :func:`register_skin_config`)
+SKIN_CONFIGS: dict[str, type[SkinConfig]] = {}
+#: type name -> ``"module:Class"`` of the backend, imported on first use
+SKIN_REGISTRY: dict[str, str] = {}
+
+_C = TypeVar("_C", bound="type[SkinConfig]")
+
+
+def register_skin_config(name: str, backend: str) -> Callable[[_C], _C]:
+    """Register a configuration class under the type ``name``; ``backend`` is the ``"module:Class"`` it builds."""
+
+    def register(cls: _C) -> _C:
+        if name in SKIN_CONFIGS:
+            raise ConfigError(f"skin type {name!r} is registered twice")
+        cls.type = name
+        SKIN_CONFIGS[name] = cls
+        SKIN_REGISTRY[name] = backend
+        return cls
+
+    return register
+
+
+class _Dispatch(type):
+    """``SkinConfig(type=NAME, **fields)`` builds the configuration class registered under ``NAME``."""
+
+    def __call__(cls, *args: Any, **fields: Any) -> Any:
+        if cls is not SkinConfig:
+            own = getattr(cls, "type", "")
+            if fields.get("type", own) != own:
+                raise ConfigError(f"{cls.__name__} is the configuration of {own!r} skins, not {fields['type']!r}")
+            fields.pop("type", None)
+            return super().__call__(*args, **fields)
+        name = fields.pop("type", "serial")
+        subclass = SKIN_CONFIGS.get(name)
+        if subclass is None:
+            raise ConfigError(f"unknown skin type {name!r}; known: {', '.join(sorted(SKIN_CONFIGS))}")
+        known = {f.name for f in dataclasses.fields(subclass)}
+        wrong = sorted(set(fields) - known)
+        if wrong:
+            raise ConfigError(f"{name} skins have no {', '.join(wrong)} (fields: {', '.join(sorted(known))})")
+        return subclass(*args, **fields)
 
 
 @dataclass(frozen=True)
-class SkinConfig:
-    """How to reach a skin. Times in seconds, rates in hertz.
+class SkinConfig(metaclass=_Dispatch):
+    """What every skin backend is configured with. Times in seconds.
 
-    ``type``: ``"serial"`` (``url``: a tty path, ``socket://host:port``, ``loop://``,
-    ``hwgrep://VID:PID``, ``rfc2217://host:port``, ``spy://PORT?file=trace.txt``; ``baudrate`` in
-    baud), ``"can"`` (python-can ``interface``/``channel``/``bitrate`` in bit/s; ``data_bitrate``
-    opens the bus as CAN FD with that data-phase rate; ``can_context`` names a section of
-    python-can's configuration files and ``CAN_*_<CONTEXT>`` variables that fills in what is not
-    given here, see :mod:`drivers.skin.can_skin`),
-    or ``"replay"`` (a recording at ``path``: ``.vtskin`` raw serial, or a python-can log
-    such as ``.log``/``.blf``/``.asc``).
+    ``timeout``: link supervision (silence before an error, command answers) for a live skin.
     """
 
-    type: SkinType = "serial"
-    # serial
+    type: ClassVar[str] = ""
+    timeout: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in _POSITIVE:
+            if hasattr(self, name) and not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+_POSITIVE = ("timeout", "backoff_initial", "backoff_max", "speed")
+
+
+@dataclass(frozen=True)
+class LiveSkinConfig(SkinConfig):
+    """What a skin on a live link (serial or CAN) is configured with besides its link. Rates in hertz."""
+
+    rate_hz: int | None = None  # None: the device's default (200 Hz serial, 100 Hz CAN)
+    content: StreamContentName = "counts"
+    handshake: bool = True  # connect() waits for the device to acknowledge start/rate commands
+    backoff_initial: float = 0.05
+    backoff_max: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.rate_hz is not None and not 1 <= self.rate_hz <= 2000:
+            raise ConfigError(f"rate_hz must be in 1..2000 Hz, got {self.rate_hz}")
+        if self.content not in ("counts", "forces", "counts+forces"):
+            raise ConfigError(f"content must be counts, forces or counts+forces, got {self.content!r}")
+
+
+@register_skin_config("serial", "drivers.skin.serial_skin:SerialSkin")
+@dataclass(frozen=True)
+class SerialSkinConfig(LiveSkinConfig):
+    """A skin on a serial link: ``url`` a tty path, ``socket://host:port``, ``loop://``,
+    ``hwgrep://VID:PID``, ``rfc2217://host:port``, ``spy://PORT?file=trace.txt``; ``baudrate`` in baud."""
+
     url: str | None = None
     baudrate: int = DEFAULT_BAUDRATE
-    # CAN
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not (isinstance(self.baudrate, int) and self.baudrate > 0):
+            raise ConfigError(f"baudrate must be a positive integer (baud), got {self.baudrate!r}")
+
+
+@register_skin_config("can", "drivers.skin.can_skin:CanSkin")
+@dataclass(frozen=True)
+class CanSkinConfig(LiveSkinConfig):
+    """A skin on a CAN bus: python-can ``interface``/``channel``/``bitrate`` in bit/s; ``data_bitrate``
+    opens the bus as CAN FD with that data-phase rate; ``can_context`` names a section of python-can's
+    configuration files and ``CAN_*_<CONTEXT>`` variables that fills in what is not given here (see
+    :mod:`drivers.skin.can_skin`)."""
+
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = DEFAULT_CAN_BITRATE  # None: python-can's configuration (the context's), else the interface's
     data_bitrate: int | None = None  # CAN FD data phase, bit/s; None: classic CAN
     can_context: str | None = None  # python-can configuration context (can.Bus(context=...))
-    # streaming
-    rate_hz: int | None = None  # None: the device's default (200 Hz serial, 100 Hz CAN)
-    content: StreamContentName = "counts"
-    timeout: float = 0.5  # link supervision: silence before an error, command answers
-    handshake: bool = True  # connect() waits for the device to acknowledge start/rate commands
-    backoff_initial: float = 0.05
-    backoff_max: float = 1.0
-    # replay
-    path: str | None = None
-    pace: bool = False  # replay at the recorded pace instead of as fast as possible
-    speed: float = 1.0  # pace multiplier
-    replay_transport: Literal["serial", "can"] | None = None  # for a source of chunks; a path's suffix decides otherwise
 
     def __post_init__(self) -> None:
-        if self.rate_hz is not None and not 1 <= self.rate_hz <= 2000:
-            raise ConfigError(f"rate_hz must be in 1..2000 Hz, got {self.rate_hz}")
-        for name in ("timeout", "backoff_initial", "backoff_max", "speed"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
-        if not (isinstance(self.baudrate, int) and self.baudrate > 0):
-            raise ConfigError(f"baudrate must be a positive integer (baud), got {self.baudrate!r}")
+        super().__post_init__()
         for name in ("bitrate", "data_bitrate"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, int) and value > 0):
                 raise ConfigError(f"{name} must be a positive integer (bit/s), got {value!r}")
         if self.data_bitrate is not None and self.bitrate is not None and self.data_bitrate < self.bitrate:
             raise ConfigError(f"data_bitrate {self.data_bitrate} bit/s is below the arbitration bitrate {self.bitrate} bit/s")
-        if self.content not in ("counts", "forces", "counts+forces"):
-            raise ConfigError(f"content must be counts, forces or counts+forces, got {self.content!r}")
 
 
-SkinFactory = Callable[..., "StreamingSkin"]
+@register_skin_config("replay", "drivers.skin.replay:make_replay_skin")
+@dataclass(frozen=True)
+class ReplaySkinConfig(SkinConfig):
+    """A recorded raw stream played back: a recording at ``path`` (``.vtskin`` raw serial, or a python-can
+    log such as ``.log``/``.blf``/``.asc``), or the source of chunks given to :func:`make_skin`, whose
+    ``transport`` (``"serial"`` or ``"can"``) is given here (``None``: the path's suffix decides)."""
 
-# type -> "module:function"; modules are imported on first use so that e.g. python-can loads only for CAN skins.
-SKIN_REGISTRY: dict[str, str] = {
-    "serial": "drivers.skin.serial_skin:make_serial_skin",
-    "can": "drivers.skin.can_skin:make_can_skin",
-    "replay": "drivers.skin.replay:make_replay_skin",
-}
+    path: str | None = None
+    pace: bool = False  # replay at the recorded pace instead of as fast as possible
+    speed: float = 1.0  # pace multiplier
+    transport: Literal["serial", "can"] | None = None
 
 
 def make_skin(
     config: SkinConfig,
     *,
     source: Iterable[tuple[int, Any]] | None = None,
-    clock: Any = None,
+    clock: Clock | None = None,
 ) -> StreamingSkin:
     """Build (not connect) the skin ``config`` describes.
 
     Parameters
     ----------
     source
-        ``type="replay"`` only: ``(host_time_ns, raw chunk)`` pairs instead of ``path``
+        Replay only: ``(host_time_ns, raw chunk)`` pairs instead of ``config.path``
         (e.g. read back from a session file).
     clock
-        ``type="replay"`` only: the clock pacing uses (``monotonic_ns()``, ``sleep(s)``).
+        Replay only: the clock pacing uses (``monotonic_ns()``, ``sleep(s)``).
     """
     entry = SKIN_REGISTRY.get(config.type)
     if entry is None:
         raise ConfigError(f"unknown skin type {config.type!r}; known: {', '.join(sorted(SKIN_REGISTRY))}")
-    module_name, function_name = entry.split(":")
-    factory: SkinFactory = getattr(importlib.import_module(module_name), function_name)
-    return factory(config, source=source, clock=clock)
+    resources = {k: v for k, v in (("source", source), ("clock", clock)) if v is not None}
+    if resources and not isinstance(config, ReplaySkinConfig):
+        raise ConfigError(f"{', '.join(resources)}: for replay skins; this one is {config.type}")
+    module_name, name = entry.split(":")
+    factory: Callable[..., StreamingSkin] = getattr(importlib.import_module(module_name), name)
+    return factory(config, **resources)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.errors import DeviceError, DeviceTimeout, FrameError
+from drivers.errors import DeviceError, DeviceTimeout, SkinFrameError, SkinTimeout
 from drivers.skin.base import N_COLS, N_ROWS, SkinFrame
 from drivers.skin.stream import StreamingSkin
 
@@ -42,11 +42,11 @@ class MonitorSummary:
         if self.frames:
             return
         if self.crc_errors or self.resyncs or self.link_errors:
-            raise FrameError(
+            raise SkinFrameError(
                 f"{source}: no valid frame in {self.seconds:g} s ({self.crc_errors} CRC errors, {self.resyncs} resyncs, "
                 f"{self.link_errors} link errors): the stream is corrupted (baud rate, protocol or cable?)"
             )
-        raise DeviceTimeout(f"{source}: no frame in {self.seconds:g} s; is the skin powered and streaming?")
+        raise SkinTimeout(f"{source}: no frame in {self.seconds:g} s; is the skin powered and streaming?")
 
 
 def module_activity(frame: SkinFrame, rest_counts: np.ndarray | None) -> tuple[np.ndarray, str]:

@@ -10,9 +10,9 @@ format (docs/skin-protocol.md, "Raw serial recordings")::
 CAN recordings use python-can's log writers, chosen by suffix (``.log`` candump,
 ``.blf``, ``.asc``, ...) with the host's monotonic time (seconds) as message timestamp.
 
-A recorder is a raw listener: ``skin.add_raw_listener(recorder)``; exploration can
-instead store the chunks itself (e.g. in its MCAP session file, with
-:func:`can_message_to_bytes` for CAN) and replay them through
+A recorder is a raw listener: ``skin.add_raw_listener(recorder)``; exploration instead
+stores the chunks in its MCAP session file (bytes, or :func:`can_message_to_bytes` for CAN,
+the one byte form of a CAN message) and replays them through
 :class:`~drivers.skin.replay.ReplaySkin`.
 """
 
@@ -25,7 +25,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
-from drivers.errors import ConfigError, FrameError
+from drivers.errors import ConfigError, SkinFrameError
 from outputs import PendingOutput
 
 RAW_MAGIC = b"VTSKINRAW 1\n"
@@ -33,8 +33,8 @@ RAW_SUFFIX = ".vtskin"
 #: python-can log formats it both writes and reads back (a replay must be able to open the recording)
 CAN_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
 _RECORD = struct.Struct("<qI")
-_CAN_RECORD = struct.Struct("<IBB")  # arbitration id, flags, dlc; then dlc bytes
-_FLAG_EXTENDED, _FLAG_REMOTE, _FLAG_ERROR = 0x01, 0x02, 0x04
+_CAN_RECORD = struct.Struct("<IB")  # arbitration id, flags; then the data bytes (can_message_to_bytes)
+_FLAG_EXTENDED, _FLAG_ERROR, _FLAG_REMOTE = 0x01, 0x02, 0x04
 
 
 class RawRecorder(Protocol):
@@ -195,24 +195,32 @@ def read_recording(path: str | Path) -> Iterator[tuple[int, Any]]:
 
 
 def can_message_to_bytes(message: Any) -> bytes:
-    """A compact, lossless byte form of a ``can.Message`` (id u32, flags u8, dlc u8, data) for session files."""
+    """The byte form of a ``can.Message`` in session files (``/skin/raw``) and in a replay's source of chunks.
+
+    ``id`` u32 little-endian, ``flags`` u8 (1: extended identifier, 2: error frame, 4: remote frame),
+    then the data bytes (their number is the record's length less 5). Lossless for every frame the
+    skin's CAN protocol uses (a remote frame's data length code is not kept: the skin sends none).
+    """
     flags = (
         (_FLAG_EXTENDED if message.is_extended_id else 0)
-        | (_FLAG_REMOTE if message.is_remote_frame else 0)
         | (_FLAG_ERROR if message.is_error_frame else 0)
+        | (_FLAG_REMOTE if message.is_remote_frame else 0)
     )
-    data = bytes(message.data)
-    return _CAN_RECORD.pack(message.arbitration_id, flags, len(data)) + data
+    return _CAN_RECORD.pack(int(message.arbitration_id), flags) + bytes(message.data)
 
 
-def can_message_from_bytes(data: bytes) -> Any:
+def can_message_from_bytes(data: bytes, host_time_ns: int | None = None) -> Any:
+    """Inverse of :func:`can_message_to_bytes`: a ``can.Message`` (timestamp: ``host_time_ns`` in seconds, if given)."""
     import can
 
     if len(data) < _CAN_RECORD.size:
-        raise FrameError("CAN record too short")
-    arbitration_id, flags, dlc = _CAN_RECORD.unpack_from(data)
-    payload = data[_CAN_RECORD.size : _CAN_RECORD.size + dlc]
+        raise SkinFrameError(f"CAN record of {len(data)} bytes, shorter than its {_CAN_RECORD.size}-byte header")
+    arbitration_id, flags = _CAN_RECORD.unpack_from(data)
     return can.Message(
-        arbitration_id=arbitration_id, is_extended_id=bool(flags & _FLAG_EXTENDED), is_remote_frame=bool(flags & _FLAG_REMOTE),
-        is_error_frame=bool(flags & _FLAG_ERROR), data=payload, dlc=dlc,
+        timestamp=0.0 if host_time_ns is None else host_time_ns / 1e9,
+        arbitration_id=arbitration_id,
+        is_extended_id=bool(flags & _FLAG_EXTENDED),
+        is_error_frame=bool(flags & _FLAG_ERROR),
+        is_remote_frame=bool(flags & _FLAG_REMOTE),
+        data=data[_CAN_RECORD.size :],
     )

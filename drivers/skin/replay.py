@@ -6,17 +6,23 @@ pace (``pace=True``, ``speed`` times faster), sleeping on an injectable clock so
 never sleep. :meth:`ReplaySkin.play` pushes a whole recording to the listeners instead.
 Every frame gets the host time recorded with the chunk that completed it, so a
 replay of a recording yields frames identical to the ones the live driver produced.
+
+Given the recorded *acquisitions* (the ``(sequence, device_time_us)`` keys of the frames each
+``wait_frames`` call of a live session returned), the replay serves a replayed session instead:
+the k-th ``wait_frames`` call returns the frames of the k-th acquisition, found by their keys in
+the decoded recording, whatever the clock says (:class:`~drivers.errors.SkinReplayMismatch` when
+the recording does not hold them).
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from drivers.errors import ConfigError, DeviceError, EndOfStream
+from drivers.errors import ConfigError, SkinEndOfStream, SkinError, SkinReplayMismatch
 from drivers.skin.base import SkinFrame, SkinIdentity
 from drivers.skin.codec import (
     CanCycleDecoder,
@@ -27,7 +33,7 @@ from drivers.skin.codec import (
     decode_can_response,
     parse_identity,
 )
-from drivers.skin.config import SkinConfig
+from drivers.skin.config import ReplaySkinConfig
 from drivers.skin.record import can_message_from_bytes, read_raw_metadata, read_recording, transport_of
 from drivers.skin.stream import StreamingSkin
 
@@ -51,7 +57,8 @@ class ReplaySkin(StreamingSkin):
 
     ``chunk`` is ``bytes`` for ``transport="serial"``, a ``can.Message`` (or its
     :func:`~drivers.skin.record.can_message_to_bytes` form) for ``transport="can"``.
-    The source is read once; one consumer pulls it.
+    The source is read once; one consumer pulls it. ``acquisitions``: the frame keys each
+    ``wait_frames`` call returns, in order (a recorded session's, see the module's text).
     """
 
     def __init__(
@@ -64,6 +71,7 @@ class ReplaySkin(StreamingSkin):
         clock: Clock | None = None,
         identity: SkinIdentity | None = None,
         timeout: float = 0.5,
+        acquisitions: Sequence[Sequence[tuple[int, int]]] | None = None,
     ) -> None:
         if transport not in ("serial", "can"):
             raise ConfigError(f"unknown replay transport {transport!r}")
@@ -84,6 +92,10 @@ class ReplaySkin(StreamingSkin):
         self._start_clock_ns = 0
         self._exhausted = False
         self._carry: list[SkinFrame] = []
+        self._acquisitions = None if acquisitions is None else [list(a) for a in acquisitions]
+        self._served = 0  # acquisitions served
+        self._recorded: list[SkinFrame] | None = None  # the decoded recording, when serving acquisitions
+        self._index: dict[tuple[int, int], int] = {}
 
     def connect(self) -> None:
         if self._connected:
@@ -101,18 +113,25 @@ class ReplaySkin(StreamingSkin):
     def identify(self) -> SkinIdentity:
         """The identity stored with the recording, or answered by the device while it was recorded."""
         if self._identity is None:
-            raise DeviceError("this recording carries no skin identity")
+            raise SkinError("this recording carries no skin identity")
         return self._identity
 
     @property
     def exhausted(self) -> bool:
         return self._exhausted
 
+    @property
+    def remaining(self) -> int:
+        """Recorded acquisitions not served yet (0 without acquisitions)."""
+        return 0 if self._acquisitions is None else len(self._acquisitions) - self._served
+
     # --------------------------------------------------------------------------------- pulling
     def frames(self, timeout: float | None = None) -> Iterator[SkinFrame]:
         """The recording's frames from where it stands; ends with the recording (``timeout`` is not needed: a
         recording never waits for a device, only, when paced, for its own clock)."""
         self._require_connected()
+        if self._acquisitions is not None:
+            return iter(self._decoded())
         return self._pull_frames()
 
     def _pull_frames(self) -> Iterator[SkinFrame]:
@@ -124,11 +143,13 @@ class ReplaySkin(StreamingSkin):
 
     def wait_frames(self, n: int, timeout: float) -> list[SkinFrame]:
         self._require_connected()
+        if self._acquisitions is not None:
+            return self._serve_acquisition(n)
         out: list[SkinFrame] = []
         while len(out) < n:
             batch = self._pull()
             if batch is None:
-                raise EndOfStream(f"recording ended after {len(out)} of {n} frames")
+                raise SkinEndOfStream(f"recording ended after {len(out)} of {n} frames")
             out.extend(batch)
         extra = out[n:]
         if extra:
@@ -165,6 +186,38 @@ class ReplaySkin(StreamingSkin):
                 frames = [self._publish_frame(sample, host_time_ns) for sample in self._decode(chunk)]
                 if frames:
                     return frames
+
+    def _decoded(self) -> list[SkinFrame]:
+        """Every frame of the recording, decoded once (not delivered: serving an acquisition delivers its frames)."""
+        if self._recorded is None:
+            assert self._chunks is not None
+            frames = [self._to_frame(sample, t) for t, chunk in self._chunks for sample in self._decode(chunk)]
+            self._recorded = frames
+            self._index = {(f.sequence, f.device_time_us): i for i, f in enumerate(frames)}
+            self._exhausted = True
+        return self._recorded
+
+    def _serve_acquisition(self, n: int) -> list[SkinFrame]:
+        assert self._acquisitions is not None
+        position = self._served
+        if position >= len(self._acquisitions):
+            raise SkinReplayMismatch("replay asked for skin frames after the last recorded acquisition")
+        keys = self._acquisitions[position]
+        if len(keys) != n:
+            raise SkinReplayMismatch(
+                f"replay asked for {n} frames where the recording averaged {len(keys)} (acquisition {position})"
+            )
+        frames = self._decoded()
+        out = []
+        for sequence, device_time_us in keys:
+            index = self._index.get((int(sequence), int(device_time_us)))
+            if index is None:
+                raise SkinReplayMismatch(f"frame {sequence} of acquisition {position} is not in the recorded raw stream")
+            out.append(frames[index])
+        self._served += 1
+        for frame in out:
+            self._deliver(frame)
+        return out
 
     def _publish_frame(self, sample: SkinSample, host_time_ns: int) -> SkinFrame:
         self._publish(sample, host_time_ns)
@@ -217,8 +270,9 @@ class ReplaySkin(StreamingSkin):
 
 
 def make_replay_skin(
-    config: SkinConfig, *, source: Iterable[tuple[int, Any]] | None = None, clock: Clock | None = None, **_: Any
+    config: ReplaySkinConfig, *, source: Iterable[tuple[int, Any]] | None = None, clock: Clock | None = None
 ) -> ReplaySkin:
+    """The replay skin of ``config``: its ``path``'s recording, or ``source`` (``(host_time_ns, chunk)`` pairs)."""
     identity = None
     if source is None:
         if not config.path:
@@ -231,7 +285,7 @@ def make_replay_skin(
             if meta:
                 identity = SkinIdentity(meta["serial_number"], meta["firmware_version"], int(meta["n_modules"]))
     else:
-        transport = config.replay_transport or _transport_named_by(config.path)
+        transport = config.transport or _transport_named_by(config.path)
     return ReplaySkin(source, transport,  # type: ignore[arg-type]
                       pace=config.pace, speed=config.speed, clock=clock, identity=identity, timeout=config.timeout)
 

@@ -20,7 +20,14 @@ from typing import Any
 
 import serial
 
-from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
+from drivers.errors import (
+    ConfigError,
+    DeviceError,
+    SkinDisconnected,
+    SkinError,
+    SkinNotConnected,
+    SkinTimeout,
+)
 from drivers.skin.base import SkinIdentity
 from drivers.skin.codec import (
     AckResult,
@@ -33,7 +40,7 @@ from drivers.skin.codec import (
     parse_ack,
     parse_identity,
 )
-from drivers.skin.config import SkinConfig
+from drivers.skin.config import SerialSkinConfig
 from drivers.skin.stream import Backoff, StreamingSkin
 
 log = logging.getLogger(__name__)
@@ -82,7 +89,7 @@ def _read_available(port: Any) -> bytes:
 class SerialSkin(StreamingSkin):
     """A :class:`~drivers.skin.base.Skin` on ``serial.serial_for_url(config.url)``."""
 
-    def __init__(self, config: SkinConfig) -> None:
+    def __init__(self, config: SerialSkinConfig) -> None:
         if config.content not in CONTENT_BY_NAME:
             raise ConfigError(f"unknown stream content {config.content!r}")
         if not config.url:
@@ -112,7 +119,7 @@ class SerialSkin(StreamingSkin):
         try:
             self._port = self._open_port()
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceNotConnected(f"cannot open skin port {self._url}: {exc}") from exc
+            raise SkinNotConnected(f"cannot open skin port {self._url}: {exc}") from exc
         self._stop.clear()
         self._connected = True
         self._thread = threading.Thread(target=self._supervise, name=f"skin-serial {self._url}", daemon=True)
@@ -154,7 +161,7 @@ class SerialSkin(StreamingSkin):
         if result == AckResult.BAD_ARGUMENT:
             raise ConfigError(f"skin rejected {msg_type.name} {payload.hex()} (argument out of range for its link)")
         if result != AckResult.OK:
-            raise DeviceError(f"skin answered {msg_type.name} with result {result}")
+            raise SkinError(f"skin answered {msg_type.name} with result {result}")
 
     def _request(self, msg_type: MessageType, payload: bytes, answer: MessageType, key: int | None = None) -> Packet:
         slot_key = int(answer) << 8 | (key if key is not None else 0)
@@ -164,7 +171,7 @@ class SerialSkin(StreamingSkin):
         try:
             self._send(msg_type, payload)
             if not pending.event.wait(self.config.timeout):
-                raise DeviceTimeout(f"skin did not answer {msg_type.name} within {self.config.timeout} s")
+                raise SkinTimeout(f"skin did not answer {msg_type.name} within {self.config.timeout} s")
         finally:
             with self._pending_lock:
                 self._pending.pop(slot_key, None)
@@ -175,13 +182,13 @@ class SerialSkin(StreamingSkin):
         with self._write_lock:
             port = self._port
             if port is None:
-                raise DeviceDisconnected("skin link is down")
+                raise SkinDisconnected("skin link is down")
             self._host_sequence = (self._host_sequence + 1) & 0xFFFF
             frame = encode_frame(int(msg_type), self._host_sequence, 0, payload)
             try:
                 port.write(frame)
             except (serial.SerialException, OSError) as exc:
-                raise DeviceDisconnected(f"skin write failed: {exc}") from exc
+                raise SkinDisconnected(f"skin write failed: {exc}") from exc
 
     def _answer(self, packet: Packet) -> None:
         if packet.msg_type == MessageType.ACK:
@@ -194,7 +201,7 @@ class SerialSkin(StreamingSkin):
             pending.packet = packet
             pending.event.set()
         elif packet.msg_type == MessageType.ACK and parse_ack(packet.payload)[1] != AckResult.OK:
-            self._post_error(DeviceError(f"skin rejected command 0x{packet.payload[0]:02X}"))
+            self._post_error(SkinError(f"skin rejected command 0x{packet.payload[0]:02X}"))
 
     # ---------------------------------------------------------------------------- reader thread
     def _open_port(self) -> Any:
@@ -217,7 +224,7 @@ class SerialSkin(StreamingSkin):
             self._read_loop()
         except Exception as exc:  # a bug in decoding: report the reader's death instead of dying silently
             log.exception("skin reader thread died")
-            self._post_fatal(DeviceError(f"skin reader thread died: {exc!r}"))
+            self._post_fatal(SkinError(f"skin reader thread died: {exc!r}"))
 
     def _read_loop(self) -> None:
         last_frame = time.monotonic()
@@ -252,7 +259,7 @@ class SerialSkin(StreamingSkin):
             if now - last_frame > self.config.timeout:
                 if not silent:
                     silent = True
-                    self._post_error(DeviceTimeout(f"skin silent for {self.config.timeout} s on {self._url}"))
+                    self._post_error(SkinTimeout(f"skin silent for {self.config.timeout} s on {self._url}"))
                 if now >= next_restart:
                     # A device that rebooted behind a USB-serial adapter does not stream until told to.
                     next_restart = now + self._backoff.next()
@@ -288,7 +295,7 @@ class SerialSkin(StreamingSkin):
     def _link_lost(self, reason: str) -> None:
         self._close_port()
         self._decoder.reset()
-        self._post_error(DeviceDisconnected(reason))
+        self._post_error(SkinDisconnected(reason))
 
     def _reopen(self) -> bool:
         if self._stop.wait(self._backoff.next()):
@@ -306,8 +313,3 @@ class SerialSkin(StreamingSkin):
         except DeviceError:
             return False
         return True
-
-
-def make_serial_skin(config: SkinConfig, **_: Any) -> SerialSkin:
-    return SerialSkin(config)
-

@@ -9,6 +9,7 @@ every consumer in the place where it happened.
 
 from __future__ import annotations
 
+import abc
 import logging
 import threading
 import time
@@ -18,13 +19,26 @@ from typing import Any
 
 import numpy as np
 
-from drivers.errors import DeviceError, DeviceNotConnected, DeviceTimeout, EndOfStream
-from drivers.skin.base import N_CHANNELS, N_MODULES, ForceCalibration, FrameCallback, SkinCounters, SkinFrame, SkinIdentity
+from drivers.errors import (
+    DeviceError,
+    SkinEndOfStream,
+    SkinNotConnected,
+    SkinTimeout,
+)
+from drivers.skin.base import (
+    N_CHANNELS,
+    N_MODULES,
+    ForceCalibration,
+    FrameCallback,
+    RawListener,
+    SkinCounters,
+    SkinFrame,
+    SkinIdentity,
+)
 from drivers.skin.codec import FORCE_LSB_N, SkinSample
 
 log = logging.getLogger(__name__)
 
-RawListener = Callable[[int, Any], None]  # (host_time_ns, bytes for serial | can.Message for CAN)
 
 STATUS_NO_COUNTS = 0x8000  # host-side flag: the device streamed forces only, ``counts`` is zeros
 
@@ -60,10 +74,10 @@ class _FrameHub:
         with self._cond:
             while self._next <= cursor:
                 if closed():
-                    raise DeviceNotConnected("skin closed")
+                    raise SkinNotConnected("skin closed")
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0:
-                    raise DeviceTimeout("no skin frame within the timeout")
+                    raise SkinTimeout("no skin frame within the timeout")
                 self._cond.wait(remaining if remaining is None else min(remaining, 0.5))
             first = self._next - len(self._items)
             if cursor < first:
@@ -76,8 +90,16 @@ class _FrameHub:
             self._cond.notify_all()
 
 
-class StreamingSkin:
-    """Base of the serial, CAN and replay skins (implements the consumer half of :class:`~drivers.skin.base.Skin`)."""
+class StreamingSkin(abc.ABC):
+    """Base of the serial, CAN and replay skins: everything of :class:`~drivers.skin.base.Skin` but the link.
+
+    It holds the lifecycle (the context manager connects and closes), the consumers' half (frames,
+    listeners, the raw-chunk hook, counters, calibration) and the steps a backend's threads call:
+    :meth:`_emit_raw` for every raw chunk, :meth:`_publish` for every decoded sample,
+    :meth:`_post_error` / :meth:`_post_fatal` / :meth:`_post_end` for what interrupts the stream,
+    :meth:`_shut_down_link` to close. A backend implements :meth:`connect`, :meth:`close` and
+    :meth:`identify`.
+    """
 
     def __init__(self, timeout: float) -> None:
         self._timeout = timeout
@@ -99,14 +121,17 @@ class StreamingSkin:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def connect(self) -> None:  # pragma: no cover - every backend overrides
-        raise NotImplementedError
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the link and start the stream; a connected skin is left as it is."""
 
-    def close(self) -> None:  # pragma: no cover - every backend overrides
-        raise NotImplementedError
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Stop the stream and close the link (idempotent); waiting consumers are woken."""
 
-    def identify(self) -> SkinIdentity:  # pragma: no cover - every backend overrides
-        raise NotImplementedError
+    @abc.abstractmethod
+    def identify(self) -> SkinIdentity:
+        """The skin's serial number, firmware and module count."""
 
     @property
     def connected(self) -> bool:
@@ -177,7 +202,7 @@ class StreamingSkin:
         while len(out) < n:
             item, cursor = self._hub.get(cursor, deadline, self._closed)
             if item is _END:
-                raise EndOfStream(f"recording ended after {len(out)} of {n} frames")
+                raise SkinEndOfStream(f"recording ended after {len(out)} of {n} frames")
             if isinstance(item, BaseException):
                 raise item
             assert isinstance(item, SkinFrame)
@@ -185,13 +210,11 @@ class StreamingSkin:
         return out
 
     # -------------------------------------------------------------------------------- backends
-    device: Any = None  # a simulated skin the backend owns: started by connect(), closed by close()
-
     def _shut_down_link(
         self, worker: threading.Thread | None, stop_streaming: Callable[[], None] | None, close_link: Callable[[], None]
     ) -> None:
         """Close a live link: ask the device to stop streaming (``None``: the link is down), end the
-        supervising thread, close the link, wake every waiting consumer, close an owned simulated device."""
+        supervising thread, close the link, wake every waiting consumer."""
         if stop_streaming is not None:
             try:
                 stop_streaming()
@@ -203,8 +226,6 @@ class StreamingSkin:
             worker.join(timeout=2.0)
         close_link()
         self._hub.wake()
-        if self.device is not None:
-            self.device.close()
 
     def _closed(self) -> bool:
         return not self._connected
@@ -213,7 +234,7 @@ class StreamingSkin:
         if self._fatal is not None:
             raise self._fatal
         if not self._connected:
-            raise DeviceNotConnected("skin is not connected (call connect())")
+            raise SkinNotConnected("skin is not connected (call connect())")
 
     def _post_fatal(self, error: DeviceError) -> None:
         """A reader thread died: every waiting consumer gets ``error`` now, every later call too."""
@@ -229,7 +250,10 @@ class StreamingSkin:
                 log.exception("skin raw listener failed")
 
     def _publish(self, sample: SkinSample, host_time_ns: int) -> None:
-        frame = self._to_frame(sample, host_time_ns)
+        self._deliver(self._to_frame(sample, host_time_ns))
+
+    def _deliver(self, frame: SkinFrame) -> None:
+        """Hand ``frame`` to the consumers and the listeners."""
         self._counters.frames += 1
         self._hub.put(frame)
         for callback in self._listeners:

@@ -117,7 +117,7 @@ def synthetic_chunks(n: int, spacing_ns: int = 5_000_000) -> list[tuple[int, byt
 def test_paced_replay_waits_the_recorded_intervals_on_its_clock() -> None:
     clock = FakeClock()
     chunks = synthetic_chunks(21)
-    skin = make_skin(SkinConfig(type="replay", pace=True, speed=2.0, replay_transport="serial"), source=chunks, clock=clock)
+    skin = make_skin(SkinConfig(type="replay", pace=True, speed=2.0, transport="serial"), source=chunks, clock=clock)
     with skin:
         frames = skin.wait_frames(21, timeout=1.0)
         with pytest.raises(EndOfStream):
@@ -157,7 +157,7 @@ def test_can_messages_survive_the_session_byte_form(tmp_path: Path) -> None:
         live = skin.wait_frames(5, timeout=5.0)
     first = can_message_from_bytes(chunks[0][1])
     assert not first.is_extended_id and can_message_to_bytes(first) == chunks[0][1]
-    with make_skin(SkinConfig(type="replay", replay_transport="can"), source=chunks) as replay:
+    with make_skin(SkinConfig(type="replay", transport="can"), source=chunks) as replay:
         replayed = list(replay.frames())
     start = next(i for i, f in enumerate(replayed) if f.sequence == live[0].sequence)
     assert same_frames(replayed[start : start + 5], live)

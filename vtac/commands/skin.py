@@ -61,7 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _config(args: argparse.Namespace) -> Any:
     from drivers.errors import ConfigError
-    from drivers.skin.config import SkinConfig
+    from drivers.skin.config import CanSkinConfig, SerialSkinConfig
 
     content: Any = "counts+forces" if args.device_forces else "counts"
     if args.device_forces and args.rate is None:
@@ -79,18 +79,18 @@ def _config(args: argparse.Namespace) -> Any:
             raise ConfigError("--sim goes with --can-channel (a simulated serial skin: vtac skin sim --pty)")
         if can_link:
             raise ConfigError("--bitrate, --data-bitrate and --can-context are for CAN skins; this one is serial")
-        return SkinConfig(type="serial", url=args.serial, rate_hz=args.rate, content=content, timeout=args.timeout,
+        return SerialSkinConfig(url=args.serial, rate_hz=args.rate, content=content, timeout=args.timeout,
                           **serial_link)  # fmt: skip
     if serial_link:
         raise ConfigError("--baudrate is for serial skins; this one is on CAN")
     if args.device_forces:
         raise ConfigError("the CAN protocol carries counts only (--device-forces is for serial skins)")
     if args.sim:
-        return SkinConfig(type="can", interface=args.can_interface or "virtual",
+        return CanSkinConfig(interface=args.can_interface or "virtual",
                           channel=args.can_channel, rate_hz=args.rate, timeout=args.timeout, **can_link)
     if not args.can_interface and not args.can_context:
         raise ConfigError("--can-channel needs --can-interface or --can-context (or --sim for a simulated skin in this process)")
-    return SkinConfig(type="can", interface=args.can_interface, channel=args.can_channel, rate_hz=args.rate,
+    return CanSkinConfig(interface=args.can_interface, channel=args.can_channel, rate_hz=args.rate,
                       timeout=args.timeout, **can_link)
 
 
@@ -170,7 +170,8 @@ def run_record(args: argparse.Namespace) -> int:
     check_output(args.output, overwrite=args.force)  # before the skin is opened
     skin = make_skin(config)
     with _simulated_device(args, skin), skin:
-        metadata: dict[str, Any] = {"url": config.url, "interface": config.interface, "channel": config.channel}
+        # The same keys for every link (None where they do not apply).
+        metadata: dict[str, Any] = {name: getattr(config, name, None) for name in ("url", "interface", "channel")}
         try:
             identity = skin.identify()
             metadata["identity"] = {"serial_number": identity.serial_number, "firmware_version": identity.firmware_version,

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.arm.base import ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
+from drivers.arm.base import ArmBase, ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
 from drivers.arm.config import ArmConfig
 from drivers.arm.fri.packets import (
     CART_IMPEDANCE_FLAGS,
@@ -57,10 +57,10 @@ from drivers.arm.motion import (
     validate_impedance,
 )
 from drivers.errors import (
+    ArmError,
     ArmFault,
-    DeviceError,
-    DeviceNotConnected,
-    DeviceTimeout,
+    ArmNotConnected,
+    ArmTimeout,
     FrameError,
     MotionAborted,
     SafetyLimitExceeded,
@@ -172,7 +172,7 @@ class _PressJob(_Job):
         self.forces: list[float] = []
 
 
-class FriArm:
+class FriArm(ArmBase):
     """The KUKA LWR-IV as an :class:`~drivers.arm.base.Arm` over FRI 1.x (see the module docstring)."""
 
     def __init__(
@@ -257,7 +257,7 @@ class FriArm:
             arrived = self._cond.wait_for(lambda: self._state is not None or self._thread_error is not None, self.connect_timeout)
         if not arrived or self._thread_error is not None:
             self.close()
-            raise DeviceTimeout(f"no FRI measurement on udp port {self.port} within {self.connect_timeout} s")
+            raise ArmTimeout(f"no FRI measurement on udp port {self.port} within {self.connect_timeout} s")
 
     def close(self) -> None:
         self._running.clear()
@@ -269,24 +269,18 @@ class FriArm:
             self._socket = None
         job = self._job
         if job is not None and not job.done.is_set():
-            job.finish(error=DeviceNotConnected("FRI link closed"))
+            job.finish(error=ArmNotConnected("FRI link closed"))
         self._job = None
         self._state = None
 
-    def __enter__(self) -> FriArm:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------------------------------------ status
 
     def _require_link(self) -> None:
         if self._thread_error is not None:
-            raise DeviceError(f"FRI thread died: {self._thread_error!r}")
+            raise ArmError(f"FRI thread died: {self._thread_error!r}")
         if self._socket is None or self._state is None:
-            raise DeviceNotConnected("FRI arm is not connected")
+            raise ArmNotConnected("FRI arm is not connected")
 
     def state(self) -> ArmState:
         self._require_link()
@@ -323,7 +317,7 @@ class FriArm:
         with self._cond:
             ok = self._cond.wait_for(lambda: self.commanding() or self._thread_error is not None, timeout or self.connect_timeout)
         if not ok or self._thread_error is not None:
-            raise DeviceTimeout(
+            raise ArmTimeout(
                 f"KRC did not enter Cartesian impedance command mode (state {self.fri_state.name}, quality {self.quality.name})"
             )
 
@@ -389,7 +383,7 @@ class FriArm:
         if self._fault is not None:
             raise ArmFault(f"arm is faulted ({self._fault}); call recover()")
         if self._job is not None and not self._job.done.is_set():
-            raise DeviceError("another motion is running")
+            raise ArmError("another motion is running")
         if not self.commanding():
             self.request_command_mode()
         with self._cond:
@@ -398,8 +392,8 @@ class FriArm:
     def _run_job(self, job: _Job, wall_timeout: float) -> object:
         self._job = job
         if not job.done.wait(wall_timeout):
-            self._fail_job(DeviceTimeout("motion did not finish in time"))
-            raise DeviceTimeout("motion did not finish in time")
+            self._fail_job(ArmTimeout("motion did not finish in time"))
+            raise ArmTimeout("motion did not finish in time")
         self._job = None
         if job.error is not None:
             raise job.error
@@ -513,7 +507,7 @@ class FriArm:
                 sock.sendto(encode_cmd(command), address)
         except BaseException as exc:  # report the death of the thread to every waiter
             self._thread_error = exc
-            self._fail_job(DeviceError(f"FRI thread died: {exc!r}"))
+            self._fail_job(ArmError(f"FRI thread died: {exc!r}"))
         finally:
             with self._cond:
                 self._cond.notify_all()

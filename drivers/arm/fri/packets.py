@@ -19,7 +19,7 @@ from enum import IntEnum, IntFlag
 
 import numpy as np
 
-from drivers.errors import FrameError
+from drivers.errors import ArmFrameError
 
 DEFAULT_PORT = 49938
 MSR_DATAGRAM_ID = 0x2006
@@ -209,12 +209,12 @@ def _krl_from(values: tuple) -> KrlData:
 
 def _check(data: bytes, size: int, datagram_id: int, what: str) -> None:
     if len(data) != size:
-        raise FrameError(f"FRI {what}: {len(data)} bytes, expected {size}")
+        raise ArmFrameError(f"FRI {what}: {len(data)} bytes, expected {size}")
     _, _, packet_size, got_id = HEADER.unpack_from(data, 0)
     if packet_size != size:
-        raise FrameError(f"FRI {what}: packetSize {packet_size}, expected {size}")
+        raise ArmFrameError(f"FRI {what}: packetSize {packet_size}, expected {size}")
     if got_id != datagram_id:
-        raise FrameError(f"FRI {what}: datagramId 0x{got_id:04x}, expected 0x{datagram_id:04x}")
+        raise ArmFrameError(f"FRI {what}: datagramId 0x{got_id:04x}, expected 0x{datagram_id:04x}")
 
 
 def encode_msr(packet: MsrPacket) -> bytes:
@@ -223,7 +223,7 @@ def encode_msr(packet: MsrPacket) -> bytes:
     for name, n in ROBOT_DATA_FIELDS:
         values = np.asarray(getattr(d, name), dtype=np.float32).reshape(-1)
         if len(values) != n:
-            raise FrameError(f"robot data field {name} needs {n} values, got {len(values)}")
+            raise ArmFrameError(f"robot data field {name} needs {n} values, got {len(values)}")
         robot_data.extend(values.tolist())
     return MSR.pack(
         h.send_seq & 0xFFFF, h.refl_seq & 0xFFFF, MSR_SIZE, MSR_DATAGRAM_ID,
@@ -257,7 +257,7 @@ def encode_cmd(packet: CmdPacket) -> bytes:
     for name, n in COMMAND_FIELDS:
         field_values = np.asarray(getattr(c, name), dtype=np.float32).reshape(-1)
         if len(field_values) != n:
-            raise FrameError(f"command field {name} needs {n} values, got {len(field_values)}")
+            raise ArmFrameError(f"command field {name} needs {n} values, got {len(field_values)}")
         values.extend(field_values.tolist())
     return CMD.pack(
         h.send_seq & 0xFFFF, h.refl_seq & 0xFFFF, CMD_SIZE, CMD_DATAGRAM_ID, *_krl_values(packet.krl), int(c.flags), *values
