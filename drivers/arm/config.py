@@ -1,31 +1,55 @@
-"""Arm configuration and the ``make_arm`` factory (a dict registry with lazy imports)."""
+"""Arm configurations, one registered subclass per backend, and the ``make_arm`` factory.
+
+:class:`FriArmConfig` (``"fri"``: a KUKA LWR-IV through the Fast Research Interface,
+:class:`drivers.arm.fri.client.FriArm`) is registered under its type name
+(:func:`register_arm_config`, :mod:`drivers.registry`); ``ArmConfig(type=NAME, **fields)`` builds
+the one registered under ``NAME`` (``"fri"`` when not given). The simulated arm is not a backend: a
+simulated cell (:mod:`drivers.sim.cell`) runs it behind the simulated KRC, reached with ``"fri"``,
+or hands it over as an arm object.
+"""
 
 from __future__ import annotations
 
-import importlib
+import builtins
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import ClassVar, TypeVar
 
 from drivers.arm.base import Arm, ImpedanceParams, SafetyLimits
-from drivers.errors import ConfigError
+from drivers.registry import RegisteredConfig, build, register_config
+
+_C = TypeVar("_C", bound=type)
 
 
 @dataclass(frozen=True)
-class ArmConfig:
-    """What :func:`make_arm` needs to build an arm.
+class ArmConfig(metaclass=RegisteredConfig):
+    """What every arm backend is configured with: its safety envelope, impedance and setpoint profiles."""
 
-    ``type`` selects the backend: ``"fri"`` (a KUKA LWR-IV through the Fast Research
-    Interface, :class:`drivers.arm.fri.client.FriArm`). The simulated arm is not a
-    backend: a simulated cell (:mod:`drivers.sim.cell`) runs it behind the simulated
-    KRC, reached with ``"fri"``, or hands it over as an arm object.
-    """
-
-    type: str = "fri"
+    type: ClassVar[str] = ""
+    family: ClassVar[str] = "arm"
+    default_type: ClassVar[str] = "fri"
+    configs: ClassVar[dict[str, builtins.type]] = {}  # type name -> configuration class
+    backends: ClassVar[dict[str, str]] = {}  # type name -> "module:attribute" building the backend
     limits: SafetyLimits = SafetyLimits()
     impedance: ImpedanceParams = ImpedanceParams()
     acceleration: float = 0.5  # m/s^2 of the setpoint profiles
     settle_speed: float = 0.002  # m/s: a move has settled once the TCP is slower than this
-    # --- FRI ---
+
+
+def register_arm_config(name: str, backend: str) -> Callable[[_C], _C]:
+    """Register an arm configuration class under the type ``name``; ``backend``: the ``"module:attribute"`` it builds."""
+    return register_config(ArmConfig, name, backend)
+
+
+#: type name -> ``"module:attribute"`` building the backend, imported on first use
+ARM_REGISTRY: dict[str, str] = ArmConfig.backends
+
+
+@register_arm_config("fri", "drivers.arm.fri.client:make_fri_arm")
+@dataclass(frozen=True)
+class FriArmConfig(ArmConfig):
+    """The KUKA LWR-IV over FRI: the local address the FRI socket binds to, the link's timeouts (s), the command guard."""
+
     fri_host: str = "0.0.0.0"  # local address the FRI socket binds to
     fri_port: int = 49938
     connect_timeout: float = 5.0  # s to wait for the first measurement packet
@@ -34,20 +58,6 @@ class ArmConfig:
     max_rotation_step: float = 0.002  # rad per cycle
 
 
-# type -> "module:function"; the function takes the config and the keyword resources given to make_arm.
-ARM_REGISTRY: dict[str, str] = {
-    "fri": "drivers.arm.fri.client:make_fri_arm",
-}
-
-
-def make_arm(config: ArmConfig, **resources: Any) -> Arm:
-    """Build (not connect) the arm backend named by ``config.type``.
-
-    ``resources`` are live objects a backend needs beside its configuration.
-    """
-    entry = ARM_REGISTRY.get(config.type)
-    if entry is None:
-        raise ConfigError(f"unknown arm type {config.type!r}; known: {', '.join(sorted(ARM_REGISTRY))}")
-    module_name, function_name = entry.split(":")
-    factory = getattr(importlib.import_module(module_name), function_name)
-    return factory(config, **resources)
+def make_arm(config: ArmConfig) -> Arm:
+    """Build (not connect) the arm backend ``config`` describes."""
+    return build(ArmConfig, config)  # type: ignore[no-any-return]

@@ -26,7 +26,7 @@ from typing import Any, Literal
 import numpy as np
 
 from drivers.arm.base import Arm
-from drivers.arm.config import ArmConfig
+from drivers.arm.config import ArmConfig, FriArmConfig
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
 from drivers.sim.camera import SimCamera, look_at, perturbed_pose
@@ -304,7 +304,7 @@ class SimulatedCell:
         self.krc = KrcSim(self.sim_arm, ("127.0.0.1", port), lockstep=not self.options.pacing)
         self.krc.start()
         self._closers.insert(0, self.krc.stop)
-        self.arm_config = ArmConfig(type="fri", fri_host="127.0.0.1", fri_port=port, connect_timeout=10.0, link_timeout=5.0)
+        self.arm_config = FriArmConfig(fri_host="127.0.0.1", fri_port=port, connect_timeout=10.0, link_timeout=5.0)
         self.description["arm"]["fri"] = f"127.0.0.1:{port}"
 
     def _start_camera(self, options: CellOptions) -> None:

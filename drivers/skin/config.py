@@ -1,8 +1,8 @@
 """Skin configurations, one registered subclass per backend, and the ``make_skin`` factory.
 
 Each backend has its configuration class, registered under its type name
-(:func:`register_skin_config`): :class:`SerialSkinConfig` (``"serial"``), :class:`CanSkinConfig`
-(``"can"``) and :class:`ReplaySkinConfig` (``"replay"``). ``SkinConfig(type=NAME, **fields)``
+(:func:`register_skin_config`, :mod:`drivers.registry`): :class:`SerialSkinConfig` (``"serial"``),
+:class:`CanSkinConfig` (``"can"``) and :class:`ReplaySkinConfig` (``"replay"``). ``SkinConfig(type=NAME, **fields)``
 builds the one registered under ``NAME`` (``"serial"`` when not given), so a configuration read from
 a file or a command line stays one call; a field the backend does not have is a
 :class:`~drivers.errors.ConfigError`. Configurations are plain data: what a backend needs beside
@@ -13,13 +13,13 @@ python-can loads only for CAN skins.
 
 from __future__ import annotations
 
-import dataclasses
-import importlib
+import builtins
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal, TypeVar
 
 from drivers.errors import ConfigError
+from drivers.registry import RegisteredConfig, build, register_config
 from drivers.skin.codec import DEFAULT_BAUDRATE, DEFAULT_CAN_BITRATE
 
 if TYPE_CHECKING:
@@ -27,58 +27,21 @@ if TYPE_CHECKING:
     from drivers.skin.stream import StreamingSkin
 
 StreamContentName = Literal["counts", "forces", "counts+forces"]
-
-#: type name -> configuration class (filled by :func:`register_skin_config`)
-SKIN_CONFIGS: dict[str, type[SkinConfig]] = {}
-#: type name -> ``"module:Class"`` of the backend, imported on first use
-SKIN_REGISTRY: dict[str, str] = {}
-
-_C = TypeVar("_C", bound="type[SkinConfig]")
-
-
-def register_skin_config(name: str, backend: str) -> Callable[[_C], _C]:
-    """Register a configuration class under the type ``name``; ``backend`` is the ``"module:Class"`` it builds."""
-
-    def register(cls: _C) -> _C:
-        if name in SKIN_CONFIGS:
-            raise ConfigError(f"skin type {name!r} is registered twice")
-        cls.type = name
-        SKIN_CONFIGS[name] = cls
-        SKIN_REGISTRY[name] = backend
-        return cls
-
-    return register
-
-
-class _Dispatch(type):
-    """``SkinConfig(type=NAME, **fields)`` builds the configuration class registered under ``NAME``."""
-
-    def __call__(cls, *args: Any, **fields: Any) -> Any:
-        if cls is not SkinConfig:
-            own = getattr(cls, "type", "")
-            if fields.get("type", own) != own:
-                raise ConfigError(f"{cls.__name__} is the configuration of {own!r} skins, not {fields['type']!r}")
-            fields.pop("type", None)
-            return super().__call__(*args, **fields)
-        name = fields.pop("type", "serial")
-        subclass = SKIN_CONFIGS.get(name)
-        if subclass is None:
-            raise ConfigError(f"unknown skin type {name!r}; known: {', '.join(sorted(SKIN_CONFIGS))}")
-        known = {f.name for f in dataclasses.fields(subclass)}
-        wrong = sorted(set(fields) - known)
-        if wrong:
-            raise ConfigError(f"{name} skins have no {', '.join(wrong)} (fields: {', '.join(sorted(known))})")
-        return subclass(*args, **fields)
+_C = TypeVar("_C", bound=type)
 
 
 @dataclass(frozen=True)
-class SkinConfig(metaclass=_Dispatch):
+class SkinConfig(metaclass=RegisteredConfig):
     """What every skin backend is configured with. Times in seconds.
 
     ``timeout``: link supervision (silence before an error, command answers) for a live skin.
     """
 
     type: ClassVar[str] = ""
+    family: ClassVar[str] = "skin"
+    default_type: ClassVar[str] = "serial"
+    configs: ClassVar[dict[str, builtins.type]] = {}  # type name -> configuration class
+    backends: ClassVar[dict[str, str]] = {}  # type name -> "module:Class" of the backend, imported on first use
     timeout: float = 0.5
 
     def __post_init__(self) -> None:
@@ -106,6 +69,16 @@ class LiveSkinConfig(SkinConfig):
             raise ConfigError(f"rate_hz must be in 1..2000 Hz, got {self.rate_hz}")
         if self.content not in ("counts", "forces", "counts+forces"):
             raise ConfigError(f"content must be counts, forces or counts+forces, got {self.content!r}")
+
+
+def register_skin_config(name: str, backend: str) -> Callable[[_C], _C]:
+    """Register a skin configuration class under the type ``name``; ``backend``: the ``"module:Class"`` it builds."""
+    return register_config(SkinConfig, name, backend)
+
+
+#: type name -> configuration class, and -> ``"module:Class"`` of the backend
+SKIN_CONFIGS: dict[str, type] = SkinConfig.configs
+SKIN_REGISTRY: dict[str, str] = SkinConfig.backends
 
 
 @register_skin_config("serial", "drivers.skin.serial_skin:SerialSkin")
@@ -176,12 +149,7 @@ def make_skin(
     clock
         Replay only: the clock pacing uses (``monotonic_ns()``, ``sleep(s)``).
     """
-    entry = SKIN_REGISTRY.get(config.type)
-    if entry is None:
-        raise ConfigError(f"unknown skin type {config.type!r}; known: {', '.join(sorted(SKIN_REGISTRY))}")
     resources = {k: v for k, v in (("source", source), ("clock", clock)) if v is not None}
     if resources and not isinstance(config, ReplaySkinConfig):
         raise ConfigError(f"{', '.join(resources)}: for replay skins; this one is {config.type}")
-    module_name, name = entry.split(":")
-    factory: Callable[..., StreamingSkin] = getattr(importlib.import_module(module_name), name)
-    return factory(config, **resources)
+    return build(SkinConfig, config, **resources)  # type: ignore[no-any-return]

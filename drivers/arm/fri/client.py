@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.arm.base import ArmBase, ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
-from drivers.arm.config import ArmConfig
+from drivers.arm.config import FriArmConfig
 from drivers.arm.fri.packets import (
     CART_IMPEDANCE_FLAGS,
     CmdPacket,
@@ -219,7 +219,7 @@ class FriArm(ArmBase):
         self._prev_time: float | None = None
 
     @classmethod
-    def from_config(cls, config: ArmConfig) -> FriArm:
+    def from_config(cls, config: FriArmConfig) -> FriArm:
         return cls(
             config.limits,
             config.impedance,
@@ -586,6 +586,6 @@ class FriArm(ArmBase):
         return packet
 
 
-def make_fri_arm(config: ArmConfig) -> FriArm:
+def make_fri_arm(config: FriArmConfig) -> FriArm:
     """Registry entry of ``type="fri"``."""
     return FriArm.from_config(config)
