@@ -7,9 +7,10 @@ it came from and the camera pose in the robot base frame when the backend knows 
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Protocol, runtime_checkable
+from typing import Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -81,3 +82,29 @@ class Camera(Protocol):
     def capture(self) -> CameraFrame:
         """Take (or read) the next frame."""
         ...
+
+
+_K = TypeVar("_K", bound="CameraBase")
+
+
+class CameraBase(abc.ABC):
+    """Base of the camera backends: the context manager connects and closes; a backend implements the rest."""
+
+    intrinsics: Intrinsics
+
+    def __enter__(self: _K) -> _K:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @abc.abstractmethod
+    def connect(self) -> None: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    @abc.abstractmethod
+    def capture(self) -> CameraFrame:
+        """Take (or read) the next frame."""

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.camera.base import CameraFrame, Intrinsics
-from drivers.camera.config import CameraConfig
+from drivers.camera.base import CameraBase, CameraFrame, Intrinsics
+from drivers.camera.config import FileCameraConfig
 from drivers.errors import ConfigError, DeviceNotConnected, DeviceTimeout
 
 CLOUD_SUFFIXES = (".pcd", ".ply", ".xyz", ".txt", ".npy")
@@ -34,7 +34,7 @@ def read_points(path: Path) -> np.ndarray:
     return points[np.isfinite(points).all(axis=1)]
 
 
-class FileCamera:
+class FileCamera(CameraBase):
     """Replays clouds from a directory (sorted by name) or a single file; implements the Camera protocol."""
 
     def __init__(self, path: str | Path, intrinsics: Intrinsics | None = None, loop: bool = False) -> None:
@@ -59,12 +59,6 @@ class FileCamera:
     def close(self) -> None:
         self._connected = False
 
-    def __enter__(self) -> FileCamera:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def capture(self) -> CameraFrame:
         if not self._connected:
@@ -78,7 +72,7 @@ class FileCamera:
         return CameraFrame(sequence=self._next, host_time_ns=time.monotonic_ns(), points=read_points(path), source=str(path))
 
 
-def make_file_camera(config: CameraConfig) -> FileCamera:
+def make_file_camera(config: FileCameraConfig) -> FileCamera:
     if not config.path:
         raise ConfigError("a 'files' camera needs a path")
     return FileCamera(config.path, config.intrinsics, config.loop)

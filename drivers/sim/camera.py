@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.camera.base import CameraFrame, Intrinsics, depth_to_points
+from drivers.camera.base import CameraBase, CameraFrame, Intrinsics, depth_to_points
 from drivers.camera.segmentation import SegmentationParams, segment_object
 from drivers.errors import ConfigError, DeviceNotConnected
 from drivers.sim.objects import ObjectModel
@@ -135,7 +135,7 @@ def handheld_views(
     return poses
 
 
-class SimCamera:
+class SimCamera(CameraBase):
     """A simulated depth camera; implements :class:`~drivers.camera.base.Camera`.
 
     The pose is set with :meth:`set_pose` (or passed to :meth:`render`); frames
@@ -161,12 +161,6 @@ class SimCamera:
     def close(self) -> None:
         self._connected = False
 
-    def __enter__(self) -> SimCamera:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     @property
     def pose(self) -> np.ndarray:
