@@ -9,6 +9,8 @@ import pytest
 
 from drivers.arm.base import ArmBase
 from drivers.arm.config import ArmConfig, FriArmConfig, make_arm
+from drivers.camera.base import CameraBase
+from drivers.camera.config import CameraConfig, FileCameraConfig
 from drivers.errors import (
     ArmError,
     ArmFault,
@@ -37,6 +39,7 @@ def test_a_configuration_by_type_name_is_the_backend_class() -> None:
     assert SkinConfig(type="can", interface="virtual", channel="x") == CanSkinConfig(interface="virtual", channel="x")
     assert SkinConfig(type="replay", path="a.vtskin").type == "replay"
     assert isinstance(ArmConfig(type="fri", fri_port=0), FriArmConfig) and ArmConfig().type == "fri"
+    assert CameraConfig(type="files", path="clouds") == FileCameraConfig(path="clouds")
     with pytest.raises(ConfigError, match="serial skins have no bitrate"):
         SkinConfig(type="serial", url="loop://", bitrate=1_000_000)
     with pytest.raises(ConfigError, match="unknown skin type"):
@@ -65,6 +68,11 @@ def test_backends_derive_from_their_family_base() -> None:
 
     for arm in (FriArm, SimArm, SimArmProcess, RecordingArm, ReplayArm):
         assert issubclass(arm, ArmBase) and not arm.__abstractmethods__
+    from drivers.camera.files import FileCamera
+    from drivers.sim.camera import SimCamera
+
+    for camera in (FileCamera, SimCamera):
+        assert issubclass(camera, CameraBase) and not camera.__abstractmethods__
     for skin in (SerialSkin, CanSkin, ReplaySkin):
         assert issubclass(skin, StreamingSkin) and not skin.__abstractmethods__
     with pytest.raises(TypeError):
