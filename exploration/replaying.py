@@ -17,7 +17,7 @@ from exploration.recording import (
     VERTEX_DONE,
     session_segments,
 )
-from exploration.replay import ReplaySkin, decode_recording
+from exploration.replay import session_skin
 from exploration.sessiondir import (
     Progress,
     ProgressCallback,
@@ -128,8 +128,8 @@ def _replay_controller(log: Any, start: dict[str, Any], plan: Any, config: Any, 
     T_ee_skin = np.asarray(getattr(cal, "T_ee_skin", start.get("T_ee_skin", DEFAULT_T_EE_SKIN)), dtype=np.float64)
     positions = module_positions_ee(cal, T_ee_skin)
     arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
-    frames = decode_recording(log.topic("/skin/raw"), skin_record.get("transport", "serial"))
-    skin = ReplaySkin(frames, log.topic("/skin/acquisition"), identity)
+    transport = skin_record.get("transport", "serial")
+    skin = session_skin(log.topic("/skin/raw"), log.topic("/skin/acquisition"), identity, transport)
     recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
     return Controller(
         arm,

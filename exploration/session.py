@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.errors import DeviceError, SafetyLimitExceeded
+from drivers.errors import DeviceError, SafetyLimitExceeded, SkinError
 from drivers.skin.base import SkinIdentity
 from exploration.armlog import RecordingArm, limits_to_dict
 from exploration.config import ObjectConfig, SessionConfig
@@ -84,29 +84,8 @@ def _abort_reason(exc: BaseException) -> str:
     if isinstance(exc, SafetyLimitExceeded):
         return "force" if "force" in str(exc).lower() else "arm"
     if isinstance(exc, DeviceError):
-        # Skin errors come from wait_frames / the press measure; everything else is the arm's.
-        return "skin" if getattr(exc, "_vtac_skin", False) else "arm"
+        return "skin" if isinstance(exc, SkinError) else "arm"
     return "error"
-
-
-class _SkinErrorTag:
-    """Marks DeviceErrors raised by the skin so the abort message can say which device failed."""
-
-    def __init__(self, skin: Any) -> None:
-        self._skin = skin
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._skin, name)
-
-    def wait_frames(self, n: int, timeout: float) -> list:
-        try:
-            return self._skin.wait_frames(n, timeout)  # type: ignore[no-any-return]
-        except DeviceError as exc:
-            exc._vtac_skin = True  # type: ignore[attr-defined]
-            raise
-
-    def latest(self) -> Any:
-        return self._skin.latest()
 
 
 def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float) -> DeviceClock:
@@ -300,7 +279,7 @@ class SessionRun:
         devices.add_raw_listener(self._raw_listener)
         self.controller = Controller(
             RecordingArm(devices.arm, writer),  # type: ignore[arg-type]
-            _SkinErrorTag(devices.skin),  # type: ignore[arg-type]
+            devices.skin,
             self.plan,
             self.config.press,
             self.positions,
@@ -414,9 +393,7 @@ class SessionRun:
         devices.remove_raw_listener(self._raw_listener)
         for record, frame in self._listeners:
             self.writer.remove_listener(record)
-            remove = getattr(devices.skin, "remove_listener", None)
-            if remove is not None:
-                remove(frame)
+            devices.skin.remove_listener(frame)
         if self.abort_error is None:
             self.writer.write("/exploration/event", {"kind": "end", "vertex": None,
                                                      "reason": RECOGNISED if self.stopped else None, "message": None})

@@ -25,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from drivers.arm.base import Arm
-from drivers.arm.config import ArmConfig
+from drivers.arm.config import ArmConfig, FriArmConfig
 from drivers.closing import close_all
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
@@ -35,7 +35,7 @@ from drivers.sim.imperfections import Imperfections
 from drivers.sim.objects import builtin_object_names
 from drivers.sim.pads import PadParams
 from drivers.sim.world import World
-from drivers.skin.config import SkinConfig
+from drivers.skin.config import CanSkinConfig, SerialSkinConfig, SkinConfig
 
 # The cell's camera: 0.45 m in front of the exploration area's centre and 0.55 m up (about 0.7 m away,
 # 50 degrees of elevation), a fixed RGB-D camera's usual place on a tabletop cell. Metres, base frame.
@@ -284,7 +284,7 @@ class SimulatedCell:
         if options.skin_transport == "pty":
             if not separate:
                 url = self.skin_device.start_pty()
-            self.skin_config = SkinConfig(type="serial", url=url, **link)
+            self.skin_config: SkinConfig = SerialSkinConfig(url=url, **link)
         else:
             channel = f"vtac-sim-cell-{id(self):x}"
             self.skin_device.start_can(channel, "virtual")
@@ -292,7 +292,7 @@ class SimulatedCell:
             if link["content"] != "counts":
                 self.skin_calibration = self.skin_device.factory_calibration
             link["content"] = "counts"
-            self.skin_config = SkinConfig(type="can", interface="virtual", channel=channel, **link)
+            self.skin_config = CanSkinConfig(interface="virtual", channel=channel, **link)
 
     def _start_krc(self) -> None:
         from drivers.sim.krc import KrcSim
@@ -303,7 +303,7 @@ class SimulatedCell:
         self.krc = KrcSim(self.sim_arm, ("127.0.0.1", port), lockstep=not self.options.pacing)
         self.krc.start()
         self._closers.insert(0, self.krc.stop)
-        self.arm_config = ArmConfig(type="fri", fri_host="127.0.0.1", fri_port=port, connect_timeout=10.0, link_timeout=5.0)
+        self.arm_config = FriArmConfig(fri_host="127.0.0.1", fri_port=port, connect_timeout=10.0, link_timeout=5.0)
         self.description["arm"]["fri"] = f"127.0.0.1:{port}"
 
     def _start_camera(self, options: CellOptions) -> None:

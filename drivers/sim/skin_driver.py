@@ -13,7 +13,7 @@ from typing import Any
 from drivers.errors import ConfigError
 from drivers.sim.skin import ForceSource, SimulatedSkin
 from drivers.sim.skin_process import SkinProcess
-from drivers.skin.config import SkinConfig, make_skin
+from drivers.skin.config import CanSkinConfig, SerialSkinConfig, SkinConfig, make_skin
 from drivers.skin.stream import StreamingSkin
 
 
@@ -45,12 +45,12 @@ def open_simulated_skin(
     with contextlib.ExitStack() as stack:
         stack.callback(device.close)
         if transport == "pty":
-            config = SkinConfig(type="serial", url=device.start_pty(), **options)
+            config: SkinConfig = SerialSkinConfig(url=device.start_pty(), **options)
         elif transport == "can":
             channel = options.pop("channel", None) or f"vtac-sim-skin-{id(device):x}"
             device.start_can(channel, "virtual")
             content = options.pop("content", "counts")
-            config = SkinConfig(type="can", interface="virtual", channel=channel, **options)
+            config = CanSkinConfig(interface="virtual", channel=channel, **options)
         else:
             raise ConfigError(f"unknown simulated skin transport {transport!r} (pty or can)")
         skin = make_skin(config)
