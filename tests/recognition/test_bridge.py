@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from exploration.config import IMPERFECTIONS
 from recognition.clouds import load_points
 from recognition.geometry import read_geometry
 from vtac.cli import main
@@ -21,7 +22,11 @@ def cell(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Four views of three objects, and one 2 cm exploration of each, as the commands write them."""
     root = tmp_path_factory.mktemp("bridge")
     toml = root / "session.toml"
-    toml.write_text("[table]\nheight = 0.0\n")  # the cell's table is known (configured), as on the benchmarks
+    # The cell's table is known (configured), as on the benchmarks; its devices exact: these tests check the
+    # virtual exploration against the simulated skin's own physics, not a skin mounted a millimetre off nominal
+    # (whose cost docs/simulated-cell.md measures).
+    exact = "".join(f"{name} = 0.0\n" for name in IMPERFECTIONS)
+    toml.write_text(f"[table]\nheight = 0.0\n[sim]\n{exact}")
     for name in OBJECTS:
         assert (
             main(["capture", "--object", name, "--views", "4", "--poses", "2", "--seed", "11", "-o", str(root / "visual")]) == 0
