@@ -140,7 +140,8 @@ CTRL_C_CHILD = textwrap.dedent(
     from vtac.app.cell import simulated_devices
     from tests.exploration.conftest import session_config
     from exploration.session import run_session
-    config = session_config("small_tape")
+    # A 1 cm grid: vertices enough after the second that the signal lands inside the session, however late
+    config = session_config("small_tape", grid__step=0.01)
     with simulated_devices(config.object.name, config.object.pose, seed=config.seed) as devices:
         result = run_session(config, devices, sys.argv[1], progress=lambda p: print("done", p.done, flush=True))
         z = float(devices.arm.state().T_base_ee[2, 3])
@@ -166,9 +167,9 @@ def test_ctrl_c_anywhere_retracts_and_closes_the_file(tmp_path: Path) -> None:
     finally:
         child.wait(timeout=30)
     assert child.returncode == 0
-    assert report["reason"] == "interrupted" and report["retracted"] and report["vertex"] in (2, 3)
-    assert "interrupted (Ctrl-C)" in report["message"]
     plan = read_recorded_session(tmp_path).plan
+    assert report["reason"] == "interrupted" and report["retracted"] and 2 <= report["vertex"] < len(plan)
+    assert "interrupted (Ctrl-C)" in report["message"]
     assert report["z"] >= plan.approach_z + 0.035 - 1e-3
     log = read_session_file(tmp_path / "session.mcap")
     assert log.complete and _events(tmp_path / "session.mcap")[-1]["reason"] == "interrupted"
