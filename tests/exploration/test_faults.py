@@ -136,7 +136,9 @@ def test_kill_9_mid_session_keeps_a_readable_resumable_file(tmp_path: Path) -> N
 
 CTRL_C_CHILD = textwrap.dedent(
     """
-    import json, sys
+    import json, signal, sys
+    # Ctrl-C as an interactive user's: a process started in the background inherits SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from vtac.app.cell import simulated_devices
     from tests.exploration.conftest import session_config
     from exploration.session import run_session
