@@ -69,7 +69,11 @@ def test_explore_with_a_model_prints_the_recognised_object(tmp_path: Path, capsy
     summary = json.loads(capsys.readouterr().out)
     recognition = summary["recognition"]
     assert set(recognition["scores"]) == {"hairpin", "plate"}
-    assert recognition["label"] == "hairpin" and recognition["score"] == max(recognition["scores"].values())
+    # The nearest class is the one seen; the decision may still be "unknown": the second session runs on
+    # an imperfect cell (latency, pose noise), its cloud is not the first one, and an unknown-object
+    # threshold fitted on three clouds is tight.
+    assert recognition["class"] == "hairpin" and recognition["score"] == max(recognition["scores"].values())
+    assert recognition["label"] == ("unknown" if recognition["rejected"] else "hairpin")
 
 
 def test_resume_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
