@@ -29,14 +29,15 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from calibration.errors import InsufficientDataError, NotCalibratedError, SerialMismatchError
 from calibration.model import ProcedureRecord, SkinCalibration, transform_points, utc_now
+from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import TOOL_DOWN, Arm, ArmState, ImpedanceParams, pose
-from drivers.skin.base import N_MODULES, ForceCalibration, Skin
+from drivers.skin.base import N_MODULES, Skin
 
 ForceReader = Callable[[], np.ndarray]  # () -> (36, 3) module forces, N, skin frame
 
@@ -421,7 +422,5 @@ def calibrate_geometry(
         raise NotCalibratedError(
             f"skin {serial}: the geometric calibration needs force models (run `vtac calibrate force` first)"
         )
-    # ForceCalibration declares serial_number as a plain (settable) attribute; the calibration is frozen data.
-    skin.set_calibration(cast("ForceCalibration", base))
-    reader = SkinForceReader(skin, n_frames=frames_per_reading)
+    reader = SkinForceReader(CalibratedSkin(skin, base), n_frames=frames_per_reading)
     return GeometryProcedure(arm, reader, sphere, plate, config).run(base, modules)

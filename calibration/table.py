@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 
@@ -21,8 +20,9 @@ from calibration.descent import DescentConfig, ForceReader, SkinDescent
 from calibration.errors import InsufficientDataError, SerialMismatchError
 from calibration.geometry import held_impedance
 from calibration.model import SkinCalibration
+from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import Arm, ArmState
-from drivers.skin.base import DEFAULT_T_EE_SKIN, ForceCalibration, Skin, nominal_module_positions
+from drivers.skin.base import DEFAULT_T_EE_SKIN, Skin, nominal_module_positions
 
 
 @dataclass(frozen=True)
@@ -158,8 +158,7 @@ def calibrate_table(
     if calibration is not None:
         if calibration.serial_number != serial:
             raise SerialMismatchError(f"calibration is for skin {calibration.serial_number!r}, the connected skin is {serial!r}")
-        if calibration.has_force:
-            skin.set_calibration(cast("ForceCalibration", calibration))
+        skin = CalibratedSkin(skin, calibration)  # its force models convert counts, when it has them
         positions = np.asarray(calibration.module_positions_ee, dtype=np.float64)
         geometry = calibration.records.get("geometry")
         measured = geometry is not None and geometry.procedure != "nominal"

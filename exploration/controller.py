@@ -26,13 +26,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from calibration.errors import CalibrationError
+from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import Arm, ArmState, ImpedanceParams, PressResult, StopCondition
 from drivers.errors import DeviceError, SkinTimeout
-from drivers.skin.base import Skin, SkinFrame
+from drivers.skin.base import SkinFrame
 from exploration.config import PressConfig
 from exploration.contacts import Contacts, extract_contacts
 from exploration.errors import ExplorationError, PlanError
@@ -94,28 +95,16 @@ class VertexResult:
     first_contact: PressResult  # the phase that found the first contact (or reached the planned depth)
 
 
-def frame_forces(frames: list[SkinFrame], calibration: Any | None) -> np.ndarray:
-    """Forces ``(n, 36, 3)`` N of frames: the calibration's force models on the raw counts, else the device's forces."""
-    if calibration is not None and getattr(calibration, "has_force", False):
-        counts = np.stack([np.asarray(f.counts, dtype=np.float64) for f in frames])
-        return np.asarray(calibration.counts_to_force(counts), dtype=np.float64)
-    stack = []
-    for frame in frames:
-        if frame.forces is None:
-            raise ExplorationError(
-                f"skin frame {frame.sequence} has no forces: give a calibration with force models or stream device forces"
-            )
-        stack.append(np.asarray(frame.forces, dtype=np.float64))
-    return np.stack(stack)
-
-
 class Controller:
     """Runs the per-vertex press cycle on an arm and a skin; records what it does.
 
     Parameters
     ----------
-    arm, skin
-        Connected devices (the arm usually a :class:`~exploration.armlog.RecordingArm`).
+    arm
+        The connected arm (usually a :class:`~exploration.armlog.RecordingArm`).
+    skin
+        The connected skin read through its calibration (:class:`~calibration.skin_forces.CalibratedSkin`):
+        it owns counts to forces and the tare the controller takes above every vertex.
     plan
         The grid.
     press
@@ -124,14 +113,12 @@ class Controller:
         Module positions in the end-effector frame, metres.
     T_ee_skin : (4, 4)
         Skin mounting (targets put the skin-frame origin on the vertex).
-    calibration
-        Skin calibration (or None): force models and tare.
     writer
         Session file (None: nothing recorded, e.g. replay).
     press_measure
         Module forces for the stop condition; default the skin's latest frame.
     tare
-        Take tare frames above every vertex (default: when the calibration can tare).
+        Take tare frames above every vertex (default: when the skin's calibration has force models to tare).
     clock
         Live sessions: keep only frames sampled after an acquisition starts (see :class:`DeviceClock`);
         None (replay): the frames the skin hands out.
@@ -140,12 +127,11 @@ class Controller:
     def __init__(
         self,
         arm: Arm,
-        skin: Skin,
+        skin: CalibratedSkin,
         plan: GridPlan,
         press: PressConfig,
         positions_ee: np.ndarray,
         T_ee_skin: np.ndarray,
-        calibration: Any | None = None,
         writer: SessionWriter | None = None,
         press_measure: Callable[[], np.ndarray] | None = None,
         on_tare_rejected: Callable[[int, str], None] | None = None,
@@ -158,16 +144,12 @@ class Controller:
         self.press_config = press
         self.positions_ee = positions_ee
         self.T_ee_skin = T_ee_skin
-        self.calibration = calibration
         self.writer = writer
         self.press_measure = press_measure or self._latest_skin_forces
         self.on_tare_rejected = on_tare_rejected
         self.clock = clock
-        can_tare = calibration is not None and getattr(calibration, "has_force", False) and hasattr(calibration, "with_tare")
-        self.tare = can_tare if tare is None else tare
+        self.tare = skin.can_tare if tare is None else tare
         self.last_state: ArmState | None = None
-        self._measure_frame: SkinFrame | None = None
-        self._measure_forces = np.zeros((len(positions_ee), 3))
 
     # ----------------------------------------------------------------------------------- helpers
 
@@ -176,10 +158,9 @@ class Controller:
         frame = self.skin.latest()
         if frame is None or time.monotonic_ns() - frame.host_time_ns > self.press_config.frame_timeout * 1e9:
             raise SkinTimeout(f"no skin frame for {self.press_config.frame_timeout} s during a press")
-        if frame is not self._measure_frame:
-            self._measure_frame = frame
-            self._measure_forces = frame_forces([frame], self.calibration)[0]
-        return self._measure_forces
+        if frame.forces is None:  # the session checks this before any motion: a stream that changed its content
+            raise ExplorationError(f"skin frame {frame.sequence} carries no forces during a press")
+        return frame.forces
 
     def _check_target(self, T_base_ee: np.ndarray) -> None:
         low, high = np.asarray(self.arm.limits.workspace_min), np.asarray(self.arm.limits.workspace_max)
@@ -238,22 +219,15 @@ class Controller:
         self.arm.set_impedance(ImpedanceParams(stiffness=(c.stiffness_xy, c.stiffness_xy, c.stiffness_z, 200.0, 200.0, 200.0)))
 
     def _tare(self, vertex: int, frames: list[SkinFrame]) -> None:
-        calibration = self.calibration
-        if calibration is None or not getattr(calibration, "has_force", False) or not hasattr(calibration, "with_tare"):
+        if not self.skin.can_tare:
             return  # frames recorded all the same: a replay with a calibration can tare from them
-        from calibration.errors import CalibrationError
-        from calibration.tare import estimate_tare
-
-        counts = np.stack([np.asarray(f.counts, dtype=np.float64) for f in frames])
         wrench = None if self.last_state is None else np.asarray(self.last_state.wrench, dtype=np.float64)[None, :]
         try:
-            result = estimate_tare(counts, wrench, calibration)
+            self.skin.tare(frames, wrench)
         except CalibrationError as exc:
             # A tare refused for load keeps the previous zero: the press itself is still valid.
             if self.on_tare_rejected is not None:
                 self.on_tare_rejected(vertex, str(exc))
-            return
-        self.calibration = calibration.with_tare(result.counts, result.record())
 
     def _stop(self, depth: float | None, first_contact: bool) -> StopCondition:
         c = self.press_config
@@ -303,7 +277,7 @@ class Controller:
         self._move(last.state.T_base_ee_commanded, c.press_speed, vertex)
         frames = self._acquire(vertex, "contact", c.n_frames)
         state = self._check_state(self.arm.state(), vertex)
-        forces = frame_forces(frames, self.calibration).mean(axis=0)
+        forces = self.skin.forces(frames).mean(axis=0)
         contacts = extract_contacts(forces, state.T_base_ee, self.positions_ee, c.beta, vertex)
         self._move(approach, c.travel_speed, vertex)
         return VertexResult(vertex, contacts, last, first)

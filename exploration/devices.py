@@ -17,9 +17,10 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import Arm, SkinMeasure
 from drivers.closing import close_all
-from drivers.skin.base import RawListener, Skin
+from drivers.skin.base import ForceCalibration, RawListener, Skin
 from exploration.config import SessionConfig
 from exploration.errors import ConfigError
 
@@ -39,7 +40,7 @@ class Cell(Protocol):
     def skin_config(self) -> SkinConfig: ...
 
     @property
-    def skin_calibration(self) -> Any: ...  # a force model the host converts CAN counts with, or None
+    def skin_calibration(self) -> ForceCalibration | None: ...  # a force model the host converts CAN counts with
 
     @property
     def arm(self) -> Arm | None: ...  # an arm object (not connected), or None to build one from arm_config
@@ -70,8 +71,12 @@ class Devices:
 
     Attributes
     ----------
-    arm, skin
-        The devices, connected.
+    arm
+        The arm, connected.
+    skin
+        The skin's driver, connected, read through the one owner of its forces
+        (:class:`~calibration.skin_forces.CalibratedSkin`: a session's calibration once it has one, a
+        force model the skin ships with, or the device's own forces).
     skin_transport : str
         ``"serial"`` or ``"can"``: how raw chunks are recorded.
     press_measure : callable or None
@@ -95,7 +100,7 @@ class Devices:
     """
 
     arm: Arm
-    skin: Skin
+    skin: CalibratedSkin
     skin_transport: str = "serial"
     press_measure: SkinMeasure | None = None
     camera: Any = None
@@ -105,6 +110,12 @@ class Devices:
     sim_time: Callable[[], float] | None = None
     skin_clock_scale: float = 1.0
     _closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def connect_skin(self, driver: Skin, factory: ForceCalibration | None = None) -> None:
+        """Connect ``driver`` and read it through ``factory`` (a force model it ships with) until a calibration is used."""
+        driver.connect()
+        self._closers.insert(0, driver.close)
+        self.skin = CalibratedSkin(driver, factory=factory)
 
     def add_raw_listener(self, callback: RawListener) -> None:
         """Receive every raw chunk of the skin's transport (the recording hook)."""
@@ -196,15 +207,10 @@ def cell_devices(cell: Cell) -> Devices:
         arm.connect()
         devices._closers.insert(0, arm.close)
         devices.arm = arm
-        skin = make_skin(cell.skin_config)
-        if cell.skin_calibration is not None:
-            skin.set_calibration(cell.skin_calibration)
-        skin.connect()
-        devices._closers.insert(0, skin.close)
+        devices.connect_skin(make_skin(cell.skin_config), cell.skin_calibration)
     except BaseException:
         devices.close()
         raise
-    devices.skin = skin
     devices.skin_transport = cell.skin_config.type
     return devices
 
@@ -234,12 +240,9 @@ def make_devices(config: SessionConfig, cell: Cell | None = None) -> Devices:
     try:
         arm.connect()
         devices._closers.append(arm.close)
-        skin = make_skin(SkinConfig(**skin_spec))
-        skin.connect()
-        devices._closers.insert(0, skin.close)
+        devices.connect_skin(make_skin(SkinConfig(**skin_spec)))
     except BaseException:
         devices.close()
         raise
-    devices.skin = skin
     devices.skin_transport = skin_spec["type"]
     return devices

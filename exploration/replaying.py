@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from calibration.skin_forces import CalibratedSkin
 from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
 from exploration.armlog import ReplayArm, limits_from_dict
 from exploration.contacts import Contacts, module_positions_ee
@@ -131,16 +132,7 @@ def _replay_controller(log: Any, start: dict[str, Any], plan: Any, config: Any, 
     transport = skin_record.get("transport", "serial")
     skin = session_skin(log.topic("/skin/raw"), log.topic("/skin/acquisition"), identity, transport)
     recorded_tare = any(a.get("purpose") == "tare" for a in log.topic("/skin/acquisition"))
-    return Controller(
-        arm,
-        skin,
-        plan,
-        config.press,
-        positions,
-        T_ee_skin,
-        calibration=cal,
-        tare=recorded_tare,  # type: ignore[arg-type]
-    )
+    return Controller(arm, CalibratedSkin(skin, cal), plan, config.press, positions, T_ee_skin, tare=recorded_tare)
 
 
 def _same_contacts(a: dict[int, Contacts], b: dict[int, Contacts]) -> bool:

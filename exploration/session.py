@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from calibration.skin_forces import CalibratedSkin
 from drivers.errors import DeviceError, SafetyLimitExceeded, SkinError
 from drivers.skin.base import SkinIdentity
 from exploration.armlog import RecordingArm, limits_to_dict
@@ -88,21 +89,17 @@ def _abort_reason(exc: BaseException) -> str:
     return "error"
 
 
-def _check_skin_forces(devices: Devices, calibration: Any | None, timeout: float) -> DeviceClock:
+def _check_skin_forces(devices: Devices, skin: CalibratedSkin, timeout: float) -> DeviceClock:
     """Before any motion: the skin streams, its frames give forces; returns the device clock primed on them."""
-    from exploration.controller import frame_forces
-
     try:
-        frames = devices.skin.wait_frames(20, timeout=timeout + 1.0)
+        frames = skin.wait_frames(20, timeout=timeout + 1.0)
     except DeviceError as exc:
         raise ExplorationError(f"the skin does not stream ({type(exc).__name__}: {exc})") from exc
-    try:
-        frame_forces(frames, calibration)
-    except ExplorationError:
+    if any(frame.forces is None for frame in frames):
         raise ExplorationError(
             f"the skin's frames carry no forces ({devices.skin_transport} stream of counts only): give a calibration "
             "file with force models (vtac calibrate force)"
-        ) from None
+        )
     clock = DeviceClock(scale=devices.skin_clock_scale)
     for frame in frames:
         clock.update(frame)
@@ -207,9 +204,9 @@ class SessionRun:
         self.T_ee_skin = skin_mounting(self.calibration)
         self.positions = module_positions_ee(self.calibration, self.T_ee_skin)
         check_workspace(self.plan, devices.arm.limits, self.T_ee_skin)
-        if self.calibration is not None and getattr(self.calibration, "has_force", False):
-            devices.skin.set_calibration(self.calibration)
-        self.clock = _check_skin_forces(devices, self.calibration, self.config.press.frame_timeout)
+        self.skin = devices.skin
+        self.skin.use(self.calibration)
+        self.clock = _check_skin_forces(devices, self.skin, self.config.press.frame_timeout)
 
     def _open_resumed(self, identity: SkinIdentity) -> None:
         output_dir = self.output_dir
@@ -272,19 +269,18 @@ class SessionRun:
         self._listeners = [(feed.record, feed.frame) for feed in self.feeds]
         for record, frame in self._listeners:
             writer.add_listener(record)
-            devices.skin.add_listener(frame)
+            self.skin.add_listener(frame)
         self.sim_start = devices.sim_time() if devices.sim_time else None
         self._write_header()
         self._raw_listener = self._record_raw
         devices.add_raw_listener(self._raw_listener)
         self.controller = Controller(
             RecordingArm(devices.arm, writer),  # type: ignore[arg-type]
-            devices.skin,
+            self.skin,
             self.plan,
             self.config.press,
             self.positions,
             self.T_ee_skin,
-            calibration=self.calibration,
             writer=writer,
             press_measure=devices.press_measure,
             on_tare_rejected=self._tare_rejected,
@@ -393,7 +389,7 @@ class SessionRun:
         devices.remove_raw_listener(self._raw_listener)
         for record, frame in self._listeners:
             self.writer.remove_listener(record)
-            devices.skin.remove_listener(frame)
+            self.skin.remove_listener(frame)
         if self.abort_error is None:
             self.writer.write("/exploration/event", {"kind": "end", "vertex": None,
                                                      "reason": RECOGNISED if self.stopped else None, "message": None})

@@ -307,7 +307,7 @@ def _timed_records(log: Any, frames: Iterable[tuple[int, np.ndarray]]) -> Iterat
 
 def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
     """(host time ns, forces (36, 3) N) of every frame the file's raw skin stream decodes to."""
-    from exploration.controller import frame_forces
+    from calibration.skin_forces import force_model, frame_forces
     from exploration.replay import decode_recording
 
     raw = log.topic("/skin/raw")
@@ -315,10 +315,10 @@ def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
         return []
     transport = log.first("/session/config").get("skin", {}).get("transport", "serial")
     frames = decode_recording(raw, transport)
-    use_calibration = calibration is not None and getattr(calibration, "has_force", False)
-    if not use_calibration and any(f.forces is None for f in frames):
+    model = force_model(calibration)
+    if model is None and any(f.forces is None for f in frames):
         return []  # a counts-only stream without force models: no forces to show
-    forces = frame_forces(frames, calibration if use_calibration else None) if frames else np.zeros((0, 36, 3))
+    forces = frame_forces(frames, model)
     return [(f.host_time_ns, forces[i]) for i, f in enumerate(frames)]
 
 

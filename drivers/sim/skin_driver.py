@@ -33,7 +33,9 @@ def open_simulated_skin(
     fault injection and its truth (``device.model``). ``process`` runs the device in a child process
     (:class:`~drivers.sim.skin_process.SkinProcess`; forces from a ``ForceBoard`` or its scripted load).
     ``link``: :class:`~drivers.skin.config.SkinConfig` fields for the driver; ``device_options``:
-    :class:`SimulatedSkin` arguments. Both are closed on exit, the driver first.
+    :class:`SimulatedSkin` arguments. Both are closed on exit, the driver first. A CAN skin streams counts
+    only: read it through :class:`calibration.skin_forces.CalibratedSkin` with ``factory=device.factory_calibration``
+    for the forces a host computes from them.
     """
     options = {"timeout": 2.0, **(link or {})}  # generous: the simulation shares a possibly loaded host
     if process:
@@ -49,14 +51,10 @@ def open_simulated_skin(
         elif transport == "can":
             channel = options.pop("channel", None) or f"vtac-sim-skin-{id(device):x}"
             device.start_can(channel, "virtual")
-            content = options.pop("content", "counts")
             config = CanSkinConfig(interface="virtual", channel=channel, **options)
         else:
             raise ConfigError(f"unknown simulated skin transport {transport!r} (pty or can)")
         skin = make_skin(config)
-        if transport == "can" and content != "counts":
-            # CAN carries counts only: forces come from the skin's factory calibration on the host.
-            skin.set_calibration(device.factory_calibration)
         skin.connect()
         stack.callback(skin.close)
         yield skin, device

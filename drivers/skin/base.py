@@ -67,7 +67,7 @@ class SkinFrame:
     device_time_us: int  # device clock, microseconds
     host_time_ns: int  # time.monotonic_ns() when the host decoded the frame
     counts: np.ndarray  # (36, 4) uint16 raw photodetector counts
-    forces: np.ndarray | None  # (36, 3) float64 newtons in the skin frame, when calibrated
+    forces: np.ndarray | None  # (36, 3) float64 N, skin frame: the device's, or a calibration's (calibration.skin_forces)
     status: int = 0  # device status bits (see docs/skin-protocol.md)
 
     def force_norms(self) -> np.ndarray:
@@ -106,8 +106,6 @@ class Skin(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
     def identify(self) -> SkinIdentity: ...
-
-    def set_calibration(self, calibration: ForceCalibration | None) -> None: ...
 
     def frames(self, timeout: float | None = None) -> Iterator[SkinFrame]:
         """Yield frames as they arrive; raises DeviceTimeout if none arrives within ``timeout`` s."""

@@ -1,4 +1,4 @@
-"""What every skin backend shares: the frame hub consumers read from, listeners, counters, calibration.
+"""What every skin backend shares: the frame hub consumers read from, listeners, counters.
 
 A backend's reader thread turns raw chunks into :class:`~drivers.skin.codec.SkinSample`
 objects through a pure decoder and hands them to :meth:`StreamingSkin._publish`;
@@ -28,7 +28,6 @@ from drivers.errors import (
 from drivers.skin.base import (
     N_CHANNELS,
     N_MODULES,
-    ForceCalibration,
     FrameCallback,
     RawListener,
     SkinCounters,
@@ -94,7 +93,7 @@ class StreamingSkin(abc.ABC):
     """Base of the serial, CAN and replay skins: everything of :class:`~drivers.skin.base.Skin` but the link.
 
     It holds the lifecycle (the context manager connects and closes), the consumers' half (frames,
-    listeners, the raw-chunk hook, counters, calibration) and the steps a backend's threads call:
+    listeners, the raw-chunk hook, counters) and the steps a backend's threads call:
     :meth:`_emit_raw` for every raw chunk, :meth:`_publish` for every decoded sample,
     :meth:`_post_error` / :meth:`_post_fatal` / :meth:`_post_end` for what interrupts the stream,
     :meth:`_shut_down_link` to close. A backend implements :meth:`connect`, :meth:`close` and
@@ -106,7 +105,6 @@ class StreamingSkin(abc.ABC):
         self._hub = _FrameHub()
         self._listeners: list[FrameCallback] = []
         self._raw_listeners: list[RawListener] = []
-        self._calibration: ForceCalibration | None = None
         self._counters = SkinCounters()
         self._connected = False
         self._lock = threading.Lock()
@@ -138,10 +136,6 @@ class StreamingSkin(abc.ABC):
         return self._connected
 
     # ------------------------------------------------------------------------------- consumers
-    def set_calibration(self, calibration: ForceCalibration | None) -> None:
-        """Forces of the following frames come from ``calibration.counts_to_force`` (``None``: device forces, if any)."""
-        self._calibration = calibration
-
     def add_listener(self, callback: FrameCallback) -> None:
         """Call ``callback(frame)`` from the reader thread for every frame (keep it short; exceptions are counted)."""
         with self._lock:
@@ -269,12 +263,8 @@ class StreamingSkin(abc.ABC):
         if counts is None:
             counts = np.zeros((N_MODULES, N_CHANNELS), dtype=np.uint16)
             status |= STATUS_NO_COUNTS
-        forces: np.ndarray | None = None
-        calibration = self._calibration
-        if calibration is not None and sample.counts is not None:
-            forces = np.asarray(calibration.counts_to_force(counts), dtype=np.float64)
-        elif sample.forces_mN is not None:
-            forces = sample.forces_mN.astype(np.float64) * FORCE_LSB_N
+        # The device's own forces only: counts to forces on the host is calibration.skin_forces' job.
+        forces = None if sample.forces_mN is None else sample.forces_mN.astype(np.float64) * FORCE_LSB_N
         return SkinFrame(sample.sequence, sample.device_time_us, host_time_ns, counts, forces, status)
 
     def _post_error(self, error: DeviceError) -> None:

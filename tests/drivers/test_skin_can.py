@@ -10,6 +10,7 @@ import can
 import numpy as np
 import pytest
 
+from calibration.skin_forces import CalibratedSkin
 from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceTimeout
 from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, make_skin
@@ -56,8 +57,8 @@ def test_frames_identity_and_counts() -> None:
         expected = device.model.force_to_counts(constant_forces())
         assert all(np.array_equal(f.counts, expected) for f in frames)
         assert {b.device_time_us - a.device_time_us for a, b in zip(frames, frames[1:], strict=False)} == {10_000}
-        skin.set_calibration(device.model)
-        (frame,) = skin.wait_frames(1, timeout=5.0)
+        assert frames[-1].forces is None  # CAN carries counts only; the host's calibration converts them
+        (frame,) = CalibratedSkin(skin, factory=device.model).wait_frames(1, timeout=5.0)
         assert frame.forces is not None
         np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
 
@@ -179,9 +180,9 @@ def test_sixty_seconds_on_virtual_can_lose_no_frame() -> None:
     assert counters.sequence_gaps == 0 and counters.extra["incomplete_cycles"] == 0
 
 
-def test_simulated_can_skin_asked_for_forces_uses_its_factory_calibration() -> None:
-    with sim_skin(constant_forces, content="counts+forces", noise_counts=0.0) as (skin, device):
-        (frame,) = skin.wait_frames(1, timeout=5.0)
+def test_simulated_can_skin_read_through_its_factory_calibration_gives_forces() -> None:
+    with sim_skin(constant_forces, noise_counts=0.0) as (skin, device):
+        (frame,) = CalibratedSkin(skin, factory=device.factory_calibration).wait_frames(1, timeout=5.0)
     assert frame.forces is not None
     np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
 

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from calibration.skin_forces import CalibratedSkin
 from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceNotConnected, DeviceTimeout
 from drivers.sim.skin import SimulatedSkin
 from drivers.sim.skin_driver import open_simulated_skin
@@ -62,8 +63,7 @@ def test_sim_skin_is_a_skin_read_through_the_real_tty(skin: SerialSkin, device: 
 
 
 def test_calibration_gives_forces(skin: SerialSkin, device: SimulatedSkin) -> None:
-    skin.set_calibration(device.model)
-    (frame,) = skin.wait_frames(1, timeout=5.0)
+    (frame,) = CalibratedSkin(skin, factory=device.model).wait_frames(1, timeout=5.0)
     assert frame.forces is not None
     np.testing.assert_allclose(frame.forces, constant_forces(), atol=0.03)
     assert frame.force_norms().argmax() == 14

@@ -297,11 +297,14 @@ def _cell_devices(args: argparse.Namespace, world, **sim_options):  # -> (Device
         raise UsageError("real devices need --arm fri:HOST:PORT")
     from exploration.devices import Devices
 
-    devices = Devices(arm=arm, skin=skin, cell=args.arm)
-    arm.connect()
-    devices._closers.append(arm.close)
-    skin.connect()
-    devices._closers.insert(0, skin.close)
+    devices = Devices(arm=arm, skin=None, cell=args.arm)  # type: ignore[arg-type]
+    try:
+        arm.connect()
+        devices._closers.append(arm.close)
+        devices.connect_skin(skin)
+    except BaseException:
+        devices.close()
+        raise
     return devices, args.arm
 
 
@@ -405,14 +408,12 @@ def run_camera(args: argparse.Namespace) -> int:
     with devices:
         serial = devices.skin.identify().serial_number
         calibration = _updated_cell(args, previous, cell, serial)
-        if base is not None and base.has_force:
-            devices.skin.set_calibration(base)
 
         def ball_points() -> np.ndarray:
             points, _ = segment_object(devices.camera.capture().points, seed=args.seed)
             return points
 
-        reader = SkinForceReader(devices.skin, n_frames=8)
+        reader = SkinForceReader(devices.skin.using(base), n_frames=8)
         settle = getattr(devices.arm, "settle", None)
         procedure = CameraCalibration(
             devices.arm, reader, module_positions_ee(base), ball_points, devices.T_base_camera,
