@@ -34,10 +34,12 @@ def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
     return nodes
 
 
-def _graph(modules: dict[str, Path]) -> dict[str, set[str]]:
+def _graph(modules: dict[str, Path], runtime_only: bool = True) -> dict[str, set[str]]:
+    """Module -> the project's modules it imports; ``runtime_only=False`` counts annotation-only imports too."""
     graph: dict[str, set[str]] = defaultdict(set)
     for name, path in modules.items():
-        for node in _runtime_nodes(ast.parse(path.read_text(), str(path))):
+        tree = ast.parse(path.read_text(), str(path))
+        for node in _runtime_nodes(tree) if runtime_only else ast.walk(tree):
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
