@@ -22,7 +22,7 @@ from drivers.arm.base import ImpedanceParams, StopCondition, pose
 from drivers.sim.arm import SimArm
 from drivers.sim.catalog import builtin_object
 from drivers.sim.imperfections import Imperfections
-from drivers.sim.skin import ReportedForces
+from drivers.sim.skin_forces import ReportedForces
 from drivers.sim.world import World
 
 CELL_SEED = 0

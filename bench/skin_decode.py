@@ -17,17 +17,15 @@ import can
 import numpy as np
 from _figures import figure
 
-from drivers.skin.codec import (
+from drivers.skin.can_codec import CanCycleDecoder, encode_can_cycle
+from drivers.skin.codec import SerialStreamDecoder, encode_sample
+from drivers.skin.frames import (
     CAN_FRAME_BITS_NOMINAL,
     CAN_FRAME_BITS_WORST,
     DEFAULT_BAUDRATE,
     DEFAULT_CAN_BITRATE,
-    CanCycleDecoder,
     MessageType,
-    SerialStreamDecoder,
     SkinSample,
-    encode_can_cycle,
-    encode_sample,
     encoded_frame_size,
     serial_max_rate_hz,
 )

@@ -25,7 +25,7 @@ Skin stop conditions: running faster than real time, the simulated arm cannot
 wait for skin frames, so ``module_force_above`` / ``skin_force_above`` are evaluated
 on its own pad forces at every cycle (the noise-free forces the simulated skin
 measures), or on ``stop_forces(pad forces)`` when given: the forces as the skin
-will report them (:class:`drivers.sim.skin.ReportedForces`, e.g. through an
+will report them (:class:`drivers.sim.skin_forces.ReportedForces`, e.g. through an
 on-board conversion off the true optics). With ``pacing=True`` and a ``skin``
 callable, the callable is used, as on the real arm.
 

@@ -98,7 +98,7 @@ class SimArmPhysics:
     stop_forces
         ``(36, 3) N skin frame -> (36, 3) N``: the skin stops of an unpaced press are checked
         on ``stop_forces(pad forces)`` instead of the pad forces themselves (the forces as the
-        skin reports them, :class:`~drivers.sim.skin.ReportedForces`).
+        skin reports them, :class:`~drivers.sim.skin_forces.ReportedForces`).
     """
 
     def __init__(

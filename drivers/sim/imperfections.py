@@ -38,7 +38,7 @@ from drivers.errors import ConfigError
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
 
 if TYPE_CHECKING:
-    from drivers.sim.skin import ReportedForces
+    from drivers.sim.skin_forces import ReportedForces
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,7 @@ class Imperfections:
 
     def stop_forces(self, skin_seed: int, dead_modules: tuple[int, ...] = ()) -> ReportedForces:
         """``SimArm(stop_forces=)`` for the skin device of ``skin_seed``: the forces it streams for true ones."""
-        from drivers.sim.skin import ReportedForces
+        from drivers.sim.skin_forces import ReportedForces
 
         return ReportedForces(skin_seed, dead_modules=dead_modules, **self.skin_options())
 

@@ -11,7 +11,8 @@ from collections.abc import Iterator
 from typing import Any
 
 from drivers.errors import ConfigError
-from drivers.sim.skin import ForceSource, SimulatedSkin
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_forces import ForceSource
 from drivers.sim.skin_process import SkinProcess
 from drivers.skin.config import CanSkinConfig, SerialSkinConfig, SkinConfig, make_skin
 from drivers.skin.stream import StreamingSkin

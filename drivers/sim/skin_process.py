@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import ConfigError, DeviceError
-from drivers.sim.skin import ReportedForces, SimulatedSkin, device_identity
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_forces import ReportedForces, device_identity
 from drivers.skin.base import N_MODULES
 
 # Layout of the board (float64 slots): a sequence number (odd while a write is under way), the module

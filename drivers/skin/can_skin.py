@@ -16,7 +16,7 @@ what python-can resolved. A
 ``can.Notifier`` thread receives frames; its listener stamps each with the host clock
 (microsecond resolution, the resolution of candump logs, so a replay of a log gives
 identical frames), hands it to the raw listeners and to the pure
-:class:`~drivers.skin.codec.CanCycleDecoder`. A supervisor thread watches the link:
+:class:`~drivers.skin.can_codec.CanCycleDecoder`. A supervisor thread watches the link:
 a receive error (``Listener.on_error``) restarts the bus with back-off; a silence of
 ``timeout`` seconds while streaming (unplugged skin, bus-off) is reported as
 :class:`~drivers.errors.DeviceTimeout`, the start command is repeated with back-off,
@@ -41,20 +41,10 @@ from drivers.errors import (
     SkinTimeout,
 )
 from drivers.skin.base import SkinIdentity
-from drivers.skin.codec import (
-    CAN_COMMAND_ID,
-    DEFAULT_CAN_BITRATE,
-    AckResult,
-    CanCycleDecoder,
-    IdentityInfo,
-    MessageType,
-    Packet,
-    SkinSample,
-    StreamContent,
-    decode_can_response,
-    encode_can_command,
-)
+from drivers.skin.can_codec import CAN_COMMAND_ID, CanCycleDecoder, decode_can_response, encode_can_command
+from drivers.skin.codec import IdentityInfo
 from drivers.skin.config import CanSkinConfig
+from drivers.skin.frames import DEFAULT_CAN_BITRATE, AckResult, MessageType, Packet, SkinSample, StreamContent
 from drivers.skin.stream import Backoff, StreamingSkin
 
 log = logging.getLogger(__name__)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal, TypeVar
 
 from drivers.errors import ConfigError
 from drivers.registry import RegisteredConfig, build, register_config
-from drivers.skin.codec import DEFAULT_BAUDRATE, DEFAULT_CAN_BITRATE
+from drivers.skin.frames import DEFAULT_BAUDRATE, DEFAULT_CAN_BITRATE
 
 if TYPE_CHECKING:
     from drivers.skin.replay import Clock

@@ -24,16 +24,10 @@ from typing import Any, Literal, Protocol
 
 from drivers.errors import ConfigError, SkinEndOfStream, SkinError, SkinReplayMismatch
 from drivers.skin.base import SkinFrame, SkinIdentity
-from drivers.skin.codec import (
-    CanCycleDecoder,
-    MessageType,
-    Packet,
-    SerialStreamDecoder,
-    SkinSample,
-    decode_can_response,
-    parse_identity,
-)
+from drivers.skin.can_codec import CanCycleDecoder, decode_can_response
+from drivers.skin.codec import SerialStreamDecoder, parse_identity
 from drivers.skin.config import ReplaySkinConfig
+from drivers.skin.frames import MessageType, Packet, SkinSample
 from drivers.skin.record import can_message_from_bytes, read_raw_metadata, read_recording, transport_of
 from drivers.skin.stream import StreamingSkin
 

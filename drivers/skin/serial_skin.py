@@ -29,18 +29,9 @@ from drivers.errors import (
     SkinTimeout,
 )
 from drivers.skin.base import SkinIdentity
-from drivers.skin.codec import (
-    AckResult,
-    MessageType,
-    Packet,
-    SerialStreamDecoder,
-    SkinSample,
-    StreamContent,
-    encode_frame,
-    parse_ack,
-    parse_identity,
-)
+from drivers.skin.codec import SerialStreamDecoder, encode_frame, parse_ack, parse_identity
 from drivers.skin.config import SerialSkinConfig
+from drivers.skin.frames import AckResult, MessageType, Packet, SkinSample, StreamContent
 from drivers.skin.stream import Backoff, StreamingSkin
 
 log = logging.getLogger(__name__)

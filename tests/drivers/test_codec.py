@@ -8,22 +8,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.errors import FrameError
-from drivers.skin.codec import (
+from drivers.skin.codec import SerialStreamDecoder, decode_frame, encode_frame, encode_sample, identity_payload, parse_identity
+from drivers.skin.frames import (
     MAX_ENCODED_SIZE,
     MessageType,
     Packet,
-    SerialStreamDecoder,
     SkinSample,
     StreamContent,
     cobs_decode,
     cobs_encode,
     crc16_ccitt,
-    decode_frame,
-    encode_frame,
-    encode_sample,
     encoded_frame_size,
-    identity_payload,
-    parse_identity,
     serial_max_rate_hz,
 )
 

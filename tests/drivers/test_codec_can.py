@@ -10,22 +10,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.skin.codec import (
+from drivers.skin.can_codec import (
     CAN_MODULE_BASE_ID,
     CAN_RESPONSE_ID,
     CAN_SYNC_ID,
-    STATUS_MODULE_FAULT,
-    STATUS_SATURATED,
     CanCycleDecoder,
-    MessageType,
-    Packet,
-    can_bus_load,
     decode_can_frames,
     decode_can_response,
     encode_can_ack,
     encode_can_cycle,
     encode_can_identity,
 )
+from drivers.skin.frames import STATUS_MODULE_FAULT, STATUS_SATURATED, MessageType, Packet, can_bus_load
 
 
 def counts_for(seed: int) -> np.ndarray:

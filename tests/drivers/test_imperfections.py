@@ -15,7 +15,8 @@ from drivers.arm.motion import rotation_log
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
 from drivers.sim.imperfections import Imperfections
-from drivers.sim.skin import FactoryCalibration, ReportedForces, SimulatedSkin
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_forces import FactoryCalibration, ReportedForces
 from drivers.sim.world import World
 from drivers.skin import SkinConfig
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions

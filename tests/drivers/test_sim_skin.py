@@ -9,17 +9,10 @@ import pytest
 import serial
 
 from drivers.errors import ConfigError, DeviceError
-from drivers.sim.skin import ScriptedLoad, SimulatedSkin, no_load
-from drivers.skin.codec import (
-    AckResult,
-    MessageType,
-    Packet,
-    SerialStreamDecoder,
-    SkinSample,
-    encode_frame,
-    parse_ack,
-    parse_identity,
-)
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_forces import ScriptedLoad, no_load
+from drivers.skin.codec import SerialStreamDecoder, encode_frame, parse_ack, parse_identity
+from drivers.skin.frames import AckResult, MessageType, Packet, SkinSample
 
 
 class ManualClock:

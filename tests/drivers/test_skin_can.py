@@ -15,8 +15,9 @@ from drivers.errors import ConfigError, DeviceDisconnected, DeviceError, DeviceT
 from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, make_skin
 from drivers.skin.base import Skin
+from drivers.skin.can_codec import CAN_COMMAND_ID
 from drivers.skin.can_skin import CanSkin
-from drivers.skin.codec import CAN_COMMAND_ID, STATUS_MODULE_FAULT
+from drivers.skin.frames import STATUS_MODULE_FAULT
 
 _channels = itertools.count()
 

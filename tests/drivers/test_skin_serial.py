@@ -16,7 +16,8 @@ from drivers.sim.skin import SimulatedSkin
 from drivers.sim.skin_driver import open_simulated_skin
 from drivers.skin import SkinConfig, SkinFrame, make_skin
 from drivers.skin.base import Skin
-from drivers.skin.codec import STATUS_MODULE_FAULT, encode_sample
+from drivers.skin.codec import encode_sample
+from drivers.skin.frames import STATUS_MODULE_FAULT
 from drivers.skin.serial_skin import SerialSkin
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from drivers.sim.cell import CellOptions, SimulatedCell
 from drivers.sim.imperfections import Imperfections
-from drivers.sim.skin import ReportedForces
+from drivers.sim.skin_forces import ReportedForces
 from drivers.skin.base import DEFAULT_T_EE_SKIN, nominal_module_positions
 from exploration.config import IMPERFECTIONS, SessionConfig, SimConfig
 from vtac.app.cell import cell_options
