@@ -10,7 +10,8 @@ import pytest
 
 from drivers.arm.base import SafetyLimits, StopCondition, pose
 from drivers.arm.config import ArmConfig, make_arm
-from drivers.arm.fri.client import CommandGuard, FriArm
+from drivers.arm.fri.client import FriArm
+from drivers.arm.fri.jobs import CommandGuard
 from drivers.arm.fri.packets import (
     CART_IMPEDANCE_FLAGS,
     CMD_DATAGRAM_ID,

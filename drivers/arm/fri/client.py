@@ -31,6 +31,7 @@ import numpy as np
 
 from drivers.arm.base import ArmBase, ArmState, ImpedanceParams, PressResult, SafetyLimits, SkinMeasure, StopCondition
 from drivers.arm.config import FriArmConfig
+from drivers.arm.fri.jobs import BACKOFF_DISTANCE, MAX_SETTLE_TIME, CommandGuard, Job, MoveJob, PressJob, RetreatJob
 from drivers.arm.fri.packets import (
     CART_IMPEDANCE_FLAGS,
     CmdPacket,
@@ -52,8 +53,6 @@ from drivers.arm.motion import (
     check_pose,
     check_press,
     check_speed,
-    rotation_exp,
-    rotation_log,
     validate_impedance,
 )
 from drivers.errors import (
@@ -66,10 +65,6 @@ from drivers.errors import (
     SafetyLimitExceeded,
 )
 
-BACKOFF_DISTANCE = 0.005  # m
-MAX_SETTLE_TIME = 2.0  # s
-SETTLE_TOLERANCE = 0.0002  # m
-
 
 @dataclass
 class FriCounters:
@@ -80,96 +75,6 @@ class FriCounters:
     gaps: int = 0  # measurements missing according to the sequence counter
     timeouts: int = 0  # receive timeouts
     clamped: int = 0  # setpoints the command guard had to clamp
-
-
-class CommandGuard:
-    """Per-cycle limits on the commanded setpoint (see the module docstring)."""
-
-    def __init__(self, limits: SafetyLimits, max_step: float, max_rotation_step: float) -> None:
-        self.limits = limits
-        self.max_step = max_step
-        self.max_rotation_step = max_rotation_step
-
-    def apply(self, previous: np.ndarray, desired: np.ndarray, cycle_s: float) -> tuple[np.ndarray, bool]:
-        """Guarded setpoint and whether it had to be clamped; raises SafetyLimitExceeded outside the workspace."""
-        check_pose(desired, self.limits)
-        out = desired.copy()
-        clamped = False
-        step = desired[:3, 3] - previous[:3, 3]
-        length = float(np.linalg.norm(step))
-        max_step = min(self.max_step, self.limits.max_speed * cycle_s * 1.05)
-        if length > max_step:
-            out[:3, 3] = previous[:3, 3] + step * (max_step / length)
-            clamped = True
-        rotvec = rotation_log(previous[:3, :3].T @ desired[:3, :3])
-        angle = float(np.linalg.norm(rotvec))
-        if angle > self.max_rotation_step:
-            out[:3, :3] = previous[:3, :3] @ rotation_exp(rotvec * (self.max_rotation_step / angle))
-            clamped = True
-        return out, clamped
-
-
-class _Job:
-    """A motion advanced by the FRI thread; the caller waits on ``done``."""
-
-    def __init__(self) -> None:
-        self.done = threading.Event()
-        self.result: object = None
-        self.error: BaseException | None = None
-        self.t0: float | None = None
-
-    def finish(self, result: object = None, error: BaseException | None = None) -> None:
-        if self.done.is_set():  # the outcome is delivered once
-            return
-        self.result, self.error = result, error
-        self.done.set()
-
-
-class _MoveJob(_Job):
-    def __init__(self, profile: TrapezoidProfile, settle_speed: float) -> None:
-        super().__init__()
-        self.profile = profile
-        self.settle_speed = settle_speed
-
-
-class _RetreatJob(_MoveJob):
-    """Backing off after the force limit; when settled it delivers its parent's outcome."""
-
-    def __init__(
-        self, profile: TrapezoidProfile, settle_speed: float, parent: _Job, result: object, error: BaseException | None
-    ) -> None:
-        super().__init__(profile, settle_speed)
-        self.parent, self.outcome_result, self.outcome_error = parent, result, error
-
-    def finish(self, result: object = None, error: BaseException | None = None) -> None:
-        super().finish(result, error)
-        self.parent.finish(self.outcome_result, self.outcome_error)
-
-
-class _PressJob(_Job):
-    def __init__(
-        self,
-        monitor: PressMonitor,
-        setpoint_start: np.ndarray,
-        direction: np.ndarray,
-        travel: float,
-        speed: float,
-        acceleration: float,
-        skin: SkinMeasure | None,
-        settle_speed: float,
-    ) -> None:
-        super().__init__()
-        self.monitor = monitor
-        self.setpoint_start = setpoint_start
-        self.direction = direction
-        self.travel = travel
-        self.speed = speed
-        self.acceleration = acceleration
-        self.skin = skin
-        self.settle_speed = settle_speed
-        self.times: list[float] = []
-        self.depths: list[float] = []
-        self.forces: list[float] = []
 
 
 class FriArm(ArmBase):
@@ -206,7 +111,7 @@ class FriArm(ArmBase):
         self._state: ArmState | None = None
         self._msr: MsrPacket | None = None
         self._thread_error: BaseException | None = None
-        self._job: _Job | None = None
+        self._job: Job | None = None
         self._setpoint: np.ndarray | None = None
         self._was_commanding = False
         self._mode_request = 0
@@ -341,7 +246,7 @@ class FriArm(ArmBase):
         check_speed(speed, self.limits)
         self._ready_to_command()
         assert self._setpoint is not None
-        job = _MoveJob(TrapezoidProfile(self._setpoint.copy(), target, speed, self.acceleration), self.settle_speed)
+        job = MoveJob(TrapezoidProfile(self._setpoint.copy(), target, speed, self.acceleration), self.settle_speed)
         return self._run_job(job, timeout + MAX_SETTLE_TIME)  # type: ignore[return-value]
 
     def press(
@@ -356,7 +261,7 @@ class FriArm(ArmBase):
         setpoint_start = self._setpoint[:3, 3].copy()
         d, travel = check_press(stop, speed, direction, self.limits, setpoint_start, skin, skin_available=False)
         monitor = PressMonitor(stop, self._state.T_base_ee[:3, 3], d, travel, self.limits)
-        job = _PressJob(monitor, setpoint_start, d, travel, speed, self.acceleration, skin, self.settle_speed)
+        job = PressJob(monitor, setpoint_start, d, travel, speed, self.acceleration, skin, self.settle_speed)
         return self._run_job(job, stop.timeout + 5.0)  # type: ignore[return-value]
 
     def stop(self) -> None:
@@ -389,7 +294,7 @@ class FriArm(ArmBase):
         with self._cond:
             self._cond.wait_for(lambda: self._setpoint is not None, self.connect_timeout)
 
-    def _run_job(self, job: _Job, wall_timeout: float) -> object:
+    def _run_job(self, job: Job, wall_timeout: float) -> object:
         self._job = job
         if not job.done.wait(wall_timeout):
             self._fail_job(ArmTimeout("motion did not finish in time"))
@@ -408,7 +313,7 @@ class FriArm(ArmBase):
         if job is not None and not job.done.is_set():
             job.finish(error=error)
 
-    def _advance(self, job: _Job, state: ArmState, now: float, cycle_s: float) -> np.ndarray:
+    def _advance(self, job: Job, state: ArmState, now: float, cycle_s: float) -> np.ndarray:
         """The setpoint a job wants this cycle (before the guard)."""
         assert self._setpoint is not None
         if job.t0 is None:
@@ -416,60 +321,34 @@ class FriArm(ArmBase):
         elapsed = now - job.t0
         speed_sq = float(self._velocity @ self._velocity)
         force = float(np.linalg.norm(state.wrench[:3]))
-        if isinstance(job, _MoveJob):
+        if isinstance(job, MoveJob):
             desired = job.profile.at(elapsed)
-            retreating = isinstance(job, _RetreatJob)
-            if not retreating and force > self.limits.max_force:
+            if not isinstance(job, RetreatJob) and force > self.limits.max_force:
                 error = SafetyLimitExceeded(f"contact force {force:.1f} N above the limit {self.limits.max_force} N in a move")
                 self._back_off(job, state, -state.wrench[:3] / max(force, 1e-9), job.profile.speed, None, error)
                 return self._setpoint
-            if elapsed >= job.profile.duration:
-                error_m = float(np.linalg.norm(job.profile.T_goal[:3, 3] - state.T_base_ee[:3, 3]))
-                arrived = error_m < SETTLE_TOLERANCE or force > 0.5 or retreating
-                if (speed_sq < job.settle_speed**2 and arrived) or elapsed > job.profile.duration + MAX_SETTLE_TIME:
-                    job.finish(state)
+            if job.settled(state, elapsed, force, speed_sq):
+                job.finish(state)
             return desired
-        assert isinstance(job, _PressJob)
-        monitor = job.monitor
-        ramp = job.speed / job.acceleration
-        s = 0.5 * job.acceleration * elapsed**2 if elapsed < ramp else job.speed * (elapsed - 0.5 * ramp)
-        done = s >= job.travel
-        s = min(s, job.travel)
-        desired = self._setpoint.copy()
-        desired[:3, 3] = job.setpoint_start + s * job.direction
-        reason = monitor.check_force(state.wrench)
-        if reason is None and monitor.needs_skin and job.skin is not None:
-            reason = monitor.check_skin(np.asarray(job.skin()))
-        if reason is None:
-            reason = monitor.check_motion(state.T_base_ee[:3, 3], elapsed, done, speed_sq < job.settle_speed**2)
-        job.times.append(state.time_s)
-        job.depths.append(monitor.depth)
-        job.forces.append(force)
-        if reason is not None:
-            result = PressResult(
-                reason,
-                monitor.depth,
-                monitor.max_force,
-                elapsed,
-                state,
-                {"time_s": np.asarray(job.times), "depth": np.asarray(job.depths), "force": np.asarray(job.forces)},
-            )
-            if reason == "force_limit":
-                self._back_off(job, state, job.direction, job.speed, result, None)
-                return self._setpoint
-            job.finish(result)
-            return self._setpoint  # hold where the press ended
-        return desired
+        assert isinstance(job, PressJob)
+        desired, result = job.step(state, elapsed, self._setpoint, speed_sq, force)
+        if result is None:
+            return desired
+        if result.reason == "force_limit":
+            self._back_off(job, state, job.direction, job.speed, result, None)
+            return self._setpoint
+        job.finish(result)
+        return self._setpoint  # hold where the press ended
 
     def _back_off(
-        self, job: _Job, state: ArmState, direction: np.ndarray, speed: float, result: object, error: BaseException | None
+        self, job: Job, state: ArmState, direction: np.ndarray, speed: float, result: object, error: BaseException | None
     ) -> None:
         """Replace ``job`` by a retreat of BACKOFF_DISTANCE against ``direction`` that delivers ``job``'s outcome."""
         assert self._setpoint is not None
         goal = self._setpoint.copy()
         goal[:3, 3] = state.T_base_ee[:3, 3] - BACKOFF_DISTANCE * direction
         profile = TrapezoidProfile(self._setpoint.copy(), goal, max(speed, 0.02), self.acceleration)
-        self._job = _RetreatJob(profile, self.settle_speed, job, result, error)
+        self._job = RetreatJob(profile, self.settle_speed, job, result, error)
 
     # ------------------------------------------------------------------------------------------ FRI thread
 
