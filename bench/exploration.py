@@ -41,7 +41,7 @@ def arm_only_reference(session: Path, world: object, arm_options: dict | None) -
     """Replay the recorded arm commands on a fresh simulated arm: (simulated seconds, wall seconds, CPU seconds)."""
     from drivers.arm.base import ImpedanceParams, StopCondition
     from drivers.sim.arm import SimArm
-    from exploration.recording import read_session_file
+    from exploration.recording_reader import read_session_file
 
     log = read_session_file(session)
     arm = SimArm(world, **(arm_options or {}))  # type: ignore[arg-type]

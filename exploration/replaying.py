@@ -14,10 +14,8 @@ from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
 from exploration.armlog import ReplayArm, limits_from_dict
 from exploration.contacts import Contacts, module_positions_ee
 from exploration.controller import Controller
-from exploration.recording import (
-    VERTEX_DONE,
-    session_segments,
-)
+from exploration.recording import session_segments
+from exploration.recording_schema import VERTEX_DONE
 from exploration.replay import session_skin
 from exploration.sessiondir import (
     Progress,

@@ -19,14 +19,9 @@ from exploration.config import SessionConfig, config_from_dict
 from exploration.contacts import Contacts
 from exploration.errors import ConfigError, ExplorationAborted, SessionFileError
 from exploration.grid import GridPlan
-from exploration.recording import (
-    READABLE_FORMATS,
-    VERTEX_DONE,
-    SessionDamage,
-    SessionLog,
-    read_session_file,
-    session_segments,
-)
+from exploration.recording import session_segments
+from exploration.recording_reader import SessionDamage, SessionLog, read_session_file
+from exploration.recording_schema import READABLE_FORMATS, VERTEX_DONE
 from exploration.setup import TABLE_NOTES
 from exploration.table import TableFit, remove_table
 from outputs import atomic_output, check_output, check_output_dir, same_file

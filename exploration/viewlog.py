@@ -324,7 +324,7 @@ def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
 
 def feed_recording(builder: ViewBuilder, recorded: Any, cloud: np.ndarray) -> None:
     """Every file of a read-back session (:class:`~exploration.sessiondir.RecordedSession`), then its cloud."""
-    from exploration.recording import VERTEX_DONE
+    from exploration.recording_schema import VERTEX_DONE
     from exploration.setup import calibration_from_record
 
     last = 0

@@ -11,7 +11,7 @@ import pytest
 from exploration.anytime import MIN_PRESSES, AnytimeRecognizer, StopRule
 from exploration.errors import ConfigError
 from exploration.grid import Box, plan_grid
-from exploration.recording import RECOGNITION
+from exploration.recording_schema import RECOGNITION
 from exploration.sessiondir import read_recorded_session
 from vtac.cli import main
 

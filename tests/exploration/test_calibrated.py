@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exploration.recording import read_session_file
+from exploration.recording_reader import read_session_file
 from exploration.replaying import replay_session
 from exploration.sessiondir import SessionResult
 from tests.exploration.conftest import run_simulated, session_config

@@ -317,7 +317,7 @@ def test_demo_on_three_objects(tmp_path: Path) -> None:
 
 
 def test_demo_recognises_live_with_an_early_stop(tmp_path: Path) -> None:
-    from exploration.recording import RECOGNITION
+    from exploration.recording_schema import RECOGNITION
     from exploration.sessiondir import read_recorded_session
     from recognition.model_io import load_model
 

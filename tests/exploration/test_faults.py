@@ -16,7 +16,7 @@ import pytest
 from drivers.sim.objects import ObjectModel, box
 from drivers.sim.world import World
 from exploration.grid import Box
-from exploration.recording import read_session_file
+from exploration.recording_reader import read_session_file
 from exploration.session import run_session
 from exploration.sessiondir import Progress, read_recorded_session
 from exploration.setup import make_plan

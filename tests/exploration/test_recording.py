@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from exploration.errors import SessionFileError
-from exploration.recording import SessionWriter, next_segment_path, read_session_file, session_segments
+from exploration.recording import SessionWriter, next_segment_path, session_segments
+from exploration.recording_reader import read_session_file
 
 START = {"format_version": 1, "segment": 0, "first_vertex": 0, "config": {}, "plan": {}}
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from exploration.errors import SessionFileError
-from exploration.recording import VERTEX_DONE, read_session_file
+from exploration.recording_reader import read_session_file
+from exploration.recording_schema import VERTEX_DONE
 from exploration.sessiondir import SessionResult, read_recorded_session
 from tests.exploration.conftest import run_simulated, session_config
 from vtac.cli import main

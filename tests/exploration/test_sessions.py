@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from exploration.errors import SessionFileError
-from exploration.recording import read_session_file
+from exploration.recording_reader import read_session_file
 from exploration.replaying import replay_session
 from exploration.sessiondir import SessionResult, read_recorded_session
 from recognition.clouds import load_points

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from exploration.errors import SessionFileError
-from exploration.recording import VERTEX_DONE, read_session_file
+from exploration.recording_reader import read_session_file
+from exploration.recording_schema import VERTEX_DONE
 from exploration.sessiondir import read_recorded_session
 from recognition.clouds import load_points
 from vtac.cli import main

@@ -286,7 +286,7 @@ def run_replay(args: argparse.Namespace) -> int:
     anytime = records = None
     if args.model:
         from exploration.anytime import AnytimeRecognizer, check_anytime_model, recorded_rule
-        from exploration.recording import RECOGNITION
+        from exploration.recording_schema import RECOGNITION
         from exploration.sessiondir import read_recorded_session
         from recognition.model_io import load_model
 
