@@ -32,6 +32,23 @@ def _principal_frame(points: np.ndarray) -> np.ndarray:
     return centred @ vt.T
 
 
+def _equal_axes(ax: Any, pts: np.ndarray) -> None:
+    """Equal scales on the three axes of a 3-D plot, around the points' bounding box (at least 1 mm wide)."""
+    span = max(float(np.ptp(pts, axis=0).max()), 1.0) / 2
+    for setter, centre in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), (pts.max(0) + pts.min(0)) / 2, strict=True):
+        setter(centre - span, centre + span)
+
+
+def _save(fig: Any, path: Path, **options: Any) -> Path:
+    """Write ``fig`` to ``path`` (atomically: a complete file or none) and close it, written or not."""
+    try:
+        with atomic_output(path) as tmp:  # replaces an earlier run's figure
+            fig.savefig(tmp, **options)
+    finally:
+        _pyplot().close(fig)
+    return path
+
+
 def render_cloud(points: np.ndarray, path: Path, title: str, *, color: str = "tab:blue", principal: bool = False) -> Path:
     """A 3-D scatter of a cloud (millimetres, equal axes) as PNG."""
     plt = _pyplot()
@@ -40,21 +57,14 @@ def render_cloud(points: np.ndarray, path: Path, title: str, *, color: str = "ta
     fig = plt.figure(figsize=(4.8, 4.2), dpi=110)
     ax = fig.add_subplot(projection="3d")
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=4 if len(pts) > 500 else 14, c=pts[:, 2], cmap="viridis", depthshade=False)
-    span = max(float(np.ptp(pts, axis=0).max()), 1.0) / 2
-    for setter, centre in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), (pts.max(0) + pts.min(0)) / 2, strict=True):
-        setter(centre - span, centre + span)
+    _equal_axes(ax, pts)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
     ax.view_init(elev=35, azim=-60)
     ax.set_title(f"{title}\n{len(points)} points", fontsize=10)
     fig.tight_layout()
-    try:
-        with atomic_output(path) as tmp:
-            fig.savefig(tmp)
-    finally:
-        plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def render_overview(visual: np.ndarray, tactile: np.ndarray, path: Path, caption: str) -> Path:
@@ -67,20 +77,13 @@ def render_overview(visual: np.ndarray, tactile: np.ndarray, path: Path, caption
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         pts = (_principal_frame(points) if k == 0 else points - points.mean(axis=0)) * 1e3
         ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=3 if len(pts) > 500 else 16, c=pts[:, 2], cmap=cmap, depthshade=False)
-        span = max(float(np.ptp(pts, axis=0).max()), 1.0) / 2
-        for setter, centre in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), (pts.max(0) + pts.min(0)) / 2, strict=True):
-            setter(centre - span, centre + span)
+        _equal_axes(ax, pts)
         ax.view_init(elev=40, azim=-60)
         ax.set_title(f"{title}, {len(points)} points", fontsize=9)
         ax.set_xlabel("mm", fontsize=7)
     fig.suptitle(caption, fontsize=11)
     fig.tight_layout()
-    try:
-        with atomic_output(path) as tmp:
-            fig.savefig(tmp)
-    finally:
-        plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 @dataclass(frozen=True)
@@ -210,10 +213,7 @@ def plot_posterior(live: Any, path: Path) -> Path:
     axes.legend(fontsize=8, loc="lower right")
     axes.set_title(f"{live.truth}: the posterior as the presses go", fontsize=10)
     figure.tight_layout()
-    with atomic_output(path, overwrite=True) as tmp:
-        figure.savefig(tmp, dpi=100, format="png")
-    plt.close(figure)
-    return path
+    return _save(figure, path, dpi=100, format="png")
 
 
 def write_report(result: DemoResult) -> Path:
