@@ -12,6 +12,7 @@ import numpy as np
 from calibration.skin_forces import CalibratedSkin
 from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinIdentity
 from exploration.armlog import ReplayArm, limits_from_dict
+from exploration.config import SessionConfig
 from exploration.contacts import Contacts, module_positions_ee
 from exploration.controller import Controller
 from exploration.recording import session_segments
@@ -20,6 +21,7 @@ from exploration.replay import session_skin
 from exploration.sessiondir import (
     Progress,
     ProgressCallback,
+    RecordedSession,
     SessionResult,
     assemble_cloud,
     check_replay_output,
@@ -64,31 +66,11 @@ def replay_session(
     cloud_path = Path(output) if output is not None else segments[0].parent / "replay.pcd"
     check_replay_output(segments, cloud_path, overwrite=overwrite)
     recorded = read_recorded_session(session)
-    config = recorded.config
-    if beta is not None:
-        # The motions are the recorded ones: only the contact threshold matters, so a beta above the
-        # recorded per-module press cap is fine here.
-        cap = config.press.module_force_max
-        config = config.replace(press__beta=beta, press__module_force_max=cap if cap is None or cap > beta else None)
-    contacts: dict[int, Contacts] = {}
+    config = _replay_config(recorded.config, beta)
     total = len(recorded.plan)
-    total_contacts = 0
-    for log in recorded.logs:
-        done = [p["vertex"] for p in log.topic(VERTEX_DONE)]
-        if not done:
-            continue
-        start = log.first("/session/config")
-        controller = _replay_controller(log, start, recorded.plan, config, calibration)
-        controller.prepare()
-        for vertex in range(int(start["first_vertex"]), max(done) + 1):
-            result = controller.explore_vertex(vertex)
-            contacts[vertex] = result.contacts
-            total_contacts += len(result.contacts.modules)
-            if anytime is not None:
-                anytime.update(contacts, vertex, total)
-            if progress:
-                progress(Progress(len(contacts), total, vertex, len(result.contacts.modules), total_contacts))
-    identical = beta is None and calibration is None and _same_contacts(contacts, recorded.contacts)
+    contacts = _replay_vertices(recorded, config, calibration, progress, anytime)
+    recomputed = beta is not None or calibration is not None
+    identical = None if recomputed else _same_contacts(contacts, recorded.contacts)
     cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)
     written, contacts_path = write_outputs(cloud, arrays, cloud_path, cloud_geometry(config, fit), overwrite=overwrite)
     return SessionResult(
@@ -107,12 +89,47 @@ def replay_session(
         cloud_points=cloud,
         table_method=table_method(config),
         plan_source=recorded.logs[0].first("/session/config").get("plan_source"),
-        identical=identical if beta is None and calibration is None else None,
+        identical=identical,
         damage=recorded.damage,
         stopped_early=recorded.stopped_early,
         posteriors=list(anytime.history) if anytime is not None else [],
         geometry=cloud_geometry(config, fit),
     )
+
+
+def _replay_config(config: SessionConfig, beta: float | None) -> SessionConfig:
+    """The recorded configuration, with the contact threshold ``beta`` instead of the recorded one if given."""
+    if beta is None:
+        return config
+    # The motions are the recorded ones: only the contact threshold matters, so a beta above the
+    # recorded per-module press cap is fine here.
+    cap = config.press.module_force_max
+    return config.replace(press__beta=beta, press__module_force_max=cap if cap is None or cap > beta else None)
+
+
+def _replay_vertices(
+    recorded: RecordedSession, config: SessionConfig, calibration: str | None, progress: ProgressCallback | None, anytime: Any
+) -> dict[int, Contacts]:
+    """The contacts of every completed vertex of every segment, explored again on the segment's replay devices."""
+    contacts: dict[int, Contacts] = {}
+    total = len(recorded.plan)
+    total_contacts = 0
+    for log in recorded.logs:
+        done = [p["vertex"] for p in log.topic(VERTEX_DONE)]
+        if not done:
+            continue
+        start = log.first("/session/config")
+        controller = _replay_controller(log, start, recorded.plan, config, calibration)
+        controller.prepare()
+        for vertex in range(int(start["first_vertex"]), max(done) + 1):
+            result = controller.explore_vertex(vertex)
+            contacts[vertex] = result.contacts
+            total_contacts += len(result.contacts.modules)
+            if anytime is not None:
+                anytime.update(contacts, vertex, total)
+            if progress:
+                progress(Progress(len(contacts), total, vertex, len(result.contacts.modules), total_contacts))
+    return contacts
 
 
 def _replay_controller(log: Any, start: dict[str, Any], plan: Any, config: Any, calibration: str | None) -> Controller:
