@@ -44,10 +44,8 @@ from mcap.writer import CompressionType, Writer
 from exploration.errors import SessionFileError
 from exploration.recording_schema import (
     CHANNELS,
-    FORMAT_VERSION,  # noqa: F401  (exploration.session imports it from here)
     MESSAGE_HEADER,
     PROFILE,
-    RECOGNITION,  # noqa: F401  (exploration.session imports it from here)
     VERTEX_DONE,
 )
 

@@ -32,13 +32,8 @@ from exploration.controller import Controller, DeviceClock, SafetyAbort
 from exploration.devices import Devices
 from exploration.errors import ExplorationAborted, ExplorationError, SessionFileError, Terminated
 from exploration.grid import check_workspace
-from exploration.recording import (
-    FORMAT_VERSION,
-    RECOGNITION,
-    SessionWriter,
-    next_segment_path,
-    session_segments,
-)
+from exploration.recording import SessionWriter, next_segment_path, session_segments
+from exploration.recording_schema import FORMAT_VERSION, RECOGNITION
 from exploration.replay import encode_raw_chunk
 from exploration.sessiondir import (
     RECOGNISED,

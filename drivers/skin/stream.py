@@ -34,7 +34,7 @@ from drivers.skin.base import (
     SkinFrame,
     SkinIdentity,
 )
-from drivers.skin.codec import FORCE_LSB_N, SkinSample
+from drivers.skin.frames import FORCE_LSB_N, SkinSample
 
 log = logging.getLogger(__name__)
 
