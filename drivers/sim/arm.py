@@ -285,6 +285,7 @@ class SimArm(SimArmPhysics, ArmBase):
             skin_callable = skin if self.pacing else None  # unpaced, the skin stops run on the arm's own forces
             pacer = self._pacer()
             t0 = self._t
+            self._skin_sample_due = t0  # the first cycle sees a skin sample
             trace: tuple[list[float], list[float], list[float]] = ([], [], [])
             reason = None
             n = 0
@@ -347,12 +348,16 @@ class SimArm(SimArmPhysics, ArmBase):
         reason = monitor.check_force(self._measured())
         if reason is None and monitor.needs_skin:
             if skin is not None:
-                forces = skin()
+                reason = monitor.check_skin(np.asarray(skin()))
             elif self.stop_forces is None:
-                forces = self._latest_forces[0]
-            else:
-                forces = self._reported_stop_forces()
-            reason = monitor.check_skin(np.asarray(forces))
+                reason = monitor.check_skin(self._latest_forces[0])
+            elif self.stop_period_s is None or self._t >= self._skin_sample_due:
+                # A new skin sample: what the skin reports for the pads' forces now (between samples the
+                # controller still holds the last one, which did not stop the press).
+                period = self.stop_period_s
+                if period is not None:
+                    self._skin_sample_due += period * max(1, math.ceil((self._t - self._skin_sample_due) / period))
+                reason = monitor.check_skin(self._reported_stop_forces())
         if reason is None:
             v = self._v
             at_rest = done and v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < self.settle_speed**2

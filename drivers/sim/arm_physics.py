@@ -99,6 +99,10 @@ class SimArmPhysics:
         ``(36, 3) N skin frame -> (36, 3) N``: the skin stops of an unpaced press are checked
         on ``stop_forces(pad forces)`` instead of the pad forces themselves (the forces as the
         skin reports them, :class:`~drivers.sim.skin_forces.ReportedForces`).
+    stop_period_s
+        With ``stop_forces``: the skin's sample period (s). The skin stops of an unpaced press
+        then see a new measurement once per period, as a controller reading the skin stream
+        does (the latest frame changes at the skin's rate, not at the arm's 1 kHz).
     """
 
     def __init__(
@@ -122,6 +126,7 @@ class SimArmPhysics:
         pose_noise_std: tuple[float, float] = (0.0, 0.0),
         measurement_latency_s: float = 0.0,
         stop_forces: Callable[[np.ndarray], np.ndarray] | None = None,
+        stop_period_s: float | None = None,
     ) -> None:
         self.world = world if world is not None else World()
         self.limits = limits or SafetyLimits()
@@ -155,6 +160,9 @@ class SimArmPhysics:
             raise ConfigError(f"measurement_latency_s must be finite and >= 0, got {measurement_latency_s!r}")
         self.latency_cycles = int(round(measurement_latency_s / cycle_s))
         self.stop_forces = stop_forces
+        if stop_period_s is not None and not (math.isfinite(stop_period_s) and stop_period_s > 0):
+            raise ConfigError(f"stop_period_s must be positive, got {stop_period_s!r}")
+        self.stop_period_s = stop_period_s
         self._stop_cache: tuple[Any, np.ndarray | None] = (None, None)
         self._mass = np.asarray(mass, dtype=np.float64)
         # The TCP (flange origin) in the skin frame: pad moments are taken about it.

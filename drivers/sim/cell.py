@@ -44,8 +44,10 @@ CELL_CAMERA_TARGET = (0.55, 0.0, 0.0)
 CELL_MOUNTING_SEED = 4  # the direction of the camera's mounting error: one mounting, whatever the session's seed
 
 # Unpaced, the skin's clock runs this many times faster than the wall clock. 150 Hz of device time is then
-# 300 frames per wall second, which the host's reader decodes in ~10 % of a core.
-UNPACED_SKIN_CLOCK_SCALE = 2.0
+# 600 frames per wall second, which the host's reader decodes in ~20 % of a core; a session waits for the
+# frames of every contact measurement, so a faster clock shortens the waits (docs/simulated-cell.md).
+UNPACED_SKIN_CLOCK_SCALE = 4.0
+SKIN_RATE_HZ = 150  # the skin's sample rate on the cell's link (device time)
 
 ArmRunner = Literal["auto", "inprocess", "process", "fri"]
 
@@ -212,6 +214,8 @@ class SimulatedCell:
             # will report for them (its on-board conversion's error included), not on the true ones.
             dead = tuple(options.skin_device.get("dead_modules", ()))
             arm_options["stop_forces"] = imperfect.stop_forces(options.skin_seed, dead)
+            # ... and sees them once per skin sample, as a controller reading the stream does.
+            arm_options.setdefault("stop_period_s", 1.0 / float(options.skin_link.get("rate_hz", SKIN_RATE_HZ)))
         if options.pad_stiffness_scale != 1.0 and "pads" not in arm_options:
             base = PadParams()
             arm_options["pads"] = PadParams(
@@ -255,7 +259,7 @@ class SimulatedCell:
 
         # Counts and the device's own forces: points need forces without a calibration file, a later
         # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
-        link: dict[str, Any] = {"content": "counts+forces", "rate_hz": 150, "timeout": 2.0}
+        link: dict[str, Any] = {"content": "counts+forces", "rate_hz": SKIN_RATE_HZ, "timeout": 2.0}
         link.update(options.skin_link)
         device: dict[str, Any] = {
             **options.imperfections.skin_options(),

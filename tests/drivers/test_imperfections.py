@@ -287,6 +287,34 @@ def test_arm_stops_on_the_forces_the_skin_streams_through_the_serial_driver() ->
     assert np.abs(streamed - true_forces).max() > 0.04  # the pad forces are off the stream by the factory error
 
 
+def test_unpaced_skin_stops_see_one_sample_per_skin_period() -> None:
+    """With stop_period_s the skin stop is checked at the skin's sample times only: later, never earlier, by
+    less than one period; the force stops stay checked every cycle."""
+    stop = StopCondition(depth=0.03, timeout=3.0, module_force_above=0.6)
+
+    def press(**options: object) -> tuple[float, float]:
+        arm = _connected(SimArm(World(), stop_forces=ReportedForces(5), **options))  # type: ignore[arg-type]
+        arm.move_to(pose((0.55, 0.0, TOUCH_Z)), 0.1)
+        t0 = arm.state().time_s
+        result = arm.press(stop, speed=0.01)
+        assert result.reason == "module_force"
+        return result.state.time_s - t0, result.depth
+
+    def on_sample_grid(elapsed: float, period: float) -> bool:
+        """A sample at the first cycle, then at the first cycle at or after every multiple of the period."""
+        return abs(elapsed - 0.001) < 1e-6 or (elapsed + 1e-6) % period < 0.001 + 2e-6
+
+    every_cycle, depth = press()
+    assert not (on_sample_grid(every_cycle, 0.017) and on_sample_grid(every_cycle, 0.023))  # the test can tell
+    for period in (0.017, 0.023):  # a 59 Hz and a 43 Hz skin: wide windows to land in
+        sampled, sampled_depth = press(stop_period_s=period)
+        assert on_sample_grid(sampled, period), (sampled, period)
+        assert every_cycle <= sampled < every_cycle + period + 0.0015
+        assert depth <= sampled_depth < depth + 0.01 * (period + 0.0015) + 1e-4  # press speed x the delay
+    with pytest.raises(ConfigError, match="stop_period_s"):
+        SimArm(World(), stop_period_s=0.0)
+
+
 def test_a_skin_in_its_own_process_streams_its_factory_error() -> None:
     """SkinProcess hands factory_error to the device in the child; ReportedForces.from_options says what it streams."""
     from drivers.sim.skin_process import ForceBoard, SkinProcess

@@ -41,12 +41,12 @@ def test_sim_devices_need_a_cell_started_by_the_application() -> None:
         make_devices(SessionConfig(skin="sim", arm="fri:127.0.0.1:49938"))
 
 
-@pytest.mark.parametrize(("transport", "scale"), [("pty", 2.0), ("can", 1.0)])
+@pytest.mark.parametrize(("transport", "scale"), [("pty", 4.0), ("can", 1.0)])
 def test_unpaced_simulated_skin_runs_time_compressed_in_its_own_process_only(transport: str, scale: float) -> None:
     from drivers.sim.cell import UNPACED_SKIN_CLOCK_SCALE
     from vtac.app.cell import simulated_devices
 
-    assert UNPACED_SKIN_CLOCK_SCALE == 2.0
+    assert UNPACED_SKIN_CLOCK_SCALE == 4.0
     with simulated_devices("hairpin", (0.55, 0.02, 0.3), seed=5, skin_transport=transport) as devices:
         assert devices.skin_clock_scale == scale == devices.description["skin"]["clock_scale"]
         frames = devices.skin.wait_frames(5, timeout=5.0)

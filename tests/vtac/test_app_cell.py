@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from drivers.sim.cell import CellOptions, SimulatedCell
 from drivers.sim.imperfections import Imperfections
@@ -40,3 +41,4 @@ def test_an_imperfect_cell_carries_one_skin_off_nominal_and_stops_on_reported_fo
         assert 0.01 < np.abs(reported - load).max() < 1.0
         assert cell.sim_arm.stop_forces is not None
         np.testing.assert_allclose(cell.sim_arm.stop_forces(load), reported)
+        assert cell.sim_arm.stop_period_s == pytest.approx(1 / 150)  # ... once per skin sample
