@@ -320,7 +320,7 @@ class Demo:
 
     def run(self) -> DemoResult:
         from vtac.app.cellcal import BackgroundCalibration
-        from vtac.app.report import write_report
+        from vtac.app.report import write_figures, write_summary
 
         timings: dict[str, float] = {}
         started = time.monotonic()
@@ -343,9 +343,9 @@ class Demo:
                             plus=trained.plus, bridge=trained.bridge, timings=timings, work=self.work, cpu=self.cpu,
                             sessions=self.sessions, cell_calibration=self.cell_calibration)
         mark = time.monotonic()
-        result.report = write_report(result)
+        images = write_figures(result)  # the figures once; the text files after them carry the report's timing
         timings["report"] = time.monotonic() - mark
         timings["total"] = time.monotonic() - started
-        write_report(result)  # again, with the report's own timing in it
+        result.report = write_summary(result, images)
         return result
 

@@ -216,10 +216,14 @@ def plot_posterior(live: Any, path: Path) -> Path:
     return _save(figure, path, dpi=100, format="png")
 
 
-def write_report(result: DemoResult) -> Path:
-    """Write ``summary.md``, ``summary.html``, ``summary.json`` and the PNGs into the demo's directory."""
+def write_figures(result: DemoResult) -> list[tuple[str, str]]:
+    """The report's PNGs, written into ``figures/``: (title, file name) each, for :func:`write_summary`."""
+    return _figures(result)
+
+
+def write_summary(result: DemoResult, images: list[tuple[str, str]]) -> Path:
+    """Write ``summary.md``, ``summary.html`` and ``summary.json`` around the figures ``images``."""
     out = result.settings.output
-    images = _figures(result)
     rows = comparison_rows(result)
     md = _markdown(result, rows, images)
     atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
