@@ -64,7 +64,7 @@ class BenchSpec:
     tuned_on: bool = False
 
     def members(self) -> list[str]:
-        from drivers.sim.catalog import builtin_object_names
+        from drivers.sim.objects import builtin_object_names
         from drivers.sim.object_sets import set_members
 
         return builtin_object_names() if self.objects == "seed" else set_members(self.objects)
@@ -338,7 +338,7 @@ def up_check(views: int, seed: int) -> list[dict]:
 
     from drivers.camera.segmentation import segment_object
     from drivers.sim.camera import SimCamera, handheld_views
-    from drivers.sim.objects import builtin_object
+    from drivers.sim.catalog import builtin_object
     from drivers.sim.world import World
     from recognition.modality import estimate_up
     from recognition.touch import estimate_up_robust
