@@ -64,8 +64,8 @@ class BenchSpec:
     tuned_on: bool = False
 
     def members(self) -> list[str]:
-        from drivers.sim.objects import builtin_object_names
         from drivers.sim.object_sets import set_members
+        from drivers.sim.objects import builtin_object_names
 
         return builtin_object_names() if self.objects == "seed" else set_members(self.objects)
 

@@ -33,7 +33,7 @@ from drivers.arm.base import ArmBase, ArmState, ImpedanceParams, PressResult, Sa
 from drivers.errors import ArmError, ArmNotConnected, DeviceError
 from drivers.sim.skin_process import end_with_parent
 
-_CALLS = ("connect", "close", "state", "set_impedance", "move_to", "press", "recover")
+_CALLS = ("connect", "close", "state", "set_impedance", "move_to", "press", "settle", "recover")
 # Between calls the child polls for the next one this long before it blocks. A session sends its calls a
 # few milliseconds apart (it waits for skin frames between them): a child that slept through each gap woke
 # each time on a CPU gone idle, with its caches taken by the skin and the host, and computed its next
@@ -188,6 +188,11 @@ class SimArmProcess(ArmBase):
     ) -> PressResult:
         # ``skin`` stays here: the unpaced simulated arm checks skin stop conditions on its own pad model.
         return self._call("press", stop, speed, tuple(direction))  # type: ignore[no-any-return]
+
+    def settle(self, duration: float) -> ArmState:
+        """Hold the setpoint for ``duration`` s of simulated time (:meth:`SimArm.settle`): an unpaced arm's
+        clock advances only while commanded, so waiting on the wall clock would settle nothing."""
+        return self._call("settle", float(duration))  # type: ignore[no-any-return]
 
     def stop(self) -> None:
         """Halt a running motion (``MotionAborted`` in its caller); the arm is faulted until :meth:`recover`."""

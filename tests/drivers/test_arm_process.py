@@ -54,6 +54,23 @@ def test_a_forked_arm_gives_the_in_process_results_bit_for_bit() -> None:
     np.testing.assert_array_equal(press_a.trace["force"], press_b.trace["force"])  # type: ignore[attr-defined]
 
 
+def test_settle_advances_the_childs_clock_as_in_process() -> None:
+    """An unpaced arm's clock moves only while commanded: a settle is a command, bit for bit the in-process one."""
+    local = SimArm(world(), seed=3)
+    local.connect()
+    expected = [explore(local), local.settle(0.15)]
+    remote = SimArmProcess(SimArm(world(), seed=3))
+    try:
+        remote.connect()
+        before = explore(remote)
+        settled = remote.settle(0.15)
+    finally:
+        remote.close()
+    assert settled.time_s == pytest.approx(before[-1].time_s + 0.15)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(settled.T_base_ee, expected[1].T_base_ee)
+    np.testing.assert_array_equal(settled.wrench, expected[1].wrench)
+
+
 def test_errors_cross_with_their_types_and_the_arm_goes_on() -> None:
     arm = SimArmProcess(SimArm(world()))
     try:

@@ -94,7 +94,7 @@ class DemoSettings:
                 poses=2,
                 touches=1,
                 step=0.02,
-                training_step=0.03,
+                training_step=0.04,  # 152 presses for the 15 objects (249 on 3 cm): the quick run's main cost
                 workers=workers,
                 cv_folds=4,
                 dimension=10,  # GFK needs d + 1 target clouds: 15 here
