@@ -17,6 +17,7 @@ import can
 import numpy as np
 from _figures import figure
 
+from drivers.skin.base import SkinIdentity
 from drivers.skin.can_codec import CanCycleDecoder, encode_can_cycle
 from drivers.skin.codec import SerialStreamDecoder, encode_sample
 from drivers.skin.frames import (
@@ -84,6 +85,15 @@ class _Sink(StreamingSkin):
     def __init__(self) -> None:
         super().__init__(timeout=1.0)
         self._connected = True
+
+    def connect(self) -> None:  # no link: the frames are published by the benchmark
+        self._connected = True
+
+    def close(self) -> None:
+        self._connected = False
+
+    def identify(self) -> SkinIdentity:
+        return SkinIdentity("SK-BENCH", "bench", 36)
 
 
 def main() -> None:
