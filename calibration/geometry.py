@@ -35,6 +35,7 @@ import numpy as np
 
 from calibration.errors import InsufficientDataError, NotCalibratedError, SerialMismatchError
 from calibration.model import ProcedureRecord, SkinCalibration, transform_points, utc_now
+from calibration.sampling import SkinForceReader
 from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import TOOL_DOWN, Arm, ArmState, ImpedanceParams, pose
 from drivers.skin.base import N_MODULES, Skin
@@ -413,7 +414,6 @@ def calibrate_geometry(
     NotCalibratedError
         ``base`` has no force models (the procedure measures module forces).
     """
-    from calibration.sampling import SkinForceReader
 
     serial = skin.identify().serial_number
     if serial != base.serial_number:

@@ -20,6 +20,7 @@ from calibration.descent import DescentConfig, ForceReader, SkinDescent
 from calibration.errors import InsufficientDataError, SerialMismatchError
 from calibration.geometry import held_impedance
 from calibration.model import SkinCalibration
+from calibration.sampling import SkinForceReader
 from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import Arm, ArmState
 from drivers.skin.base import DEFAULT_T_EE_SKIN, Skin, nominal_module_positions
@@ -152,7 +153,6 @@ def calibrate_table(
     InsufficientDataError
         Fewer than three touch points, or a touch that found no table or too few modules on it.
     """
-    from calibration.sampling import SkinForceReader
 
     serial = skin.identify().serial_number
     if calibration is not None:

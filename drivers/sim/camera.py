@@ -35,9 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from drivers.camera.base import CameraBase, CameraFrame, Intrinsics, depth_to_points
-from drivers.camera.segmentation import SegmentationParams, segment_object
+from drivers.camera.segmentation import SegmentationError, SegmentationParams, segment_object
 from drivers.errors import ConfigError, DeviceNotConnected
-from drivers.sim.objects import ObjectModel
+from drivers.sim.catalog import builtin_object
+from drivers.sim.objects import BUILTIN_OBJECTS, ObjectModel
 from drivers.sim.world import World
 
 
@@ -352,9 +353,6 @@ def capture_object_views(
     base frame (``frame``). A view whose segmentation fails (a thin object lost in the
     depth noise far away) is retaken from closer and higher up, up to five times.
     """
-    from drivers.camera.segmentation import SegmentationError
-    from drivers.sim.catalog import builtin_object
-    from drivers.sim.objects import BUILTIN_OBJECTS
 
     if frame not in ("camera", "base"):
         raise ConfigError("frame must be 'camera' or 'base'")

@@ -29,11 +29,15 @@ from drivers.arm.config import ArmConfig, FriArmConfig
 from drivers.closing import close_all
 from drivers.errors import ConfigError
 from drivers.sim.arm import SimArm
+from drivers.sim.arm_process import SimArmProcess
 from drivers.sim.camera import SimCamera, look_at, perturbed_pose
 from drivers.sim.catalog import builtin_object
 from drivers.sim.imperfections import Imperfections
+from drivers.sim.krc import KrcSim
 from drivers.sim.objects import builtin_object_names
 from drivers.sim.pads import PadParams
+from drivers.sim.skin import SimulatedSkin
+from drivers.sim.skin_process import ForceBoard, SkinProcess
 from drivers.sim.world import World
 from drivers.skin.config import CanSkinConfig, SerialSkinConfig, SkinConfig
 
@@ -235,8 +239,6 @@ class SimulatedCell:
         self.description["skin"]["clock_scale"] = self.skin_clock_scale
         self._start_skin(options, separate)
         if runner == "process":
-            from drivers.sim.arm_process import SimArmProcess
-
             # The child must not need open3d (its thread pools do not survive a fork): the pads read the
             # world's height raster, built here before forking.
             self.world.raster()
@@ -255,8 +257,6 @@ class SimulatedCell:
         return float(self.arm.state().time_s)
 
     def _start_skin(self, options: CellOptions, separate: bool) -> None:
-        from drivers.sim.skin import SimulatedSkin
-
         # Counts and the device's own forces: points need forces without a calibration file, a later
         # --calibration needs the counts. The pair fits a 1 Mbaud link up to ~190 Hz.
         link: dict[str, Any] = {"content": "counts+forces", "rate_hz": SKIN_RATE_HZ, "timeout": 2.0}
@@ -273,8 +273,6 @@ class SimulatedCell:
         device.update({k: v for k, v in options.skin_device.items() if k != "clock_scale"})
         device["clock_scale"] = self.skin_clock_scale
         if separate:
-            from drivers.sim.skin_process import ForceBoard, SkinProcess
-
             board = ForceBoard()
             self._closers.extend([lambda: self.sim_arm.publish_forces_to(None), board.close])
             self.sim_arm.publish_forces_to(board)
@@ -299,8 +297,6 @@ class SimulatedCell:
             self.skin_config = CanSkinConfig(interface="virtual", channel=channel, **link)
 
     def _start_krc(self) -> None:
-        from drivers.sim.krc import KrcSim
-
         self.sim_arm.connect()
         self._closers.append(self.sim_arm.close)
         port = free_udp_port()

@@ -30,15 +30,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from drivers.errors import ConfigError
+from drivers.sim.skin_forces import ReportedForces
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
-
-if TYPE_CHECKING:
-    from drivers.sim.skin_forces import ReportedForces
 
 
 @dataclass(frozen=True)
@@ -195,8 +193,6 @@ class Imperfections:
 
     def stop_forces(self, skin_seed: int, dead_modules: tuple[int, ...] = ()) -> ReportedForces:
         """``SimArm(stop_forces=)`` for the skin device of ``skin_seed``: the forces it streams for true ones."""
-        from drivers.sim.skin_forces import ReportedForces
-
         return ReportedForces(skin_seed, dead_modules=dead_modules, **self.skin_options())
 
 
