@@ -29,7 +29,13 @@ import numpy as np
 from exploration.config import SessionConfig
 from exploration.contacts import Contacts
 from exploration.errors import ConfigError
+from exploration.session import recognise
+from exploration.sessiondir import cloud_geometry, read_recorded_session
 from exploration.table import remove_table
+from outputs import atomic_output
+from recognition.anytime import planned_area, press_order
+from recognition.descriptors.base import DescriptorError
+from recognition.pipeline import pipeline_entry
 
 #: see recognition.anytime.MIN_PRESSES
 MIN_PRESSES = 5
@@ -109,8 +115,6 @@ class AnytimeRecognizer:
     def __init__(
         self, recognizer: Any, config: SessionConfig, rule: StopRule | None, on_update: Any = None
     ) -> None:
-        from recognition.pipeline import pipeline_entry
-
         self.recognizer = recognizer
         self.config = config
         self.rule = rule
@@ -120,16 +124,12 @@ class AnytimeRecognizer:
 
     def cloud_so_far(self, contacts: Mapping[int, Contacts]) -> tuple[np.ndarray, Any]:
         """The object's points of the presses so far (table filtered as the session does) and their geometry."""
-        from exploration.sessiondir import cloud_geometry
-
         points = np.vstack([contacts[v].points for v in sorted(contacts)]) if contacts else np.zeros((0, 3))
         fit = remove_table(points, self.config.table, seed=self.config.seed)
         return points[fit.keep], cloud_geometry(self.config, fit)
 
     def update(self, contacts: Mapping[int, Contacts], vertex: int, planned: int) -> Posterior:
         """The posterior after the press at ``vertex``, given every press's contacts so far."""
-        from recognition.descriptors.base import DescriptorError
-
         started = time.perf_counter()
         presses = len(contacts)
         cloud, geometry = self.cloud_so_far(contacts)
@@ -142,8 +142,6 @@ class AnytimeRecognizer:
         except DescriptorError:
             features = None  # too few distinct places felt yet: nothing to name
         if features is not None:
-            from recognition.anytime import planned_area
-
             # What the cell knows before it presses: the planned grid's size (the object's box), and its order.
             result = self.recognizer.posterior(
                 features[None, :], min(presses / max(planned, 1), 1.0), planned_area(planned, self.config.grid.step),
@@ -172,8 +170,6 @@ def final_recognition(
     ``label`` is the decision (a class, or ``unknown``); ``confidence`` its class's probability; ``presses``
     the presses it took; ``stopped_early`` whether the rule held before the grid's end; ``unknown`` P(unknown).
     """
-    from exploration.session import recognise
-
     decided = next((p for p in history if p.decided), None)
     if decided is not None:
         return {
@@ -253,10 +249,6 @@ def anytime_offline(
     and takes each vertex's recorded contacts. Only vertices the session completed are pressed (a session the rule
     stopped early, or an aborted one, has fewer).
     """
-    from exploration.session import recognise
-    from exploration.sessiondir import read_recorded_session
-    from recognition.anytime import press_order
-
     recorded = read_recorded_session(session) if isinstance(session, str | bytes) or hasattr(session, "__fspath__") else session
     plan = recorded.plan
     planned = len(plan)
@@ -342,8 +334,6 @@ def anytime_report(
     ``press_seconds``: robot time of one press (s), to state the time saved; default the sessions' own mean
     (their simulated duration over their presses) when they recorded it.
     """
-    from exploration.sessiondir import read_recorded_session
-
     sessions = find_sessions(directory)
     runs: dict[str, list[OfflineRun]] = {s: [] for s in strategies}
     seconds: list[float] = []
@@ -374,7 +364,6 @@ def plot_anytime(report: dict[str, Any], path: Path, *, overwrite: bool = False)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from outputs import atomic_output
 
     figure = Figure(figsize=(7.0, 4.2))
     FigureCanvasAgg(figure)

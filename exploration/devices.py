@@ -13,21 +13,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from calibration.skin_forces import CalibratedSkin
 from drivers.arm.base import Arm, SkinMeasure
+from drivers.arm.config import ArmConfig, make_arm
 from drivers.closing import close_all
 from drivers.skin.base import ForceCalibration, RawListener, Skin
+from drivers.skin.config import SkinConfig, make_skin
 from exploration.config import SessionConfig
 from exploration.errors import ConfigError
-
-if TYPE_CHECKING:
-    from drivers.arm.config import ArmConfig
-    from drivers.skin.config import SkinConfig
-
 
 
 class Cell(Protocol):
@@ -188,9 +185,6 @@ def parse_arm(spec: str) -> dict[str, Any]:
 
 def cell_devices(cell: Cell) -> Devices:
     """Connect the host's drivers to what ``cell`` hands over; the devices own the cell (closed last)."""
-    from drivers.arm.config import make_arm
-    from drivers.skin.config import make_skin
-
     description = {k: dict(v) if isinstance(v, dict) else v for k, v in cell.description.items()}
     devices = Devices(
         arm=None, skin=None, cell=cell.name, description=description, sim_time=cell.sim_time,  # type: ignore[arg-type]
@@ -231,8 +225,6 @@ def make_devices(config: SessionConfig, cell: Cell | None = None) -> Devices:
         return cell_devices(cell)
     if all(simulated):
         raise ConfigError("skin and arm 'sim' are a simulated cell's: start one (drivers.sim.cell.SimulatedCell) and pass it")
-    from drivers.arm.config import ArmConfig, make_arm
-    from drivers.skin.config import SkinConfig, make_skin
 
     skin_spec.update(link_options(config, skin_spec["type"]))
     arm = make_arm(ArmConfig(**arm_spec))

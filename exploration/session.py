@@ -58,6 +58,7 @@ from exploration.setup import (
     table_method,
     workspace_floor,
 )
+from exploration.viewlog import VIEW_NAME, ViewFeed, finish_view
 
 # ------------------------------------------------------------------------------------------- live sessions
 
@@ -247,8 +248,6 @@ class SessionRun:
 
     # -- record: the file, its header records and the listeners (standard messages, the raw stream)
     def record(self) -> None:
-        from exploration.viewlog import VIEW_NAME, ViewFeed
-
         devices = self.devices
         # Standard messages (docs/visualization.md): view.mcap as the session runs (from the recording when
         # resumed), and the live view; listeners before the first record, which sets their clock.
@@ -392,8 +391,6 @@ class SessionRun:
 
     # -- finish: the cloud, the contacts, view.mcap, the result
     def finish(self) -> SessionResult:
-        from exploration.viewlog import finish_view
-
         config, contacts, previous, output_dir = self.config, self.contacts, self.previous, self.output_dir
         replace = self.overwrite or self.resume
         cloud, fit, arrays = assemble_cloud(list(contacts.values()), config)

@@ -25,6 +25,8 @@ from exploration.recording_schema import READABLE_FORMATS, VERTEX_DONE
 from exploration.setup import TABLE_NOTES
 from exploration.table import TableFit, remove_table
 from outputs import atomic_output, check_output, check_output_dir, same_file
+from recognition.clouds import check_cloud_output, write_cloud
+from recognition.geometry import CloudGeometry, PressPolicy, SkinGeometry, sidecar_path, write_geometry
 
 #: the reason of the end event of a session the anytime stop rule ended
 RECOGNISED = "recognised"
@@ -130,8 +132,6 @@ def cloud_geometry(config: SessionConfig, fit: TableFit) -> Any:
     The cloud is in the robot base frame; the table is the plane the filter used; the skin is
     the nominal 6 x 6 grid at the session's contact threshold; the grid step is the plan's.
     """
-    from recognition.geometry import CloudGeometry, PressPolicy, SkinGeometry
-
     up = (0.0, 0.0, 1.0) if fit.normal is None else tuple(float(v) for v in fit.normal)
     offset = fit.offset if fit.offset is not None else (None if config.table.height is None else -float(config.table.height))
     return CloudGeometry(
@@ -151,8 +151,6 @@ def contacts_path_for(cloud_path: Path) -> Path:
 
 def output_paths(cloud_path: Path) -> list[Path]:
     """Every file :func:`write_outputs` may write for ``cloud_path``: the cloud, its contacts, its geometry sidecar."""
-    from recognition.geometry import sidecar_path
-
     return [cloud_path, contacts_path_for(cloud_path), sidecar_path(cloud_path)]
 
 
@@ -165,9 +163,6 @@ def write_outputs(
     (:mod:`recognition.geometry`) to ``<stem>.json``. Existing files are replaced only with ``overwrite``
     (then an empty cloud removes a stale cloud file).
     """
-    from recognition.clouds import check_cloud_output, write_cloud
-    from recognition.geometry import write_geometry
-
     _, contacts_path, sidecar = output_paths(cloud_path)
     check_cloud_output(cloud_path, overwrite=overwrite)
     if geometry is not None:
@@ -205,8 +200,6 @@ def check_replay_output(segments: list[Path], cloud_path: Path, *, overwrite: bo
     replay, even with ``overwrite``: a replay with another beta would otherwise silently stand in for what
     was measured.
     """
-    from recognition.clouds import check_cloud_output
-
     recorded = [*segments, *output_paths(segments[0].parent / "cloud.pcd")]
     for path in output_paths(cloud_path):
         for own in recorded:

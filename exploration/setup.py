@@ -13,12 +13,17 @@ from typing import Any
 
 import numpy as np
 
+from calibration.cell import CellCalibration
+from calibration.errors import NotCalibratedError
+from calibration.model import SkinCalibration
 from drivers.arm.base import TOOL_DOWN
+from drivers.camera.segmentation import SegmentationError, segment_object
 from drivers.skin.base import DEFAULT_T_EE_SKIN
 from exploration.config import SessionConfig
 from exploration.devices import Devices
 from exploration.errors import PlanError
 from exploration.grid import Box, GridPlan, box_from_cloud, plan_grid
+from recognition.clouds import load_points
 
 FLOOR_BELOW_TABLE = 0.005  # presses may end this far below a known table top (pad compression), metres
 
@@ -27,7 +32,6 @@ def load_calibration(path: str | None, serial_number: str | None) -> Any | None:
     """The skin's calibration file, checked against the skin's serial number (None without a file)."""
     if path is None:
         return None
-    from calibration.model import SkinCalibration
 
     calibration = SkinCalibration.load(path, expected_serial=serial_number)
     calibration.require_usable_forces(str(path))  # before any motion: it would report no contact anywhere
@@ -39,7 +43,6 @@ def calibration_from_record(record: dict[str, Any]) -> Any | None:
     content = record.get("content")
     if not content:
         return None
-    from calibration.model import SkinCalibration
 
     return SkinCalibration.from_dict(json.loads(content), source=record.get("source") or "session")
 
@@ -54,8 +57,6 @@ def load_cell(config: SessionConfig, cell: str, skin_serial: str | None) -> tupl
     """
     if config.cell_calibration is None:
         return config, None
-    from calibration.cell import CellCalibration
-    from calibration.errors import NotCalibratedError
 
     calibration = CellCalibration.load(config.cell_calibration, expected_cell=cell, expected_skin=skin_serial)
     if calibration.table is None and calibration.camera is None:
@@ -105,8 +106,6 @@ CAMERA_PLAN_MARGIN = 0.005
 def camera_object_points(devices: Devices, T_base_camera: np.ndarray, seed: int = 0) -> np.ndarray:
     """The object's points in the base frame from one frame of the cell's camera (table removed), mapped
     through the camera pose the cell knows (calibrated, else its nominal mounting)."""
-    from drivers.camera.segmentation import SegmentationError, segment_object
-
     assert devices.camera is not None
     frame = devices.camera.capture()
     try:
@@ -134,8 +133,6 @@ def resolve_box(config: SessionConfig, devices: Devices | None, T_base_camera: n
             top = box_from_cloud(camera_object_points(devices, T_base_camera, config.seed)).top_z
         return Box(grid.bbox_min, grid.bbox_max, float(top)).grown(grid.margin), "box"
     if grid.visual_cloud is not None:
-        from recognition.clouds import load_points
-
         points = load_points(grid.visual_cloud)
         table = table_height_under(config, points[:, :2].min(axis=0), points[:, :2].max(axis=0)) if len(points) else None
         box = box_from_cloud(points, margin=grid.margin, table_height=table)

@@ -37,8 +37,16 @@ from typing import IO, Any, Protocol
 
 import numpy as np
 
+from calibration.skin_forces import force_model, frame_forces
 from exploration import rosmsgs
+from exploration.errors import SessionFileError
+from exploration.recording import session_segments
+from exploration.recording_schema import VERTEX_DONE
+from exploration.replay import decode_recording
 from exploration.rosmsgs import BASE, FLANGE, SKIN, Standard
+from exploration.sessiondir import assemble_cloud, read_recorded_session
+from exploration.setup import calibration_from_record
+from outputs import PendingOutput
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +77,6 @@ class Sink(Protocol):
 
 def wall_offset_ns(start: dict[str, Any], start_log_time_ns: int) -> int:
     """Wall-clock minus log-time nanoseconds of a session file, from its start record's ``wall_time``."""
-    from exploration.errors import SessionFileError
-
     text = start.get("wall_time")
     try:
         wall = datetime.datetime.fromisoformat(text)  # type: ignore[arg-type]
@@ -220,8 +226,6 @@ class ViewFeed:
     """
 
     def __init__(self, path: Path, *, overwrite: bool = False) -> None:
-        from outputs import PendingOutput
-
         self.pending = PendingOutput(path, overwrite=overwrite)
         self._handle = open(self.pending.temporary, "wb")  # noqa: SIM115 - closed by finish() or discard()
         self.sink = McapSink(self._handle)
@@ -307,9 +311,6 @@ def _timed_records(log: Any, frames: Iterable[tuple[int, np.ndarray]]) -> Iterat
 
 def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
     """(host time ns, forces (36, 3) N) of every frame the file's raw skin stream decodes to."""
-    from calibration.skin_forces import force_model, frame_forces
-    from exploration.replay import decode_recording
-
     raw = log.topic("/skin/raw")
     if not raw:
         return []
@@ -324,9 +325,6 @@ def _segment_frames(log: Any, calibration: Any) -> list[tuple[int, np.ndarray]]:
 
 def feed_recording(builder: ViewBuilder, recorded: Any, cloud: np.ndarray) -> None:
     """Every file of a read-back session (:class:`~exploration.sessiondir.RecordedSession`), then its cloud."""
-    from exploration.recording_schema import VERTEX_DONE
-    from exploration.setup import calibration_from_record
-
     last = 0
     for log in recorded.logs:
         if not log.messages:
@@ -355,15 +353,9 @@ def write_view(
     stops). ``cloud`` is the session's tactile cloud when the caller has it (else rebuilt from the
     recorded contacts as the session does). Atomic: the file appears complete or not at all.
     """
-    from exploration.recording import session_segments
-    from exploration.sessiondir import assemble_cloud, read_recorded_session
-    from outputs import PendingOutput
-
     segments = session_segments(session)
     path = Path(output) if output is not None else segments[0].parent / VIEW_NAME
     if any(path.resolve() == s.resolve() for s in segments):
-        from exploration.errors import SessionFileError
-
         raise SessionFileError(f"{path}: is the session's own recording; choose another output")
     pending = PendingOutput(path, overwrite=overwrite)
     try:
