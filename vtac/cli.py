@@ -17,6 +17,10 @@ from pathlib import Path
 from typing import NoReturn
 
 import vtac.commands
+from calibration.errors import CalibrationError
+from drivers.errors import DeviceError
+from exploration.errors import ExplorationError
+from recognition.errors import RecognitionError, RecognitionWarning
 from vtac import __version__
 
 EXIT_USAGE = 2
@@ -28,11 +32,6 @@ class UsageError(Exception):
 
 
 def _project_errors() -> tuple[type[BaseException], ...]:
-    from calibration.errors import CalibrationError
-    from drivers.errors import DeviceError
-    from exploration.errors import ExplorationError
-    from recognition.errors import RecognitionError
-
     return (UsageError, DeviceError, CalibrationError, ExplorationError, RecognitionError)
 
 
@@ -85,8 +84,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _show_project_warnings(command: str) -> None:
     """Inside ``warnings.catch_warnings()``: every project warning becomes one line ``vtac CMD: warning: ...``."""
-    from recognition.errors import RecognitionWarning
-
     default = warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):  # type: ignore[no-untyped-def]

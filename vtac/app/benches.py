@@ -14,7 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.geometry import PlateReference, SphereReference
+from calibration.geometry import PlateReference, SphereReference, calibrate_geometry
+from calibration.rig import SimulatedIndenterRig, indentation_plan, record_force_calibration
+from drivers.sim.imperfections import Imperfections
+from drivers.sim.objects import ObjectModel, plate_fixture
+from drivers.sim.objects import sphere as sphere_mesh
+from drivers.sim.skin_driver import open_simulated_skin
+from drivers.sim.world import World
 
 SPHERE_RADIUS_M = 0.020
 SPHERE_XY = (0.45, -0.07)
@@ -43,8 +49,6 @@ def perturbed_skin(
 ) -> SimulatedSkinTruth:
     """A skin whose modules and mounting deviate from nominal (seeded; same seed, same skin): the draw of
     :class:`drivers.sim.imperfections.Imperfections` with these amounts."""
-    from drivers.sim.imperfections import Imperfections
-
     amounts = Imperfections(
         module_offset_mm=max_offset_m * 1e3, module_height_mm=max_height_m * 1e3,
         mounting_mm=mounting_translation_m * 1e3, mounting_deg=math.degrees(mounting_tilt_rad),
@@ -54,10 +58,6 @@ def perturbed_skin(
 
 def calibration_world(table_height: float = 0.0):  # -> tuple[World, SphereReference, PlateReference]
     """A table with the two references: a 20 mm sphere and a 120 x 120 x 10 mm plate, at known positions."""
-    from drivers.sim.objects import ObjectModel, plate_fixture
-    from drivers.sim.objects import sphere as sphere_mesh
-    from drivers.sim.world import World
-
     world = World(table_height=table_height, raster_resolution=0.0002)
     # A finely tessellated ball (facet sag ~1 um): the mirror balance is only as symmetric as the mesh.
     ball = ObjectModel("sphere", [sphere_mesh(SPHERE_RADIUS_M, (0.0, 0.0, SPHERE_RADIUS_M), resolution=160)], "ball", "fixture")
@@ -74,8 +74,6 @@ def simulated_skin(
 ):  # -> Iterator[StreamingSkin]
     """The simulated skin of ``seed`` (its optics and serial number follow from the seed) on a pty, read by the
     real serial driver (connected); ``force_source``: ``() -> (36, 3)`` module forces, N."""
-    from drivers.sim.skin_driver import open_simulated_skin
-
     with open_simulated_skin(
         force_source, seed=seed, clock_scale=clock_scale, dead_modules=tuple(dead_modules), noise_counts=noise_counts
     ) as (skin, _device):
@@ -91,8 +89,6 @@ def record_force_on_simulated_rig(
     plan_seed: int = 1,
 ):  # -> ForceRecording
     """Run the indenter procedure on the simulated skin of ``seed`` through the real skin driver."""
-    from calibration.rig import SimulatedIndenterRig, indentation_plan, record_force_calibration
-
     rig = SimulatedIndenterRig(seed=plan_seed)
     plan = indentation_plan(trials_per_module=trials_per_module, steps_per_trial=steps_per_trial, seed=plan_seed)
     with simulated_skin(seed, rig, clock_scale, dead_modules) as skin:
@@ -125,7 +121,6 @@ def calibrate_geometry_on_simulated_bench(
     The module forces the procedure reads come from the simulated skin (driven by the arm's pad forces)
     through the real serial driver, converted by ``base``'s force models.
     """
-    from calibration.geometry import calibrate_geometry
     from drivers.sim.arm import SimArm
 
     world, sphere, plate = calibration_world()

@@ -17,6 +17,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from calibration.cell import CellCalibration
+from vtac import cli
+
 SUMMARY_NAME = "cell-calibration.json"  # beside the cell file: what the procedures reported
 FAILED_NAME = "cell-calibration.failed"  # beside it instead when a procedure failed: why
 
@@ -27,11 +30,9 @@ class CellCalibrationFailed(RuntimeError):
 
 def _command(argv: list[str]) -> dict[str, Any]:
     """Run one ``vtac calibrate`` command as a user would (``--json``); its summary."""
-    from vtac.cli import main
-
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main([*argv, "--json"])
+        code = cli.main([*argv, "--json"])
     if code != 0:
         raise CellCalibrationFailed((err.getvalue().strip().splitlines() or [f"vtac {' '.join(argv)} exited {code}"])[-1])
     summary: dict[str, Any] = json.loads(out.getvalue().strip().splitlines()[-1])
@@ -41,8 +42,6 @@ def _command(argv: list[str]) -> dict[str, Any]:
 def calibrate_cell(path: Path, *, places: int = 6, reuse: bool = True) -> dict[str, Any]:
     """The simulated cell's calibration at ``path``: loaded when an earlier run wrote it for this cell and skin
     (``reuse``), else measured (table, then camera). Returns the procedures' summaries, with ``"loaded"``."""
-    from calibration.cell import CellCalibration
-
     summary_path = path.with_name(SUMMARY_NAME)
     if reuse and path.is_file() and summary_path.is_file():
         try:

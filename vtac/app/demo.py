@@ -38,7 +38,18 @@ from typing import Any
 
 import numpy as np
 
+from drivers.sim.objects import builtin_object_names
 from exploration.errors import ExplorationError
+from exploration.grid import STRATEGY_ORDERS
+from exploration.session import run_session
+from recognition.anytime import partial_descriptors
+from recognition.clouds import write_cloud
+from recognition.evaluate import cross_validate_features, evaluate_config, evaluate_features
+from recognition.geometry import write_geometry
+from recognition.model_io import save_model
+from recognition.pipeline import fit_recognizer, pipeline_entry
+from vtac.app.cell import session_devices
+from vtac.app.cellcal import BackgroundCalibration
 from vtac.app.demo_jobs import (
     Job,
     anytime_runner,
@@ -65,6 +76,7 @@ from vtac.app.demo_types import (
     Trained,
     random_pose,
 )
+from vtac.app.report import write_figures, write_summary
 
 
 def _predictions(models: Mapping[str, Any], features: Mapping[str, np.ndarray]) -> dict[str, dict[str, Any]]:
@@ -119,10 +131,6 @@ class Demo:
     # -- 1 and 2. visual dataset and unlabelled tactile clouds, described
     def gather(self) -> tuple[Dataset, Dataset]:
         """Capture the visual dataset and explore every object ``touches`` times; every cloud described."""
-        from drivers.sim.objects import builtin_object_names
-        from recognition.clouds import write_cloud
-        from recognition.geometry import write_geometry
-
         s = self.settings
         names = s.catalog_names()
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
@@ -183,10 +191,6 @@ class Demo:
     # -- 2. models
     def train(self, visual: Dataset, tactile: Dataset) -> Trained:
         """Fit the four models on the descriptors, save them, and score them on the unlabelled tactile clouds."""
-        from recognition.evaluate import cross_validate_features, evaluate_config, evaluate_features
-        from recognition.model_io import save_model
-        from recognition.pipeline import fit_recognizer, pipeline_entry
-
         s = self.settings
         configs = model_configs(s.dimension, s.step)
         X_source, y_source = visual.matrices()
@@ -234,9 +238,6 @@ class Demo:
         One prefix per strategy and cloud (``vtac train`` draws three): the demo's visual dataset is large
         enough, and its training stays within its time budget. Clouds in :meth:`Dataset.matrices` order.
         """
-        from recognition.anytime import partial_descriptors
-        from recognition.pipeline import pipeline_entry
-
         clouds = [c for label in visual.clouds for c in visual.clouds[label]]
         labels = [label for label in visual.clouds for _ in visual.clouds[label]]
         geometries = [g for label in visual.clouds for g in visual.geometries.get(label, [None] * len(visual.clouds[label]))]
@@ -252,10 +253,6 @@ class Demo:
         """
         from contextlib import nullcontext
 
-        from drivers.sim.objects import builtin_object_names
-        from exploration.grid import STRATEGY_ORDERS
-        from exploration.session import run_session
-        from vtac.app.cell import session_devices
 
         s = self.settings
         numbers = {n: i for i, n in enumerate(builtin_object_names())}
@@ -319,9 +316,6 @@ class Demo:
         return results
 
     def run(self) -> DemoResult:
-        from vtac.app.cellcal import BackgroundCalibration
-        from vtac.app.report import write_figures, write_summary
-
         timings: dict[str, float] = {}
         started = time.monotonic()
         # The cell is calibrated first, as a user calibrates a new cell (or loaded from an earlier run): its

@@ -18,8 +18,25 @@ from typing import Any
 
 import numpy as np
 
+from drivers.sim.camera import capture_object_views
+from drivers.sim.catalog import builtin_object
+from exploration.anytime import AnytimeRecognizer, StopRule
 from exploration.config import ObjectConfig, SessionConfig
 from exploration.errors import ConfigError, ExplorationError
+from exploration.grid import STRATEGY_ORDERS
+from exploration.session import run_session
+from exploration.sessiondir import cloud_geometry
+from exploration.table import TableFit
+from recognition.bridge import GFK_DIMENSION
+from recognition.cache import DescriptorCache
+from recognition.clouds import write_cloud
+from recognition.features import compute_descriptors
+from recognition.geometry import CloudGeometry, write_geometry
+from recognition.improved import plus_config
+from recognition.model_io import load_model
+from recognition.pipeline import make_config, make_equalizer, pipeline_entry
+from vtac.app.cell import session_devices
+from vtac.app.cellcal import FAILED_NAME, SUMMARY_NAME
 from vtac.app.demo_types import DemoSettings
 
 # ------------------------------------------------------------------------------------ the models
@@ -28,9 +45,6 @@ from vtac.app.demo_types import DemoSettings
 def live_cell_geometry(step: float) -> Any:
     """What a live session of the demo will know of its cloud's cell (:func:`exploration.sessiondir.cloud_geometry`):
     the skin at the session's contact threshold, the grid ``step``, the press policy; no table plane yet."""
-    from exploration.sessiondir import cloud_geometry
-    from exploration.table import TableFit
-
     config = SessionConfig().replace(grid__step=step)
     return cloud_geometry(config, TableFit(np.zeros(0, dtype=bool), None, None, "none"))
 
@@ -44,9 +58,6 @@ def bridge_config(step: float, dimension: int | None = None) -> Any:
     the live session's geometry (:func:`recognition.bridge.adapt_to_targets`). The GFK's subspace dimension is
     :data:`recognition.bridge.GFK_DIMENSION`, or the demo's ``dimension`` when smaller.
     """
-    from recognition.bridge import GFK_DIMENSION
-    from recognition.pipeline import make_config, pipeline_entry
-
     config = make_config(
         "touch-bridge-gfk", descriptor_params={"grid_step": float(step)},
         transfer_params={"n_components": min(GFK_DIMENSION, dimension or GFK_DIMENSION)},
@@ -57,9 +68,6 @@ def bridge_config(step: float, dimension: int | None = None) -> Any:
 def model_configs(dimension: int = 27, step: float = 0.01) -> dict[str, Any]:
     """The demo's pipeline configurations by model name (:data:`MODELS`), GFK with subspace dimension ``dimension``,
     touch-bridge on the live sessions' grid ``step`` (m)."""
-    from recognition.improved import plus_config
-    from recognition.pipeline import make_config
-
     return {
         "touch-bridge-gfk": bridge_config(step, dimension),
         "tl-cmr-plus": plus_config(transfer_params={"n_components": dimension}),
@@ -84,8 +92,6 @@ def role_descriptors(configs: Mapping[str, Any], role: str) -> list[DescriptorGr
     One descriptor per name: the seed's CMR and TL-CMR share CLUE. One equalized cloud serves every descriptor
     of a group (CLUE and modal-clue share the MLS equalization; touch-shape takes the raw cloud).
     """
-    from recognition.pipeline import make_equalizer, pipeline_entry
-
     groups: dict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = {}
     owner: dict[str, tuple[Any, ...]] = {}
     for config in configs.values():
@@ -120,9 +126,6 @@ def describe_clouds(
     part of their cache keys (:func:`recognition.features.compute_descriptors`); the others are described and
     cached from the points alone, as before.
     """
-    from recognition.cache import DescriptorCache
-    from recognition.features import compute_descriptors
-
     store = None if cache is None else DescriptorCache(cache)
     out: dict[str, np.ndarray] = {}
     for group in role_descriptors(model_configs(dimension, step), role):
@@ -135,8 +138,6 @@ def view_geometry(view: Any) -> Any:
     """The :class:`recognition.geometry.CloudGeometry` of a :class:`drivers.sim.camera.CapturedView`: the camera, the
     cloud's frame, the table plane the segmentation removed, the camera's position and pose (as ``vtac capture``
     writes it)."""
-    from recognition.geometry import CloudGeometry
-
     pose = np.eye(4) if view.frame == "camera" else view.T_base_camera
     return CloudGeometry.of_camera_view(view.frame, view.table_normal, view.table_offset, pose)
 
@@ -157,10 +158,6 @@ def capture_job(
 ) -> dict[str, Any]:
     """Capture one object's visual clouds, write them with their geometry sidecars (as ``vtac capture`` does),
     describe them as source clouds (touch-bridge's on the grid ``model_step``)."""
-    from drivers.sim.camera import capture_object_views
-    from recognition.clouds import write_cloud
-    from recognition.geometry import write_geometry
-
     started, cpu_started = time.monotonic(), cpu_seconds()
     clouds, geometries = [], []
     for view in capture_object_views(name, views, poses, seed, "camera"):
@@ -189,8 +186,6 @@ def cell_file(settings: DemoSettings) -> Path:
 
 def wait_for_cell(path: Path, timeout_s: float = 600.0) -> None:
     """Until the cell calibration the demo runs in the background is written (its summary comes last)."""
-    from vtac.app.cellcal import FAILED_NAME, SUMMARY_NAME
-
     deadline = time.monotonic() + timeout_s
     while not path.with_name(SUMMARY_NAME).is_file():
         failed = path.with_name(FAILED_NAME)
@@ -227,17 +222,11 @@ def explore_job(
 
     ``anytime`` (model file, stop probability, minimum presses, strategy): a live session recognised as it goes,
     stopped by the rule (``exploration.anytime``)."""
-    from exploration.session import run_session
-    from vtac.app.cell import session_devices
-
     if cell is not None:
         wait_for_cell(Path(cell))
     started, cpu_started = time.monotonic(), cpu_seconds()
     recognizer = None
     if anytime is not None:
-        from exploration.grid import STRATEGY_ORDERS
-        from recognition.model_io import load_model
-
         recognizer = load_model(anytime[0])
         config = session_config(name, pose, seed, step, STRATEGY_ORDERS[anytime[3]], optional_path(cell), arm)
     else:
@@ -263,15 +252,12 @@ def anytime_runner(recognizer: Any, config: SessionConfig, rule: tuple[float, in
     """The anytime recognizer of a live session (None without a model or a rule)."""
     if recognizer is None or rule is None:
         return None
-    from exploration.anytime import AnytimeRecognizer, StopRule
 
     return AnytimeRecognizer(recognizer, config, StopRule(rule[0], rule[1]), on_update=on_update)
 
 
 def grid_vertices(name: str, yaw: float, step: float) -> int:
     """About how many vertices a session plans over an object at ``yaw`` (its rotated box / step): its cost, for ordering."""
-    from drivers.sim.catalog import builtin_object
-
     low, high = (np.asarray(v, dtype=float) for v in builtin_object(name).bounds)
     length, width = (high - low)[:2]
     c, s = abs(math.cos(yaw)), abs(math.sin(yaw))

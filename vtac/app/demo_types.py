@@ -12,7 +12,9 @@ from typing import Any
 
 import numpy as np
 
+from drivers.sim.objects import builtin_object_names
 from exploration.errors import ConfigError
+from recognition.cache import default_cache_dir
 
 #: the seed's figures on its 15 real objects (Falco et al. 2019, Tables V-VII), fractions
 SEED_FIGURES = {
@@ -60,8 +62,6 @@ class DemoSettings:
     recalibrate: bool = False  # measure the cell again even when an earlier run's calibration is there
 
     def catalog_names(self) -> list[str]:
-        from drivers.sim.objects import builtin_object_names
-
         names = builtin_object_names()
         return list(self.catalog) if self.catalog is not None else names
 
@@ -79,8 +79,6 @@ class DemoSettings:
         arm: str = "auto",
         recalibrate: bool = False,
     ) -> DemoSettings:
-        from recognition.cache import default_cache_dir
-
         workers = workers or max(1, os.cpu_count() or 1)
         # The visual dataset of a seed is the same every run: its equalized clouds and descriptors come from
         # the project's descriptor cache after the first run (as for vtac evaluate).
@@ -114,8 +112,6 @@ class DemoSettings:
 
 def resolve_objects(choice: str, seed: int) -> tuple[str, ...]:
     """``NAME``, ``random`` (one, for the seed) or ``all``."""
-    from drivers.sim.objects import builtin_object_names
-
     names = builtin_object_names()
     if choice == "all":
         return tuple(names)
