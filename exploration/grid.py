@@ -164,7 +164,7 @@ def plan_grid(
     approach_z = box.top_z + clearance
     permutation = np.arange(len(vertices))
     if order == "active":
-        from recognition.anytime import press_order
+        from recognition.anytime import press_order  # loads scikit-learn: only the active order needs it
 
         # The same vertices, coarse to fine (recognition.anytime): the first presses span the object.
         permutation = press_order(np.asarray(rows), np.asarray(cols), "active")

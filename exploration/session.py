@@ -433,7 +433,7 @@ def recognise(
     :class:`~recognition.geometry.CloudGeometry` of the cloud (its table plane, skin and grid), for the
     pipelines that use it.
     """
-    from recognition.model_io import load_model
+    from recognition.model_io import load_model  # loads scikit-learn: a session without a model never does
 
     if len(cloud) == 0:
         raise ExplorationError("the session produced no points to recognise")

@@ -121,7 +121,7 @@ def calibrate_geometry_on_simulated_bench(
     The module forces the procedure reads come from the simulated skin (driven by the arm's pad forces)
     through the real serial driver, converted by ``base``'s force models.
     """
-    from drivers.sim.arm import SimArm
+    from drivers.sim.arm import SimArm  # loads scipy.signal: the geometry bench only, not the force rig
 
     world, sphere, plate = calibration_world()
     arm = SimArm(
