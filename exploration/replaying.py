@@ -141,7 +141,7 @@ def _replay_controller(log: Any, start: dict[str, Any], plan: Any, config: Any, 
         cal = load_calibration(calibration, identity.serial_number)
     else:
         cal = calibration_from_record(log.first("/session/calibration"))
-    T_ee_skin = np.asarray(getattr(cal, "T_ee_skin", start.get("T_ee_skin", DEFAULT_T_EE_SKIN)), dtype=np.float64)
+    T_ee_skin = np.asarray(start.get("T_ee_skin", DEFAULT_T_EE_SKIN) if cal is None else cal.T_ee_skin, dtype=np.float64)
     positions = module_positions_ee(cal, T_ee_skin)
     arm = ReplayArm(log.topic("/arm/command"), log.topic("/arm/result"), limits_from_dict(start["arm"]["limits"]))
     transport = skin_record.get("transport", "serial")

@@ -302,11 +302,11 @@ class SessionRun:
         )
         content = None
         if calibration is not None:
-            content = json.dumps(calibration.to_dict()) if hasattr(calibration, "to_dict") else None
+            content = json.dumps(calibration.to_dict())
         self.writer.write(
             "/session/calibration",
             {
-                "serial_number": getattr(calibration, "serial_number", self.identity.serial_number),
+                "serial_number": self.identity.serial_number if calibration is None else calibration.serial_number,
                 "source": None if previous is not None else config.calibration,
                 "content": content,
                 "module_positions_ee": self.positions.tolist(),

@@ -28,7 +28,7 @@ from recognition.clouds import load_points
 FLOOR_BELOW_TABLE = 0.005  # presses may end this far below a known table top (pad compression), metres
 
 
-def load_calibration(path: str | None, serial_number: str | None) -> Any | None:
+def load_calibration(path: str | None, serial_number: str | None) -> SkinCalibration | None:
     """The skin's calibration file, checked against the skin's serial number (None without a file)."""
     if path is None:
         return None
@@ -38,7 +38,7 @@ def load_calibration(path: str | None, serial_number: str | None) -> Any | None:
     return calibration
 
 
-def calibration_from_record(record: dict[str, Any]) -> Any | None:
+def calibration_from_record(record: dict[str, Any]) -> SkinCalibration | None:
     """The calibration a session recorded verbatim (None when it ran without one)."""
     content = record.get("content")
     if not content:
@@ -69,9 +69,9 @@ def load_cell(config: SessionConfig, cell: str, skin_serial: str | None) -> tupl
     return config, calibration
 
 
-def skin_mounting(calibration: Any | None) -> np.ndarray:
+def skin_mounting(calibration: SkinCalibration | None) -> np.ndarray:
     """``T_ee_skin`` (4, 4): the calibration's mounting, else the nominal one."""
-    return np.asarray(getattr(calibration, "T_ee_skin", DEFAULT_T_EE_SKIN), dtype=np.float64)
+    return np.asarray(DEFAULT_T_EE_SKIN if calibration is None else calibration.T_ee_skin, dtype=np.float64)
 
 
 def table_method(config: SessionConfig) -> str:
