@@ -77,8 +77,10 @@ class CalibratedSkin:
         self.factory = factory
         self._calibration = calibration
         self._listeners: dict[FrameCallback, FrameCallback] = {}
-        # (driver's frame, with forces): one tuple, swapped whole, since the press and a live view both poll
-        self._latest: tuple[SkinFrame, SkinFrame] | None = None
+        # (driver's frame, the model that converted it, the frame with forces): the newest conversion, one
+        # tuple swapped whole. The reader thread's listeners and the press polling latest() see the same
+        # frames: each is converted once; a new model (a tare) never reuses a conversion of the old one.
+        self._recent: tuple[SkinFrame, ForceCalibration, SkinFrame] | None = None
 
     # ------------------------------------------------------------------------------ the force model
     @property
@@ -111,8 +113,13 @@ class CalibratedSkin:
         model = self._model()
         if model is None:
             return frame
+        recent = self._recent
+        if recent is not None and recent[0] is frame and recent[1] is model:
+            return recent[2]
         forces = model.counts_to_force(np.asarray(frame.counts, dtype=np.float64))
-        return replace(frame, forces=np.asarray(forces, dtype=np.float64))
+        converted = replace(frame, forces=np.asarray(forces, dtype=np.float64))
+        self._recent = (frame, model, converted)
+        return converted
 
     def _model(self) -> ForceCalibration | None:
         model = force_model(self._calibration)
@@ -121,7 +128,6 @@ class CalibratedSkin:
     def use(self, calibration: SkinCalibration | None) -> None:
         """Read forces through ``calibration`` from now on (its force models and tare, when it has them)."""
         self._calibration = calibration
-        self._latest = None
 
     def using(self, calibration: SkinCalibration | None) -> CalibratedSkin:
         """Another reader of the same driver (and factory model) through ``calibration``; this one is unchanged."""
@@ -133,13 +139,12 @@ class CalibratedSkin:
         Raises :class:`~calibration.errors.TareRejectedError` when the frames show load (the zero is then
         kept), :class:`NoForcesError` without force models to tare.
         """
-        calibration = self._calibration
-        if calibration is None or not calibration.has_force:
+        calibration = force_model(self._calibration)
+        if calibration is None:
             raise NoForcesError("a tare needs a calibration with force models (vtac calibrate force)")
         counts = np.stack([np.asarray(f.counts, dtype=np.float64) for f in frames])
         result = estimate_tare(counts, wrenches, calibration, config)
         self._calibration = calibration.with_tare(result.counts, result.record())
-        self._latest = None
         return result
 
     # ------------------------------------------------------------------- the skin, with forces
@@ -170,16 +175,9 @@ class CalibratedSkin:
         return [self.with_forces(frame) for frame in self.skin.wait_frames(n, timeout)]
 
     def latest(self) -> SkinFrame | None:
-        """The driver's latest frame with forces; converted once per frame (the press polls it)."""
+        """The driver's latest frame with forces (converted once, however often the press polls it)."""
         frame = self.skin.latest()
-        if frame is None:
-            return None
-        cached = self._latest
-        if cached is not None and cached[0] is frame:
-            return cached[1]
-        converted = self.with_forces(frame)
-        self._latest = (frame, converted)
-        return converted
+        return None if frame is None else self.with_forces(frame)
 
     def add_listener(self, callback: FrameCallback) -> None:
         """``callback(frame)`` from the reader thread for every frame, with this skin's forces."""
