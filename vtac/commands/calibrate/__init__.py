@@ -100,6 +100,15 @@ def _register_tare(sub: argparse._SubParsersAction) -> None:
     tare.set_defaults(func=run_tare)
 
 
+def _add_cell_flags(command: argparse.ArgumentParser) -> None:
+    """The flags every cell calibration command ends with."""
+    command.add_argument("--sim-exact", action="store_true",
+                         help="simulated cell: exact devices (no imperfections: the skin on its nominal geometry and optics, "
+                              "the arm's measurements exact); default those of [sim] (docs/simulated-cell.md)")
+    command.add_argument("--json", action="store_true", help="machine-readable summary")
+    command.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
+
+
 def _register_table(sub: argparse._SubParsersAction) -> None:
     table = sub.add_parser(
         "table", help="touch the bare table at three or more points and fit its plane (a cell calibration)",
@@ -124,11 +133,7 @@ def _register_table(sub: argparse._SubParsersAction) -> None:
         "--sim-table-height", type=argtypes.number(-0.01, 0.1, unit="m"), default=0.0, metavar="M",
         help="simulated cell: the true table height (m), unknown to the procedure",
     )
-    table.add_argument("--sim-exact", action="store_true",
-                        help="simulated cell: exact devices (no imperfections: the skin on its nominal geometry and optics, "
-                             "the arm's measurements exact); default those of [sim] (docs/simulated-cell.md)")
-    table.add_argument("--json", action="store_true", help="machine-readable summary")
-    table.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
+    _add_cell_flags(table)
     table.set_defaults(func=run_table)
 
 
@@ -152,11 +157,7 @@ def _register_camera(sub: argparse._SubParsersAction) -> None:
                         help="simulated cell: how far the camera is off its nominal mounting (default 10 mm, as sessions')")
     camera.add_argument("--sim-camera-error-deg", type=argtypes.number(0.0, 5.0, unit="deg"), default=1.0, metavar="DEG",
                         help="simulated cell: how far it is turned off its nominal mounting (default 1 degree, as sessions')")
-    camera.add_argument("--sim-exact", action="store_true",
-                        help="simulated cell: exact devices (no imperfections: the skin on its nominal geometry and optics, "
-                             "the arm's measurements exact); default those of [sim] (docs/simulated-cell.md)")
-    camera.add_argument("--json", action="store_true", help="machine-readable summary")
-    camera.add_argument("--force", action="store_true", help="replace CELL even if it is of another cell or skin")
+    _add_cell_flags(camera)
     camera.set_defaults(func=run_camera)
 
 
