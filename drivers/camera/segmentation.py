@@ -3,7 +3,10 @@
 Falco et al. segment each camera view by fitting the dominant plane with RANSAC
 (the table), dropping its inliers and everything below it, and extracting
 Euclidean clusters (connected components under a distance tolerance, as PCL's
-``EuclideanClusterExtraction``); the object is the largest cluster.
+``EuclideanClusterExtraction``); the object is the largest cluster. Here, clusters of a few
+dozen points or more within ``part_gap`` of it are kept with it: an object of separate parts (a
+clamp's handle beside its jaw, the screw inside it) is one object to the skin, which presses all
+of them, and the seed's largest cluster alone would describe only its biggest part.
 
 Both steps are seeded and vectorised: RANSAC scores many plane hypotheses at once
 on a random subsample and refines the best by least squares on all its inliers;
@@ -39,6 +42,10 @@ class SegmentationParams:
     cluster_tolerance: float = 0.01  # m, PCL's ClusterTolerance
     cluster_voxel: float = 0.003  # m
     min_cluster_points: int = 50
+    # Parts of one object: clusters of at least min_part_points within part_gap (m) of the object's kept points
+    # join it (chains of parts too). 0 keeps the seed's largest cluster alone.
+    part_gap: float = 0.02
+    min_part_points: int = 30
 
 
 def fit_plane_ransac(points: np.ndarray, params: SegmentationParams, rng: np.random.Generator) -> tuple[np.ndarray, float]:
@@ -127,10 +134,38 @@ def euclidean_clusters(points: np.ndarray, tolerance: float, voxel: float) -> np
     return _components(len(centroids), i, j, counts)[inverse]
 
 
+def _within(tree: object, points: np.ndarray, gap: float) -> bool:
+    """Whether any of ``points`` lies within ``gap`` of the tree's points (a cKDTree)."""
+    distances, _ = tree.query(points, distance_upper_bound=gap)  # type: ignore[attr-defined]
+    return bool(np.isfinite(distances).any())
+
+
+def _with_nearby_parts(
+    centroids: np.ndarray, counts: np.ndarray, labels: np.ndarray, keep: np.ndarray, dense: np.ndarray,
+    params: SegmentationParams,
+) -> np.ndarray:
+    """``keep`` (voxels of the largest cluster) grown by every cluster of at least ``min_part_points`` points whose
+    voxels come within ``part_gap`` of the kept ones, until none is left (a part beside a part joins too)."""
+    from scipy.spatial import cKDTree
+
+    points_per_label = np.bincount(labels, weights=np.where(dense, counts, 0))
+    candidates = [c for c in range(1, len(points_per_label)) if points_per_label[c] >= params.min_part_points]
+    keep = keep.copy()
+    while candidates:
+        tree = cKDTree(centroids[keep])
+        joined = [c for c in candidates if _within(tree, centroids[dense & (labels == c)], params.part_gap)]
+        if not joined:
+            break
+        for c in joined:
+            keep |= dense & (labels == c)
+        candidates = [c for c in candidates if c not in joined]
+    return keep
+
+
 def segment_object(
     points: np.ndarray, params: SegmentationParams | None = None, seed: int | np.random.Generator = 0
 ) -> tuple[np.ndarray, tuple[np.ndarray, float]]:
-    """Object points of a view: drop the table plane and what lies below it, keep the largest cluster.
+    """Object points of a view: drop the table plane and what lies below it, keep the largest cluster and its parts.
 
     ``points`` are in the camera frame (origin at the camera, z the depth): the
     plane's normal is oriented towards the camera, so "above the table" is the
@@ -168,6 +203,8 @@ def segment_object(
     linked = (distance <= params.cluster_tolerance) & dense[i] & dense[j]
     labels = _components(len(counts), i[linked], j[linked], np.where(dense, counts, 0))
     keep = dense & (labels == 0)
+    if params.part_gap > 0:
+        keep = _with_nearby_parts(centroids, counts, labels, keep, dense, params)
     cluster = above[keep[inverse]]
     if len(cluster) < params.min_cluster_points:
         raise SegmentationError(f"largest cluster has only {len(cluster)} points")

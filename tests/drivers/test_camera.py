@@ -9,7 +9,7 @@ import pytest
 from drivers.camera.base import Camera, Intrinsics, depth_to_points
 from drivers.camera.config import CameraConfig, make_camera
 from drivers.camera.files import FileCamera
-from drivers.camera.segmentation import SegmentationError, euclidean_clusters, segment_object
+from drivers.camera.segmentation import SegmentationError, SegmentationParams, euclidean_clusters, segment_object
 from drivers.errors import ConfigError, DeviceNotConnected, DeviceTimeout
 from drivers.sim.camera import PrimeSenseNoise, SimCamera, capture_object_views, handheld_views, look_at
 from drivers.sim.objects import ObjectModel, box
@@ -140,6 +140,28 @@ def test_clustering_separates_objects_and_rejects_empty_views() -> None:
     camera = SimCamera(World(), seed=0)
     with pytest.raises(SegmentationError):
         segment_object(camera.render(down_view(0.7)).points)
+
+
+def _parts_view(gap_m: float, params: SegmentationParams | None = None) -> np.ndarray:
+    """Base-frame object points of one top-down view of a 60 x 40 x 15 mm block with a 40 x 12 x 10 mm bar
+    ``gap_m`` beside it (two parts of one object, not touching)."""
+    parts = [box(0.060, 0.040, 0.015), box(0.040, 0.012, 0.010, centre=(0.030 + gap_m + 0.020, 0.0))]
+    world = World()
+    world.add(ObjectModel("parts", parts), (0.55, 0.0))
+    T = down_view(0.6)
+    points, _ = segment_object(SimCamera(world, seed=2).render(T).points, params, seed=2)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def test_parts_a_gap_apart_are_one_object_and_a_distant_one_is_not() -> None:
+    # The seed kept the largest cluster alone: a clamp's handle beside its jaw was cut off the visual cloud,
+    # while the skin pressed it. Parts within part_gap (2 cm) are kept; an object 6 cm away is not.
+    near = _parts_view(0.012)
+    assert np.ptp(near[:, 0]) == pytest.approx(0.060 + 0.012 + 0.040, abs=0.006)
+    seed_rule = _parts_view(0.012, SegmentationParams(part_gap=0.0))
+    assert np.ptp(seed_rule[:, 0]) == pytest.approx(0.060, abs=0.006)
+    far = _parts_view(0.060)
+    assert np.ptp(far[:, 0]) == pytest.approx(0.060, abs=0.006)
 
 
 def test_capture_object_views_in_both_frames() -> None:
