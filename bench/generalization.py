@@ -15,7 +15,10 @@ Benchmarks (:data:`BENCHES`):
             (pad stiffness x0.5) pressed by depth past first contact (no force cap), 1 cm grid;
 ``B-rig``   ``shapes-b`` (12 other objects), camera close and high (0.5-0.7 m, 60-75 deg), a firmer
             skin (x2), force-capped presses, 2 cm grid;
-``T-rig``   the seed's 15 objects, camera 0.5-1.1 m and 30-75 deg, 2x depth noise, skin x2, 2 cm grid.
+``T-rig``   the seed's 15 objects, camera 0.5-1.1 m and 30-75 deg, 2x depth noise, skin x2, 2 cm grid;
+``C``       ``shapes-c`` (12 objects added after all of the above were evaluated), default cell;
+``C-rig``   ``shapes-c``, camera 0.7-0.95 m and 40-65 deg, 1.25x depth noise, pads x0.7 pressed 10 mm
+            past first contact, 1.5 cm grid.
 
 Usage::
 
@@ -51,7 +54,7 @@ class BenchSpec:
     """One benchmark: which objects, how the camera captured them, how the skin explored them."""
 
     name: str
-    objects: str  # "seed", "shapes-a", "shapes-b"
+    objects: str  # "seed", "shapes-a", "shapes-b", "shapes-c"
     visual_seed: int
     tactile_seeds: tuple[int, ...]
     views: int = 40
@@ -77,6 +80,11 @@ SOFT_DEPTH_POLICY: dict[str, dict[str, float | None]] = {
     "press": {"extra_depth": 0.015, "total_force": 37.9, "module_force_max": 37.0},
 }
 FIRM_SKIN: dict[str, dict[str, float | None]] = {"sim": {"pad_stiffness_scale": 2.0}}
+# C-rig's cell, chosen after the design was frozen and between the others': pads x0.7, 10 mm past first contact.
+MEDIUM_DEPTH_POLICY: dict[str, dict[str, float | None]] = {
+    "sim": {"pad_stiffness_scale": 0.7},
+    "press": {"extra_depth": 0.010, "total_force": 37.9, "module_force_max": 37.0},
+}
 
 BENCHES = {
     "T": BenchSpec("T", "seed", 1000, (1, 2, 3), tuned_on=True),
@@ -92,6 +100,12 @@ BENCHES = {
     "T-rig": BenchSpec(
         "T-rig", "seed", 6000, (601, 602, 603), views=20, distance=(0.5, 1.1), elevation=(30.0, 75.0),
         depth_noise=2.0, step=0.02, session_toml=FIRM_SKIN,
+    ),
+    # Added once everything above had been evaluated: new objects on a new cell, never seen by any design choice.
+    "C": BenchSpec("C", "shapes-c", 7000, (701, 702, 703), views=20),
+    "C-rig": BenchSpec(
+        "C-rig", "shapes-c", 9000, (901, 902, 903), views=20, distance=(0.7, 0.95), elevation=(40.0, 65.0),
+        depth_noise=1.25, step=0.015, session_toml=MEDIUM_DEPTH_POLICY,
     ),
 }
 
@@ -196,16 +210,27 @@ def build(root: Path, names: list[str], jobs: int, cell: Path | None = None, ski
             if seed_index < len(spec.tactile_seeds):
                 config = _session_config(root, spec, cell, skin)
                 tasks.extend((spec, name, spec.tactile_seeds[seed_index], config) for name in spec.members())
+    failed = []
     with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
         visual = [pool.submit(build_visual, root, spec) for spec in specs]
-        futures = [pool.submit(explore_one, root, *task) for task in tasks]
+        futures = {pool.submit(explore_one, root, *task): task for task in tasks}
         for done, future in enumerate(cf.as_completed(futures), 1):
             summary = future.result()
-            status = "ok" if summary.get("exit") == 0 else f"exit {summary.get('exit')}"
-            print(f"[{done}/{len(futures)}] {summary['object']}-{summary['seed']}: {status}, {summary.get('points')} points, "
-                  f"{summary['wall_s']} s", flush=True)
+            _report(summary, f"{done}/{len(futures)}")
+            if summary.get("exit") != 0:
+                failed.append(futures[future])
         for future in visual:
             future.result()
+    # A session aborted by the machine's load (a skin process starved past its link timeout) is explored once more,
+    # alone (it left no cloud, so explore_one runs it again); one that fails again is left for the next build.
+    for retry, task in enumerate(failed, 1):
+        _report(explore_one(root, *task), f"retry {retry}/{len(failed)}")
+
+
+def _report(summary: dict, where: str) -> None:
+    status = "ok" if summary.get("exit") == 0 else f"exit {summary.get('exit')}"
+    print(f"[{where}] {summary['object']}-{summary['seed']}: {status}, {summary.get('points')} points, {summary['wall_s']} s",
+          flush=True)
 
 
 def _digest(path: Path) -> str:
@@ -246,7 +271,7 @@ def verify(root: Path, name: str) -> dict:
     return dict(manifest)
 
 
-PIPELINES = ("touch-bridge", "tl-cmr-plus", "tl-cmr", "cmr")
+PIPELINES = ("touch-bridge-gfk", "touch-bridge", "tl-cmr-plus", "tl-cmr", "cmr")  # the default first
 
 
 def _pipeline_row(pipeline: str, visual: Path, tactile: Path, workers: int | None, cache: object) -> dict:
@@ -294,8 +319,9 @@ def evaluate(root: Path, names: list[str], pipelines: list[str], workers: int | 
 
     cache = DescriptorCache()
     rows = []
+    manifests = {name: verify(root, name) for name in names}  # every benchmark checked before any is scored
     for name in names:
-        manifest = verify(root, name)
+        manifest = manifests[name]
         visual, tactile = root / name / "visual", root / name / "tactile"
         result: dict = {"bench": name, "tuned_on": bool(manifest["spec"].get("tuned_on")), "pipelines": []}
         for pipeline in pipelines:
@@ -315,8 +341,8 @@ def evaluate(root: Path, names: list[str], pipelines: list[str], workers: int | 
                 print(f"[{name}] {key} {row['descriptor']:11s} {row['folds']}-fold {100 * row['accuracy']:5.1f} % of {row['n']}",
                       flush=True)
         rows.append(result)
-    if output is not None:
-        output.write_text(json.dumps(rows, indent=1))
+        if output is not None:  # after each benchmark: an interrupted run keeps what it measured
+            output.write_text(json.dumps(rows, indent=1))
     return rows
 
 

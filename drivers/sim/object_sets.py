@@ -1,13 +1,14 @@
 """Procedural object sets beyond the seed's fifteen: the generalization benchmarks' objects.
 
-Two sets of twelve rigid objects each, none of them one of the seed's, chosen for the
+Three sets of twelve rigid objects each, none of them one of the seed's, chosen for the
 shapes a cross-modal recognizer tuned on the seed's quasi-planar tools has not met:
 boxes taller than 2 cm with vertical sides, objects narrower than two skin modules
 (< 16.7 mm), rings and frames, multi-part tools, domes and wedges, flat plates larger
 than the 5 x 5 cm skin, and pairs that differ only in size.
 
-``shapes-a`` and ``shapes-b`` cover the same categories with different objects, so a
-design tuned on one can be tested on the other. Objects are named ``<set>/<name>``
+``shapes-a``, ``shapes-b`` and ``shapes-c`` cover the same categories with different objects, so a
+design tuned on one can be tested on the others (``shapes-c`` was added after the default
+recognizer's design was frozen, as a set it had never met). Objects are named ``<set>/<name>``
 (``shapes-a/tower``); :func:`drivers.sim.catalog.builtin_object` resolves those names,
 and ``vtac capture --object set:shapes-a`` / ``vtac explore --object shapes-a/tower``
 use them. Like the built-ins, they model geometry only (rigid, no texture).
@@ -146,7 +147,50 @@ def _shapes_b() -> dict[str, Callable[[], ObjectModel]]:
     }
 
 
-OBJECT_SETS: dict[str, dict[str, Callable[[], ObjectModel]]] = {"shapes-a": _shapes_a(), "shapes-b": _shapes_b()}
+def _spatula() -> list[Solid]:
+    blade = box(0.060, 0.045, 0.003, centre=(-0.045, 0.0))
+    handle = box(0.095, 0.016, 0.012, centre=(0.030, 0.0))
+    return [blade, handle]
+
+
+def _shapes_c() -> dict[str, Callable[[], ObjectModel]]:
+    s = "shapes-c"
+    return {
+        "crate": lambda: _model(s, "crate", "box 70 x 45 x 28 mm, vertical sides", [box(0.070, 0.045, 0.028)]),
+        "chimney": lambda: _model(s, "chimney", "box 25 x 25 x 55 mm, taller than wide", [box(0.025, 0.025, 0.055)]),
+        "rail": lambda: _model(s, "rail", "bar 160 x 12 x 12 mm, narrower than two modules", [box(0.160, 0.012, 0.012)]),
+        "hex_rod": lambda: _model(s, "hex_rod", "hexagonal rod 110 mm, 12 mm across flats", [hex_bar(0.012, 0.110)]),
+        "square_ring": lambda: _model(
+            s, "square_ring", "square frame 60 mm, 8 mm bars, 10 mm high", frame(0.060, 0.060, 0.008, 0.010)
+        ),
+        "big_washer": lambda: _model(
+            s, "big_washer", "washer 64 mm across, 30 mm hole, 6 mm thick", [ring(0.015, 0.032, 0.006)]
+        ),
+        "spatula": lambda: _model(s, "spatula", "spatula: blade 60 x 45 x 3 mm, handle 95 x 16 x 12 mm", _spatula()),
+        "tall_dome": lambda: _model(s, "tall_dome", "dome 50 mm across, 30 mm high", [dome(0.025, 0.025, 0.030)]),
+        "steep_wedge": lambda: _model(
+            s, "steep_wedge", "wedge 60 x 60 mm rising from 1 to 30 mm", [wedge(0.060, 0.060, 0.030)]
+        ),
+        "wide_plate": lambda: _model(
+            s, "wide_plate", "plate 110 x 110 x 5 mm, larger than the skin", [box(0.110, 0.110, 0.005)]
+        ),
+        "small_drum": lambda: _model(
+            s, "small_drum", "standing cylinder 40 mm across, 20 mm high", [cylinder(0.020, 0.020, segments=48)]
+        ),
+        "large_drum": lambda: _model(
+            s,
+            "large_drum",
+            "standing cylinder 60 mm across, 30 mm high: the small drum at 1.5 x scale",
+            [cylinder(0.030, 0.030, segments=64)],
+        ),
+    }
+
+
+OBJECT_SETS: dict[str, dict[str, Callable[[], ObjectModel]]] = {
+    "shapes-a": _shapes_a(),
+    "shapes-b": _shapes_b(),
+    "shapes-c": _shapes_c(),
+}
 
 
 def object_set_names() -> list[str]:
