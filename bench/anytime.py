@@ -43,7 +43,7 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 
 import numpy as np  # noqa: E402
 
-BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig")
+BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig", "C", "C-rig")  # C, C-rig: bench/generalization.py, added after the tuning
 STOP_AT = (0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
 MIN_PRESSES = (3, 5, 8)
 
