@@ -93,15 +93,18 @@ class _TimedFeed:
 
 
 def _standard_messages(enabled: bool) -> None:
-    """Sessions from here on write view.mcap (timed) or no standard messages at all (the reference)."""
+    """Sessions from here on write view.mcap (timed) or no standard messages at all (the reference).
+
+    The session module binds ``ViewFeed`` and ``finish_view`` at import, so they are replaced there.
+    """
+    import exploration.session
     import exploration.viewlog
 
-    if not hasattr(exploration.viewlog, "_bench_originals"):
-        exploration.viewlog._bench_originals = (exploration.viewlog.ViewFeed, exploration.viewlog.finish_view)  # type: ignore[attr-defined]
-    feed, finish = exploration.viewlog._bench_originals  # type: ignore[attr-defined]
+    session = exploration.session
+    feed, finish = exploration.viewlog.ViewFeed, exploration.viewlog.finish_view  # the originals: viewlog is never patched
     _TimedFeed.original = feed
     if enabled:
-        exploration.viewlog.ViewFeed, exploration.viewlog.finish_view = _TimedFeed, finish  # type: ignore[misc,assignment]
+        session.ViewFeed, session.finish_view = _TimedFeed, finish  # type: ignore[misc,assignment]
     else:
 
         class _NoFeed:
@@ -109,8 +112,8 @@ def _standard_messages(enabled: bool) -> None:
             def record(self, *args: object) -> None: ...
             def frame(self, *args: object) -> None: ...
 
-        exploration.viewlog.ViewFeed = _NoFeed  # type: ignore[misc,assignment]
-        exploration.viewlog.finish_view = lambda *args, **kwargs: None  # type: ignore[assignment]
+        session.ViewFeed = _NoFeed  # type: ignore[misc,assignment]
+        session.finish_view = lambda *args, **kwargs: None  # type: ignore[assignment]
 
 
 def live_session(config: object, output: Path, seed: int, arm_options: dict | None, object_name: str) -> dict:

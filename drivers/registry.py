@@ -23,12 +23,25 @@ _C = TypeVar("_C", bound=type)
 
 
 class RegisteredConfig(type):
-    """Metaclass of a family's configuration base: calling the base builds the registered subclass."""
+    """Metaclass of a family's configuration base: calling the base builds the registered subclass.
+
+    The base names its family and default type as class keywords
+    (``class ArmConfig(metaclass=RegisteredConfig, family="arm", default_type="fri")``); the
+    metaclass gives it its two registries, type name -> configuration class and type name ->
+    ``"module:attribute"`` of the backend.
+    """
 
     family: str
     default_type: str
     configs: dict[str, type]
     backends: dict[str, str]
+
+    def __new__(mcs, name: str, bases: tuple[type, ...], namespace: dict[str, Any], **family: str) -> RegisteredConfig:
+        cls = super().__new__(mcs, name, bases, namespace)
+        if family:  # a family's base
+            cls.family, cls.default_type = family["family"], family["default_type"]
+            cls.configs, cls.backends = {}, {}
+        return cls
 
     def __call__(cls, *args: Any, **fields: Any) -> Any:
         if "configs" not in vars(cls):  # a backend's own class

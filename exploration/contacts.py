@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from calibration.model import SkinCalibration
 from drivers.skin.base import DEFAULT_T_EE_SKIN, N_MODULES, nominal_module_positions
 from exploration.errors import ExplorationError
 
@@ -23,18 +24,13 @@ def nominal_positions_ee(T_ee_skin: np.ndarray = DEFAULT_T_EE_SKIN) -> np.ndarra
     return skin @ T_ee_skin[:3, :3].T + T_ee_skin[:3, 3]
 
 
-def module_positions_ee(calibration: Any | None, T_ee_skin: np.ndarray = DEFAULT_T_EE_SKIN) -> np.ndarray:
-    """Module positions in the end-effector frame: the calibration's, else the nominal grid.
-
-    A calibration object is plain data; it provides ``module_positions_ee`` ``(36, 3)`` (metres,
-    end-effector frame) when a geometric calibration was made.
-    """
-    positions = getattr(calibration, "module_positions_ee", None) if calibration is not None else None
-    if positions is None:
+def module_positions_ee(calibration: SkinCalibration | None, T_ee_skin: np.ndarray = DEFAULT_T_EE_SKIN) -> np.ndarray:
+    """Module positions ``(36, 3)`` in the end-effector frame (metres): the calibration's, else the nominal grid."""
+    if calibration is None:
         return nominal_positions_ee(T_ee_skin)
-    positions = np.asarray(positions, dtype=np.float64)
-    if positions.shape != (N_MODULES, 3) or not np.isfinite(positions).all():
-        raise ExplorationError(f"calibration module positions must be finite (36, 3) metres, got shape {positions.shape}")
+    positions = np.asarray(calibration.module_positions_ee, dtype=np.float64)
+    if positions.shape != (N_MODULES, 3):  # a calibration of another grid than this skin's 6 x 6
+        raise ExplorationError(f"calibration module positions must be (36, 3) metres, got shape {positions.shape}")
     return positions
 
 

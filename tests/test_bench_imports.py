@@ -42,3 +42,17 @@ def test_the_check_sees_a_missing_name(tmp_path: Path) -> None:
     (module, name), = _project_imports(script)
     assert (module, name) == ("drivers.sim.catalog", "no_such_name")
     assert not hasattr(importlib.import_module(module), name)
+
+
+def test_the_exploration_benchmark_replaces_what_the_session_looks_up() -> None:
+    # bench/exploration.py times the standard messages by replacing ViewFeed and finish_view in the
+    # session's module; a session that bound them elsewhere would write view.mcap untimed.
+    import exploration.session
+    import exploration.viewlog
+
+    text = (ROOT / "bench" / "exploration.py").read_text()
+    assert "session.ViewFeed" in text and "session.finish_view" in text
+    assert exploration.session.ViewFeed is exploration.viewlog.ViewFeed
+    assert exploration.session.finish_view is exploration.viewlog.finish_view
+    source = Path(exploration.session.__file__).read_text()
+    assert "ViewFeed(" in source and "finish_view(" in source

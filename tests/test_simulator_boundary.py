@@ -37,9 +37,9 @@ def test_no_library_module_imports_the_simulator() -> None:
 
 
 def test_no_driver_registry_names_a_simulated_backend() -> None:
-    from drivers.arm.config import ARM_REGISTRY
-    from drivers.camera.config import CAMERA_REGISTRY
-    from drivers.skin.config import SKIN_REGISTRY
+    from drivers.arm.config import ArmConfig
+    from drivers.camera.config import CameraConfig
+    from drivers.skin.config import SkinConfig
 
-    for registry in (ARM_REGISTRY, CAMERA_REGISTRY, SKIN_REGISTRY):
+    for registry in (ArmConfig.backends, CameraConfig.backends, SkinConfig.backends):
         assert not [entry for entry in registry.values() if entry.startswith("drivers.sim")], registry

@@ -1,9 +1,9 @@
-"""The arm's device protocol, the base class of its backends and the types they share.
+"""The arm's interface, the base class of its backends and the types they share.
 
 The arm carries the skin on its end effector and runs a Cartesian impedance
 controller: compliant along base z for exploration, stiff elsewhere. Every backend
 (:class:`~drivers.arm.fri.client.FriArm`, the simulated arms, a session's recording and
-replaying arms) derives from :class:`ArmBase`, which holds the lifecycle.
+replaying arms) derives from :class:`ArmBase` (its lifecycle is :class:`~drivers.device.Device`'s).
 """
 
 from __future__ import annotations
@@ -11,9 +11,11 @@ from __future__ import annotations
 import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, TypeVar, runtime_checkable
+from typing import Literal
 
 import numpy as np
+
+from drivers.device import Device
 
 # End-effector orientation for exploration: flange z axis along base -z (rotation of pi about base x).
 TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
@@ -88,28 +90,26 @@ class PressResult:
     trace: dict[str, np.ndarray] = field(default_factory=dict)  # optional per-cycle records
 
 
-@runtime_checkable
-class Arm(Protocol):
-    """A robot arm under Cartesian impedance control; all backends implement all of it."""
+class ArmBase(Device):
+    """A robot arm under Cartesian impedance control, and the base of its backends.
+
+    :class:`~drivers.device.Device` holds the lifecycle (``connect``, ``close``, the context
+    manager); a backend implements the motion steps below.
+    """
 
     limits: SafetyLimits
 
-    def connect(self) -> None: ...
-
-    def close(self) -> None: ...
-
-    def __enter__(self) -> Arm: ...
-
-    def __exit__(self, *exc: object) -> None: ...
-
+    @abc.abstractmethod
     def state(self) -> ArmState: ...
 
+    @abc.abstractmethod
     def set_impedance(self, params: ImpedanceParams) -> None: ...
 
+    @abc.abstractmethod
     def move_to(self, T_base_ee: np.ndarray, speed: float, timeout: float = 30.0) -> ArmState:
         """Move the setpoint to a pose (m/s); returns the measured state once settled."""
-        ...
 
+    @abc.abstractmethod
     def press(
         self,
         stop: StopCondition,
@@ -118,59 +118,13 @@ class Arm(Protocol):
         skin: SkinMeasure | None = None,
     ) -> PressResult:
         """Move the setpoint along ``direction`` (base frame) at ``speed`` m/s until ``stop`` holds."""
-        ...
-
-    def stop(self) -> None: ...
-
-    def recover(self) -> None: ...
-
-
-_A = TypeVar("_A", bound="ArmBase")
-
-
-class ArmBase(abc.ABC):
-    """Base of the arm backends: the context manager connects and closes; a backend implements the rest.
-
-    ``connect`` is idempotent (a connected arm stays as it is) and ``close`` too (a closed arm stays closed).
-    """
-
-    limits: SafetyLimits
-
-    def __enter__(self: _A) -> _A:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @abc.abstractmethod
-    def connect(self) -> None:
-        """Open the link (or start the arm) and make it ready for commands."""
-
-    @abc.abstractmethod
-    def close(self) -> None:
-        """Stop commanding and close the link."""
-
-    @abc.abstractmethod
-    def state(self) -> ArmState: ...
-
-    @abc.abstractmethod
-    def set_impedance(self, params: ImpedanceParams) -> None: ...
-
-    @abc.abstractmethod
-    def move_to(self, T_base_ee: np.ndarray, speed: float, timeout: float = 30.0) -> ArmState: ...
-
-    @abc.abstractmethod
-    def press(
-        self,
-        stop: StopCondition,
-        speed: float = 0.01,
-        direction: tuple[float, float, float] = (0.0, 0.0, -1.0),
-        skin: SkinMeasure | None = None,
-    ) -> PressResult: ...
 
     @abc.abstractmethod
     def stop(self) -> None: ...
 
     @abc.abstractmethod
     def recover(self) -> None: ...
+
+
+#: The arm interface the exploration and the calibrations type against: every backend is an :class:`ArmBase`.
+Arm = ArmBase

@@ -10,39 +10,29 @@ or hands it over as an arm object.
 
 from __future__ import annotations
 
-import builtins
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar, TypeVar
+from functools import partial
+from typing import ClassVar
 
 from drivers.arm.base import Arm, ImpedanceParams, SafetyLimits
 from drivers.registry import RegisteredConfig, build, register_config
 
-_C = TypeVar("_C", bound=type)
-
 
 @dataclass(frozen=True)
-class ArmConfig(metaclass=RegisteredConfig):
+class ArmConfig(metaclass=RegisteredConfig, family="arm", default_type="fri"):
     """What every arm backend is configured with: its safety envelope, impedance and setpoint profiles."""
 
     type: ClassVar[str] = ""
-    family: ClassVar[str] = "arm"
-    default_type: ClassVar[str] = "fri"
-    configs: ClassVar[dict[str, builtins.type]] = {}  # type name -> configuration class
-    backends: ClassVar[dict[str, str]] = {}  # type name -> "module:attribute" building the backend
     limits: SafetyLimits = SafetyLimits()
     impedance: ImpedanceParams = ImpedanceParams()
     acceleration: float = 0.5  # m/s^2 of the setpoint profiles
     settle_speed: float = 0.002  # m/s: a move has settled once the TCP is slower than this
 
 
-def register_arm_config(name: str, backend: str) -> Callable[[_C], _C]:
-    """Register an arm configuration class under the type ``name``; ``backend``: the ``"module:attribute"`` it builds."""
-    return register_config(ArmConfig, name, backend)
+#: ``@register_arm_config(NAME, "module:attribute")``: register an arm configuration class under the type ``NAME``
+#: and the backend it builds (:func:`drivers.registry.register_config`)
+register_arm_config = partial(register_config, ArmConfig)
 
-
-#: type name -> ``"module:attribute"`` building the backend, imported on first use
-ARM_REGISTRY: dict[str, str] = ArmConfig.backends
 
 
 @register_arm_config("fri", "drivers.arm.fri.client:make_fri_arm")

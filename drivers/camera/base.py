@@ -1,4 +1,4 @@
-"""The camera's device protocol and the frame type every camera backend returns.
+"""The camera's interface (the base of its backends) and the frame type every camera backend returns.
 
 A camera delivers depth as a point cloud in its own optical frame (x right, y
 down, z forward along the optical axis, metres), optionally with the depth image
@@ -10,9 +10,10 @@ from __future__ import annotations
 import abc
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Protocol, TypeVar, runtime_checkable
 
 import numpy as np
+
+from drivers.device import Device
 
 
 @dataclass(frozen=True)
@@ -65,46 +66,18 @@ def depth_to_points(depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     return _cached_pixel_rays(intrinsics)[valid] * depth[valid][:, None].astype(np.float64)
 
 
-@runtime_checkable
-class Camera(Protocol):
-    """A depth camera, live, simulated or read from files; all backends implement all of it."""
+class CameraBase(Device):
+    """A depth camera, live, simulated or read from files, and the base of its backends.
+
+    :class:`~drivers.device.Device` holds the lifecycle; a backend implements ``capture``.
+    """
 
     intrinsics: Intrinsics
-
-    def connect(self) -> None: ...
-
-    def close(self) -> None: ...
-
-    def __enter__(self) -> Camera: ...
-
-    def __exit__(self, *exc: object) -> None: ...
-
-    def capture(self) -> CameraFrame:
-        """Take (or read) the next frame."""
-        ...
-
-
-_K = TypeVar("_K", bound="CameraBase")
-
-
-class CameraBase(abc.ABC):
-    """Base of the camera backends: the context manager connects and closes; a backend implements the rest."""
-
-    intrinsics: Intrinsics
-
-    def __enter__(self: _K) -> _K:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @abc.abstractmethod
-    def connect(self) -> None: ...
-
-    @abc.abstractmethod
-    def close(self) -> None: ...
 
     @abc.abstractmethod
     def capture(self) -> CameraFrame:
         """Take (or read) the next frame."""
+
+
+#: The camera interface the exploration and the calibrations type against: every backend is a :class:`CameraBase`.
+Camera = CameraBase

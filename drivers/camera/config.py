@@ -8,36 +8,26 @@ simulated cell's (:mod:`drivers.sim.cell`), not a backend here.
 
 from __future__ import annotations
 
-import builtins
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar, TypeVar
+from functools import partial
+from typing import ClassVar
 
 from drivers.camera.base import Camera, Intrinsics
 from drivers.registry import RegisteredConfig, build, register_config
 
-_C = TypeVar("_C", bound=type)
-
 
 @dataclass(frozen=True)
-class CameraConfig(metaclass=RegisteredConfig):
+class CameraConfig(metaclass=RegisteredConfig, family="camera", default_type="files"):
     """What every camera backend is configured with: its intrinsics."""
 
     type: ClassVar[str] = ""
-    family: ClassVar[str] = "camera"
-    default_type: ClassVar[str] = "files"
-    configs: ClassVar[dict[str, builtins.type]] = {}  # type name -> configuration class
-    backends: ClassVar[dict[str, str]] = {}  # type name -> "module:attribute" building the backend
     intrinsics: Intrinsics = Intrinsics()
 
 
-def register_camera_config(name: str, backend: str) -> Callable[[_C], _C]:
-    """Register a camera configuration class under the type ``name``; ``backend``: the ``"module:attribute"`` it builds."""
-    return register_config(CameraConfig, name, backend)
+#: ``@register_camera_config(NAME, "module:attribute")``: register a camera configuration class under the type ``NAME``
+#: and the backend it builds (:func:`drivers.registry.register_config`)
+register_camera_config = partial(register_config, CameraConfig)
 
-
-#: type name -> ``"module:attribute"`` building the backend, imported on first use
-CAMERA_REGISTRY: dict[str, str] = CameraConfig.backends
 
 
 @register_camera_config("files", "drivers.camera.files:make_file_camera")

@@ -13,10 +13,10 @@ python-can loads only for CAN skins.
 
 from __future__ import annotations
 
-import builtins
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Literal, TypeVar
+from functools import partial
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from drivers.errors import ConfigError
 from drivers.registry import RegisteredConfig, build, register_config
@@ -27,21 +27,16 @@ if TYPE_CHECKING:
     from drivers.skin.stream import StreamingSkin
 
 StreamContentName = Literal["counts", "forces", "counts+forces"]
-_C = TypeVar("_C", bound=type)
 
 
 @dataclass(frozen=True)
-class SkinConfig(metaclass=RegisteredConfig):
+class SkinConfig(metaclass=RegisteredConfig, family="skin", default_type="serial"):
     """What every skin backend is configured with. Times in seconds.
 
     ``timeout``: link supervision (silence before an error, command answers) for a live skin.
     """
 
     type: ClassVar[str] = ""
-    family: ClassVar[str] = "skin"
-    default_type: ClassVar[str] = "serial"
-    configs: ClassVar[dict[str, builtins.type]] = {}  # type name -> configuration class
-    backends: ClassVar[dict[str, str]] = {}  # type name -> "module:Class" of the backend, imported on first use
     timeout: float = 0.5
 
     def __post_init__(self) -> None:
@@ -71,9 +66,9 @@ class LiveSkinConfig(SkinConfig):
             raise ConfigError(f"content must be counts, forces or counts+forces, got {self.content!r}")
 
 
-def register_skin_config(name: str, backend: str) -> Callable[[_C], _C]:
-    """Register a skin configuration class under the type ``name``; ``backend``: the ``"module:Class"`` it builds."""
-    return register_config(SkinConfig, name, backend)
+#: ``@register_skin_config(NAME, "module:attribute")``: register a skin configuration class under the type ``NAME``
+#: and the backend it builds (:func:`drivers.registry.register_config`)
+register_skin_config = partial(register_config, SkinConfig)
 
 
 #: type name -> configuration class, and -> ``"module:Class"`` of the backend

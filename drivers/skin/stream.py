@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.device import Device
 from drivers.errors import (
     DeviceError,
     SkinEndOfStream,
@@ -89,10 +90,10 @@ class _FrameHub:
             self._cond.notify_all()
 
 
-class StreamingSkin(abc.ABC):
+class StreamingSkin(Device):
     """Base of the serial, CAN and replay skins: everything of :class:`~drivers.skin.base.Skin` but the link.
 
-    It holds the lifecycle (the context manager connects and closes), the consumers' half (frames,
+    It holds (beside :class:`~drivers.device.Device`'s lifecycle) the consumers' half (frames,
     listeners, the raw-chunk hook, counters) and the steps a backend's threads call:
     :meth:`_emit_raw` for every raw chunk, :meth:`_publish` for every decoded sample,
     :meth:`_post_error` / :meth:`_post_fatal` / :meth:`_post_end` for what interrupts the stream,
@@ -108,25 +109,15 @@ class StreamingSkin(abc.ABC):
         self._counters = SkinCounters()
         self._connected = False
         self._lock = threading.Lock()
+        # Held by the reader thread while it calls listeners: a removal waits on it, so that once
+        # remove_*listener returns the callback is neither running nor called again (a session closes its
+        # file right after). Reentrant: a listener may remove itself from the reader thread.
+        self._dispatch = threading.RLock()
         self._fatal: DeviceError | None = None  # why a reader thread died; raised to every later consumer
         self._stop = threading.Event()  # set by close(): the backend's threads end
 
-    # --------------------------------------------------------------- lifecycle (backends extend)
-    def __enter__(self) -> StreamingSkin:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @abc.abstractmethod
-    def connect(self) -> None:
-        """Open the link and start the stream; a connected skin is left as it is."""
-
-    @abc.abstractmethod
-    def close(self) -> None:
-        """Stop the stream and close the link (idempotent); waiting consumers are woken."""
-
+    # ------------------------------------------- identity (connect() opens the link and starts the stream;
+    # close(), idempotent, also wakes the waiting consumers)
     @abc.abstractmethod
     def identify(self) -> SkinIdentity:
         """The skin's serial number, firmware and module count."""
@@ -142,8 +133,11 @@ class StreamingSkin(abc.ABC):
             self._listeners = [*self._listeners, callback]
 
     def remove_listener(self, callback: FrameCallback) -> None:
+        """Stop calling ``callback``; returns once a call to it in progress has ended."""
         with self._lock:
             self._listeners = [cb for cb in self._listeners if cb is not callback]
+        with self._dispatch:
+            pass
 
     def add_raw_listener(self, callback: RawListener) -> None:
         """Call ``callback(host_time_ns, chunk)`` for every raw chunk before decoding (bytes, or a ``can.Message``).
@@ -154,8 +148,11 @@ class StreamingSkin(abc.ABC):
             self._raw_listeners = [*self._raw_listeners, callback]
 
     def remove_raw_listener(self, callback: RawListener) -> None:
+        """Stop calling ``callback``; returns once a call to it in progress has ended."""
         with self._lock:
             self._raw_listeners = [cb for cb in self._raw_listeners if cb is not callback]
+        with self._dispatch:
+            pass
 
     def latest(self) -> SkinFrame | None:
         return self._hub.latest
@@ -236,12 +233,13 @@ class StreamingSkin(abc.ABC):
         self._hub.put(error)
 
     def _emit_raw(self, host_time_ns: int, chunk: Any) -> None:
-        for callback in self._raw_listeners:
-            try:
-                callback(host_time_ns, chunk)
-            except Exception:  # a broken recorder must not stop the stream; it is counted and logged
-                self._count_extra("raw_listener_errors")
-                log.exception("skin raw listener failed")
+        with self._dispatch:
+            for callback in self._raw_listeners:
+                try:
+                    callback(host_time_ns, chunk)
+                except Exception:  # a broken recorder must not stop the stream; it is counted and logged
+                    self._count_extra("raw_listener_errors")
+                    log.exception("skin raw listener failed")
 
     def _publish(self, sample: SkinSample, host_time_ns: int) -> None:
         self._deliver(self._to_frame(sample, host_time_ns))
@@ -250,12 +248,13 @@ class StreamingSkin(abc.ABC):
         """Hand ``frame`` to the consumers and the listeners."""
         self._counters.frames += 1
         self._hub.put(frame)
-        for callback in self._listeners:
-            try:
-                callback(frame)
-            except Exception:
-                self._count_extra("listener_errors")
-                log.exception("skin frame listener failed")
+        with self._dispatch:
+            for callback in self._listeners:
+                try:
+                    callback(frame)
+                except Exception:
+                    self._count_extra("listener_errors")
+                    log.exception("skin frame listener failed")
 
     def _to_frame(self, sample: SkinSample, host_time_ns: int) -> SkinFrame:
         status = sample.status

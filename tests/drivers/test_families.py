@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import threading
 
 import can
 import pytest
@@ -11,6 +12,7 @@ from drivers.arm.base import ArmBase
 from drivers.arm.config import ArmConfig, FriArmConfig, make_arm
 from drivers.camera.base import CameraBase
 from drivers.camera.config import CameraConfig, FileCameraConfig
+from drivers.device import Device
 from drivers.errors import (
     ArmError,
     ArmFault,
@@ -81,6 +83,30 @@ def test_backends_derive_from_their_family_base() -> None:
         ArmBase()  # type: ignore[abstract]
     replay = ReplaySkin([], "serial")
     assert isinstance(replay, Skin) and callable(replay.add_raw_listener)
+    assert all(issubclass(base, Device) for base in (ArmBase, CameraBase, StreamingSkin))
+
+
+def test_a_device_closes_when_its_block_raises() -> None:
+    calls: list[str] = []
+
+    class Probe(Device):
+        def connect(self) -> None:
+            calls.append("connect")
+
+        def close(self) -> None:
+            calls.append("close")
+
+    with pytest.raises(RuntimeError), Probe() as probe:
+        assert isinstance(probe, Probe)
+        raise RuntimeError("inside the block")
+    assert calls == ["connect", "close"]
+
+
+def test_each_family_has_registries_of_its_own() -> None:
+    assert (SkinConfig.family, ArmConfig.family, CameraConfig.family) == ("skin", "arm", "camera")
+    assert set(SkinConfig.configs) == {"serial", "can", "replay"} and set(ArmConfig.configs) == {"fri"}
+    assert set(CameraConfig.configs) == {"files"} and CameraConfig.backends["files"].startswith("drivers.camera.files:")
+    assert "configs" not in vars(FriArmConfig)  # a backend's class shares its family's registries
 
 
 def test_errors_say_their_family_and_their_kind() -> None:
@@ -121,3 +147,31 @@ def test_a_replay_serves_recorded_acquisitions_by_their_keys() -> None:
         assert skin.wait_frames(1, timeout=0.0)[0].sequence == keys[4][0]
         with pytest.raises(SkinReplayMismatch, match="after the last"):
             skin.wait_frames(1, timeout=0.0)
+
+
+def test_a_removed_raw_listener_is_not_running_once_removal_returns() -> None:
+    # A session removes its recording hook and closes its file right after: a call still in progress on the
+    # reader thread would write into a closed file (seen as "skin raw listener failed" on SIGTERM).
+    entered, release, removed = threading.Event(), threading.Event(), threading.Event()
+    calls: list[int] = []
+
+    def slow_listener(host_time_ns: int, chunk: object) -> None:
+        calls.append(host_time_ns)
+        entered.set()
+        release.wait(5.0)
+
+    skin = ReplaySkin(list(synthetic_chunks(20)), "serial")  # pulled: the consumer's thread emits the raw chunks
+    skin.add_raw_listener(slow_listener)
+    with skin:
+        consumer = threading.Thread(target=lambda: skin.wait_frames(20, timeout=10.0))
+        consumer.start()
+        assert entered.wait(5.0)
+        remover = threading.Thread(target=lambda: (skin.remove_raw_listener(slow_listener), removed.set()))
+        remover.start()
+        assert not removed.wait(0.2)  # the call in progress holds the removal
+        release.set()
+        assert removed.wait(5.0)
+        seen = len(calls)
+        remover.join()
+        consumer.join(10.0)
+    assert seen == 1 and len(calls) == 1  # never called again after the removal returned

@@ -1,8 +1,11 @@
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from calibration.model import GridSpec, nominal_calibration
 from drivers.arm.base import pose
 from drivers.skin.base import DEFAULT_T_EE_SKIN, SkinFrame
 from exploration.config import TableConfig
@@ -35,18 +38,15 @@ def test_points_use_the_measured_pose() -> None:
 
 
 def test_calibrated_positions_replace_the_nominal_grid() -> None:
-    class Calibration:
-        serial_number = "S1"
-        module_positions_ee = nominal_positions_ee() + 0.001
-
-    np.testing.assert_allclose(module_positions_ee(Calibration()), nominal_positions_ee() + 0.001)
+    nominal = nominal_calibration("S1")
+    shifted = dataclasses.replace(nominal, module_positions_ee=nominal.module_positions_ee + 0.001)
+    np.testing.assert_allclose(module_positions_ee(shifted), nominal_positions_ee() + 0.001)
     np.testing.assert_array_equal(module_positions_ee(None), nominal_positions_ee())
 
-    class Broken:
-        module_positions_ee = np.zeros((35, 3))
+    other_grid = nominal_calibration("S1", grid=GridSpec(rows=5, cols=7))
+    with pytest.raises(ExplorationError, match=r"\(36, 3\)"):
+        module_positions_ee(other_grid)
 
-    with pytest.raises(ExplorationError):
-        module_positions_ee(Broken())
 
 def _scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     table = np.column_stack([rng.uniform(0.4, 0.7, 400), rng.uniform(-0.1, 0.1, 400), rng.normal(0.01, 0.0003, 400)])

@@ -100,6 +100,15 @@ def _register_tare(sub: argparse._SubParsersAction) -> None:
     tare.set_defaults(func=run_tare)
 
 
+def _add_cell_devices(command: argparse.ArgumentParser, arm_help: str, skin_help: str) -> None:
+    """The flags every cell calibration command starts with: the file it writes and the devices it uses."""
+    command.add_argument("-o", "--output", required=True, metavar="CELL",
+                         help="cell calibration file (.json); an existing one of this cell and skin is updated")
+    command.add_argument("--arm", default="sim", metavar="ARM", help=arm_help)
+    command.add_argument("--skin", default="sim", metavar="SKIN", help=skin_help)
+    command.add_argument("--calibration", metavar="CAL", help="skin calibration (module positions, force models)")
+
+
 def _add_cell_flags(command: argparse.ArgumentParser) -> None:
     """The flags every cell calibration command ends with."""
     command.add_argument("--sim-exact", action="store_true",
@@ -115,11 +124,8 @@ def _register_table(sub: argparse._SubParsersAction) -> None:
         description="Touch the bare table with the skin at each --at point (default: four corners around the "
         "exploration area), fit the table plane to where the modules met it, and write the cell calibration.",
     )
-    table.add_argument("-o", "--output", required=True, metavar="CELL",
-                       help="cell calibration file (.json); an existing one of this cell and skin is updated")
-    table.add_argument("--arm", default="sim", metavar="ARM", help="sim (default: a bare simulated table) or fri:HOST:PORT")
-    table.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
-    table.add_argument("--calibration", metavar="CAL", help="skin calibration (module positions, force models)")
+    _add_cell_devices(table, arm_help="sim (default: a bare simulated table) or fri:HOST:PORT",
+                      skin_help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
     table.add_argument(
         "--at", nargs=2, type=argtypes.finite, action="append", metavar=("X", "Y"),
         help="a touch point (base frame, m), given three or more times; the table there must be clear",
@@ -143,11 +149,7 @@ def _register_camera(sub: argparse._SubParsersAction) -> None:
         description="Put a ball at three to six places; at each the camera sees it and the skin touches it, and the "
         "rigid transform between the two sets of centres is the camera's pose in the base frame (a cell calibration).",
     )
-    camera.add_argument("-o", "--output", required=True, metavar="CELL",
-                        help="cell calibration file (.json); an existing one of this cell and skin is updated")
-    camera.add_argument("--arm", default="sim", metavar="ARM", help="sim (default)")
-    camera.add_argument("--skin", default="sim", metavar="SKIN", help="sim (default)")
-    camera.add_argument("--calibration", metavar="CAL", help="skin calibration (module positions, force models)")
+    _add_cell_devices(camera, arm_help="sim (default)", skin_help="sim (default)")
     camera.add_argument("--places", type=argtypes.integer(3, 6), default=6, help="ball places (3 to 6, default 6)")
     camera.add_argument("--ball-radius", type=argtypes.number(0.01, 0.1, unit="m"), default=0.04, metavar="M",
                         help="the ball's radius (m, default 0.04)")
