@@ -18,6 +18,9 @@ Reported per benchmark:
 - posterior update time after a press (median, p95, max, ms), beside the time of one full-cloud
   recognition in the same run (the reference).
 
+``orders`` compares the press orders with hindsight-greedy information-driven ones (``greedy-entropy``,
+``greedy-oracle``: :func:`_greedy_run`) over the first presses.
+
 ``tune`` sweeps the stop rule on one benchmark (T, the tuning benchmark) and prints the cheapest
 rule whose decisions stay within 2 points of the full grid; ``run`` reports every benchmark once
 with the rule given.
@@ -26,6 +29,7 @@ Usage::
 
     python bench/anytime.py tune --root /work/gen-data --bench T
     python bench/anytime.py run --root /work/gen-data --stop-at 0.9 --min-presses 3 --json anytime.json
+    python bench/anytime.py orders --root /work/gen-data --bench T --presses 12
 """
 
 from __future__ import annotations
@@ -43,7 +47,8 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 
 import numpy as np  # noqa: E402
 
-BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig", "C", "C-rig")  # C, C-rig: bench/generalization.py, added after the tuning
+#: C to D-rig were added after the tuning (bench/generalization.py)
+BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig", "C", "C-rig", "D", "D-rig")
 STOP_AT = (0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
 MIN_PRESSES = (3, 5, 8)
 
@@ -154,6 +159,115 @@ def _timing(recognizer: Any, runs: dict[str, list[Any]], tactile: Path) -> dict[
             "median_over_reference": float(np.median(updates)) / median_reference}
 
 
+#: presses the greedy references look ahead for (each step scores every remaining vertex)
+GREEDY_PRESSES = 12
+GREEDY = ("greedy-entropy", "greedy-oracle")
+
+
+def _greedy_run(recognizer: Any, recorded: Any, criterion: str, truth: str | None, presses: int) -> dict[str, Any]:
+    """A recorded session pressed in a hindsight-greedy order: each next press the remaining vertex whose *recorded*
+    contacts, added to those so far, give the lowest posterior entropy (``greedy-entropy``: what an expected-information
+    choice aims at, with the expectation replaced by the outcome, so at least as informed as any real strategy) or the
+    highest probability of the true class (``greedy-oracle``: reads the label, a bound on any order with this posterior).
+    Returns the top class and its probability after each press."""
+    from exploration.anytime import AnytimeRecognizer
+    from recognition.anytime import planned_area
+    from recognition.descriptors.base import DescriptorError
+
+    runner = AnytimeRecognizer(recognizer, recorded.config, None)
+    planned = len(recorded.plan)
+    area = planned_area(planned, recorded.config.grid.step)
+    classes = list(recognizer.classes)
+    target = classes.index(truth) if truth in classes else None
+    if criterion == "greedy-oracle" and target is None:
+        raise SystemExit(f"{recorded.segments[0]}: greedy-oracle needs the session's label among the model's classes")
+    so_far: dict[int, Any] = {}
+    remaining = sorted(recorded.contacts)
+    labels: list[str | None] = []
+    confidence: list[float | None] = []
+    for k in range(1, min(presses, len(remaining)) + 1):
+        rows, candidates = [], []
+        for vertex in remaining:
+            cloud, geometry = runner.cloud_so_far({**so_far, vertex: recorded.contacts[vertex]})
+            try:
+                if len(cloud) >= 3:
+                    rows.append(runner.descriptor.compute(cloud, geometry))
+                    candidates.append(vertex)
+            except DescriptorError:
+                pass
+        if not rows:  # no single press describes anything yet: take the next vertex in the plan's numbering
+            vertex = remaining.pop(0)
+            so_far[vertex] = recorded.contacts[vertex]
+            labels.append(None)
+            confidence.append(None)
+            continue
+        probabilities = recognizer.posterior(np.vstack(rows), min(k / planned, 1.0), area, "active").probabilities
+        if criterion == "greedy-oracle":
+            best = int(np.argmax(probabilities[:, target]))
+        else:
+            entropy = -np.sum(probabilities * np.log(np.clip(probabilities, 1e-12, None)), axis=1)
+            best = int(np.argmin(entropy))
+        vertex = candidates[best]
+        so_far[vertex] = recorded.contacts[vertex]
+        remaining.remove(vertex)
+        labels.append(classes[int(np.argmax(probabilities[best]))])
+        confidence.append(float(np.max(probabilities[best])))
+    return {"labels": labels, "confidence": confidence, "planned": planned}
+
+
+def orders(root: Path, names: list[str], presses: int, stop_at: float, min_presses: int) -> list[dict[str, Any]]:
+    """How close the ``active`` order comes to hindsight-greedy information-driven orders: accuracy after each of the
+    first ``presses`` presses, and the stop rule's decision within them, for grid, active and the greedy references."""
+    from exploration.anytime import StopRule, anytime_offline, session_truth
+    from exploration.sessiondir import read_recorded_session
+
+    results = []
+    for name in names:
+        bench = root / name
+        started = time.monotonic()
+        recognizer = _train(bench / "visual", bench / "tactile")
+        curves: dict[str, list[list[bool]]] = {s: [] for s in ("grid", "active", *GREEDY)}
+        decisions: dict[str, list[tuple[bool, int]]] = {s: [] for s in curves}
+        for session in _sessions(bench):
+            recorded = read_recorded_session(session)
+            truth = session_truth(recorded)
+            runs: dict[str, tuple[list[str | None], list[float | None]]] = {}
+            for strategy in ("grid", "active"):
+                run = anytime_offline(recognizer, recorded, strategy, StopRule(1.0), truth=truth)
+                posteriors = run.posteriors[:presses]
+                runs[strategy] = ([p.label for p in posteriors], [p.confidence for p in posteriors])
+            for criterion in GREEDY:
+                greedy = _greedy_run(recognizer, recorded, criterion, truth, presses)
+                runs[criterion] = (greedy["labels"], greedy["confidence"])
+            for strategy, (labels, confidence) in runs.items():
+                curves[strategy].append([label == truth for label in labels])
+                stop = next((k for k, c in enumerate(confidence, 1) if k >= min_presses and c is not None and c >= stop_at),
+                            None)
+                decisions[strategy].append((stop is not None and labels[stop - 1] == truth, stop or 0))
+            print(f"[{name}] {session.name} ({truth}): right after "
+                  + ", ".join(f"{s} {sum(curves[s][-1])}" for s in curves) + f" of {presses} presses", flush=True)
+        summary: dict[str, Any] = {"bench": name, "presses": presses, "stop_at": stop_at, "min_presses": min_presses,
+                                   "sessions": len(curves["grid"])}
+        for strategy, items in curves.items():
+            width = max(len(i) for i in items)
+            accuracy = [float(np.mean([i[k] if k < len(i) else i[-1] for i in items])) for k in range(width)]
+            stopped = [d for d in decisions[strategy] if d[1] > 0]
+            summary[strategy] = {
+                "accuracy_after": accuracy,
+                "stopped_within": len(stopped) / len(items),
+                "decision_accuracy": float(np.mean([d[0] for d in stopped])) if stopped else None,
+                "mean_presses": float(np.mean([d[1] for d in stopped])) if stopped else None,
+            }
+            print(f"[{name}] {strategy:15s} accuracy after 1..{width} presses: "
+                  + " ".join(f"{100 * a:.0f}" for a in accuracy)
+                  + (f"; P {stop_at} min {min_presses} within {presses}: {100 * summary[strategy]['stopped_within']:.0f} % "
+                     f"stopped, {100 * summary[strategy]['decision_accuracy']:.1f} % right at "
+                     f"{summary[strategy]['mean_presses']:.1f} presses" if stopped else ""), flush=True)
+        summary["wall_s"] = round(time.monotonic() - started, 1)
+        results.append(summary)
+    return results
+
+
 def tune(root: Path, name: str) -> dict[str, Any]:
     """The stop rule swept on one benchmark: the cheapest one within 2 points of the full grid, per strategy."""
     recognizer = _train(root / name / "visual", root / name / "tactile")
@@ -225,9 +339,18 @@ def main() -> int:
     r.add_argument("--draws", type=int, default=3, help="open set: withheld-class draws")
     r.add_argument("--grid-stop-at", type=float, default=None, help="another probability for the grid order")
     r.add_argument("--json", type=Path, default=None)
+    o = sub.add_parser("orders", help="active and grid against hindsight-greedy information-driven orders")
+    o.add_argument("--root", type=Path, required=True)
+    o.add_argument("--bench", nargs="+", default=["T"], choices=BENCHES)
+    o.add_argument("--presses", type=int, default=GREEDY_PRESSES)
+    o.add_argument("--stop-at", type=float, default=0.8)
+    o.add_argument("--min-presses", type=int, default=5)
+    o.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     if args.command == "tune":
         out: Any = tune(args.root, args.bench)
+    elif args.command == "orders":
+        out = orders(args.root, args.bench, args.presses, args.stop_at, args.min_presses)
     else:
         out = run(args.root, args.bench, args.stop_at, args.min_presses, args.draws, args.grid_stop_at, args.json)
     if args.json is not None:

@@ -18,7 +18,10 @@ Benchmarks (:data:`BENCHES`):
 ``T-rig``   the seed's 15 objects, camera 0.5-1.1 m and 30-75 deg, 2x depth noise, skin x2, 2 cm grid;
 ``C``       ``shapes-c`` (12 objects added after all of the above were evaluated), default cell;
 ``C-rig``   ``shapes-c``, camera 0.7-0.95 m and 40-65 deg, 1.25x depth noise, pads x0.7 pressed 10 mm
-            past first contact, 1.5 cm grid.
+            past first contact, 1.5 cm grid;
+``D``       ``shapes-d`` (12 objects added after C and C-rig were evaluated), default cell;
+``D-rig``   ``shapes-d``, camera 0.55-0.8 m and 50-70 deg, 1.75x depth noise, pads x1.5 force-capped at
+            24 N total or 3 N a module, 1.25 cm grid.
 
 Usage::
 
@@ -54,7 +57,7 @@ class BenchSpec:
     """One benchmark: which objects, how the camera captured them, how the skin explored them."""
 
     name: str
-    objects: str  # "seed", "shapes-a", "shapes-b", "shapes-c"
+    objects: str  # "seed", "shapes-a" ... "shapes-d"
     visual_seed: int
     tactile_seeds: tuple[int, ...]
     views: int = 40
@@ -86,6 +89,12 @@ MEDIUM_DEPTH_POLICY: dict[str, dict[str, float | None]] = {
     "press": {"extra_depth": 0.010, "total_force": 37.9, "module_force_max": 37.0},
 }
 
+# D-rig's cell, chosen with D before either was built: pads x1.5, force-capped lower (24 N total or 3 N a module).
+LIGHT_FIRM_POLICY: dict[str, dict[str, float | None]] = {
+    "sim": {"pad_stiffness_scale": 1.5},
+    "press": {"total_force": 24.0, "module_force_max": 3.0},
+}
+
 BENCHES = {
     "T": BenchSpec("T", "seed", 1000, (1, 2, 3), tuned_on=True),
     "A": BenchSpec("A", "shapes-a", 3000, (301, 302, 303), views=20),
@@ -106,6 +115,13 @@ BENCHES = {
     "C-rig": BenchSpec(
         "C-rig", "shapes-c", 9000, (901, 902, 903), views=20, distance=(0.7, 0.95), elevation=(40.0, 65.0),
         depth_noise=1.25, step=0.015, session_toml=MEDIUM_DEPTH_POLICY,
+    ),
+    # Added once C and C-rig had been evaluated, the default and the anytime rule frozen: a fourth object set on
+    # the default cell, and on a cell no benchmark had (a lighter force cap, a 1.25 cm grid).
+    "D": BenchSpec("D", "shapes-d", 11000, (1101, 1102, 1103), views=20),
+    "D-rig": BenchSpec(
+        "D-rig", "shapes-d", 12000, (1201, 1202, 1203), views=20, distance=(0.55, 0.8), elevation=(50.0, 70.0),
+        depth_noise=1.75, step=0.0125, session_toml=LIGHT_FIRM_POLICY,
     ),
 }
 

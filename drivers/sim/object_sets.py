@@ -1,14 +1,14 @@
 """Procedural object sets beyond the seed's fifteen: the generalization benchmarks' objects.
 
-Three sets of twelve rigid objects each, none of them one of the seed's, chosen for the
+Four sets of twelve rigid objects each, none of them one of the seed's, chosen for the
 shapes a cross-modal recognizer tuned on the seed's quasi-planar tools has not met:
 boxes taller than 2 cm with vertical sides, objects narrower than two skin modules
 (< 16.7 mm), rings and frames, multi-part tools, domes and wedges, flat plates larger
 than the 5 x 5 cm skin, and pairs that differ only in size.
 
-``shapes-a``, ``shapes-b`` and ``shapes-c`` cover the same categories with different objects, so a
-design tuned on one can be tested on the others (``shapes-c`` was added after the default
-recognizer's design was frozen, as a set it had never met). Objects are named ``<set>/<name>``
+``shapes-a`` to ``shapes-d`` cover the same categories with different objects, so a
+design tuned on one can be tested on the others (``shapes-c`` and then ``shapes-d`` were added after
+the default recognizer's design was frozen, as sets it had never met). Objects are named ``<set>/<name>``
 (``shapes-a/tower``); :func:`drivers.sim.catalog.builtin_object` resolves those names,
 and ``vtac capture --object set:shapes-a`` / ``vtac explore --object shapes-a/tower``
 use them. Like the built-ins, they model geometry only (rigid, no texture).
@@ -186,10 +186,55 @@ def _shapes_c() -> dict[str, Callable[[], ObjectModel]]:
     }
 
 
+def _triangle_plate(side: float, height: float) -> Solid:
+    """A solid equilateral triangle ``side`` (m) on a side, ``height`` thick."""
+    corners = np.array([[np.cos(a), np.sin(a)] for a in np.deg2rad([90.0, 210.0, 330.0])]) * side / np.sqrt(3.0)
+    return extrude_polygon(corners, height)
+
+
+def _dumbbell() -> list[Solid]:
+    bar = box(0.070, 0.012, 0.012)
+    return [bar, cylinder(0.018, 0.020, centre=(-0.045, 0.0)), cylinder(0.018, 0.020, centre=(0.045, 0.0))]
+
+
+def _shapes_d() -> dict[str, Callable[[], ObjectModel]]:
+    s = "shapes-d"
+    return {
+        "block": lambda: _model(s, "block", "box 55 x 35 x 24 mm, vertical sides", [box(0.055, 0.035, 0.024)]),
+        "stack": lambda: _model(s, "stack", "box 28 x 20 x 50 mm, taller than wide", [box(0.028, 0.020, 0.050)]),
+        "square_rod": lambda: _model(
+            s, "square_rod", "rod 140 x 9 x 9 mm, narrower than two modules", [box(0.140, 0.009, 0.009)]
+        ),
+        "flat_bar": lambda: _model(s, "flat_bar", "bar 130 x 14 x 5 mm, narrower than two modules", [box(0.130, 0.014, 0.005)]),
+        "thick_ring": lambda: _model(s, "thick_ring", "ring 60 mm across, 40 mm hole, 15 mm high", [ring(0.020, 0.030, 0.015)]),
+        "rect_frame": lambda: _model(
+            s, "rect_frame", "rectangular frame 100 x 60 mm, 12 mm bars, 8 mm high", frame(0.100, 0.060, 0.012, 0.008)
+        ),
+        "dumbbell": lambda: _model(s, "dumbbell", "two discs 36 mm across, 20 mm high, on a 12 mm bar", _dumbbell()),
+        "flat_dome": lambda: _model(s, "flat_dome", "dome 80 mm across, 15 mm high", [dome(0.040, 0.040, 0.015)]),
+        "long_wedge": lambda: _model(
+            s, "long_wedge", "wedge 100 x 35 mm rising from 1 to 20 mm", [wedge(0.100, 0.035, 0.020)]
+        ),
+        "long_plate": lambda: _model(
+            s, "long_plate", "plate 140 x 70 x 4 mm, longer than the skin", [box(0.140, 0.070, 0.004)]
+        ),
+        "small_triangle": lambda: _model(
+            s, "small_triangle", "triangular plate 50 mm sides, 8 mm thick", [_triangle_plate(0.050, 0.008)]
+        ),
+        "large_triangle": lambda: _model(
+            s,
+            "large_triangle",
+            "triangular plate 75 mm sides, 12 mm thick: the small triangle at 1.5 x scale",
+            [_triangle_plate(0.075, 0.012)],
+        ),
+    }
+
+
 OBJECT_SETS: dict[str, dict[str, Callable[[], ObjectModel]]] = {
     "shapes-a": _shapes_a(),
     "shapes-b": _shapes_b(),
     "shapes-c": _shapes_c(),
+    "shapes-d": _shapes_d(),
 }
 
 

@@ -38,7 +38,7 @@ def test_objects_lists_the_seeds_fifteen_and_the_procedural_sets(capsys: pytest.
     every = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     rows = [r for r in every if r["set"] == "seed"]
     assert len(rows) == 15 and {"name", "length_m", "width_m", "height_m"} <= set(rows[0])
-    assert [sum(r["set"] == f"shapes-{k}" for r in every) for k in "abc"] == [12, 12, 12]
+    assert [sum(r["set"] == f"shapes-{k}" for r in every) for k in "abcd"] == [12, 12, 12, 12]
     assert {r["name"] for r in rows} >= {"cup_mat", "socket_wrench", "allen_key", "small_tape", "mouse"}
     assert main(["objects"]) == 0
     assert "mouse" in capsys.readouterr().out
