@@ -7,6 +7,7 @@ import pytest
 
 from drivers.errors import ConfigError
 from drivers.sim.catalog import builtin_object
+from drivers.sim.object_sets import object_set_names, set_members
 from drivers.sim.objects import (
     BUILTIN_OBJECTS,
     ObjectModel,
@@ -27,19 +28,38 @@ def _signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
+
+def _assert_closed_outward_on_the_table(model: ObjectModel, name: str) -> None:
+    low, high = model.bounds
+    assert low[2] == pytest.approx(0.0, abs=1e-12), name
+    assert (low[:2] + high[:2]) == pytest.approx([0.0, 0.0], abs=1e-9), name
+    for vertices, triangles in model.parts:
+        assert _signed_volume(vertices, triangles) > 0, name  # outward-oriented closed part
+        edges = np.sort(np.vstack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        assert np.all(counts == 2), name  # every edge shared by exactly two triangles
+
+
 def test_fifteen_builtins_are_closed_outward_and_rest_on_the_table() -> None:
     assert len(BUILTIN_OBJECTS) == 15
     for name in BUILTIN_OBJECTS:
         model = builtin_object(name)
-        low, high = model.bounds
-        assert low[2] == pytest.approx(0.0, abs=1e-12)
-        assert (low[:2] + high[:2]) == pytest.approx([0.0, 0.0], abs=1e-9)
+        _assert_closed_outward_on_the_table(model, name)
         assert 0.02 < model.dimensions[0] < 0.25 and 0.0025 <= model.dimensions[2] < 0.04, name
-        for vertices, triangles in model.parts:
-            assert _signed_volume(vertices, triangles) > 0, name  # outward-oriented closed part
-            edges = np.sort(np.vstack([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
-            _, counts = np.unique(edges, axis=0, return_counts=True)
-            assert np.all(counts == 2), name  # every edge shared by exactly two triangles
+
+
+
+@pytest.mark.parametrize("set_name", object_set_names())
+def test_every_procedural_set_has_twelve_closed_outward_objects_on_the_table(set_name: str) -> None:
+    members = set_members(set_name)
+    assert len(members) == 12
+    for name in members:
+        _assert_closed_outward_on_the_table(builtin_object(name), name)
+
+
+def test_the_size_pairs_of_shapes_d_differ_by_scale_alone() -> None:
+    small, large = builtin_object("shapes-d/small_triangle"), builtin_object("shapes-d/large_triangle")
+    assert np.asarray(large.dimensions) == pytest.approx(1.5 * np.asarray(small.dimensions), rel=1e-6)
 
 
 def test_objects_have_distinct_top_surfaces() -> None:
