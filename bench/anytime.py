@@ -8,10 +8,11 @@ recorded grid re-planned coarse to fine, each vertex's recorded contacts).
 
 Reported per benchmark:
 
-- the full grid's accuracy (the model on each whole recorded cloud) and ECE;
+- the full grid's accuracy (the model on each whole recorded cloud), ECE, and the share of known objects the
+  unknown-object score rejects with the whole library;
 - per strategy, with the stop rule: accuracy at the decision, mean presses and mean share of the
   grid pressed, share of sessions stopped early;
-- open set (benchmarks of 15 classes): 3 classes withheld from the library in turn (seeded draws),
+- open set (benchmarks of 12 classes or more): 3 classes withheld from the library in turn (seeded draws),
   AUROC of P(unknown) known against unknown, accuracy on the known objects (a rejected known
   object counts as wrong) against the closed-set model's on the same objects, share of unknown ones
   rejected;
@@ -50,6 +51,8 @@ import numpy as np  # noqa: E402
 #: C to D-rig were added after the tuning (bench/generalization.py)
 BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig", "C", "C-rig", "D", "D-rig")
 STOP_AT = (0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
+#: benchmarks with at least this many classes get the open-set test (3 classes withheld in turn)
+OPEN_SET_MIN_CLASSES = 12
 MIN_PRESSES = (3, 5, 8)
 
 
@@ -109,7 +112,9 @@ def _ece(recognizer: Any, tactile: Path) -> dict[str, float]:
     index = {c: i for i, c in enumerate(recognizer.classes)}
     truth = np.array([index.get(label, -1) for label in labels])
     return {"accuracy": float(np.mean(np.array(predictions.labels) == np.array(labels))),
-            "ece": expected_calibration_error(predictions.probabilities, truth)}
+            "ece": expected_calibration_error(predictions.probabilities, truth),
+            # known objects (the whole library) the unknown-object score calls unknown at the full grid
+            "known_rejected": float(np.mean(predictions.rejected))}
 
 
 def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int) -> dict[str, Any]:
@@ -304,21 +309,22 @@ def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: i
         for p in sorted({0.7, 0.8, 0.9, 0.95, 0.98} | {stop_at}):  # the whole trade-off, beside the chosen rule
             result.setdefault("sweep", []).append({"stop_at": p, **{s: {k: v for k, v in c.items() if k != "curve"}
                                                                      for s, c in _summary(runs, p, min_presses).items()}})
-        if len({p.name for p in (bench / "visual").iterdir() if p.is_dir()}) >= 15:
+        if len({p.name for p in (bench / "visual").iterdir() if p.is_dir()}) >= OPEN_SET_MIN_CLASSES:
             result["open_set"] = _open_set(bench / "visual", bench / "tactile", recognizer, draws, seed=16)
         result["wall_s"] = round(time.monotonic() - started, 1)
         results.append(result)
         if output is not None:  # after every benchmark: a long run's first results are not lost
             output.write_text(json.dumps(results, indent=1) + "\n")
         g, a, t = result["grid"], result["active"], result["timing"]
-        print(f"[{name}] full grid {100 * result['full_grid']['accuracy']:.1f} % (ECE {result['full_grid']['ece']:.3f}); "
+        print(f"[{name}] full grid {100 * result['full_grid']['accuracy']:.1f} % (ECE {result['full_grid']['ece']:.3f}, "
+              f"known rejected {100 * result['full_grid']['known_rejected']:.1f} %); "
               f"grid (P {g['stop_at']}): {100 * g['decision_accuracy']:.1f} % at {100 * g['mean_share']:.1f} % of the presses "
               f"({g['mean_presses']:.1f} of {g['mean_planned']:.1f}); active: {100 * a['decision_accuracy']:.1f} % at "
               f"{100 * a['mean_share']:.1f} % ({a['mean_presses']:.1f}); update {t['median_ms']:.1f} ms median, "
               f"{t['p95_ms']:.1f} p95, {t['max_ms']:.1f} max (x{t['median_over_reference']:.2f} a full recognition)", flush=True)
         if "open_set" in result:
             m = result["open_set"]["mean"]
-            print(f"[{name}] open set (3 of 15 withheld, {draws} draws): AUROC {m['auroc']:.3f}, known accuracy "
+            print(f"[{name}] open set (3 withheld, {draws} draws): AUROC {m['auroc']:.3f}, known accuracy "
                   f"{100 * m['known_accuracy']:.1f} % (closed set {100 * m['closed_known_accuracy']:.1f} %), unknown rejected "
                   f"{100 * m['unknown_rejected']:.1f} %, known rejected {100 * m['known_rejected']:.1f} %", flush=True)
     return results
