@@ -34,7 +34,6 @@ class ArmConfig(metaclass=RegisteredConfig, family="arm", default_type="fri"):
 register_arm_config = partial(register_config, ArmConfig)
 
 
-
 @register_arm_config("fri", "drivers.arm.fri.client:make_fri_arm")
 @dataclass(frozen=True)
 class FriArmConfig(ArmConfig):

@@ -29,7 +29,6 @@ class CameraConfig(metaclass=RegisteredConfig, family="camera", default_type="fi
 register_camera_config = partial(register_config, CameraConfig)
 
 
-
 @register_camera_config("files", "drivers.camera.files:make_file_camera")
 @dataclass(frozen=True)
 class FileCameraConfig(CameraConfig):

@@ -25,8 +25,6 @@ from drivers.skin.base import (
     nominal_module_positions,
 )
 from drivers.skin.config import (
-    SKIN_CONFIGS,
-    SKIN_REGISTRY,
     CanSkinConfig,
     LiveSkinConfig,
     ReplaySkinConfig,
@@ -44,8 +42,6 @@ __all__ = [
     "N_COLS",
     "N_MODULES",
     "N_ROWS",
-    "SKIN_CONFIGS",
-    "SKIN_REGISTRY",
     "SKIN_SIDE_M",
     "CanSkinConfig",
     "ForceCalibration",

@@ -7,7 +7,7 @@ builds the one registered under ``NAME`` (``"serial"`` when not given), so a con
 a file or a command line stays one call; a field the backend does not have is a
 :class:`~drivers.errors.ConfigError`. Configurations are plain data: what a backend needs beside
 them (a replay's source of chunks, its clock) are typed arguments of :func:`make_skin` and of the
-backend's constructor. Backends are imported on first use (``SKIN_REGISTRY``), so that e.g.
+backend's constructor. Backends are imported on first use (``SkinConfig.backends``), so that e.g.
 python-can loads only for CAN skins.
 """
 
@@ -69,11 +69,6 @@ class LiveSkinConfig(SkinConfig):
 #: ``@register_skin_config(NAME, "module:attribute")``: register a skin configuration class under the type ``NAME``
 #: and the backend it builds (:func:`drivers.registry.register_config`)
 register_skin_config = partial(register_config, SkinConfig)
-
-
-#: type name -> configuration class, and -> ``"module:Class"`` of the backend
-SKIN_CONFIGS: dict[str, type] = SkinConfig.configs
-SKIN_REGISTRY: dict[str, str] = SkinConfig.backends
 
 
 @register_skin_config("serial", "drivers.skin.serial_skin:SerialSkin")
