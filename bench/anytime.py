@@ -217,7 +217,7 @@ def _greedy_run(recognizer: Any, recorded: Any, criterion: str, truth: str | Non
         remaining.remove(vertex)
         labels.append(classes[int(np.argmax(probabilities[best]))])
         confidence.append(float(np.max(probabilities[best])))
-    return {"labels": labels, "confidence": confidence, "planned": planned}
+    return {"labels": labels, "confidence": confidence}
 
 
 def orders(root: Path, names: list[str], presses: int, stop_at: float, min_presses: int) -> list[dict[str, Any]]:
