@@ -48,8 +48,8 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 
 import numpy as np  # noqa: E402
 
-#: C to D-rig were added after the tuning (bench/generalization.py)
-BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig", "C", "C-rig", "D", "D-rig")
+#: C to T2 were added after the tuning (bench/generalization.py)
+BENCHES = ("T", "A", "A-rig", "B-rig", "T-rig", "C", "C-rig", "D", "D-rig", "T2")
 STOP_AT = (0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
 #: benchmarks with at least this many classes get the open-set test (3 classes withheld in turn)
 OPEN_SET_MIN_CLASSES = 12

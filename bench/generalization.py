@@ -21,7 +21,10 @@ Benchmarks (:data:`BENCHES`):
             past first contact, 1.5 cm grid;
 ``D``       ``shapes-d`` (12 objects added after C and C-rig were evaluated), default cell;
 ``D-rig``   ``shapes-d``, camera 0.55-0.8 m and 50-70 deg, 1.75x depth noise, pads x1.5 force-capped at
-            24 N total or 3 N a module, 1.25 cm grid.
+            24 N total or 3 N a module, 1.25 cm grid;
+``T2``      the seed's 15 objects again with new seeds, on a cell no benchmark had: camera 0.65-0.95 m and
+            40-70 deg, 1.25x depth noise, pads x0.8 force-capped, 1.5 cm grid (specified after D and D-rig were
+            evaluated, before the open-set score's feature floor: its untuned test on the seed's objects).
 
 Usage::
 
@@ -95,6 +98,9 @@ LIGHT_FIRM_POLICY: dict[str, dict[str, float | None]] = {
     "press": {"total_force": 24.0, "module_force_max": 3.0},
 }
 
+# T2's cell, chosen before T2 was built: pads x0.8 (a little softer), the default force cap.
+SOFT_CAPPED_SKIN: dict[str, dict[str, float | None]] = {"sim": {"pad_stiffness_scale": 0.8}}
+
 BENCHES = {
     "T": BenchSpec("T", "seed", 1000, (1, 2, 3), tuned_on=True),
     "A": BenchSpec("A", "shapes-a", 3000, (301, 302, 303), views=20),
@@ -122,6 +128,13 @@ BENCHES = {
     "D-rig": BenchSpec(
         "D-rig", "shapes-d", 12000, (1201, 1202, 1203), views=20, distance=(0.55, 0.8), elevation=(50.0, 70.0),
         depth_noise=1.75, step=0.0125, session_toml=LIGHT_FIRM_POLICY,
+    ),
+    # Added once D and D-rig had been evaluated, before the unknown score's feature floor was written: the seed's
+    # objects with fresh seeds on a cell no benchmark had (a slightly soft pad, a 1.5 cm grid), the untuned test
+    # of the seed-object and the 3-of-15 open-set targets.
+    "T2": BenchSpec(
+        "T2", "seed", 13000, (1301, 1302, 1303), views=20, distance=(0.65, 0.95), elevation=(40.0, 70.0),
+        depth_noise=1.25, step=0.015, session_toml=SOFT_CAPPED_SKIN,
     ),
 }
 
