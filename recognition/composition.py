@@ -153,6 +153,14 @@ class TransferClassifier(ClassifierMixin, BaseEstimator):
         """What the classifier sees of target-domain samples."""
         return np.asarray(self.transfer_.transform(X))
 
+    def standardize_source(self, X: np.ndarray) -> np.ndarray:
+        """Source-domain descriptors as the transfer scales them, before its map (the unknown-object score's space)."""
+        return np.asarray(self.transfer_.standardize(X, "source"))
+
+    def standardize_target(self, X: np.ndarray) -> np.ndarray:
+        """Target-domain descriptors as the transfer scales them, before its map."""
+        return np.asarray(self.transfer_.standardize(X, "target"))
+
 
 def transfer_params(config: PipelineConfig) -> dict[str, Any]:
     """The transfer's parameters of ``config``: methods other than "none" get ``n_components`` = 27 unless given."""

@@ -16,16 +16,23 @@ has seen what the first presses of each object feel like, and its temperature de
 share of the grid pressed: ``T(f) = exp(a + b (1 - f))``; fitted as above on held-out scores.
 
 **Unknown objects.** An object outside the library is one whose description is far from all
-of the library's: the score is the Euclidean distance ``d`` from the sample (mapped by the
-transfer as a target sample) to the nearest library row (full and partial explorations, mapped
-as source samples). Its calibration leaves classes out in turn: each visual row's distance to
-the nearest row of *another* class is what an unknown object gives; its distance to the nearest
-row of another visual cloud is what a known one gives. A logistic regression on ``log d``, one
-per band of ``f`` (:data:`FRACTION_BINS`), turns ``d`` into ``P(unknown)``; the threshold of each
-band is the 95th percentile of its known rows' ``P(unknown)``, so that 95 % of known visual samples
-are kept at every stage of an exploration. Tactile descriptors sit farther from the visual library
-than visual ones, known objects included: distances are divided by the ratio of the median distance
-of the unlabelled tactile clouds (those the transfer was fitted on) to that of the known visual rows.
+of the library's: the score is the distance ``d`` from the sample to the nearest library row (full
+and partial explorations). The space (:data:`UNKNOWN_SPACES`) is by default the descriptors as the
+transfer scales them (each domain z-scored), before its map, and the distance is *truncated*: each
+feature's difference counts at most :data:`TRUNCATE_AT` of its within-class standard deviations (how
+much it varies between views of one object), so that one feature the two sensors see differently (a
+few skin contacts right above the table, which the camera cannot see there) cannot outweigh all the
+others; a transfer's map would amplify such a feature where the target domain varies most.
+``"mapped"`` is the Euclidean distance in the space the classifier sees (the transfer's output),
+what model files written before the truncation hold. The calibration leaves classes out in turn:
+each visual row's distance to the nearest row of *another* class is what an unknown object gives;
+its distance to the nearest row of another visual cloud is what a known one gives. A logistic
+regression on ``log d``, one per band of ``f`` (:data:`FRACTION_BINS`), turns ``d`` into
+``P(unknown)``; the threshold of each band is the 95th percentile of its known rows'
+``P(unknown)``, so that 95 % of known visual samples are kept at every stage of an exploration.
+Tactile descriptors sit farther from the visual library than visual ones, known objects included:
+distances are divided by the ratio of the median distance of the unlabelled tactile clouds (those
+the transfer was fitted on) to that of the known visual rows.
 """
 
 from __future__ import annotations
@@ -38,7 +45,6 @@ from scipy.special import log_softmax
 from sklearn.base import clone
 from sklearn.linear_model import LogisticRegression
 from sklearn.model_selection import GroupKFold
-from sklearn.neighbors import NearestNeighbors
 
 from recognition.classifiers import class_scores
 from recognition.errors import PipelineConfigError
@@ -48,6 +54,13 @@ from recognition.transfer._base import single_threaded_blas
 FOLDS = 3
 #: share of known visual samples kept by the unknown-object threshold
 KNOWN_KEPT = 0.95
+#: spaces of the unknown-object distance: "truncated" (the default) and "mapped" (files written before it)
+UNKNOWN_SPACES = ("truncated", "mapped")
+#: a feature's difference counts at most this many of its within-class standard deviations in the truncated distance
+#: (about a two-sided 95 % range: beyond it a difference says "not alike", not how unlike)
+TRUNCATE_AT = 2.0
+#: distance matrix elements computed at once (float64: 8 bytes each), bounding the calibration's memory
+_BLOCK_ELEMENTS = 4_000_000
 
 
 #: upper edges of the shares of the grid pressed the unknown-object score is calibrated on separately (1: the full grid)
@@ -56,6 +69,23 @@ FRACTION_BINS = (0.1, 0.2, 0.35, 0.6, 0.999, 1.0)
 
 def _fraction_bin(fraction: np.ndarray) -> np.ndarray:
     return np.minimum(np.searchsorted(np.asarray(FRACTION_BINS), np.asarray(fraction, dtype=np.float64)), len(FRACTION_BINS) - 1)
+
+
+def _within_class_spread(S: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Each feature's pooled within-class standard deviation: how much it varies between views of one object.
+
+    The truncated distance counts a feature's difference in these units; a feature constant within every class
+    gets the smallest positive spread of the others (or 1), so that it is neither ignored nor infinitely weighted.
+    """
+    if len(S) == 0:
+        return np.ones(S.shape[1])
+    _, inverse, counts = np.unique(truth, return_inverse=True, return_counts=True)
+    means = np.zeros((len(counts), S.shape[1]))
+    np.add.at(means, inverse, S)
+    centred = S - (means / counts[:, None])[inverse]
+    spread = np.sqrt(np.mean(centred * centred, axis=0))
+    positive = spread[spread > 0]
+    return np.where(spread > 0, spread, positive.min() if len(positive) else 1.0)
 
 
 def softmax_probabilities(scores: np.ndarray, temperature: np.ndarray | float) -> np.ndarray:
@@ -108,6 +138,10 @@ class ConfidenceModel:
         Grouped folds of the held-out scores.
     known_kept : float
         Share of known visual samples the unknown-object threshold keeps.
+    unknown_space : {"truncated", "mapped"}
+        Space and distance of the unknown-object score (see the module docstring).
+    truncate_at : float
+        Within-class standard deviations a feature's difference counts at most in the truncated distance.
 
     Attributes (after :meth:`fit`)
     ----------
@@ -118,9 +152,16 @@ class ConfidenceModel:
     unknown_model_ : LogisticRegression of ``P(unknown)``; ``threshold_`` its rejection threshold
     """
 
-    def __init__(self, folds: int = FOLDS, known_kept: float = KNOWN_KEPT) -> None:
+    def __init__(self, folds: int = FOLDS, known_kept: float = KNOWN_KEPT, unknown_space: str = "truncated",
+                 truncate_at: float = TRUNCATE_AT) -> None:
+        if unknown_space not in UNKNOWN_SPACES:
+            raise PipelineConfigError(f"unknown_space must be one of {', '.join(UNKNOWN_SPACES)}, got {unknown_space!r}")
+        if not truncate_at > 0:
+            raise PipelineConfigError(f"truncate_at must be > 0, got {truncate_at}")
         self.folds = folds
         self.known_kept = known_kept
+        self.unknown_space = unknown_space
+        self.truncate_at = truncate_at
 
     def fit(
         self, feature_model: object, X: np.ndarray, y: np.ndarray, groups: np.ndarray, fraction: np.ndarray,
@@ -175,10 +216,15 @@ class ConfidenceModel:
                     fit_temperature(held_any[rows], tk[rows], fk[rows])
                     for rows in ((sk == code) | (sk < 0) for code in range(2))  # a full exploration ends either order
                 ])
-            self._fit_unknown(Z, truth, groups, fraction)
+            if self.unknown_space == "truncated":
+                S = feature_model.standardize_source(X)  # type: ignore[attr-defined]
+                self.score_scale_ = _within_class_spread(S[full], truth[full])
+                self._fit_unknown(S / self.score_scale_, truth, groups, fraction)
+            else:
+                self._fit_unknown(Z, truth, groups, fraction)
             self.distance_scale_ = 1.0
             if X_target is not None and len(X_target):
-                target = self._nearest(feature_model.map_target(np.asarray(X_target, dtype=np.float64)))  # type: ignore[attr-defined]
+                target = self._nearest(self._score_rows(feature_model, np.asarray(X_target, dtype=np.float64)))
                 # Bounded: an unlabelled set of mostly unknown objects must not teach that everything is known.
                 self.distance_scale_ = float(np.clip(np.median(target) / self.known_median_, 1.0, 4.0))
         return self
@@ -205,22 +251,12 @@ class ConfidenceModel:
 
     def _fit_unknown(self, Z: np.ndarray, truth: np.ndarray, groups: np.ndarray, fraction: np.ndarray) -> None:
         """``P(unknown)`` from the distance to the library, classes left out in turn (see the module docstring)."""
-        n_classes = len(self.classes_)
-        largest_group = int(np.bincount(groups).max())
-        per_class = np.full((len(Z), n_classes), np.inf)
-        for c in range(n_classes):
-            rows = np.nonzero(truth == c)[0]
-            k = min(len(rows), largest_group + 1)
-            distance, neighbour = NearestNeighbors(n_neighbors=k).fit(Z[rows]).kneighbors(Z)
-            other = groups[rows][neighbour] != groups[:, None]  # a row's own cloud is not the library
-            first = np.where(other.any(axis=1), np.argmax(other, axis=1), -1)
-            found = first >= 0
-            per_class[found, c] = distance[found, first[found]]
-        own = per_class[np.arange(len(Z)), truth]
-        others = per_class.copy()
-        others[np.arange(len(Z)), truth] = np.inf
-        known = np.minimum(own, others.min(axis=1))
-        unknown = others.min(axis=1)
+        known, unknown = np.full(len(Z), np.inf), np.full(len(Z), np.inf)
+        for rows, d in self._distance_blocks(Z, Z):
+            d[groups[rows][:, None] == groups[None, :]] = np.inf  # a row's own cloud is not the library
+            known[rows] = d.min(axis=1)  # the nearest row of another cloud, of any class
+            d[truth[rows][:, None] == truth[None, :]] = np.inf
+            unknown[rows] = d.min(axis=1)  # the nearest row of another class: what an object left out gives
         keep_known, keep_unknown = np.isfinite(known), np.isfinite(unknown)
         if not keep_known.any() or not keep_unknown.any():
             raise PipelineConfigError("confidence: the unknown-object score needs two visual clouds of a class and two classes")
@@ -257,25 +293,45 @@ class ConfidenceModel:
         """The P(unknown) above which a sample pressed to ``fraction`` of its grid is rejected, per sample."""
         return np.asarray(self.thresholds_[_fraction_bin(fraction)])
 
-    def _nearest(self, Z: np.ndarray) -> np.ndarray:
-        """Distance of each row of ``Z`` to the nearest library row.
+    def _score_rows(self, feature_model: object, X: np.ndarray, mapped: np.ndarray | None = None) -> np.ndarray:
+        """Target descriptors ``X`` in the unknown score's space (``mapped``: their transfer map, if already computed)."""
+        if getattr(self, "unknown_space", "mapped") == "truncated":
+            return np.asarray(feature_model.standardize_target(X)) / self.score_scale_  # type: ignore[attr-defined]
+        return mapped if mapped is not None else np.asarray(feature_model.map_target(X))  # type: ignore[attr-defined]
 
-        Plain numpy, in blocks: scikit-learn's parallel neighbour search spins its threads on a loaded
-        machine far longer than one query against a few thousand rows takes (docs/anytime.md).
+    def _distance_blocks(self, Z: np.ndarray, library: np.ndarray):  # -> Iterator[tuple[slice, np.ndarray]]
+        """Distances of the rows of ``Z`` to every library row, in blocks of rows: ``(rows, (len(block), len(library)))``.
+
+        Plain numpy: scikit-learn's parallel neighbour search spins its threads on a loaded machine far longer
+        than one query against a few thousand rows takes (docs/anytime.md), and the truncated distance is no
+        metric its trees index.
         """
         Z = np.asarray(Z, dtype=np.float64)
-        library = self.library_
+        truncated = getattr(self, "unknown_space", "mapped") == "truncated"
+        per_row = len(library) * (Z.shape[1] if truncated else 1)
+        step = max(1, _BLOCK_ELEMENTS // max(per_row, 1))
         squared = np.einsum("ij,ij->i", library, library)
+        cap = float(self.truncate_at) ** 2 if truncated else 0.0
+        for start in range(0, len(Z), step):
+            rows = slice(start, start + step)
+            block = Z[rows]
+            if truncated:
+                difference = block[:, None, :] - library[None, :, :]
+                d2 = np.minimum(difference * difference, cap).sum(axis=2)
+            else:
+                d2 = squared[None, :] - 2.0 * block @ library.T + np.einsum("ij,ij->i", block, block)[:, None]
+            yield rows, np.sqrt(np.maximum(d2, 0.0))
+
+    def _nearest(self, Z: np.ndarray) -> np.ndarray:
+        """Distance of each row of ``Z`` (in the score's space) to the nearest library row."""
         out = np.empty(len(Z))
-        for start in range(0, len(Z), 256):
-            block = Z[start:start + 256]
-            d2 = squared[None, :] - 2.0 * block @ library.T + np.einsum("ij,ij->i", block, block)[:, None]
-            out[start:start + 256] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+        for rows, d in self._distance_blocks(Z, self.library_):
+            out[rows] = d.min(axis=1)
         return out
 
-    def unknown_probability(self, Z_target: np.ndarray, fraction: np.ndarray) -> np.ndarray:
-        """``P(unknown)`` of transfer-mapped target samples pressed to ``fraction`` of their grid."""
-        distance = self._nearest(Z_target) / getattr(self, "distance_scale_", 1.0)
+    def unknown_probability(self, S_target: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+        """``P(unknown)`` of target samples in the score's space (:meth:`_score_rows`) pressed to ``fraction`` of their grid."""
+        distance = self._nearest(S_target) / getattr(self, "distance_scale_", 1.0)
         return np.asarray(self.unknown_model_.predict_proba(self._unknown_features(distance, fraction))[:, 1])
 
     def predict(self, feature_model: object, X: np.ndarray, fraction: np.ndarray | float = 1.0, *,
@@ -300,7 +356,7 @@ class ConfidenceModel:
                 scores = class_scores(feature_model.classifier_, Z)  # type: ignore[attr-defined]
                 log_t = _log_temperature(self.log_temperature_, np.ones(len(X)))
             probabilities = softmax_probabilities(scores, np.exp(log_t))
-            unknown = self.unknown_probability(Z, fraction)
+            unknown = self.unknown_probability(self._score_rows(feature_model, X, Z), fraction)
         return Confidence(probabilities, unknown, unknown > self.rejection_threshold(fraction))
 
     @property

@@ -21,6 +21,8 @@ the file keeps what rebuilds them exactly, and loading refits:
     ``check_probabilities`` (float64) the calibrated probabilities and P(unknown) of the probes at save time,
     ``check_posterior`` their anytime posterior and P(unknown) at 30 % of the grid; the refit must reproduce both.
     A file without them (written before calibration existed) loads and recognises, uncalibrated.
+    The header's ``unknown_space`` names the unknown score's distance the probes were checked with
+    (:data:`recognition.confidence.UNKNOWN_SPACES`; a calibrated file without it holds ``"mapped"``).
 ``check_X`` (float64), ``check_scores`` (float64, n_check x n_classes)
     Up to 32 probe descriptors and the per-class scores the model gave them
     when saved. Every fitting step (SVD/eigh-based transfers, libsvm, k-NN) is
@@ -80,6 +82,8 @@ def save_model(recognizer: Recognizer, path: str | os.PathLike[str], *, overwrit
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "calibrated": recognizer.confidence is not None,
     }
+    if recognizer.confidence is not None:
+        meta["unknown_space"] = recognizer.confidence.unknown_space
     try:
         meta_bytes = json.dumps(meta, sort_keys=True).encode("utf-8")
     except TypeError as exc:
@@ -256,11 +260,13 @@ def load_model(path: str | os.PathLike[str]) -> Recognizer:
     if scores.shape != check_scores.shape or not np.allclose(scores, check_scores, rtol=1e-6, atol=1e-8 * scale):
         raise ModelError(f"{path}: the rebuilt model does not reproduce its recorded scores (corrupt file or changed libraries)")
     if meta.get("calibrated") is True:
-        _recalibrate(path, recognizer, arrays, classes)
+        # Files written before the truncated unknown score hold the mapped one, and their probes were checked with it.
+        _recalibrate(path, recognizer, arrays, classes, str(meta.get("unknown_space", "mapped")))
     return recognizer
 
 
-def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarray], classes: list[str]) -> None:
+def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarray], classes: list[str],
+                 unknown_space: str) -> None:
     """Refit the confidence model of a calibrated file and check it gives the recorded probabilities."""
     missing = [key for key in _PARTIAL if key not in arrays]
     if missing:
@@ -288,7 +294,7 @@ def _recalibrate(path: Path, recognizer: Recognizer, arrays: dict[str, np.ndarra
             raise ModelError(f"{path}: inconsistent partial explorations (shapes or values do not match the model)")
         partial = PartialSet(X, np.asarray(classes)[y_index], groups.astype(np.int64), fraction, area,
                              strategy.astype(np.int64), cloud_area) if n else None
-        recognizer.calibrate(partial)
+        recognizer.calibrate(partial, unknown_space)
     except (RecognitionError, ValueError, TypeError) as exc:
         if isinstance(exc, ModelError):
             raise

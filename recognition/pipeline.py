@@ -198,11 +198,12 @@ class Recognizer:
         #: the partial explorations the confidence was fitted on beside the source rows (None: none)
         self.partial_set: Any = None
 
-    def calibrate(self, partial_set: Any = None) -> Recognizer:
+    def calibrate(self, partial_set: Any = None, unknown_space: str = "truncated") -> Recognizer:
         """Fit the confidence model (:mod:`recognition.confidence`) on the source rows and ``partial_set``.
 
         ``partial_set`` (:class:`recognition.anytime.PartialSet`, groups indexing the source rows) gives the
         anytime posterior; without it only the full explorations' probabilities and the unknown score.
+        ``unknown_space``: the unknown score's distance (:data:`recognition.confidence.UNKNOWN_SPACES`).
         """
         if not hasattr(self.feature_model, "map_source"):
             raise PipelineConfigError(f"pipeline {self.config.type!r} has no calibrated scores")
@@ -217,7 +218,8 @@ class Recognizer:
             fraction = np.concatenate([fraction, partial_set.fraction])
             area = np.concatenate([partial_set.cloud_area, partial_set.area])
             strategy = np.concatenate([np.full(n, -1), partial_set.strategy])
-        self.confidence = ConfidenceModel().fit(self.feature_model, X, y, groups, fraction, self.X_target, area, strategy)
+        confidence = ConfidenceModel(unknown_space=unknown_space)
+        self.confidence = confidence.fit(self.feature_model, X, y, groups, fraction, self.X_target, area, strategy)
         self.partial_set = partial_set if partial_set is not None and len(partial_set) else None
         return self
 

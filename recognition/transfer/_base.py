@@ -140,6 +140,12 @@ class DomainTransfer(TransformerMixin, BaseEstimator):
         with single_threaded_blas():
             return self._map(self._scale(Z, "source"), "source")
 
+    def standardize(self, X: Any, domain: str) -> np.ndarray:
+        """Samples of ``domain`` ("source" or "target") as this transfer scales them before its map."""
+        if domain not in ("source", "target"):
+            raise PipelineConfigError(f"domain must be 'source' or 'target', got {domain!r}")
+        return np.asarray(self._scale(self._validated(X), domain))
+
     def _validated(self, X: Any) -> np.ndarray:
         check_is_fitted(self)
         n_features = getattr(self, "n_features_in_", None)

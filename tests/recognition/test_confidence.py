@@ -113,6 +113,35 @@ def test_the_unknown_score_rejects_a_class_the_library_lacks_and_keeps_the_known
     assert unknown.rejected.mean() > 0.8
 
 
+def test_one_feature_the_library_holds_constant_does_not_make_a_known_object_unknown() -> None:
+    # The skin's few contacts right above the table: a feature all but constant on the visual side (here feature 7 of
+    # 30, spread 0.01 against 1 for the others) moved by 30 of its standard deviations in a tactile cloud of a known
+    # object.
+    rng = np.random.default_rng(2)
+    centres = rng.normal(0.0, 6.0, (6, 30))
+    centres[:, 7] = 0.0
+    X, y = _blobs(rng, centres[:5], 40, 1.0)
+    X[:, 7] *= 0.01
+    model = build_transfer_classifier(make_config("touch-bridge", check_descriptor=False)).fit(X, y)
+    groups, full = np.arange(len(X)), np.ones(len(X))
+    truncated = ConfidenceModel().fit(model, X, y, groups, full)
+    mapped = ConfidenceModel(unknown_space="mapped").fit(model, X, y, groups, full)
+    X_known, _ = _blobs(rng, centres[:5], 40, 1.0)
+    X_known[:, 7] = X_known[:, 7] * 0.01 + 0.3
+    X_unknown, _ = _blobs(rng, centres[5:], 60, 1.0)
+    X_unknown[:, 7] *= 0.01
+    assert truncated.predict(model, X_known).rejected.mean() < 0.2
+    assert mapped.predict(model, X_known).rejected.mean() > 0.8  # the Euclidean distance: that one feature decides
+    assert truncated.predict(model, X_unknown).rejected.mean() > 0.8  # an object unlike the library in many features
+    # A feature's difference counts at most truncate_at standard deviations: a sample differing in that feature alone
+    # lies at most 2 from its copy, however far the feature moved.
+    copy = truncated.library_[:1].copy()
+    copy[0, 7] += 1e6
+    assert truncated._nearest(copy)[0] == pytest.approx(2.0)
+    with pytest.raises(PipelineConfigError, match="unknown_space"):
+        ConfidenceModel(unknown_space="cosine")
+
+
 def test_partial_explorations_of_visual_clouds() -> None:
     from recognition.bridge import BRIDGE
     from recognition.evaluate import load_dataset_clouds, load_dataset_geometries

@@ -157,3 +157,26 @@ def test_a_version_of_the_wrong_type_is_named(tmp_path: Path, version: object, s
     with pytest.raises(ModelVersionError) as info:
         load_model(path)
     assert f"format version {shown}" in str(info.value)
+
+
+def test_a_calibrated_file_names_its_unknown_score_and_one_without_the_name_refits_the_mapped_one(tmp_path: Path) -> None:
+    recognizer, Xt = trained()
+    recognizer.calibrate()
+    path = save_model(recognizer, tmp_path / "model.npz")
+    assert read_model_header(path)["unknown_space"] == "truncated"
+    np.testing.assert_allclose(load_model(path).predict_features(Xt).unknown, recognizer.predict_features(Xt).unknown)
+    # A file written before the truncated score: calibrated with the mapped one, and its header has no name for it.
+    old = save_model(recognizer.calibrate(unknown_space="mapped"), tmp_path / "old.npz")
+    meta = read_model_header(old)
+    del meta["unknown_space"]
+    rewrite(old, meta=header_bytes(meta))
+    loaded = load_model(old)
+    assert loaded.confidence.unknown_space == "mapped"
+    np.testing.assert_allclose(loaded.predict_features(Xt).unknown, recognizer.predict_features(Xt).unknown)
+    # Refitted with the truncated score instead, its probes would not reproduce: the name is what makes it load.
+    rewrite(old, meta=header_bytes({**meta, "unknown_space": "truncated"}))
+    with pytest.raises(ModelError, match="does not reproduce its recorded probabilities"):
+        load_model(old)
+    rewrite(old, meta=header_bytes({**meta, "unknown_space": "cosine"}))
+    with pytest.raises(ModelError, match="unknown_space"):
+        load_model(old)
