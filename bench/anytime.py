@@ -56,7 +56,7 @@ OPEN_SET_MIN_CLASSES = 12
 MIN_PRESSES = (3, 5, 8)
 
 
-def _train(visual: Path, tactile: Path, keep: set[str] | None = None) -> Any:
+def _train(visual: Path, tactile: Path, keep: set[str] | None = None, unknown_space: str = "truncated") -> Any:
     from recognition.cache import DescriptorCache
     from recognition.evaluate import DEFAULT_PIPELINE, adapt_config_to_target, load_dataset_clouds, load_dataset_geometries
     from recognition.pipeline import make_config, train
@@ -67,9 +67,12 @@ def _train(visual: Path, tactile: Path, keep: set[str] | None = None) -> Any:
         clouds, labels, paths = [clouds[i] for i in chosen], [labels[i] for i in chosen], [paths[i] for i in chosen]
     t_clouds, _, t_paths = load_dataset_clouds(tactile)
     config = adapt_config_to_target(make_config(DEFAULT_PIPELINE), tactile)
-    return train(clouds, labels, t_clouds, config=config, cache=DescriptorCache(), source_names=paths,
-                 target_names=t_paths, source_geometries=load_dataset_geometries(paths),
-                 target_geometries=load_dataset_geometries(t_paths))
+    recognizer = train(clouds, labels, t_clouds, config=config, cache=DescriptorCache(), source_names=paths,
+                       target_names=t_paths, source_geometries=load_dataset_geometries(paths),
+                       target_geometries=load_dataset_geometries(t_paths))
+    if unknown_space != recognizer.confidence.unknown_space:  # the other unknown score, on the same fitted model
+        recognizer.calibrate(recognizer.partial_set, unknown_space)
+    return recognizer
 
 
 def _sessions(bench: Path) -> list[Path]:
@@ -117,7 +120,8 @@ def _ece(recognizer: Any, tactile: Path) -> dict[str, float]:
             "known_rejected": float(np.mean(predictions.rejected))}
 
 
-def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int) -> dict[str, Any]:
+def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int,
+              unknown_space: str = "truncated") -> dict[str, Any]:
     from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
     from recognition.metrics import auroc
 
@@ -130,7 +134,7 @@ def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int) -
     rows = []
     for _ in range(draws):
         withheld = sorted(rng.choice(classes, 3, replace=False).tolist())
-        model = _train(visual, tactile, set(classes) - set(withheld))
+        model = _train(visual, tactile, set(classes) - set(withheld), unknown_space)
         predictions = model.predict_features(model.describe(clouds, geometries=geometries))
         unknown = np.array([label in withheld for label in labels])
         decided = np.where(predictions.rejected, "unknown", np.array(predictions.labels))
@@ -295,14 +299,14 @@ def tune(root: Path, name: str) -> dict[str, Any]:
 
 
 def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: int, grid_stop_at: float | None = None,
-        output: Path | None = None) -> list[dict[str, Any]]:
+        output: Path | None = None, unknown_space: str = "truncated") -> list[dict[str, Any]]:
     results: list[dict[str, Any]] = []
     for name in names:
         bench = root / name
         started = time.monotonic()
-        recognizer = _train(bench / "visual", bench / "tactile")
+        recognizer = _train(bench / "visual", bench / "tactile", unknown_space=unknown_space)
         runs = _offline(recognizer, _sessions(bench))
-        result: dict[str, Any] = {"bench": name, "stop_at": stop_at, "min_presses": min_presses,
+        result: dict[str, Any] = {"bench": name, "stop_at": stop_at, "min_presses": min_presses, "unknown_space": unknown_space,
                                   "full_grid": _ece(recognizer, bench / "tactile"),
                                   **_summary(runs, stop_at, min_presses, grid_stop_at),
                                   "timing": _timing(recognizer, runs, bench / "tactile")}
@@ -310,7 +314,7 @@ def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: i
             result.setdefault("sweep", []).append({"stop_at": p, **{s: {k: v for k, v in c.items() if k != "curve"}
                                                                      for s, c in _summary(runs, p, min_presses).items()}})
         if len({p.name for p in (bench / "visual").iterdir() if p.is_dir()}) >= OPEN_SET_MIN_CLASSES:
-            result["open_set"] = _open_set(bench / "visual", bench / "tactile", recognizer, draws, seed=16)
+            result["open_set"] = _open_set(bench / "visual", bench / "tactile", recognizer, draws, 16, unknown_space)
         result["wall_s"] = round(time.monotonic() - started, 1)
         results.append(result)
         if output is not None:  # after every benchmark: a long run's first results are not lost
@@ -345,6 +349,8 @@ def main() -> int:
     r.add_argument("--draws", type=int, default=3, help="open set: withheld-class draws")
     r.add_argument("--grid-stop-at", type=float, default=None, help="another probability for the grid order")
     r.add_argument("--json", type=Path, default=None)
+    r.add_argument("--unknown-space", default="truncated", choices=("truncated", "mapped"),
+                   help="the unknown-object score's distance (mapped: the one before the truncation)")
     o = sub.add_parser("orders", help="active and grid against hindsight-greedy information-driven orders")
     o.add_argument("--root", type=Path, required=True)
     o.add_argument("--bench", nargs="+", default=["T"], choices=BENCHES)
@@ -358,7 +364,8 @@ def main() -> int:
     elif args.command == "orders":
         out = orders(args.root, args.bench, args.presses, args.stop_at, args.min_presses)
     else:
-        out = run(args.root, args.bench, args.stop_at, args.min_presses, args.draws, args.grid_stop_at, args.json)
+        out = run(args.root, args.bench, args.stop_at, args.min_presses, args.draws, args.grid_stop_at, args.json,
+                  args.unknown_space)
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
     return 0
