@@ -158,6 +158,18 @@ class PlusTransferClassifier(ClassifierMixin, BaseEstimator):
         """What the classifier sees of target-domain samples."""
         return self._map_target(X)
 
+    def standardize_source(self, X: np.ndarray) -> np.ndarray:
+        """Source-domain descriptors as scaled before the transfer's map, extents z-scored (the unknown score's space)."""
+        return self._standardized(X, "source")
+
+    def standardize_target(self, X: np.ndarray) -> np.ndarray:
+        """Target-domain descriptors as scaled before the transfer's map, extents z-scored."""
+        return self._standardized(X, "target")
+
+    def _standardized(self, X: np.ndarray, domain: str) -> np.ndarray:
+        D, E = self._split(np.asarray(X, dtype=np.float64))
+        return np.hstack([self.transfer_.standardize(D, domain), (E - self.extent_mean_) / self.extent_scale_])
+
     def predict(self, X: np.ndarray) -> np.ndarray:
         return classify(self.classifier_, self._map_target(X))[0]
 
