@@ -56,7 +56,7 @@ OPEN_SET_MIN_CLASSES = 12
 MIN_PRESSES = (3, 5, 8)
 
 
-def _train(visual: Path, tactile: Path, keep: set[str] | None = None, unknown_space: str = "truncated") -> Any:
+def _train(visual: Path, tactile: Path, keep: set[str] | None = None, unknown_space: str = "mapped") -> Any:
     from recognition.cache import DescriptorCache
     from recognition.evaluate import DEFAULT_PIPELINE, adapt_config_to_target, load_dataset_clouds, load_dataset_geometries
     from recognition.pipeline import make_config, train
@@ -121,7 +121,7 @@ def _ece(recognizer: Any, tactile: Path) -> dict[str, float]:
 
 
 def _open_set(visual: Path, tactile: Path, closed: Any, draws: int, seed: int,
-              unknown_space: str = "truncated") -> dict[str, Any]:
+              unknown_space: str = "mapped") -> dict[str, Any]:
     from recognition.evaluate import load_dataset_clouds, load_dataset_geometries
     from recognition.metrics import auroc
 
@@ -299,7 +299,7 @@ def tune(root: Path, name: str) -> dict[str, Any]:
 
 
 def run(root: Path, names: list[str], stop_at: float, min_presses: int, draws: int, grid_stop_at: float | None = None,
-        output: Path | None = None, unknown_space: str = "truncated") -> list[dict[str, Any]]:
+        output: Path | None = None, unknown_space: str = "mapped") -> list[dict[str, Any]]:
     results: list[dict[str, Any]] = []
     for name in names:
         bench = root / name
@@ -349,8 +349,8 @@ def main() -> int:
     r.add_argument("--draws", type=int, default=3, help="open set: withheld-class draws")
     r.add_argument("--grid-stop-at", type=float, default=None, help="another probability for the grid order")
     r.add_argument("--json", type=Path, default=None)
-    r.add_argument("--unknown-space", default="truncated", choices=("truncated", "mapped"),
-                   help="the unknown-object score's distance (mapped: the one before the truncation)")
+    r.add_argument("--unknown-space", default="mapped", choices=("mapped", "truncated"),
+                   help="the unknown-object score's distance (docs/anytime.md)")
     o = sub.add_parser("orders", help="active and grid against hindsight-greedy information-driven orders")
     o.add_argument("--root", type=Path, required=True)
     o.add_argument("--bench", nargs="+", default=["T"], choices=BENCHES)

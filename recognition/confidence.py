@@ -54,8 +54,8 @@ from recognition.transfer._base import single_threaded_blas
 FOLDS = 3
 #: share of known visual samples kept by the unknown-object threshold
 KNOWN_KEPT = 0.95
-#: spaces of the unknown-object distance: "truncated" (the default) and "mapped" (files written before it)
-UNKNOWN_SPACES = ("truncated", "mapped")
+#: spaces of the unknown-object distance: "mapped" (the default, docs/anytime.md) and "truncated"
+UNKNOWN_SPACES = ("mapped", "truncated")
 #: a feature's difference counts at most this many of its within-class standard deviations in the truncated distance
 #: (about a two-sided 95 % range: beyond it a difference says "not alike", not how unlike)
 TRUNCATE_AT = 2.0
@@ -152,7 +152,7 @@ class ConfidenceModel:
     unknown_model_ : LogisticRegression of ``P(unknown)``; ``threshold_`` its rejection threshold
     """
 
-    def __init__(self, folds: int = FOLDS, known_kept: float = KNOWN_KEPT, unknown_space: str = "truncated",
+    def __init__(self, folds: int = FOLDS, known_kept: float = KNOWN_KEPT, unknown_space: str = "mapped",
                  truncate_at: float = TRUNCATE_AT) -> None:
         if unknown_space not in UNKNOWN_SPACES:
             raise PipelineConfigError(f"unknown_space must be one of {', '.join(UNKNOWN_SPACES)}, got {unknown_space!r}")

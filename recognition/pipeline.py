@@ -198,7 +198,7 @@ class Recognizer:
         #: the partial explorations the confidence was fitted on beside the source rows (None: none)
         self.partial_set: Any = None
 
-    def calibrate(self, partial_set: Any = None, unknown_space: str = "truncated") -> Recognizer:
+    def calibrate(self, partial_set: Any = None, unknown_space: str = "mapped") -> Recognizer:
         """Fit the confidence model (:mod:`recognition.confidence`) on the source rows and ``partial_set``.
 
         ``partial_set`` (:class:`recognition.anytime.PartialSet`, groups indexing the source rows) gives the
@@ -342,6 +342,7 @@ def train(
     source_geometries: Sequence[Any] | None = None,
     target_geometries: Sequence[Any] | None = None,
     calibrate: bool = True,
+    unknown_space: str = "mapped",
 ) -> Recognizer:
     """Train a pipeline from clouds in memory.
 
@@ -359,6 +360,8 @@ def train(
     calibrate
         Fit the calibrated probabilities and the unknown-object score (:meth:`Recognizer.calibrate`), and, for
         pipelines that explore the visual clouds virtually, the anytime posterior on their first presses.
+    unknown_space
+        The unknown-object score's distance (:data:`recognition.confidence.UNKNOWN_SPACES`; docs/anytime.md).
     """
     config = config or make_config()
     entry = pipeline_entry(config.type)
@@ -374,13 +377,13 @@ def train(
         X_target = describe(config, target_clouds, "target", names=target_names, geometries=target_geometries, **options)
     recognizer = fit_recognizer(config, X_source, source_labels, X_target)
     if calibrate and hasattr(recognizer.feature_model, "map_source"):
-        _calibrate_after_training(recognizer, entry, source_clouds, source_labels, source_geometries)
+        _calibrate_after_training(recognizer, entry, source_clouds, source_labels, source_geometries, unknown_space)
     return recognizer
 
 
 def _calibrate_after_training(
     recognizer: Recognizer, entry: NamedPipeline, source_clouds: Sequence[np.ndarray], source_labels: Sequence[str],
-    source_geometries: Sequence[Any] | None,
+    source_geometries: Sequence[Any] | None, unknown_space: str = "mapped",
 ) -> None:
     partial_set = None
     source_descriptor = entry.make_descriptor(recognizer.config, "source")
@@ -388,7 +391,7 @@ def _calibrate_after_training(
         # The first presses of each visual cloud's virtual exploration: what the anytime posterior is trained on.
         partial_set = partial_descriptors(source_descriptor, source_clouds, source_labels, source_geometries)
     try:
-        recognizer.calibrate(partial_set)
+        recognizer.calibrate(partial_set, unknown_space)
     except (PipelineConfigError, ValueError) as exc:
         # Too few visual clouds to hold some out: the model recognises, without probabilities or an unknown score.
         recognizer.confidence, recognizer.partial_set = None, None

@@ -124,8 +124,9 @@ def test_one_feature_the_library_holds_constant_does_not_make_a_known_object_unk
     X[:, 7] *= 0.01
     model = build_transfer_classifier(make_config("touch-bridge", check_descriptor=False)).fit(X, y)
     groups, full = np.arange(len(X)), np.ones(len(X))
-    truncated = ConfidenceModel().fit(model, X, y, groups, full)
-    mapped = ConfidenceModel(unknown_space="mapped").fit(model, X, y, groups, full)
+    truncated = ConfidenceModel(unknown_space="truncated").fit(model, X, y, groups, full)
+    mapped = ConfidenceModel().fit(model, X, y, groups, full)
+    assert mapped.unknown_space == "mapped"  # the default
     X_known, _ = _blobs(rng, centres[:5], 40, 1.0)
     X_known[:, 7] = X_known[:, 7] * 0.01 + 0.3
     X_unknown, _ = _blobs(rng, centres[5:], 60, 1.0)

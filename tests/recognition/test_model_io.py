@@ -161,13 +161,16 @@ def test_a_version_of_the_wrong_type_is_named(tmp_path: Path, version: object, s
 
 def test_a_calibrated_file_names_its_unknown_score_and_one_without_the_name_refits_the_mapped_one(tmp_path: Path) -> None:
     recognizer, Xt = trained()
-    recognizer.calibrate()
+    recognizer.calibrate(unknown_space="truncated")
     path = save_model(recognizer, tmp_path / "model.npz")
     assert read_model_header(path)["unknown_space"] == "truncated"
-    np.testing.assert_allclose(load_model(path).predict_features(Xt).unknown, recognizer.predict_features(Xt).unknown)
-    # A file written before the truncated score: calibrated with the mapped one, and its header has no name for it.
-    old = save_model(recognizer.calibrate(unknown_space="mapped"), tmp_path / "old.npz")
+    loaded = load_model(path)
+    assert loaded.confidence.unknown_space == "truncated"
+    np.testing.assert_allclose(loaded.predict_features(Xt).unknown, recognizer.predict_features(Xt).unknown)
+    # A file written before the score had a name: calibrated with the mapped one, and its header says nothing.
+    old = save_model(recognizer.calibrate(), tmp_path / "old.npz")
     meta = read_model_header(old)
+    assert meta["unknown_space"] == "mapped"
     del meta["unknown_space"]
     rewrite(old, meta=header_bytes(meta))
     loaded = load_model(old)

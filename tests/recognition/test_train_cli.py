@@ -48,6 +48,22 @@ def test_train_tl_cmr_then_recognize_json(tmp_path: Path, datasets: tuple[Path, 
         assert row["scores"][row["label"]] == max(row["scores"].values())
     header = json.loads(np.load(model, allow_pickle=False)["meta"].tobytes())
     assert header["config"]["transfer_params"] == {"n_components": 5}
+    assert header["unknown_space"] == "mapped"
+
+
+def test_train_with_the_truncated_unknown_score(tmp_path: Path, datasets: tuple[Path, Path], capsys: Capture) -> None:
+    visual, tactile = datasets
+    model = tmp_path / "model.npz"
+    assert main(["train", "--source", str(visual), "--target", str(tactile), "--pipeline", "tl-cmr", "--transfer", "gfk",
+                 "--dimension", "5", "--classifier", "1nn", "--unknown-score", "truncated", *FAST, "-o", str(model)]) == 0
+    header = json.loads(np.load(model, allow_pickle=False)["meta"].tobytes())
+    assert header["unknown_space"] == "truncated"
+    clouds = [str(path) for _, path in list_dataset(tactile)][:2]
+    capsys.readouterr()
+    assert main(["recognize", "--model", str(model), *clouds, "--json", "--workers", "1"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(rows) == 2 and all(0.0 <= row["unknown"] <= 1.0 for row in rows)
+    assert main(["train", "--source", str(visual), "--unknown-score", "cosine", *FAST, "-o", str(tmp_path / "m.npz")]) == 2
 
 
 def test_train_tl_cmr_plus_with_target(tmp_path: Path, capsys: Capture) -> None:

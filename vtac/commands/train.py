@@ -54,6 +54,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--dimension", type=argtypes.positive_int, default=None, metavar="D",
                        help="transfer subspace dimension d (default 27)")
     train.add_argument("--no-equalize", action="store_true", help="skip MLS + voxel-grid equalization")
+    train.add_argument("--unknown-score", choices=("mapped", "truncated"), default="mapped",
+                       help="the unknown-object score's distance: mapped (the classifier's space, the default) or "
+                       "truncated (scaled descriptors, each feature at most 2 within-class deviations: rejects no "
+                       "known object for one feature the sensors see differently, but fewer unknown ones; docs/anytime.md)")
     train.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
     train.add_argument("--force", action="store_true", help="replace MODEL if it exists")
     _add_common(train)
@@ -121,7 +125,7 @@ def run_train(args: argparse.Namespace) -> int:
     recognizer = train(
         source_clouds, source_labels, target_clouds, config=config, workers=args.workers, cache=_cache(args),
         progress=progress, source_names=source_paths, target_names=target_paths,
-        source_geometries=source_geometries, target_geometries=target_geometries,
+        source_geometries=source_geometries, target_geometries=target_geometries, unknown_space=args.unknown_score,
     )
     path = save_model(recognizer, args.output, overwrite=args.force)
     n_target = 0 if recognizer.X_target is None else len(recognizer.X_target)
