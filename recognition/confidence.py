@@ -17,14 +17,16 @@ share of the grid pressed: ``T(f) = exp(a + b (1 - f))``; fitted as above on hel
 
 **Unknown objects.** An object outside the library is one whose description is far from all
 of the library's: the score is the distance ``d`` from the sample to the nearest library row (full
-and partial explorations). The space (:data:`UNKNOWN_SPACES`) is by default the descriptors as the
-transfer scales them (each domain z-scored), before its map, and the distance is *truncated*: each
-feature's difference counts at most :data:`TRUNCATE_AT` of its within-class standard deviations (how
-much it varies between views of one object), so that one feature the two sensors see differently (a
-few skin contacts right above the table, which the camera cannot see there) cannot outweigh all the
-others; a transfer's map would amplify such a feature where the target domain varies most.
-``"mapped"`` is the Euclidean distance in the space the classifier sees (the transfer's output),
-what model files written before the truncation hold. The calibration leaves classes out in turn:
+and partial explorations), in one of two spaces (:data:`UNKNOWN_SPACES`). ``"mapped"`` (the default)
+is the Euclidean distance in the space the classifier sees: the sample mapped by the transfer as a
+target sample, the library as source samples. ``"truncated"`` is the distance between the
+descriptors as the transfer scales them (each domain z-scored), before its map, each feature's
+difference counting at most :data:`TRUNCATE_AT` of its within-class standard deviations (how much it
+varies between views of one object): one feature the two sensors see differently (a few skin
+contacts right above the table, which the camera cannot see there) cannot outweigh all the others,
+as it can in the mapped space, whose transfer weighs where the target domain varies most; but its
+distances contrast less, and at the threshold below it rejects fewer unknown objects
+(docs/anytime.md). The calibration leaves classes out in turn:
 each visual row's distance to the nearest row of *another* class is what an unknown object gives;
 its distance to the nearest row of another visual cloud is what a known one gives. A logistic
 regression on ``log d``, one per band of ``f`` (:data:`FRACTION_BINS`), turns ``d`` into
