@@ -67,12 +67,9 @@ def _train(visual: Path, tactile: Path, keep: set[str] | None = None, unknown_sp
         clouds, labels, paths = [clouds[i] for i in chosen], [labels[i] for i in chosen], [paths[i] for i in chosen]
     t_clouds, _, t_paths = load_dataset_clouds(tactile)
     config = adapt_config_to_target(make_config(DEFAULT_PIPELINE), tactile)
-    recognizer = train(clouds, labels, t_clouds, config=config, cache=DescriptorCache(), source_names=paths,
-                       target_names=t_paths, source_geometries=load_dataset_geometries(paths),
-                       target_geometries=load_dataset_geometries(t_paths))
-    if unknown_space != recognizer.confidence.unknown_space:  # the other unknown score, on the same fitted model
-        recognizer.calibrate(recognizer.partial_set, unknown_space)
-    return recognizer
+    return train(clouds, labels, t_clouds, config=config, cache=DescriptorCache(), source_names=paths,
+                 target_names=t_paths, source_geometries=load_dataset_geometries(paths),
+                 target_geometries=load_dataset_geometries(t_paths), unknown_space=unknown_space)
 
 
 def _sessions(bench: Path) -> list[Path]:

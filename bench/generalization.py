@@ -24,7 +24,7 @@ Benchmarks (:data:`BENCHES`):
             24 N total or 3 N a module, 1.25 cm grid;
 ``T2``      the seed's 15 objects again with new seeds, on a cell no benchmark had: camera 0.65-0.95 m and
             40-70 deg, 1.25x depth noise, pads x0.8 force-capped, 1.5 cm grid (specified after D and D-rig were
-            evaluated, before the open-set score's feature floor: its untuned test on the seed's objects).
+            evaluated, before the unknown score's truncation: its untuned test on the seed's objects).
 
 Usage::
 
@@ -129,7 +129,7 @@ BENCHES = {
         "D-rig", "shapes-d", 12000, (1201, 1202, 1203), views=20, distance=(0.55, 0.8), elevation=(50.0, 70.0),
         depth_noise=1.75, step=0.0125, session_toml=LIGHT_FIRM_POLICY,
     ),
-    # Added once D and D-rig had been evaluated, before the unknown score's feature floor was written: the seed's
+    # Added once D and D-rig had been evaluated, before the unknown score's truncation was written: the seed's
     # objects with fresh seeds on a cell no benchmark had (a slightly soft pad, a 1.5 cm grid), the untuned test
     # of the seed-object and the 3-of-15 open-set targets.
     "T2": BenchSpec(

@@ -39,6 +39,7 @@ the transfer was fitted on) to that of the known visual rows.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -297,11 +298,11 @@ class ConfidenceModel:
 
     def _score_rows(self, feature_model: object, X: np.ndarray, mapped: np.ndarray | None = None) -> np.ndarray:
         """Target descriptors ``X`` in the unknown score's space (``mapped``: their transfer map, if already computed)."""
-        if getattr(self, "unknown_space", "mapped") == "truncated":
+        if self.unknown_space == "truncated":
             return np.asarray(feature_model.standardize_target(X)) / self.score_scale_  # type: ignore[attr-defined]
         return mapped if mapped is not None else np.asarray(feature_model.map_target(X))  # type: ignore[attr-defined]
 
-    def _distance_blocks(self, Z: np.ndarray, library: np.ndarray):  # -> Iterator[tuple[slice, np.ndarray]]
+    def _distance_blocks(self, Z: np.ndarray, library: np.ndarray) -> Iterator[tuple[slice, np.ndarray]]:
         """Distances of the rows of ``Z`` to every library row, in blocks of rows: ``(rows, (len(block), len(library)))``.
 
         Plain numpy: scikit-learn's parallel neighbour search spins its threads on a loaded machine far longer
@@ -309,15 +310,15 @@ class ConfidenceModel:
         metric its trees index.
         """
         Z = np.asarray(Z, dtype=np.float64)
-        truncated = getattr(self, "unknown_space", "mapped") == "truncated"
+        truncated = self.unknown_space == "truncated"
         per_row = len(library) * (Z.shape[1] if truncated else 1)
         step = max(1, _BLOCK_ELEMENTS // max(per_row, 1))
-        squared = np.einsum("ij,ij->i", library, library)
-        cap = float(self.truncate_at) ** 2 if truncated else 0.0
+        cap = float(self.truncate_at) ** 2
+        squared = None if truncated else np.einsum("ij,ij->i", library, library)
         for start in range(0, len(Z), step):
             rows = slice(start, start + step)
             block = Z[rows]
-            if truncated:
+            if squared is None:
                 difference = block[:, None, :] - library[None, :, :]
                 d2 = np.minimum(difference * difference, cap).sum(axis=2)
             else:

@@ -28,7 +28,6 @@ def _signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-
 def _assert_closed_outward_on_the_table(model: ObjectModel, name: str) -> None:
     low, high = model.bounds
     assert low[2] == pytest.approx(0.0, abs=1e-12), name
